@@ -1,0 +1,1 @@
+"""The MAVLink edge: transport (link), ArduSub vehicle session, trajectory upload protocol."""
