@@ -74,9 +74,7 @@ def _add_sim(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Handle
     p = sub.add_parser("sim", help="run the paper's scenario and write metrics, logs and plots")
     p.add_argument("--in-process", action="store_true", help="controller and plant in one process")
     p.add_argument("--out", default="out/sim", help="output folder (default: out/sim)")
-    p.add_argument(
-        "--controllers", default="dobmpc,mpc", help="comma-separated: dobmpc, mpc, pid"
-    )
+    p.add_argument("--controllers", default="dobmpc,mpc", help="comma-separated: dobmpc, mpc, pid")
     p.add_argument("--duration", type=float, default=120.0, help="seconds of simulated time")
     p.add_argument("--seed", type=int, default=1, help="random seed of the current")
     return _cmd_sim

@@ -121,7 +121,9 @@ class HorizontalModel:
         """B_F = M_eta^-1 B_eta (eq. 13)."""
         return rotation_J(yaw_rad) @ self.B_F_body
 
-    def known_acceleration(self, yaw_rad: float, eta_dot: FloatArray, forces_n: FloatArray) -> FloatArray:
+    def known_acceleration(
+        self, yaw_rad: float, eta_dot: FloatArray, forces_n: FloatArray
+    ) -> FloatArray:
         """-M_eta^-1 C_eta eta_dot + M_eta^-1 B_eta F: eq. 6 without d_M (used by eq. 7)."""
         J = rotation_J(yaw_rad)
         M_eta_inv = J @ self.M_hRB_inv @ J.T

@@ -99,7 +99,10 @@ class ThrustCurve:
 
     def thrust_n(self, pwm_us: FloatArray | float) -> FloatArray:
         """Thrust [N] for pulse widths [us]; outside the table the end values hold."""
-        return np.interp(np.asarray(pwm_us, dtype=float), self.pwm_table_us, self.thrust_table_n)
+        thrust: FloatArray = np.interp(
+            np.asarray(pwm_us, dtype=float), self.pwm_table_us, self.thrust_table_n
+        )
+        return thrust
 
     def pwm_us(self, thrust_n: FloatArray | float) -> NDArray[np.int64]:
         """Integer pulse width [us] giving the force nearest `thrust_n` (clamped to the table)."""

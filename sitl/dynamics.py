@@ -145,7 +145,9 @@ class TruthPlant:
         )
         ur, vr, rr = u - nu_c[0], v - nu_c[1], r
         # Rigid-body Coriolis/centripetal terms from Newton-Euler with the CG at (xg, yg).
-        c_rb = np.array([m * (-v * r - xg * r * r), m * (u * r - yg * r * r), m * (xg * u * r + yg * v * r)])
+        c_rb = np.array(
+            [m * (-v * r - xg * r * r), m * (u * r - yg * r * r), m * (xg * u * r + yg * v * r)]
+        )
         c_a = np.array(
             [
                 p.Y_vdot * vr * rr,
@@ -180,7 +182,7 @@ class TruthPlant:
         return result
 
     def step(self, thrust_cmd_n: FloatArray, dt_s: float) -> TruthState:
-        """Advance by `dt_s` with the thrusters commanded to `thrust_cmd_n` [N] (zero-order hold)."""
+        """Advance by `dt_s` with the thrusters commanded to `thrust_cmd_n` [N], held constant."""
         cmd = np.asarray(thrust_cmd_n, dtype=float)
         if cmd.shape != self._thrust.shape or not np.all(np.isfinite(cmd)):
             raise ValueError(f"thrust command must be {self._thrust.shape[0]} finite values")

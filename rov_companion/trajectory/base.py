@@ -39,4 +39,6 @@ def wrap_angle_rad(angle_rad: float | FloatArray) -> FloatArray:
 
 
 def at_rest(eta: FloatArray) -> ReferencePoint:
-    return ReferencePoint(eta=np.asarray(eta, dtype=float), eta_dot=np.zeros(3), eta_ddot=np.zeros(3))
+    return ReferencePoint(
+        eta=np.asarray(eta, dtype=float), eta_dot=np.zeros(3), eta_ddot=np.zeros(3)
+    )

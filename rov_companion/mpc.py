@@ -1,0 +1,344 @@
+"""Linear MPC on the feedback-linearized error model, solved with OSQP (paper eq. 13-21).
+
+Error model (eq. 13): E = [e; e_v], E(k+1) = A E(k) + B_mpc F_mpc(k), A = [[I, dt I], [0, I]],
+B_mpc = [0; dt B_F], B_F = M_eta^-1 B_eta held over the horizon and refreshed every step.
+
+Formulation. Since B_F(psi) = J(psi) M_hRB^-1 B_h, the error rotated into the present heading,
+E' = T^T E with T = blkdiag(J, J), obeys E'(k+1) = A E' + B' F with a constant
+B' = [0; dt M_hRB^-1 B_h] (A commutes with T). In these coordinates the condensed prediction
+matrices, the terminal law K_f and the whole constraint matrix are constant; only the weights
+Q' = T^T Q T and P' (the Lyapunov solution for Q') depend on psi, and they are affine in
+(cos 2 psi, sin 2 psi). OSQP is set up once; each step updates q, l, u and the Hessian values
+in place (fixed sparsity) and warm-starts from the shifted previous plan.
+
+Constraints. Thrust limits are hard (eq. 15). The discs of eq. 14 and 16 are replaced by
+inscribed regular polygons (`polygon_sides` sides, vertices on the circle), and the state and
+terminal sets are softened with exact-penalty slacks: one non-negative slack per constraint
+group (position, yaw, velocity, yaw rate) shared over stages 1..N-1 (its largest violation),
+and four more for the terminal set at stage N. The paper's own start lies outside the state
+set, and the 1 cm terminal set cannot be reached within N dt, so hard sets would make the QP
+infeasible.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from rov_companion.model import HorizontalModel
+
+FloatArray = NDArray[np.float64]
+
+STATUS_SOLVED = "solved"
+
+
+class MpcError(Exception):
+    """The MPC could not be set up from its parameters."""
+
+
+@dataclass(frozen=True)
+class MpcParams:
+    """MPC weights, horizon and constraints (paper Table 1 and simulation section)."""
+
+    dt_s: float = 0.1
+    horizon: int = 10
+    Q_diag: tuple[float, ...] = (20.0, 25.0, 10.0, 20.0, 25.0, 10.0)
+    R_diag: tuple[float, ...] = (2.0, 2.0, 2.0, 2.0)
+    c_s_times_dt: float = 1.01  # c_s = 1.01 / dt (Table 1)
+    # [eps_d m, eps_psi rad, eps_v m/s, eps_r rad/s]
+    eps: tuple[float, float, float, float] = (0.5, np.pi / 18, 0.5, np.pi / 18)
+    eps_terminal: tuple[float, float, float, float] = (0.01, np.pi / 180, 0.01, np.pi / 180)
+    thrust_min_n: float = -40.0
+    thrust_max_n: float = 50.0
+    polygon_sides: int = 8
+    slack_weight: float = 100.0  # exact-penalty weight per unit of violation
+    slack_quadratic_weight: float = 100.0
+    osqp_eps_abs: float = 1e-5
+    osqp_eps_rel: float = 1e-5
+    osqp_max_iter: int = 4000
+    osqp_polish: bool = False
+
+    def __post_init__(self) -> None:
+        if self.dt_s <= 0 or self.horizon < 2:
+            raise MpcError("mpc: dt_s must be > 0 and horizon >= 2")
+        if len(self.Q_diag) != 6 or min(self.Q_diag) <= 0:
+            raise MpcError("mpc: Q_diag needs six positive entries")
+        if len(self.R_diag) != 4 or min(self.R_diag) <= 0:
+            raise MpcError("mpc: R_diag needs four positive entries")
+        if not 0.0 < self.c_s_times_dt < 2.0:
+            raise MpcError("mpc: c_s dt must be in (0, 2) so that |1 - c_s dt| < 1 (eq. 18)")
+        if min(self.eps) <= 0 or min(self.eps_terminal) <= 0:
+            raise MpcError("mpc: eps and eps_terminal must be positive")
+        if not self.thrust_min_n < 0.0 < self.thrust_max_n:
+            raise MpcError("mpc: need thrust_min_n < 0 < thrust_max_n")
+        if self.polygon_sides < 4:
+            raise MpcError("mpc: polygon_sides must be >= 4")
+
+
+@dataclass(frozen=True)
+class MpcResult:
+    """One QP solve: the first input, the whole plan, and the solver's account of it."""
+
+    f_mpc_n: FloatArray  # first input of the plan, 4 thrusters [N]
+    plan_n: FloatArray  # (N, 4)
+    status: str
+    iterations: int
+    solve_time_s: float
+    slack_active: bool
+    slacks: FloatArray = field(default_factory=lambda: np.zeros(8))
+    cost: float = float("nan")
+
+    @property
+    def ok(self) -> bool:
+        return self.status == STATUS_SOLVED and bool(np.all(np.isfinite(self.f_mpc_n)))
+
+
+def solve_discrete_lyapunov(Acl: FloatArray, W: FloatArray) -> FloatArray:
+    """X = Acl^T X Acl + W, by the Kronecker form (small matrices only)."""
+    n = Acl.shape[0]
+    lhs = np.eye(n * n) - np.kron(Acl.T, Acl.T)
+    x = np.linalg.solve(lhs, W.reshape(-1))
+    X = x.reshape(n, n)
+    result: FloatArray = 0.5 * (X + X.T)
+    return result
+
+
+def polygon_normals(sides: int) -> FloatArray:
+    """Unit outward normals of a regular polygon inscribed in the unit circle (sides x 2)."""
+    angles = 2.0 * np.pi * (np.arange(sides) + 0.5) / sides
+    return np.column_stack([np.cos(angles), np.sin(angles)])
+
+
+def heading_weight_basis(diag: tuple[float, ...]) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """T^T Q T = Q0 + cos(2 psi) Qc + sin(2 psi) Qs for Q = diag(qx, qy, qpsi, qvx, qvy, qr)."""
+    Q0 = np.zeros((6, 6))
+    Qc = np.zeros((6, 6))
+    Qs = np.zeros((6, 6))
+    for base in (0, 3):
+        a, b, w = diag[base], diag[base + 1], diag[base + 2]
+        Q0[base, base] = Q0[base + 1, base + 1] = 0.5 * (a + b)
+        Q0[base + 2, base + 2] = w
+        Qc[base, base] = 0.5 * (a - b)
+        Qc[base + 1, base + 1] = -0.5 * (a - b)
+        Qs[base, base + 1] = Qs[base + 1, base] = -0.5 * (a - b)
+    return Q0, Qc, Qs
+
+
+class DisturbanceMpc:
+    """The MPC of eq. 21 for one vehicle model; `solve(E0, yaw_rad, lb, ub) -> MpcResult`."""
+
+    def __init__(self, model: HorizontalModel, params: MpcParams) -> None:
+        self.params = params
+        p = params
+        N, dt = p.horizon, p.dt_s
+        nu_ = 4
+        self.A = np.block([[np.eye(3), dt * np.eye(3)], [np.zeros((3, 3)), np.eye(3)]])
+        self.B_body = np.vstack([np.zeros((3, 4)), dt * model.B_F_body])
+        c_s = p.c_s_times_dt / dt
+        self.C = np.hstack([c_s * np.eye(3), np.eye(3)])
+        # Terminal law (eq. 19), constant in the heading frame.
+        self.K_f_body = -np.linalg.pinv(self.C @ self.B_body) @ self.C @ self.A
+        self.A_cl = self.A + self.B_body @ self.K_f_body
+        if np.max(np.abs(np.linalg.eigvals(self.A_cl))) >= 1.0:
+            raise MpcError("mpc: the terminal law does not stabilise the error model")
+        R = np.diag(np.asarray(p.R_diag, dtype=float))
+        self.R = R
+        self._Q_basis = heading_weight_basis(p.Q_diag)
+        P_R = solve_discrete_lyapunov(self.A_cl, self.K_f_body.T @ R @ self.K_f_body)
+        P_Q = [solve_discrete_lyapunov(self.A_cl, Qb) for Qb in self._Q_basis]
+        self._P_basis = (P_R + P_Q[0], P_Q[1], P_Q[2])
+
+        # Sparse QP in x = [E'_1..E'_N, F_0..F_{N-1}, slacks]: the dynamics are equality rows,
+        # so the constraint matrix is constant and sparse and only the stage weights change.
+        n_e, n_u, n_s = 6 * N, nu_ * N, 8
+        self._n_e, self._n_u, self._n_s = n_e, n_u, n_s
+        n_x = n_e + n_u + n_s
+        dyn = np.zeros((n_e, n_x))
+        for n in range(N):
+            dyn[6 * n : 6 * n + 6, 6 * n : 6 * n + 6] = np.eye(6)
+            if n > 0:
+                dyn[6 * n : 6 * n + 6, 6 * (n - 1) : 6 * n] = -self.A
+            dyn[6 * n : 6 * n + 6, n_e + nu_ * n : n_e + nu_ * n + nu_] = -self.B_body
+        normals = polygon_normals(p.polygon_sides)
+        apothem = np.cos(np.pi / p.polygon_sides)
+        rows: list[FloatArray] = []
+        bounds: list[float] = []
+        for n in range(1, N + 1):
+            terminal = n == N
+            eps = p.eps_terminal if terminal else p.eps
+            off = n_e + n_u + (4 if terminal else 0)
+            base = 6 * (n - 1)
+            groups = (((0, 1), eps[0]), ((2,), eps[1]), ((3, 4), eps[2]), ((5,), eps[3]))
+            for group, (idx, radius) in enumerate(groups):
+                directions = normals if len(idx) == 2 else np.array([[1.0], [-1.0]])
+                bound = radius * apothem if len(idx) == 2 else radius
+                for g in directions:
+                    r = np.zeros(n_x)
+                    r[[base + i for i in idx]] = g
+                    r[off + group] = -1.0
+                    rows.append(r)
+                    bounds.append(bound)
+        state_rows = np.array(rows)
+        thrust_rows = np.hstack([np.zeros((n_u, n_e)), np.eye(n_u), np.zeros((n_u, n_s))])
+        slack_rows = np.hstack([np.zeros((n_s, n_e + n_u)), np.eye(n_s)])
+        A_qp = np.vstack([dyn, thrust_rows, state_rows, slack_rows])
+        self._state_bound = np.array(bounds)
+        self._rows = (n_e, n_u, state_rows.shape[0], n_s)
+        self.A_qp = A_qp
+        self._q = np.concatenate([np.zeros(n_e + n_u), np.full(n_s, p.slack_weight)])
+        # The Hessian's pattern: a full 6x6 upper block per stage (weights rotate with psi),
+        # diagonal for the inputs and slacks; explicit zeros are kept so updates fit the pattern.
+        pat = np.zeros((n_x, n_x), dtype=bool)
+        for n in range(N):
+            pat[6 * n : 6 * n + 6, 6 * n : 6 * n + 6] = True
+        pat[np.arange(n_e, n_x), np.arange(n_e, n_x)] = True
+        pat = np.triu(pat)
+        cols, rows_idx = np.nonzero(pat.T)  # column-major order, as CSC stores it
+        self._P_rows, self._P_cols = rows_idx, cols
+        # H is affine in (cos 2 psi, sin 2 psi): keep its pattern values for each term.
+        H_c = self._hessian(1.0, 0.0) - self._hessian(0.0, 0.0)
+        H_s = self._hessian(0.0, 1.0) - self._hessian(0.0, 0.0)
+        self._Px_basis = tuple(H[rows_idx, cols] for H in (self._hessian(0.0, 0.0), H_c, H_s))
+        P_csc = sp.csc_matrix(
+            (self._Px_basis[0] + self._Px_basis[1], (rows_idx, cols)), shape=(n_x, n_x)
+        )
+        A_csc = sp.csc_matrix(A_qp)
+        lower, upper = self._bounds(
+            np.zeros(6), np.full(4, p.thrust_min_n), np.full(4, p.thrust_max_n)
+        )
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            P_csc,
+            self._q,
+            A_csc,
+            lower,
+            upper,
+            eps_abs=p.osqp_eps_abs,
+            eps_rel=p.osqp_eps_rel,
+            max_iter=p.osqp_max_iter,
+            polishing=p.osqp_polish,
+            warm_starting=True,
+            adaptive_rho_interval=25,
+            verbose=False,
+        )
+        self._x_prev: FloatArray | None = None
+        self._y_prev: FloatArray | None = None
+
+    def _hessian(self, c2: float, s2: float) -> FloatArray:
+        """H of x'Hx/2: 2 blkdiag(Q', .., Q', P', R, .., R, w_q I); (c2, s2) = (cos, sin) 2 psi."""
+        p = self.params
+        N = p.horizon
+        Qr = self._Q_basis[0] + c2 * self._Q_basis[1] + s2 * self._Q_basis[2]
+        Pr = self._P_basis[0] + c2 * self._P_basis[1] + s2 * self._P_basis[2]
+        blocks = [Qr] * (N - 1) + [Pr] + [self.R] * N
+        blocks.append(p.slack_quadratic_weight * np.eye(self._n_s))
+        H: FloatArray = 2.0 * sp.block_diag(blocks).toarray()
+        return H
+
+    def _bounds(
+        self, E0_body: FloatArray, lb_n: FloatArray, ub_n: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        N = self.params.horizon
+        first = self.A @ E0_body
+        dyn = np.zeros(self._n_e)
+        dyn[:6] = first
+        n_state = self._rows[2]
+        lower = np.concatenate(
+            [dyn, np.tile(lb_n, N), np.full(n_state, -np.inf), np.zeros(self._n_s)]
+        )
+        upper = np.concatenate(
+            [dyn, np.tile(ub_n, N), self._state_bound, np.full(self._n_s, np.inf)]
+        )
+        return lower, upper
+
+    def qp_matrices(
+        self, E0: FloatArray, yaw_rad: float, lb_n: FloatArray, ub_n: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """The QP of one step as dense (H, q, A, l, u): min x'Hx/2 + q'x s.t. l <= Ax <= u.
+
+        x'Hx/2 + q'x + E0' Q E0 is the cost J of eq. 20 plus the slack penalties.
+        """
+        E0_body = self._to_heading_frame(E0, yaw_rad)
+        c2, s2 = np.cos(2 * yaw_rad), np.sin(2 * yaw_rad)
+        lower, upper = self._bounds(E0_body, np.asarray(lb_n, float), np.asarray(ub_n, float))
+        return self._hessian(c2, s2), self._q.copy(), self.A_qp, lower, upper
+
+    @staticmethod
+    def _to_heading_frame(E0: FloatArray, yaw_rad: float) -> FloatArray:
+        c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+        Jt = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+        return np.concatenate([Jt @ E0[:3], Jt @ E0[3:]])
+
+    def terminal_gain(self, yaw_rad: float) -> FloatArray:
+        """K_f = -(C B_mpc)^+ C A in the earth frame (eq. 19): K_f' T^T."""
+        c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+        J = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        T = np.block([[J, np.zeros((3, 3))], [np.zeros((3, 3)), J]])
+        result: FloatArray = self.K_f_body @ T.T
+        return result
+
+    def terminal_cost(self, yaw_rad: float) -> FloatArray:
+        """P (eq. 20's terminal weight) in the earth frame: T P' T^T."""
+        c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+        J = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        T = np.block([[J, np.zeros((3, 3))], [np.zeros((3, 3)), J]])
+        c2, s2 = np.cos(2 * yaw_rad), np.sin(2 * yaw_rad)
+        Pb = self._P_basis[0] + c2 * self._P_basis[1] + s2 * self._P_basis[2]
+        result: FloatArray = T @ Pb @ T.T
+        return result
+
+    def reset(self) -> None:
+        self._x_prev = None
+        self._y_prev = None
+
+    def solve(
+        self, E0: FloatArray, yaw_rad: float, lb_n: FloatArray, ub_n: FloatArray
+    ) -> MpcResult:
+        """Solve eq. 21 from the earth-frame error E0 = [e; e_v] at heading `yaw_rad`.
+
+        `lb_n`, `ub_n` are the bounds of F_mpc per thruster (eq. 15), held over the horizon.
+        """
+        N = self.params.horizon
+        E0_body = self._to_heading_frame(np.asarray(E0, dtype=float), yaw_rad)
+        c2, s2 = np.cos(2 * yaw_rad), np.sin(2 * yaw_rad)
+        lower, upper = self._bounds(E0_body, np.asarray(lb_n, float), np.asarray(ub_n, float))
+        b0, bc, bs = self._Px_basis
+        self._solver.update(l=lower, u=upper, Px=b0 + c2 * bc + s2 * bs)
+        if self._x_prev is not None and self._y_prev is not None:
+            # Shift the previous plan one step (the last stage repeated) as the warm start.
+            x0 = self._x_prev.copy()
+            ne, nu_ = self._n_e, self._n_u
+            x0[: ne - 6] = self._x_prev[6:ne]
+            x0[ne : ne + nu_ - 4] = self._x_prev[ne + 4 : ne + nu_]
+            self._solver.warm_start(x=x0, y=self._y_prev)
+        started = time.perf_counter()
+        res = self._solver.solve(raise_error=False)
+        elapsed = time.perf_counter() - started
+        status = str(res.info.status)
+        x = np.asarray(res.x, dtype=float)
+        if status == STATUS_SOLVED and np.all(np.isfinite(x)):
+            self._x_prev = x.copy()
+            self._y_prev = np.asarray(res.y, dtype=float).copy()
+            plan = x[self._n_e : self._n_e + self._n_u].reshape(N, 4)
+            slacks = x[self._n_e + self._n_u :]
+            cost = float(res.info.obj_val)
+        else:
+            self.reset()
+            plan = np.full((N, 4), np.nan)
+            slacks = np.full(self._n_s, np.nan)
+            cost = float("nan")
+        return MpcResult(
+            f_mpc_n=plan[0].copy(),
+            plan_n=plan,
+            status=status,
+            iterations=int(res.info.iter),
+            solve_time_s=elapsed,
+            slack_active=bool(np.nanmax(np.abs(slacks), initial=0.0) > 1e-6),
+            slacks=slacks,
+            cost=cost,
+        )
