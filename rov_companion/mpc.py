@@ -61,7 +61,7 @@ class MpcParams:
     osqp_eps_abs: float = 1e-5
     osqp_eps_rel: float = 1e-5
     osqp_max_iter: int = 4000
-    osqp_polish: bool = False
+    osqp_polish: bool = True
 
     def __post_init__(self) -> None:
         if self.dt_s <= 0 or self.horizon < 2:
@@ -228,6 +228,8 @@ class DisturbanceMpc:
         )
         self._x_prev: FloatArray | None = None
         self._y_prev: FloatArray | None = None
+        # Inputs of the latest solve, so benchmarks can pose the same QP to other solvers.
+        self.last_inputs: tuple[FloatArray, float, FloatArray, FloatArray] | None = None
 
     def _hessian(self, c2: float, s2: float) -> FloatArray:
         """H of x'Hx/2: 2 blkdiag(Q', .., Q', P', R, .., R, w_q I); (c2, s2) = (cos, sin) 2 psi."""
@@ -304,6 +306,7 @@ class DisturbanceMpc:
         `lb_n`, `ub_n` are the bounds of F_mpc per thruster (eq. 15), held over the horizon.
         """
         N = self.params.horizon
+        self.last_inputs = (np.asarray(E0, dtype=float), float(yaw_rad), lb_n, ub_n)
         E0_body = self._to_heading_frame(np.asarray(E0, dtype=float), yaw_rad)
         c2, s2 = np.cos(2 * yaw_rad), np.sin(2 * yaw_rad)
         lower, upper = self._bounds(E0_body, np.asarray(lb_n, float), np.asarray(ub_n, float))

@@ -198,6 +198,20 @@ class TruthPlant:
         self._eta, self._nu, self._thrust = x[0:3], x[3:6], x[6:]
         return self.state()
 
+    def eta_ddot(self, thrust_cmd_n: FloatArray) -> FloatArray:
+        """True earth-frame acceleration now, under `thrust_cmd_n`: J nu_dot + Jdot nu."""
+        cmd = np.asarray(thrust_cmd_n, dtype=float)
+        lagged = self.params.thruster_time_constant_s > 0.0
+        x = np.concatenate([self._eta, self._nu, self._thrust if lagged else cmd])
+        speed, rate = self.current.speed_m_s, self.current.rate_m_s2
+        nu_dot = self._derivative(x, cmd, speed, rate)[3:6]
+        c, s = np.cos(self._eta[2]), np.sin(self._eta[2])
+        u, v, r = self._nu
+        J = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        Jdot_nu = r * np.array([-s * u - c * v, c * u - s * v, 0.0])
+        result: FloatArray = J @ nu_dot + Jdot_nu
+        return result
+
     def state(self) -> TruthState:
         return TruthState(
             time_s=self._time_s,

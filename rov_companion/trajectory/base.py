@@ -23,7 +23,8 @@ class ReferencePoint:
 class Trajectory(Protocol):
     """A reference defined on [0, duration_s]; beyond the end it holds the final pose at rest."""
 
-    name: str
+    @property
+    def name(self) -> str: ...
 
     @property
     def duration_s(self) -> float: ...

@@ -1,0 +1,163 @@
+"""`rov-companion bench`: time the controller step on the paper scenario and compare solvers.
+
+Runs DOBMPC on the paper's circle against the truth model and records, per step, the whole
+controller step (observer + FBL + QP) and OSQP's iterations. A sample of the same QPs is then
+solved by scipy's SLSQP (the SQP family the paper used) and by Clarabel (an interior-point
+solver) at tight tolerance, and the costs are compared. Prints JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rov_companion.controllers import DobMpcController, VehicleState
+from rov_companion.sim import Scenario
+from sitl.dynamics import TruthPlant
+
+FloatArray = NDArray[np.float64]
+
+
+def _inequalities(
+    A: FloatArray, lower: FloatArray, upper: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Split l <= Ax <= u into equalities (Ae x = be) and inequalities (G x <= h)."""
+    eq = np.isfinite(lower) & np.isfinite(upper) & (np.abs(upper - lower) < 1e-12)
+    up = np.isfinite(upper) & ~eq
+    lo = np.isfinite(lower) & ~eq
+    G = np.vstack([A[up], -A[lo]])
+    h = np.concatenate([upper[up], -lower[lo]])
+    return A[eq], upper[eq], G, h
+
+
+def solve_clarabel(
+    H: FloatArray, q: FloatArray, A: FloatArray, lower: FloatArray, upper: FloatArray
+) -> tuple[FloatArray, str, float]:
+    """The same QP by Clarabel at tight tolerance: (x, status, seconds)."""
+    import clarabel
+    import scipy.sparse as sp
+
+    Ae, be, G, h = _inequalities(A, lower, upper)
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = 1e-10
+    cones = [clarabel.ZeroConeT(len(be)), clarabel.NonnegativeConeT(len(h))]
+    started = time.perf_counter()
+    solver = clarabel.DefaultSolver(
+        sp.csc_matrix(np.triu(H)),
+        q,
+        sp.csc_matrix(np.vstack([Ae, G])),
+        np.concatenate([be, h]),
+        cones,
+        settings,
+    )
+    sol = solver.solve()
+    return np.array(sol.x), str(sol.status), time.perf_counter() - started
+
+
+def solve_slsqp(
+    H: FloatArray, q: FloatArray, A: FloatArray, lower: FloatArray, upper: FloatArray
+) -> tuple[FloatArray, str, float]:
+    """The same QP by scipy's SLSQP: (x, status, seconds)."""
+    from scipy.optimize import minimize
+
+    Ae, be, G, h = _inequalities(A, lower, upper)
+    started = time.perf_counter()
+    res = minimize(
+        lambda x: 0.5 * x @ H @ x + q @ x,
+        np.zeros(len(q)),
+        jac=lambda x: H @ x + q,
+        method="SLSQP",
+        constraints=[
+            {"type": "eq", "fun": lambda x: Ae @ x - be, "jac": lambda x: Ae},
+            {"type": "ineq", "fun": lambda x: h - G @ x, "jac": lambda x: -G},
+        ],
+        options={"maxiter": 500, "ftol": 1e-10},
+    )
+    return (
+        np.asarray(res.x),
+        "solved" if res.success else f"failed: {res.message}",
+        (time.perf_counter() - started),
+    )
+
+
+def qp_cost(H: FloatArray, q: FloatArray, x: FloatArray, constant: float) -> float:
+    return float(0.5 * x @ H @ x + q @ x + constant)
+
+
+def run_bench(steps: int, reference_solvers: bool, sample_every: int = 20) -> dict[str, object]:
+    scenario = Scenario(duration_s=steps * 0.1)
+    controller = DobMpcController(scenario.controller, use_observer=True)
+    plant = TruthPlant(scenario.truth, np.array(scenario.eta0), seed=scenario.seed)
+    truth = plant.state()
+    Q = np.diag(scenario.controller.mpc.Q_diag)
+    step_times: list[float] = []
+    iterations: list[int] = []
+    statuses: list[str] = []
+    problems: list[
+        tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, float, FloatArray]
+    ] = []
+    for k in range(steps):
+        t = k * scenario.dt_s
+        step = controller.step(
+            VehicleState(t, truth.eta, truth.eta_dot), scenario.trajectory.sample(t)
+        )
+        step_times.append(step.step_time_s)
+        iterations.append(step.iterations)
+        statuses.append(step.status)
+        if reference_solvers and k % sample_every == 0 and controller.mpc.last_inputs is not None:
+            E0, yaw, lb, ub = controller.mpc.last_inputs
+            H, q, A, lower, upper = controller.mpc.qp_matrices(E0, yaw, lb, ub)
+            osqp_x = controller.mpc._x_prev
+            if osqp_x is not None and step.ok:
+                problems.append((H, q, A, lower, upper, float(E0 @ Q @ E0), osqp_x.copy()))
+        truth = plant.step(step.forces_n, scenario.dt_s)
+    st = np.array(step_times)
+    report: dict[str, object] = {
+        "scenario": "paper circle, DOBMPC, dt 0.1 s, N 10",
+        "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
+        "python": platform.python_version(),
+        "steps": steps,
+        "step_time_p50_ms": float(np.percentile(st, 50) * 1e3),
+        "step_time_p99_ms": float(np.percentile(st, 99) * 1e3),
+        "step_time_max_ms": float(np.max(st) * 1e3),
+        "osqp_iterations_p50": float(np.percentile(iterations, 50)),
+        "osqp_iterations_p99": float(np.percentile(iterations, 99)),
+        "osqp_solved_fraction": float(np.mean([s == "solved" for s in statuses])),
+        "fallback_steps": int(sum(s.startswith("fallback") for s in statuses)),
+    }
+    if reference_solvers and problems:
+        rel_clarabel, rel_slsqp, t_clarabel, t_slsqp, slsqp_failed = [], [], [], [], 0
+        for H, q, A, lower, upper, const, x_osqp in problems:
+            f_osqp = qp_cost(H, q, x_osqp, const)
+            xc, _, tc = solve_clarabel(H, q, A, lower, upper)
+            f_ref = qp_cost(H, q, xc, const)
+            xs, status, ts = solve_slsqp(H, q, A, lower, upper)
+            rel_clarabel.append(abs(f_osqp - f_ref) / max(abs(f_ref), 1e-12))
+            rel_slsqp.append(abs(qp_cost(H, q, xs, const) - f_ref) / max(abs(f_ref), 1e-12))
+            slsqp_failed += status != "solved"
+            t_clarabel.append(tc)
+            t_slsqp.append(ts)
+        report.update(
+            qp_sample_size=len(problems),
+            osqp_vs_clarabel_rel_cost_max=float(np.max(rel_clarabel)),
+            slsqp_vs_clarabel_rel_cost_max=float(np.max(rel_slsqp)),
+            slsqp_failures=int(slsqp_failed),
+            clarabel_solve_p50_ms=float(np.percentile(t_clarabel, 50) * 1e3),
+            slsqp_solve_p50_ms=float(np.percentile(t_slsqp, 50) * 1e3),
+            slsqp_over_controller_step_p50=float(
+                np.percentile(t_slsqp, 50) / np.percentile(st, 50)
+            ),
+        )
+    return report
+
+
+def main_bench(args: argparse.Namespace) -> int:
+    report = run_bench(int(args.steps), not args.no_reference_solvers)
+    print(json.dumps(report, indent=2))
+    return 0

@@ -1,0 +1,323 @@
+"""Scenario runner: the paper's experiment in-process or over MAVLink, with metrics and plots.
+
+The in-process loop runs the controller against the SITL's truth model (`sitl.dynamics`) with
+no sockets; the metrics are always computed on the truth state, never on what the controller
+believed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rov_companion.controllers import ControllerParams, VehicleState, make_controller
+from rov_companion.model import HorizontalModel
+from rov_companion.trajectory import Circle, Trajectory
+from rov_companion.trajectory.base import wrap_angle_rad
+from sitl.current import CurrentParams
+from sitl.dynamics import TruthParams, TruthPlant
+
+FloatArray = NDArray[np.float64]
+
+PAPER_START_ETA = (0.2, -0.5, np.pi / 18)
+STEADY_WINDOW_S = (30.0, 120.0)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One closed-loop run: world, start, reference and timing (defaults: the paper's)."""
+
+    truth: TruthParams = field(default_factory=TruthParams)
+    controller: ControllerParams = field(default_factory=ControllerParams)
+    trajectory: Trajectory = field(default_factory=Circle)
+    eta0: tuple[float, float, float] = PAPER_START_ETA
+    duration_s: float = 120.0
+    dt_s: float = 0.1
+    seed: int = 1
+    steady_window_s: tuple[float, float] = STEADY_WINDOW_S
+
+
+@dataclass(frozen=True)
+class RunLog:
+    """Per-step record of a run (rows = control steps), truth and controller side by side."""
+
+    controller: str
+    time_s: FloatArray
+    eta_true: FloatArray  # (n, 3)
+    eta_dot_true: FloatArray  # (n, 3)
+    eta_ref: FloatArray  # (n, 3)
+    d_hat: FloatArray  # (n, 3)
+    d_true: FloatArray  # (n, 3), the lumped disturbance d_M the observer estimates
+    forces_n: FloatArray  # (n, 4)
+    current_earth_m_s: FloatArray  # (n, 2)
+    status: list[str]
+    iterations: NDArray[np.int64]
+    step_time_s: FloatArray
+    slack_active: NDArray[np.bool_]
+    wall_time_s: float
+
+    def errors(self) -> FloatArray:
+        """Truth tracking error [x, y, yaw wrapped] per step."""
+        e = self.eta_true - self.eta_ref
+        e[:, 2] = wrap_angle_rad(e[:, 2])
+        return e
+
+    def write_csv(self, path: Path) -> None:
+        cols = {
+            "time_s": self.time_s,
+            **{f"{n}_true": self.eta_true[:, i] for i, n in enumerate(("x_m", "y_m", "yaw_rad"))},
+            **{f"{n}_ref": self.eta_ref[:, i] for i, n in enumerate(("x_m", "y_m", "yaw_rad"))},
+            **{f"d_hat_{a}": self.d_hat[:, i] for i, a in enumerate("xyn")},
+            **{f"d_true_{a}": self.d_true[:, i] for i, a in enumerate("xyn")},
+            **{f"thrust{i + 1}_n": self.forces_n[:, i] for i in range(4)},
+            "current_north_m_s": self.current_earth_m_s[:, 0],
+            "current_east_m_s": self.current_earth_m_s[:, 1],
+            "iterations": self.iterations.astype(float),
+            "step_time_s": self.step_time_s,
+            "slack_active": self.slack_active.astype(float),
+        }
+        header = ",".join([*cols, "status"])
+        with path.open("w") as f:
+            f.write(header + "\n")
+            for k in range(len(self.time_s)):
+                values = ",".join(f"{cols[c][k]:.9g}" for c in cols)
+                f.write(f"{values},{self.status[k]}\n")
+
+
+def run_in_process(controller_name: str, scenario: Scenario) -> RunLog:
+    """Controller + truth plant in one process, stepped at `scenario.dt_s`."""
+    controller = make_controller(controller_name, scenario.controller)
+    model = HorizontalModel(scenario.controller.rigid_body, scenario.controller.geometry)
+    plant = TruthPlant(scenario.truth, np.array(scenario.eta0), seed=scenario.seed)
+    n = round(scenario.duration_s / scenario.dt_s)
+    rec: dict[str, list[object]] = {
+        k: [] for k in ("t", "eta", "eta_dot", "ref", "dh", "dt", "f", "c")
+    }
+    status: list[str] = []
+    iterations: list[int] = []
+    step_time: list[float] = []
+    slack: list[bool] = []
+    started = time.perf_counter()
+    truth = plant.state()
+    for k in range(n + 1):
+        t = k * scenario.dt_s
+        reference = scenario.trajectory.sample(t)
+        step = controller.step(VehicleState(t, truth.eta, truth.eta_dot), reference)
+        psi = float(truth.eta[2])
+        d_true = plant.eta_ddot(step.forces_n) - model.known_acceleration(
+            psi, truth.eta_dot, step.forces_n
+        )
+        for key, value in (
+            ("t", t),
+            ("eta", truth.eta),
+            ("eta_dot", truth.eta_dot),
+            ("ref", reference.eta),
+            ("dh", step.d_hat),
+            ("dt", d_true),
+            ("f", step.forces_n),
+            ("c", truth.current_earth_m_s),
+        ):
+            rec[key].append(value)
+        status.append(step.status)
+        iterations.append(step.iterations)
+        step_time.append(step.step_time_s)
+        slack.append(step.slack_active)
+        if k < n:
+            truth = plant.step(step.forces_n, scenario.dt_s)
+    wall = time.perf_counter() - started
+    return RunLog(
+        controller=controller_name,
+        time_s=np.array(rec["t"], dtype=float),
+        eta_true=np.array(rec["eta"], dtype=float),
+        eta_dot_true=np.array(rec["eta_dot"], dtype=float),
+        eta_ref=np.array(rec["ref"], dtype=float),
+        d_hat=np.array(rec["dh"], dtype=float),
+        d_true=np.array(rec["dt"], dtype=float),
+        forces_n=np.array(rec["f"], dtype=float),
+        current_earth_m_s=np.array(rec["c"], dtype=float),
+        status=status,
+        iterations=np.array(iterations, dtype=np.int64),
+        step_time_s=np.array(step_time, dtype=float),
+        slack_active=np.array(slack, dtype=bool),
+        wall_time_s=wall,
+    )
+
+
+def tracking_metrics(
+    time_s: FloatArray,
+    eta_true: FloatArray,
+    eta_ref: FloatArray,
+    window_s: tuple[float, float] = STEADY_WINDOW_S,
+) -> dict[str, float]:
+    """Position and yaw error statistics of the truth over the steady window [t0, t1]."""
+    e = eta_true - eta_ref
+    e[:, 2] = wrap_angle_rad(e[:, 2])
+    sel = (time_s >= window_s[0] - 1e-9) & (time_s <= window_s[1] + 1e-9)
+    if not np.any(sel):
+        raise ValueError(f"no samples in the steady window {window_s}")
+    pos = np.hypot(e[sel, 0], e[sel, 1])
+    return {
+        "pos_err_rms_m": float(np.sqrt(np.mean(pos**2))),
+        "pos_err_max_m": float(np.max(pos)),
+        "yaw_err_rms_rad": float(np.sqrt(np.mean(e[sel, 2] ** 2))),
+        "yaw_err_mean_rad": float(np.mean(e[sel, 2])),
+        "steady_window_s": [float(window_s[0]), float(window_s[1])],  # type: ignore[dict-item]
+    }
+
+
+def run_metrics(log: RunLog, scenario: Scenario) -> dict[str, object]:
+    """The `metrics.json` entry of one controller (see the README's sim section)."""
+    m: dict[str, object] = dict(
+        tracking_metrics(log.time_s, log.eta_true, log.eta_ref, scenario.steady_window_s)
+    )
+    f_min = scenario.controller.mpc.thrust_min_n
+    f_max = scenario.controller.mpc.thrust_max_n
+    saturated = np.any((log.forces_n <= f_min + 1e-6) | (log.forces_n >= f_max - 1e-6), axis=1)
+    solver_steps = np.array([s != "pid" for s in log.status])
+    m.update(
+        step_time_p50_s=float(np.percentile(log.step_time_s, 50)),
+        step_time_p99_s=float(np.percentile(log.step_time_s, 99)),
+        solver_failures=int(sum(s.startswith("fallback") for s in log.status)),
+        solver_solved_fraction=(
+            float(np.mean([s == "solved" for s in np.array(log.status)[solver_steps]]))
+            if np.any(solver_steps)
+            else None
+        ),
+        slack_active_steps=int(np.sum(log.slack_active)),
+        thrust_saturated_fraction=float(np.mean(saturated)),
+        wall_time_s=float(log.wall_time_s),
+        realtime_factor=float(scenario.duration_s / log.wall_time_s),
+        disturbance_est_err_rms=[
+            float(v)
+            for v in np.sqrt(
+                np.mean(
+                    (log.d_hat - log.d_true)[log.time_s >= scenario.steady_window_s[0]] ** 2,
+                    axis=0,
+                )
+            )
+        ],
+    )
+    return m
+
+
+def write_plots(logs: list[RunLog], out_dir: Path) -> list[Path]:
+    """PNG plots in the spirit of the paper's Fig. 4 (a, b, c) and Fig. 5."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    fig, ax = plt.subplots(figsize=(6, 6))
+    ax.plot(logs[0].eta_ref[:, 1], logs[0].eta_ref[:, 0], "k--", label="reference")
+    for log in logs:
+        ax.plot(log.eta_true[:, 1], log.eta_true[:, 0], label=log.controller.upper())
+    ax.set_xlabel("y east [m]")
+    ax.set_ylabel("x north [m]")
+    ax.set_aspect("equal")
+    ax.legend()
+    ax.set_title("Fig. 4a: horizontal position")
+    paths.append(out_dir / "fig4a_path.png")
+    fig.savefig(paths[-1], dpi=110, bbox_inches="tight")
+    plt.close(fig)
+
+    fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    for log in logs:
+        e = log.errors()
+        for i, label in enumerate(("e_x [m]", "e_y [m]", "e_psi [rad]")):
+            axes[i].plot(log.time_s, e[:, i], label=log.controller.upper())
+            axes[i].set_ylabel(label)
+    axes[0].legend()
+    axes[-1].set_xlabel("time [s]")
+    axes[0].set_title("Fig. 4b: tracking errors (truth)")
+    paths.append(out_dir / "fig4b_errors.png")
+    fig.savefig(paths[-1], dpi=110, bbox_inches="tight")
+    plt.close(fig)
+
+    observed = [log for log in logs if np.any(log.d_hat != 0.0)]
+    if observed:
+        fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+        for log in observed:
+            err = log.d_hat - log.d_true
+            for i, label in enumerate(("x [m/s^2]", "y [m/s^2]", "psi [rad/s^2]")):
+                axes[i].plot(log.time_s, err[:, i], label=log.controller.upper())
+                axes[i].set_ylabel(label)
+        axes[0].set_title("Fig. 4c: disturbance estimation error D_hat - d_M")
+        axes[-1].set_xlabel("time [s]")
+        paths.append(out_dir / "fig4c_estimation_error.png")
+        fig.savefig(paths[-1], dpi=110, bbox_inches="tight")
+        plt.close(fig)
+
+    fig, axes = plt.subplots(len(logs), 1, figsize=(8, 3 * len(logs)), sharex=True, squeeze=False)
+    for row, log in zip(axes[:, 0], logs, strict=True):
+        for i in range(4):
+            row.plot(log.time_s, log.forces_n[:, i], label=f"F{i + 1}")
+        row.set_ylabel(f"{log.controller.upper()} thrust [N]")
+        row.legend(ncol=4)
+    axes[0, 0].set_title("Fig. 5: thruster forces")
+    axes[-1, 0].set_xlabel("time [s]")
+    paths.append(out_dir / "fig5_thrusts.png")
+    fig.savefig(paths[-1], dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return paths
+
+
+def format_table(metrics: dict[str, dict[str, object]]) -> str:
+    """Side-by-side table of the headline figures."""
+    rows = [
+        ("position RMS [mm]", "pos_err_rms_m", 1e3, "{:.3f}"),
+        ("position max [mm]", "pos_err_max_m", 1e3, "{:.3f}"),
+        ("yaw RMS [deg]", "yaw_err_rms_rad", 180 / np.pi, "{:.4f}"),
+        ("step p50 [ms]", "step_time_p50_s", 1e3, "{:.3f}"),
+        ("step p99 [ms]", "step_time_p99_s", 1e3, "{:.3f}"),
+        ("solver failures", "solver_failures", 1, "{:.0f}"),
+        ("saturated fraction", "thrust_saturated_fraction", 1, "{:.3f}"),
+        ("real-time factor", "realtime_factor", 1, "{:.1f}"),
+    ]
+    names = list(metrics)
+    lines = ["".ljust(22) + "".join(n.upper().rjust(12) for n in names)]
+    for label, key, scale, fmt in rows:
+        cells = []
+        for n in names:
+            v = metrics[n].get(key)
+            cells.append(
+                (fmt.format(float(v) * scale) if isinstance(v, int | float) else "-").rjust(12)
+            )
+        lines.append(label.ljust(22) + "".join(cells))
+    return "\n".join(lines)
+
+
+def scenario_from_args(args: argparse.Namespace) -> Scenario:
+    current = CurrentParams()
+    return Scenario(
+        truth=TruthParams(current=current),
+        duration_s=float(args.duration),
+        seed=int(args.seed),
+        steady_window_s=(min(STEADY_WINDOW_S[0], float(args.duration) / 4), float(args.duration)),
+    )
+
+
+def main_sim(args: argparse.Namespace) -> int:
+    """`rov-companion sim`: run each controller, print the table, write metrics, logs, plots."""
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    names = [n.strip() for n in str(args.controllers).split(",") if n.strip()]
+    scenario = scenario_from_args(args)
+    logs = []
+    metrics: dict[str, dict[str, object]] = {}
+    for name in names:
+        log = run_in_process(name, scenario)
+        log.write_csv(out_dir / f"{name}_log.csv")
+        metrics[name] = run_metrics(log, scenario)
+        logs.append(log)
+    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    write_plots(logs, out_dir)
+    print(format_table(metrics))
+    print(f"wrote {out_dir}/metrics.json, per-controller logs and plots")
+    return 0
