@@ -83,7 +83,10 @@ def _add_sim(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Handle
 def _cmd_sim(args: argparse.Namespace) -> int:
     from rov_companion import sim
 
-    return sim.main_sim(args)
+    try:
+        return sim.main_sim(args)
+    except sim.SimError as exc:
+        raise CliError(f"sim: {exc}") from exc
 
 
 def _add_bench(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Handler:

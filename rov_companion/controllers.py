@@ -54,8 +54,9 @@ class PidParams:
 
     natural_frequency_rad_s: tuple[float, float, float] = (1.0, 1.0, 1.5)
     damping_ratio: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    integral_time_s: tuple[float, float, float] = (10.0, 10.0, 10.0)
-    integral_limit: tuple[float, float, float] = (0.5, 0.5, 0.2)
+    integral_time_s: tuple[float, float, float] = (5.0, 5.0, 5.0)
+    # Anti-windup: the integral term's acceleration authority [m/s^2, m/s^2, rad/s^2].
+    integral_accel_limit: tuple[float, float, float] = (0.5, 0.5, 0.5)
 
 
 @dataclass(frozen=True)
@@ -205,7 +206,7 @@ class PidController:
         self._Kp = w * w
         self._Kd = 2.0 * z * w
         self._Ki = self._Kp / np.asarray(g.integral_time_s)
-        self._limit = np.asarray(g.integral_limit)
+        self._limit = np.asarray(g.integral_accel_limit) / self._Ki
         self._f_min = params.mpc.thrust_min_n
         self._f_max = params.mpc.thrust_max_n
         self.reset()

@@ -26,6 +26,10 @@ from sitl.dynamics import TruthParams, TruthPlant
 FloatArray = NDArray[np.float64]
 
 PAPER_START_ETA = (0.2, -0.5, np.pi / 18)
+
+
+class SimError(Exception):
+    """A scenario that cannot be run as asked."""
 STEADY_WINDOW_S = (30.0, 120.0)
 
 
@@ -305,6 +309,11 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
 
 def main_sim(args: argparse.Namespace) -> int:
     """`rov-companion sim`: run each controller, print the table, write metrics, logs, plots."""
+    if not args.in_process:
+        raise SimError(
+            "sim over MAVLink (SITL + daemon processes) is not available in this version; "
+            "use --in-process"
+        )
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     names = [n.strip() for n in str(args.controllers).split(",") if n.strip()]
