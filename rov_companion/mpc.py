@@ -30,7 +30,7 @@ import osqp
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from rov_companion.model import HorizontalModel
+from rov_companion.model import HorizontalModel, rotation_J
 
 FloatArray = NDArray[np.float64]
 
@@ -272,22 +272,19 @@ class DisturbanceMpc:
 
     @staticmethod
     def _to_heading_frame(E0: FloatArray, yaw_rad: float) -> FloatArray:
-        c, s = np.cos(yaw_rad), np.sin(yaw_rad)
-        Jt = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+        Jt = rotation_J(yaw_rad).T
         return np.concatenate([Jt @ E0[:3], Jt @ E0[3:]])
 
     def terminal_gain(self, yaw_rad: float) -> FloatArray:
         """K_f = -(C B_mpc)^+ C A in the earth frame (eq. 19): K_f' T^T."""
-        c, s = np.cos(yaw_rad), np.sin(yaw_rad)
-        J = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        J = rotation_J(yaw_rad)
         T = np.block([[J, np.zeros((3, 3))], [np.zeros((3, 3)), J]])
         result: FloatArray = self.K_f_body @ T.T
         return result
 
     def terminal_cost(self, yaw_rad: float) -> FloatArray:
         """P (eq. 20's terminal weight) in the earth frame: T P' T^T."""
-        c, s = np.cos(yaw_rad), np.sin(yaw_rad)
-        J = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        J = rotation_J(yaw_rad)
         T = np.block([[J, np.zeros((3, 3))], [np.zeros((3, 3)), J]])
         c2, s2 = np.cos(2 * yaw_rad), np.sin(2 * yaw_rad)
         Pb = self._P_basis[0] + c2 * self._P_basis[1] + s2 * self._P_basis[2]
