@@ -5,11 +5,12 @@ B_mpc = [0; dt B_F], B_F = M_eta^-1 B_eta held over the horizon and refreshed ev
 
 Formulation. Since B_F(psi) = J(psi) M_hRB^-1 B_h, the error rotated into the present heading,
 E' = T^T E with T = blkdiag(J, J), obeys E'(k+1) = A E' + B' F with a constant
-B' = [0; dt M_hRB^-1 B_h] (A commutes with T). In these coordinates the condensed prediction
-matrices, the terminal law K_f and the whole constraint matrix are constant; only the weights
-Q' = T^T Q T and P' (the Lyapunov solution for Q') depend on psi, and they are affine in
-(cos 2 psi, sin 2 psi). OSQP is set up once; each step updates q, l, u and the Hessian values
-in place (fixed sparsity) and warm-starts from the shifted previous plan.
+B' = [0; dt M_hRB^-1 B_h] (A commutes with T). The QP is posed sparse, with the predicted
+errors, the forces and the slacks as variables and the dynamics as equality rows: in heading
+coordinates its constraint matrix and the terminal law K_f are constant, and only the weights
+Q' = T^T Q T and P' (the Lyapunov solution for Q') depend on psi, affinely in
+(cos 2 psi, sin 2 psi). OSQP is set up once; each step updates l, u and the Hessian values in
+place (fixed sparsity) and warm-starts from the shifted previous plan.
 
 Constraints. Thrust limits are hard (eq. 15). The discs of eq. 14 and 16 are replaced by
 inscribed regular polygons (`polygon_sides` sides, vertices on the circle), and the state and
