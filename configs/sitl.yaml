@@ -1,0 +1,54 @@
+# Simulated BlueROV2 + ArduSub (rov-sitl / python -m sitl). Every key is optional: what is
+# left out keeps the built-in default (the paper's vehicle, ArduSub's parameter defaults).
+# Run: rov-sitl --config configs/sitl.yaml [--lockstep] [--truth-log out/sitl/truth.csv]
+
+seed: 0
+
+world:
+  initial_pos_ned_m: [0.2, -0.5]      # the paper's start
+  initial_yaw_rad: 0.17453292519943   # pi/18
+  depth_m: 2.0                        # held by the simulated depth hold
+  vehicle:                            # sitl.dynamics.TruthParams; the paper's values
+    mass_kg: 10.0
+    inertia_z_kg_m2: 2.0
+    X_uu: 0.0                         # quadratic damping; BlueROV2 about -141, -217, -1.5
+    Y_vv: 0.0
+    N_rr: 0.0
+    thruster_time_constant_s: 0.0     # first-order thruster lag
+    thruster_efficiency: [1.0, 1.0, 1.0, 1.0]
+    current:
+      speed_min_m_s: 0.0
+      speed_max_m_s: 0.1
+      speed_initial_m_s: 0.05
+      noise_variance: 0.01
+      direction_rad: 0.78539816339745 # towards north-east (the paper gives no beta)
+  mismatch: {mass: 1.0, inertia: 1.0, damping: 1.0, added_mass: 1.0}
+
+# Servo output -> the paper's thruster and sign (ArduSub motors 1..4 of the vectored frame).
+thrusters:
+  - {output: 1, paper_thruster: 1, direction: -1}
+  - {output: 2, paper_thruster: 2, direction: -1}
+  - {output: 3, paper_thruster: 4, direction: -1}
+  - {output: 4, paper_thruster: 3, direction: -1}
+
+sensors: {pos_m: 0.0, vel_m_s: 0.0, yaw_rad: 0.0, yaw_rate_rad_s: 0.0}
+
+autopilot:
+  ekf_position_delay_s: 2.0           # ArduSub needs about 40 s from a cold boot
+  reboot_duration_s: 2.0
+  stream_rate_hz: 1.0
+  home_lat_deg: 43.2951
+  home_lon_deg: 5.3561
+  params: {}                          # e.g. {SERVO1_FUNCTION: 59, RC_OVERRIDE_TIME: 0.5}
+
+clock:
+  lockstep: false
+  lockstep_step_s: 0.1
+  realtime_step_s: 0.1
+  speed: 1.0
+
+network:
+  listen: 127.0.0.1:5760
+  out: [127.0.0.1:14550]              # like ArduPilot's SITL sending to a ground station
+
+truth_log: null
