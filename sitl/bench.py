@@ -111,12 +111,11 @@ class StandInCompanion:
                 mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, interval_us, 0, 0, 0, 0, 0,
             )
         )  # fmt: skip
-        first: int | None = None
-        while first is None:
+        states: list[int] = []
+        while not states:
             states = self._states(timeout_s=10.0)
-            first = states[0] if states else None
+        first = states[0]
         start_wall = time.perf_counter()
-        sent_wall = start_wall
         round_trips_s: list[float] = []
         answers = 0
         last = first
@@ -126,7 +125,7 @@ class StandInCompanion:
             if answers % round(self._rate_hz) == 0:
                 self._heartbeat()
             sent_wall = time.perf_counter()
-            states: list[int] = []
+            states = []
             while not states:
                 states = self._states(timeout_s=5.0)
             round_trips_s.append(time.perf_counter() - sent_wall)
