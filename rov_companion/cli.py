@@ -5,6 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from rov_companion.config import ServiceConfig
 
 Handler = Callable[[argparse.Namespace], int]
 
@@ -14,49 +18,173 @@ class CliError(Exception):
 
 
 def _add_run(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Handler:
-    p = sub.add_parser("run", help="run the companion daemon")
+    p = sub.add_parser(
+        "run",
+        help="run the companion daemon",
+        description="Run the daemon: connect to the autopilot, set it up, and track trajectories "
+        "on command (start / hold / stop) with neutral thrust on every exit path. Flags override "
+        "the configuration file only when given. Logs are JSON lines on stderr.",
+    )
     p.add_argument("--config", required=True, help="service configuration YAML")
+    p.add_argument(
+        "--autopilot", metavar="ENDPOINT", help="autopilot link, e.g. udpout:127.0.0.1:5760"
+    )
+    p.add_argument("--ground", metavar="ENDPOINT", help="ground-tool link, or 'none'")
+    p.add_argument("--controller", choices=("dobmpc", "mpc", "pid"), help="controller to fly")
+    p.add_argument("--csv", metavar="PATH", help="per-step CSV log")
+    p.add_argument(
+        "--autostart",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="start tracking as soon as the vehicle is ready",
+    )
+    p.add_argument("--log-level", choices=("debug", "info", "warning", "error"))
     return _cmd_run
 
 
+def _load_service_config(args: argparse.Namespace) -> ServiceConfig:
+    from rov_companion.config import ConfigError, load_service_config
+    from rov_companion.service import apply_overrides
+
+    try:
+        return apply_overrides(
+            load_service_config(args.config),
+            autopilot=args.autopilot,
+            ground=getattr(args, "ground", None),
+            controller=getattr(args, "controller", None),
+            csv_path=getattr(args, "csv", None),
+            autostart=getattr(args, "autostart", None),
+            log_level=getattr(args, "log_level", None),
+        )
+    except ConfigError as exc:
+        raise CliError(f"{args.config}: {exc}") from None
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
-    raise CliError("run: not available yet")
+    import asyncio
+
+    from rov_companion.service import run_service
+
+    return asyncio.run(run_service(_load_service_config(args)))
 
 
 def _add_neutral(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Handler:
-    p = sub.add_parser("neutral", help="send neutral to the passthrough thrusters, then exit")
+    p = sub.add_parser(
+        "neutral",
+        help="send neutral to the passthrough thrusters, then exit",
+        description="Send 1500 us to the configured passthrough RC channels for the configured "
+        "neutral time, then release them. The systemd unit runs it after the daemon stops "
+        "(ExecStopPost), so that a crashed daemon leaves no thruster running.",
+    )
     p.add_argument("--config", required=True, help="service configuration YAML")
+    p.add_argument("--autopilot", metavar="ENDPOINT", help="autopilot link (default: the config's)")
+    p.add_argument(
+        "--timeout", type=float, default=5.0, help="seconds to wait for the autopilot (udpin) (5)"
+    )
     return _cmd_neutral
 
 
 def _cmd_neutral(args: argparse.Namespace) -> int:
-    raise CliError("neutral: not available yet")
+    from rov_companion.service import send_neutral
+
+    code = send_neutral(_load_service_config(args), timeout_s=args.timeout)
+    if code != 0:
+        raise CliError("neutral: no autopilot heard; nothing sent")
+    return 0
 
 
 def _add_status(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Handler:
-    p = sub.add_parser("status", help="show the daemon's mode, tracking errors and health")
-    p.add_argument("--connect", required=True, help="daemon endpoint, e.g. udpout:127.0.0.1:14560")
+    p = sub.add_parser(
+        "status",
+        help="show the daemon's mode, tracking errors and health",
+        description="Ask the daemon for its status over MAVLink: its HEARTBEAT mode, its "
+        "NAMED_VALUE_FLOAT telemetry and a one-line summary.",
+    )
+    p.add_argument("--connect", required=True, help="daemon endpoint, e.g. udpout:127.0.0.1:14771")
+    p.add_argument("--target-system", type=int, default=255, help="daemon system id (255)")
+    p.add_argument("--target-component", type=int, default=191, help="daemon component (191)")
+    p.add_argument("--timeout", type=float, default=3.0, help="seconds to listen (3)")
+    p.add_argument("--json", action="store_true", help="print JSON")
     return _cmd_status
 
 
 def _cmd_status(args: argparse.Namespace) -> int:
-    raise CliError("status: not available yet")
+    import asyncio
+    import json
+
+    from rov_companion.service import read_status
+
+    try:
+        status = asyncio.run(
+            read_status(args.connect, (args.target_system, args.target_component), args.timeout)
+        )
+    except (ValueError, OSError) as exc:
+        raise CliError(f"status: {exc}") from None
+    if status is None:
+        raise CliError(f"status: no heartbeat from the daemon at {args.connect}")
+    if args.json:
+        print(json.dumps({"mode": status.mode, "summary": status.text, "values": status.values}))
+        return 0
+    v = status.values
+    print(status.text or f"mode={status.mode}")
+    if v:
+        print(
+            f"trajectory  {v.get('traj_t', 0.0):.1f} / {v.get('traj_dur', 0.0):.1f} s\n"
+            f"error       xy {v.get('err_xy', 0.0):.3f} m  yaw {v.get('err_yaw', 0.0):+.4f} rad\n"
+            f"D_hat       {v.get('dhat_x', 0.0):+.4f} {v.get('dhat_y', 0.0):+.4f} m/s^2  "
+            f"{v.get('dhat_yaw', 0.0):+.4f} rad/s^2\n"
+            f"solver      {v.get('solve_ms', 0.0):.2f} ms  fallbacks {v.get('fallbacks', 0.0):.0f}"
+            f" (in a row {v.get('fails', 0.0):.0f})\n"
+            f"link        heartbeat {v.get('hb_age', 0.0):.1f} s ago  state age "
+            f"{v.get('state_age', 0.0):.0f} ms  rejected {v.get('rejects', 0.0):.0f}  "
+            f"bad bytes {v.get('rx_errors', 0.0):.0f}"
+        )
+    return 0
 
 
 def _add_control(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Handler:
-    for name, text in (
-        ("start", "start tracking the uploaded trajectory"),
-        ("hold", "hold station at the present reference point"),
-        ("stop", "stop tracking: neutral thrust, overrides released"),
+    for name, text, command in (
+        ("start", "start tracking the uploaded trajectory", "MAV_CMD_MISSION_START"),
+        ("hold", "hold station at the present reference point", "MAV_CMD_DO_PAUSE_CONTINUE"),
+        (
+            "stop",
+            "stop tracking: neutral thrust, overrides released",
+            "MAV_CMD_DO_FLIGHTTERMINATION",
+        ),
     ):
-        p = sub.add_parser(name, help=text)
-        p.add_argument("--connect", required=True, help="daemon endpoint")
+        p = sub.add_parser(
+            name, help=text, description=f"{text[0].upper()}{text[1:]} ({command} to the daemon)."
+        )
+        p.add_argument(
+            "--connect", required=True, help="daemon endpoint, e.g. udpout:127.0.0.1:14771"
+        )
+        p.add_argument("--target-system", type=int, default=255, help="daemon system id (255)")
+        p.add_argument("--target-component", type=int, default=191, help="daemon component (191)")
+        p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the ACK (5)")
+        if name == "hold":
+            p.add_argument("--resume", action="store_true", help="continue the held trajectory")
         p.set_defaults(action=name)
     return _cmd_control
 
 
 def _cmd_control(args: argparse.Namespace) -> int:
-    raise CliError(f"{args.action}: not available yet")
+    import asyncio
+
+    from rov_companion.service import control_command
+
+    action = "continue" if getattr(args, "resume", False) else args.action
+    try:
+        ok, text = asyncio.run(
+            control_command(
+                args.connect, action, (args.target_system, args.target_component), args.timeout
+            )
+        )
+    except (ValueError, OSError) as exc:
+        raise CliError(f"{action}: {exc}") from None
+    if not ok:
+        raise CliError(text)
+    print(text)
+    return 0
 
 
 def _add_upload(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Handler:

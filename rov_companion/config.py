@@ -415,7 +415,8 @@ def _check_ids(path: str, system_id: int, component_id: int) -> None:
         raise ConfigError(f"{path}.component_id", f"{component_id} not in 1..255")
 
 
-def _check_service(c: ServiceConfig) -> None:
+def check_service(c: ServiceConfig) -> None:
+    """Cross-key checks of a whole service configuration (ConfigError naming the key)."""
     _check_ids("identity", c.identity.system_id, c.identity.component_id)
     _check_ids("autopilot", c.autopilot.system_id, c.autopilot.component_id)
     for key, endpoint in (
@@ -552,7 +553,7 @@ def parse_service_config(data: Any, base_dir: Path) -> ServiceConfig:
         tracking=dataclasses.replace(config.tracking, trajectory=trajectory),
         base_dir=str(base_dir),
     )
-    _check_service(config)
+    check_service(config)
     return config
 
 

@@ -29,6 +29,17 @@ ClockNs = Callable[[], int]
 
 EndpointKind = Literal["udpin", "udpout", "tcp"]
 
+__all__ = [
+    "Endpoint",
+    "LinkStats",
+    "MavMessage",
+    "MavlinkCodec",
+    "MavlinkLink",
+    "MessageHandler",
+    "open_link",
+    "parse_endpoint",
+]
+
 
 @dataclass(frozen=True)
 class Endpoint:

@@ -193,6 +193,10 @@ class VehicleSession:
         """Set up, position available and the autopilot's heartbeat alive."""
         return self.phase is Phase.READY and self.alive
 
+    def heartbeat_age_s(self, now_s: float) -> float:
+        """Seconds since the autopilot's last heartbeat (inf before the first)."""
+        return now_s - self._last_heartbeat_s
+
     def _out(self) -> SessionOutput:
         out = SessionOutput(tuple(self._msgs), tuple(self._events))
         self._msgs.clear()

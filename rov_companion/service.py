@@ -1,0 +1,1235 @@
+"""The companion daemon: modes, the control loop on the vehicle's clock, safety paths, telemetry.
+
+Pure core, thin shell. `ServiceCore` takes decoded messages and the passage of time and returns
+what to send, log and record; it never touches a socket or reads a clock. `run_service` is the
+asyncio shell around it: links, signals, systemd notify, the per-step CSV log, stderr logs.
+
+Modes (also the HEARTBEAT custom_mode of this component):
+
+    0 idle      no overrides are sent
+    1 tracking  one RC_CHANNELS_OVERRIDE per control period, following the trajectory
+    2 holding   station keeping at the last reference point
+    3 stopping  neutral (1500 us) for `safety.neutral_hold_s`, then the channels are released
+
+The control loop runs on the vehicle's clock: a LOCAL_POSITION_NED whose time_boot_ms reaches
+the next tick triggers one step (estimate at that time -> controller -> thrust curve ->
+override), so it runs the same against real time and a lockstep simulator. Every exit from
+tracking or holding goes through stopping: a stop command, the trajectory's end (if so
+configured), SIGTERM / SIGINT, stale state (no fresh position for `safety.stale_periods`
+periods, on the vehicle's clock or, when nothing arrives at all, the wall clock), a non-finite
+state, repeated solver fallbacks, autopilot heartbeat loss and disarming.
+
+Commands from ground tools, COMMAND_LONG to this component (system / component of `identity`),
+answered with COMMAND_ACK:
+
+    start     MAV_CMD_MISSION_START (300)           track the loaded trajectory from its start
+    hold      MAV_CMD_DO_PAUSE_CONTINUE (193), p1=0  hold at the present reference point
+    continue  MAV_CMD_DO_PAUSE_CONTINUE (193), p1=1  resume the trajectory where it was held
+    stop      MAV_CMD_DO_FLIGHTTERMINATION (185), p1=1  neutral, release (also when broadcast)
+    status    MAV_CMD_REQUEST_MESSAGE (512), p1=253  a STATUSTEXT summary in reply
+
+Trajectory uploads use the mission protocol to this component (`mavlink.mission`).
+Telemetry: HEARTBEAT at 1 Hz (type ONBOARD_CONTROLLER, custom_mode = mode), STATUSTEXT on
+every change, NAMED_VALUE_FLOAT every `telemetry.period_s` (see `TELEMETRY_NAMES`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import csv
+import enum
+import json
+import math
+import os
+import signal
+import socket
+import sys
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import IO, Any, Literal
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from rov_companion.config import ARDUSUB_MODES, ServiceConfig, check_service
+from rov_companion.controllers import ControlStep, VehicleState, make_controller
+from rov_companion.estimator import (
+    AttitudeSample,
+    EstimatedState,
+    PositionSample,
+    RejectReason,
+    StateEstimator,
+)
+from rov_companion.mavlink.link import MavlinkCodec, MavlinkLink, MavMessage, open_link
+from rov_companion.mavlink.mission import MissionReceiver, status_texts
+from rov_companion.mavlink.session import (
+    EventKind,
+    Passthrough,
+    SessionConfig,
+    SessionEvent,
+    SessionOutput,
+    Severity,
+    VehicleSession,
+)
+from rov_companion.thrusters import PWM_NEUTRAL_US, forces_to_pwm
+from rov_companion.trajectory import ReferencePoint, Trajectory
+from rov_companion.trajectory.base import at_rest
+from rov_companion.trajectory.sampled import SampledTrajectory
+from rov_companion.trajectory.validate import (
+    FeasibilityLimits,
+    TrajectoryError,
+    validate_trajectory,
+)
+
+CMD_START = mav.MAV_CMD_MISSION_START
+CMD_HOLD = mav.MAV_CMD_DO_PAUSE_CONTINUE
+CMD_STOP = mav.MAV_CMD_DO_FLIGHTTERMINATION
+CMD_STATUS = mav.MAV_CMD_REQUEST_MESSAGE
+UINT16_MAX = 65535
+# RC_CHANNELS_OVERRIDE, MAVLink 2 extension channels 9-18: 0 ignores the field, this releases it.
+RC_RELEASE_EXT = UINT16_MAX - 1
+RELEASE_REPEATS = 3
+TELEMETRY_NAMES = (
+    "mode",  # service mode (0 idle, 1 tracking, 2 holding, 3 stopping)
+    "ready",  # 1 when the vehicle is set up and has a position estimate
+    "traj_t",  # trajectory time [s]
+    "traj_dur",  # trajectory duration [s]
+    "err_xy",  # horizontal position error [m]
+    "err_x",  # x error [m]
+    "err_y",  # y error [m]
+    "err_yaw",  # yaw error [rad]
+    "dhat_x",  # disturbance estimate, earth frame [m/s^2]
+    "dhat_y",
+    "dhat_yaw",  # [rad/s^2]
+    "solve_ms",  # QP solve time of the last step [ms]
+    "fails",  # consecutive solver fallbacks
+    "fallbacks",  # solver fallbacks since start
+    "state_age",  # age of the position sample at the last step [ms]
+    "hb_age",  # seconds since the autopilot's last heartbeat
+    "rejects",  # state samples rejected since start
+    "rx_errors",  # undecodable bytes on the links since start
+)
+
+
+class Mode(enum.IntEnum):
+    """Service modes; the values are the HEARTBEAT custom_mode of this component."""
+
+    IDLE = 0
+    TRACKING = 1
+    HOLDING = 2
+    STOPPING = 3
+
+
+Destination = Literal["autopilot", "ground", "both"]
+
+
+@dataclass(frozen=True)
+class Send:
+    """A message for one link (or both)."""
+
+    msg: MavMessage
+    to: Destination
+
+
+@dataclass(frozen=True)
+class LogLine:
+    """A structured log record (one JSON line on stderr)."""
+
+    level: str
+    event: str
+    text: str
+    fields: tuple[tuple[str, float | int | str | bool], ...] = ()
+
+
+@dataclass(frozen=True)
+class StepRecord:
+    """One control step, as written to the CSV log (units in the column names)."""
+
+    time_boot_ms: int
+    traj_time_s: float
+    mode: str
+    reference: ReferencePoint
+    estimate: EstimatedState
+    step: ControlStep
+    pwm_us: tuple[int, ...]
+    rx_ns: int
+
+
+@dataclass
+class CoreOutput:
+    """Everything one call into the core produced."""
+
+    sends: list[Send] = field(default_factory=list)
+    logs: list[LogLine] = field(default_factory=list)
+    step: StepRecord | None = None
+
+
+def override_message(
+    target_system: int, target_component: int, pwm_by_channel: Mapping[int, int]
+) -> MavMessage:
+    """RC_CHANNELS_OVERRIDE setting channels 9-18 from {rc_channel: pwm_us}; others ignored."""
+    ext = [pwm_by_channel.get(ch, 0) for ch in range(9, 19)]
+    return mav.MAVLink_rc_channels_override_message(
+        target_system, target_component, *([UINT16_MAX] * 8), *ext
+    )
+
+
+def neutral_pwm(channels: tuple[int, ...]) -> dict[int, int]:
+    return {ch: PWM_NEUTRAL_US for ch in channels}
+
+
+def release_pwm(channels: tuple[int, ...]) -> dict[int, int]:
+    return {ch: RC_RELEASE_EXT for ch in channels}
+
+
+def _session_config(c: ServiceConfig) -> SessionConfig:
+    return SessionConfig(
+        passthrough=tuple(
+            Passthrough(o.servo_output, o.rc_channel) for o in c.vehicle.thrusters.outputs
+        ),
+        gcs_system_id=c.identity.system_id,
+        target_system=c.autopilot.system_id,
+        target_component=c.autopilot.component_id,
+        state_interval_s=c.loop.period_s,
+        set_params=c.setup.set_params,
+        allow_reboot=c.setup.allow_reboot,
+        rc_override_time_s=c.setup.rc_override_time_s,
+        max_rc_override_time_s=c.setup.max_rc_override_time_s,
+        heartbeat_timeout_s=c.safety.heartbeat_timeout_s,
+        retry_s=c.setup.retry_s,
+        attempts=c.setup.attempts,
+        position_report_s=c.setup.position_report_s,
+    )
+
+
+def feasibility_limits(c: ServiceConfig) -> FeasibilityLimits:
+    """What an uploaded trajectory is checked against: this vehicle's thrust limits and model."""
+    cp = c.vehicle.controller
+    return FeasibilityLimits(
+        thrust_min_n=cp.mpc.thrust_min_n,
+        thrust_max_n=cp.mpc.thrust_max_n,
+        rigid_body=cp.rigid_body,
+        geometry=cp.geometry,
+    )
+
+
+_SEVERITY_LEVEL = {
+    Severity.CRITICAL: "critical",
+    Severity.ERROR: "error",
+    Severity.WARNING: "warning",
+    Severity.NOTICE: "info",
+    Severity.INFO: "info",
+}
+
+
+class ServiceCore:
+    """The daemon's logic, without I/O (see module docstring).
+
+    Entry points: `on_autopilot(msg, rx_ns, now_s)`, `on_ground(msg, now_s)`,
+    `tick(now_s)`, `request_shutdown(reason, now_s)`. `now_s` is a monotonic clock [s]
+    used only for link supervision, retries and pacing neutral when the vehicle is silent;
+    control runs on the vehicle's time_boot_ms.
+    """
+
+    def __init__(self, config: ServiceConfig, trajectory: Trajectory | None = None) -> None:
+        self.config = config
+        c = config
+        self.curve = c.thrust_curve()
+        self.outputs = c.outputs
+        self.channels = tuple(o.rc_channel for o in self.outputs)
+        self.controller = make_controller(c.loop.controller, c.vehicle.controller)
+        self.estimator = StateEstimator(c.estimator)
+        self.session = VehicleSession(_session_config(c))
+        self._limits = feasibility_limits(c)
+        self._now_s = 0.0
+        self.mission = MissionReceiver(
+            c.identity.system_id,
+            c.identity.component_id,
+            clock=lambda: self._now_s,
+            validator=self._validate_upload,
+        )
+        self._mission_origin: Destination = "ground"
+        self.trajectory: Trajectory | None = trajectory
+        self.mode = Mode.IDLE
+        self.finished = False
+        self.stop_reason = ""
+        self._period_ms = round(c.loop.period_s * 1000)
+        self._active: Trajectory | None = None
+        self._t0_ms: int | None = None
+        self._traj_offset_s = 0.0
+        self._traj_time_s = 0.0
+        self._hold_ref: ReferencePoint | None = None
+        self._last_ref: ReferencePoint | None = None
+        self._next_tick_ms: int | None = None
+        self._last_pos_ms: int | None = None
+        self._last_pos_wall_s: float | None = None
+        self._active_since_s = 0.0
+        self._fails = 0
+        self._fallbacks = 0
+        self._last_step: StepRecord | None = None
+        self._start_deadline_s: float | None = None
+        self._shutdown = False
+        self._fault = False
+        self._stop_next_s = 0.0
+        self._neutral_until_s = 0.0
+        self._release_left = 0
+        self._next_heartbeat_s = 0.0
+        self._next_telemetry_s = 0.0
+        self._text_id = 0
+        self._started_s: float | None = None
+        self._autostart_pending = config.tracking.autostart
+        self.rx_errors = 0
+
+    # -- small helpers -------------------------------------------------------------------
+
+    @property
+    def shutting_down(self) -> bool:
+        return self._shutdown
+
+    @property
+    def active(self) -> bool:
+        return self.mode in (Mode.TRACKING, Mode.HOLDING)
+
+    @property
+    def _target(self) -> tuple[int, int]:
+        return self.config.autopilot.system_id, self.config.autopilot.component_id
+
+    def _log(self, out: CoreOutput, level: str, event: str, text: str, **fields: Any) -> None:
+        out.logs.append(LogLine(level, event, text, tuple(fields.items())))
+
+    def _say(
+        self,
+        out: CoreOutput,
+        severity: Severity,
+        event: str,
+        text: str,
+        to: Destination = "both",
+        **fields: Any,
+    ) -> None:
+        """Tell the operator: a STATUSTEXT (ground stations) and a log line (journald)."""
+        self._log(out, _SEVERITY_LEVEL[severity], event, text, **fields)
+        self._text_id = self._text_id % 65535 + 1
+        for m in status_texts(text, self._text_id):
+            m.severity = int(severity)
+            out.sends.append(Send(m, to))
+
+    def _set_mode(self, out: CoreOutput, mode: Mode, why: str) -> None:
+        if mode is self.mode:
+            return
+        old = self.mode
+        self.mode = mode
+        severity = Severity.WARNING if self._fault and mode is Mode.STOPPING else Severity.NOTICE
+        self._say(
+            out, severity, "mode", f"mode {mode.name.lower()}: {why}", previous=old.name.lower()
+        )
+
+    def _send_override(self, out: CoreOutput, pwm: Mapping[int, int]) -> None:
+        target_system, target_component = self._target
+        out.sends.append(Send(override_message(target_system, target_component, pwm), "autopilot"))
+
+    # -- entry points ----------------------------------------------------------------------
+
+    def on_autopilot(self, msg: MavMessage, rx_ns: int, now_s: float) -> CoreOutput:
+        """A message from the autopilot link (the autopilot, or a GCS behind a router)."""
+        out = CoreOutput()
+        self._now_s = now_s
+        self._apply_session(self.session.handle(msg, now_s), out)
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if src == self._target:
+            kind = msg.get_type()
+            if kind == "LOCAL_POSITION_NED":
+                self._on_position(msg, rx_ns, now_s, out)
+            elif kind == "ATTITUDE":
+                self._on_attitude(msg, now_s, out)
+        else:
+            self._on_tool_message(msg, "autopilot", now_s, out)
+        return out
+
+    def on_ground(self, msg: MavMessage, now_s: float) -> CoreOutput:
+        """A message from the ground link (status, commands, uploads)."""
+        out = CoreOutput()
+        self._now_s = now_s
+        self._on_tool_message(msg, "ground", now_s, out)
+        return out
+
+    def request_shutdown(self, reason: str, now_s: float) -> CoreOutput:
+        """SIGTERM / SIGINT: neutral, release, then `finished`."""
+        out = CoreOutput()
+        self._now_s = now_s
+        self._shutdown = True
+        if self.mode is not Mode.STOPPING:
+            self._begin_stop(out, reason, now_s, fault=False)
+        return out
+
+    def tick(self, now_s: float) -> CoreOutput:
+        """Housekeeping on the monotonic clock; call it every few tens of milliseconds."""
+        out = CoreOutput()
+        self._now_s = now_s
+        if self._started_s is None:
+            self._started_s = now_s
+            self._next_telemetry_s = now_s + self.config.telemetry.period_s
+        self._apply_session(self.session.poll(now_s), out)
+        for m in self.mission.poll():
+            out.sends.append(Send(m, self._mission_origin))
+        self._take_upload(out)
+        if now_s >= self._next_heartbeat_s:
+            self._next_heartbeat_s = now_s + 1.0
+            out.sends.append(Send(self._heartbeat(), "both"))
+        if now_s >= self._next_telemetry_s:
+            self._next_telemetry_s = now_s + self.config.telemetry.period_s
+            out.sends.extend(Send(m, "both") for m in self._telemetry(now_s))
+        if self._start_deadline_s is not None and now_s > self._start_deadline_s:
+            self._start_deadline_s = None
+            self._say(
+                out,
+                Severity.ERROR,
+                "start_failed",
+                f"start failed: not armed within {self.config.safety.arm_timeout_s:g} s",
+            )
+        if self._autostart_pending and self.session.ready and self.mode is Mode.IDLE:
+            # Once: after a stop, tracking starts again only on command.
+            self._autostart_pending = False
+            result, text = self._start(out, now_s)
+            self._log(out, "info", "autostart", f"autostart: {text}", result=result)
+        if self.active:
+            self._check_wall_staleness(now_s, out)
+        if self.mode is Mode.STOPPING:
+            self._stopping(now_s, out)
+        elif self._shutdown:
+            self.finished = True
+        return out
+
+    # -- session events and safety -------------------------------------------------------
+
+    def _apply_session(self, so: SessionOutput, out: CoreOutput) -> None:
+        out.sends.extend(Send(m, "autopilot") for m in so.messages)
+        for e in so.events:
+            self._on_session_event(e, out)
+
+    def _on_session_event(self, e: SessionEvent, out: CoreOutput) -> None:
+        self._say(out, e.severity, f"vehicle_{e.kind.value}", e.text)
+        now_s = self._now_s
+        if e.kind is EventKind.ARMED and self._start_deadline_s is not None:
+            self._start_deadline_s = None
+            self._begin_tracking(out, "armed")
+        elif e.kind is EventKind.DISARMED:
+            self._start_deadline_s = None
+            if self.active:
+                self._begin_stop(out, "autopilot disarmed", now_s, fault=True)
+        elif e.kind is EventKind.HEARTBEAT_LOST:
+            self._start_deadline_s = None
+            if self.active:
+                self._begin_stop(out, "autopilot heartbeat lost", now_s, fault=True)
+        elif e.kind in (EventKind.REFUSED, EventKind.REBOOTED) and self.active:
+            self._begin_stop(out, e.text, now_s, fault=True)
+        elif e.kind is EventKind.REBOOTED:
+            self.estimator.reset()
+
+    def _check_wall_staleness(self, now_s: float, out: CoreOutput) -> None:
+        limit_s = self.config.safety.stale_periods * self.config.loop.period_s
+        last = self._last_pos_wall_s
+        since = max(last if last is not None else -math.inf, self._active_since_s)
+        if now_s - since > limit_s:
+            self._begin_stop(
+                out, f"stale state: no position for {now_s - since:.2f} s", now_s, fault=True
+            )
+
+    # -- state samples and the control step ----------------------------------------------
+
+    def _on_position(self, msg: MavMessage, rx_ns: int, now_s: float, out: CoreOutput) -> None:
+        sample = PositionSample(
+            int(msg.time_boot_ms),
+            (float(msg.x), float(msg.y), float(msg.z)),
+            (float(msg.vx), float(msg.vy), float(msg.vz)),
+        )
+        result = self.estimator.update(sample)
+        if not result.accepted:
+            self._on_rejected(result.reason, "LOCAL_POSITION_NED", now_s, out)
+            return
+        self._last_pos_ms = sample.time_boot_ms
+        self._last_pos_wall_s = now_s
+        if self.active:
+            self._maybe_step(sample.time_boot_ms, rx_ns, out)
+
+    def _on_attitude(self, msg: MavMessage, now_s: float, out: CoreOutput) -> None:
+        sample = AttitudeSample(
+            int(msg.time_boot_ms),
+            float(msg.roll),
+            float(msg.pitch),
+            float(msg.yaw),
+            float(msg.rollspeed),
+            float(msg.pitchspeed),
+            float(msg.yawspeed),
+        )
+        result = self.estimator.update(sample)
+        if not result.accepted:
+            self._on_rejected(result.reason, "ATTITUDE", now_s, out)
+            return
+        if self.active and self._last_pos_ms is not None:
+            # The attitude stream still runs: its clock tells how old the position is.
+            age_ms = sample.time_boot_ms - self._last_pos_ms
+            if age_ms > self.config.safety.stale_periods * self._period_ms:
+                self._begin_stop(out, f"stale state: position {age_ms} ms old", now_s, fault=True)
+
+    def _on_rejected(
+        self, reason: RejectReason | None, what: str, now_s: float, out: CoreOutput
+    ) -> None:
+        name = reason.value if reason is not None else "unknown"
+        self._log(out, "warning", "sample_rejected", f"{what} rejected: {name}", reason=name)
+        if reason is RejectReason.NON_FINITE and self.active:
+            self._begin_stop(out, f"non-finite state ({what})", now_s, fault=True)
+
+    def _maybe_step(self, t_ms: int, rx_ns: int, out: CoreOutput) -> None:
+        tol_ms = self._period_ms // 4
+        if self._next_tick_ms is not None and t_ms < self._next_tick_ms - tol_ms:
+            return
+        nxt = (self._next_tick_ms if self._next_tick_ms is not None else t_ms) + self._period_ms
+        # After a gap, tick from now rather than catching up with a burst of steps.
+        self._next_tick_ms = nxt if nxt > t_ms else t_ms + self._period_ms
+        self._control_step(t_ms, rx_ns, out)
+
+    def _reference(self, t_ms: int, out: CoreOutput) -> ReferencePoint | None:
+        if self.mode is Mode.HOLDING:
+            return self._hold_ref
+        traj = self._active
+        if traj is None:
+            return None
+        if self._t0_ms is None:
+            self._t0_ms = t_ms
+        self._traj_time_s = self._traj_offset_s + (t_ms - self._t0_ms) * 1e-3
+        if self._traj_time_s < traj.duration_s:
+            return traj.sample(self._traj_time_s)
+        end = traj.sample(traj.duration_s)
+        if self.config.tracking.on_end == "neutral":
+            self._begin_stop(out, f"{traj.name} ended", self._now_s, fault=False)
+            return None
+        self._hold_ref = at_rest(end.eta)
+        self._set_mode(out, Mode.HOLDING, f"{traj.name} ended; holding its last point")
+        return self._hold_ref
+
+    def _control_step(self, t_ms: int, rx_ns: int, out: CoreOutput) -> None:
+        est = self.estimator.estimate(t_ms)
+        if not (np.all(np.isfinite(est.eta)) and np.all(np.isfinite(est.eta_dot))):
+            self._begin_stop(out, "non-finite state estimate", self._now_s, fault=True)
+            return
+        if not est.valid:
+            self._begin_stop(
+                out,
+                f"stale state: position {est.pos_age_ms} ms, attitude {est.att_age_ms} ms old",
+                self._now_s,
+                fault=True,
+            )
+            return
+        ref = self._reference(t_ms, out)
+        if ref is None or not self.active:
+            return
+        self._last_ref = ref
+        state = VehicleState(time_s=t_ms * 1e-3, eta=est.eta, eta_dot=est.eta_dot)
+        step = self.controller.step(state, ref)
+        try:
+            pwm = forces_to_pwm(self.curve, step.forces_n, self.outputs)
+        except ValueError:
+            pwm = neutral_pwm(self.channels)
+            step = ControlStep(
+                forces_n=np.zeros(len(self.channels)),
+                d_hat=step.d_hat,
+                error=step.error,
+                status="fallback:nonfinite_forces",
+                iterations=step.iterations,
+                solve_time_s=step.solve_time_s,
+                step_time_s=step.step_time_s,
+                slack_active=step.slack_active,
+                ok=False,
+            )
+        self._send_override(out, pwm)
+        record = StepRecord(
+            time_boot_ms=t_ms,
+            traj_time_s=self._traj_time_s,
+            mode=self.mode.name.lower(),
+            reference=ref,
+            estimate=est,
+            step=step,
+            pwm_us=tuple(pwm[ch] for ch in self.channels),
+            rx_ns=rx_ns,
+        )
+        out.step = record
+        self._last_step = record
+        if step.ok:
+            self._fails = 0
+            return
+        self._fails += 1
+        self._fallbacks += 1
+        self._log(
+            out, "warning", "solver_fallback", f"solver fallback: {step.status}", count=self._fails
+        )
+        if self._fails >= self.config.safety.max_solver_failures:
+            self._begin_stop(
+                out,
+                f"solver failed {self._fails} times in a row ({step.status})",
+                self._now_s,
+                fault=True,
+            )
+
+    # -- starting, holding, stopping -------------------------------------------------------
+
+    def _start(self, out: CoreOutput, now_s: float) -> tuple[int, str]:
+        if self.mode is Mode.STOPPING:
+            return mav.MAV_RESULT_TEMPORARILY_REJECTED, "stopping"
+        if self.trajectory is None:
+            return mav.MAV_RESULT_DENIED, "no trajectory loaded"
+        if not self.session.ready:
+            why = self.session.refusal or f"vehicle {self.session.phase.value}"
+            if not self.session.alive and self.session.phase.value != "waiting_heartbeat":
+                why = "autopilot heartbeat lost"
+            return mav.MAV_RESULT_TEMPORARILY_REJECTED, why
+        setup = self.config.setup
+        if setup.mode_on_start is not None:
+            wanted = ARDUSUB_MODES[setup.mode_on_start]
+            if self.session.custom_mode != wanted:
+                self._apply_session(self.session.request_mode(wanted, now_s), out)
+        if setup.arm_on_start and not self.session.armed:
+            self._apply_session(self.session.request_arm(True, now_s), out)
+            self._start_deadline_s = now_s + self.config.safety.arm_timeout_s
+            self._say(out, Severity.INFO, "arming", "arming the autopilot to start")
+            return mav.MAV_RESULT_ACCEPTED, "arming"
+        if not self.session.armed:
+            return mav.MAV_RESULT_DENIED, "autopilot not armed (setup.arm_on_start is off)"
+        self._begin_tracking(out, "start")
+        return mav.MAV_RESULT_ACCEPTED, "tracking"
+
+    def _begin_tracking(self, out: CoreOutput, why: str) -> None:
+        traj = self.trajectory
+        if traj is None:
+            return
+        self._active = traj
+        self._t0_ms = None
+        self._traj_offset_s = 0.0
+        self._traj_time_s = 0.0
+        self._next_tick_ms = None
+        self._fails = 0
+        self._fault = False
+        self._active_since_s = self._now_s
+        self.controller.reset()
+        self._set_mode(out, Mode.TRACKING, f"{why}; following {traj.name} ({traj.duration_s:g} s)")
+
+    def _hold(self, out: CoreOutput) -> tuple[int, str]:
+        if self.mode is Mode.HOLDING:
+            return mav.MAV_RESULT_ACCEPTED, "holding"
+        if self.mode is not Mode.TRACKING or self._last_ref is None:
+            return mav.MAV_RESULT_TEMPORARILY_REJECTED, "not tracking"
+        self._hold_ref = at_rest(self._last_ref.eta)
+        self._traj_offset_s = self._traj_time_s
+        self._set_mode(out, Mode.HOLDING, f"hold command at t = {self._traj_time_s:.1f} s")
+        return mav.MAV_RESULT_ACCEPTED, "holding"
+
+    def _continue(self, out: CoreOutput) -> tuple[int, str]:
+        traj = self._active
+        if self.mode is not Mode.HOLDING or traj is None:
+            return mav.MAV_RESULT_TEMPORARILY_REJECTED, "not holding"
+        if self._traj_offset_s >= traj.duration_s:
+            return mav.MAV_RESULT_DENIED, f"{traj.name} has ended"
+        self._t0_ms = None
+        self._set_mode(
+            out, Mode.TRACKING, f"continue {traj.name} at t = {self._traj_offset_s:.1f} s"
+        )
+        return mav.MAV_RESULT_ACCEPTED, "tracking"
+
+    def _begin_stop(self, out: CoreOutput, reason: str, now_s: float, *, fault: bool) -> None:
+        """Neutral now, then every period for neutral_hold_s, then release (in `_stopping`)."""
+        if self.mode is Mode.STOPPING:
+            return
+        self._fault = fault
+        self.stop_reason = reason
+        self._start_deadline_s = None
+        self._set_mode(out, Mode.STOPPING, reason)
+        self._send_override(out, neutral_pwm(self.channels))
+        self._neutral_until_s = now_s + self.config.safety.neutral_hold_s
+        self._stop_next_s = now_s + self.config.loop.period_s
+        self._release_left = RELEASE_REPEATS
+
+    def _stopping(self, now_s: float, out: CoreOutput) -> None:
+        if now_s < self._stop_next_s:
+            return
+        self._stop_next_s = now_s + self.config.loop.period_s
+        if now_s < self._neutral_until_s:
+            self._send_override(out, neutral_pwm(self.channels))
+            return
+        if self._release_left > 0:
+            self._release_left -= 1
+            self._send_override(out, release_pwm(self.channels))
+            return
+        self._active = None
+        self._set_mode(out, Mode.IDLE, "thrusters neutral, overrides released")
+        if self.config.setup.disarm_on_stop and self.session.armed:
+            self._apply_session(self.session.request_arm(False, now_s), out)
+        if self._shutdown:
+            self.finished = True
+
+    # -- ground tools ----------------------------------------------------------------------
+
+    def _on_tool_message(
+        self, msg: MavMessage, origin: Destination, now_s: float, out: CoreOutput
+    ) -> None:
+        kind = msg.get_type()
+        if kind == "COMMAND_LONG":
+            self._on_command(msg, origin, now_s, out)
+            return
+        if kind.startswith("MISSION_"):
+            replies = self.mission.handle(msg)
+            if replies:
+                self._mission_origin = origin
+            out.sends.extend(Send(m, origin) for m in replies)
+            self._take_upload(out)
+
+    def _on_command(
+        self, msg: MavMessage, origin: Destination, now_s: float, out: CoreOutput
+    ) -> None:
+        own = self.config.identity
+        cmd = int(msg.command)
+        broadcast = msg.target_system == 0 or msg.target_component == 0
+        addressed = msg.target_system == own.system_id and msg.target_component == own.component_id
+        if not addressed and not (cmd == CMD_STOP and broadcast):
+            return
+        text = ""
+        if cmd == CMD_START:
+            result, text = self._start(out, now_s)
+        elif cmd == CMD_HOLD:
+            result, text = self._continue(out) if round(msg.param1) == 1 else self._hold(out)
+        elif cmd == CMD_STOP:
+            result, text = mav.MAV_RESULT_ACCEPTED, "stopping"
+            if self.mode is Mode.IDLE and self._start_deadline_s is None:
+                text = "idle"
+            else:
+                self._begin_stop(out, "stop command", now_s, fault=False)
+        elif cmd == CMD_STATUS and round(msg.param1) == mav.MAVLINK_MSG_ID_STATUSTEXT:
+            result = mav.MAV_RESULT_ACCEPTED
+            self._text_id = self._text_id % 65535 + 1
+            for m in status_texts(self.status_text(), self._text_id):
+                m.severity = mav.MAV_SEVERITY_INFO
+                out.sends.append(Send(m, origin))
+        else:
+            result = mav.MAV_RESULT_UNSUPPORTED
+        if not addressed:
+            return
+        out.sends.append(
+            Send(
+                mav.MAVLink_command_ack_message(
+                    cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+                ),
+                origin,
+            )
+        )
+        if result != mav.MAV_RESULT_ACCEPTED and text:
+            self._say(
+                out,
+                Severity.WARNING,
+                "command_refused",
+                f"command {cmd} refused: {text}",
+                to=origin,
+            )
+        self._log(
+            out, "info", "command", f"command {cmd}: result {result}", command=cmd, result=result
+        )
+
+    def _validate_upload(self, trajectory: SampledTrajectory) -> None:
+        validate_trajectory(trajectory, self._limits)
+
+    def _take_upload(self, out: CoreOutput) -> None:
+        new = self.mission.take_completed()
+        if new is None:
+            return
+        self.trajectory = new
+        when = "at the next start" if self.active else "on start"
+        self._say(
+            out,
+            Severity.INFO,
+            "trajectory",
+            f"trajectory {new.name} loaded ({new.duration_s:g} s); used {when}",
+        )
+
+    # -- telemetry ---------------------------------------------------------------------------
+
+    def _heartbeat(self) -> MavMessage:
+        if self.mode is Mode.STOPPING and self._fault:
+            status = mav.MAV_STATE_CRITICAL
+        elif self.active:
+            status = mav.MAV_STATE_ACTIVE
+        else:
+            status = mav.MAV_STATE_STANDBY
+        return mav.MAVLink_heartbeat_message(
+            mav.MAV_TYPE_ONBOARD_CONTROLLER,
+            mav.MAV_AUTOPILOT_INVALID,
+            mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            int(self.mode),
+            status,
+            3,
+        )
+
+    def telemetry_values(self, now_s: float) -> dict[str, float]:
+        """The NAMED_VALUE_FLOAT values (see TELEMETRY_NAMES)."""
+        traj = self._active or self.trajectory
+        values = dict.fromkeys(TELEMETRY_NAMES, 0.0)
+        values["mode"] = float(self.mode)
+        values["ready"] = 1.0 if self.session.ready else 0.0
+        values["traj_t"] = self._traj_time_s
+        values["traj_dur"] = traj.duration_s if traj is not None else 0.0
+        values["fails"] = float(self._fails)
+        values["fallbacks"] = float(self._fallbacks)
+        values["hb_age"] = min(self.session.heartbeat_age_s(now_s), 1e6)
+        values["rejects"] = float(self.estimator.rejections.total)
+        values["rx_errors"] = float(self.rx_errors)
+        s = self._last_step
+        if s is not None:
+            e = s.step.error
+            values.update(
+                err_xy=float(math.hypot(e[0], e[1])),
+                err_x=float(e[0]),
+                err_y=float(e[1]),
+                err_yaw=float(e[2]),
+                dhat_x=float(s.step.d_hat[0]),
+                dhat_y=float(s.step.d_hat[1]),
+                dhat_yaw=float(s.step.d_hat[2]),
+                solve_ms=s.step.solve_time_s * 1e3,
+                state_age=float(s.estimate.pos_age_ms),
+            )
+        return values
+
+    def _telemetry(self, now_s: float) -> list[MavMessage]:
+        uptime_ms = int((now_s - (self._started_s or now_s)) * 1000) & 0xFFFFFFFF
+        return [
+            mav.MAVLink_named_value_float_message(uptime_ms, name.encode(), value)
+            for name, value in self.telemetry_values(now_s).items()
+        ]
+
+    def status_text(self) -> str:
+        """One line for `rov-companion status`."""
+        traj = self._active or self.trajectory
+        name = traj.name if traj is not None else "none"
+        duration = f"{traj.duration_s:g}" if traj is not None else "-"
+        parts = [
+            f"mode={self.mode.name.lower()}",
+            f"traj={name}",
+            f"t={self._traj_time_s:.1f}/{duration}s",
+            f"vehicle={self.session.phase.value}",
+            f"armed={'yes' if self.session.armed else 'no'}",
+        ]
+        if self.session.refusal:
+            parts.append(f"refused={self.session.refusal}")
+        if self.stop_reason:
+            parts.append(f"last_stop={self.stop_reason}")
+        return " ".join(parts)
+
+
+# -- the shell -----------------------------------------------------------------------------
+
+
+class SystemdNotifier:
+    """sd_notify(3) over $NOTIFY_SOCKET with a plain datagram socket; a no-op without it."""
+
+    def __init__(self, environ: Mapping[str, str] = os.environ) -> None:
+        path = environ.get("NOTIFY_SOCKET", "")
+        self._address: str | None = None
+        if path:
+            self._address = "\0" + path[1:] if path.startswith("@") else path
+        usec = environ.get("WATCHDOG_USEC", "")
+        self.watchdog_s: float | None = int(usec) / 1e6 if usec.isdigit() else None
+
+    @property
+    def enabled(self) -> bool:
+        return self._address is not None
+
+    def notify(self, text: str) -> None:
+        if self._address is None:
+            return
+        with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as s:
+            with contextlib.suppress(OSError):
+                s.sendto(text.encode(), self._address)
+
+
+_LEVELS = {"debug": 10, "info": 20, "warning": 30, "error": 40, "critical": 50}
+
+
+class JsonLog:
+    """Structured log lines on a stream (stderr: journald keeps one record per line)."""
+
+    def __init__(self, stream: IO[str], level: str, clock: Callable[[], float] = time.time) -> None:
+        self._stream = stream
+        self._min = _LEVELS[level]
+        self._clock = clock
+
+    def write(self, line: LogLine) -> None:
+        if _LEVELS.get(line.level, 20) < self._min:
+            return
+        record: dict[str, Any] = {
+            "ts": round(self._clock(), 3),
+            "level": line.level,
+            "event": line.event,
+            "msg": line.text,
+        }
+        record.update(line.fields)
+        self._stream.write(json.dumps(record) + "\n")
+        self._stream.flush()
+
+
+CSV_COLUMNS = (
+    "time_boot_ms", "traj_time_s", "mode",
+    "ref_x_m", "ref_y_m", "ref_yaw_rad",
+    "est_x_m", "est_y_m", "est_yaw_rad", "est_vx_m_s", "est_vy_m_s", "est_yaw_rate_rad_s",
+    "err_x_m", "err_y_m", "err_yaw_rad",
+    "dhat_x_m_s2", "dhat_y_m_s2", "dhat_yaw_rad_s2",
+    "f1_n", "f2_n", "f3_n", "f4_n",
+    "pwm1_us", "pwm2_us", "pwm3_us", "pwm4_us",
+    "status", "ok", "iterations", "solve_time_s", "step_time_s", "slack_active",
+    "pos_age_ms", "latency_s",
+)  # fmt: skip
+
+
+class CsvStepLog:
+    """The per-step log: reference, estimate, errors, D_hat, forces, PWM, solver, timing."""
+
+    def __init__(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = path.open("w", newline="")
+        self._writer = csv.writer(self._file)
+        self._writer.writerow(CSV_COLUMNS)
+
+    def write(self, r: StepRecord, latency_s: float) -> None:
+        s, e = r.step, r.estimate
+        self._writer.writerow(
+            [
+                r.time_boot_ms, f"{r.traj_time_s:.3f}", r.mode,
+                *(f"{v:.6f}" for v in r.reference.eta),
+                *(f"{v:.6f}" for v in e.eta), *(f"{v:.6f}" for v in e.eta_dot),
+                *(f"{v:.6f}" for v in s.error[:3]),
+                *(f"{v:.6f}" for v in s.d_hat),
+                *(f"{v:.4f}" for v in s.forces_n),
+                *r.pwm_us,
+                s.status, int(s.ok), s.iterations, f"{s.solve_time_s:.6f}",
+                f"{s.step_time_s:.6f}", int(s.slack_active), e.pos_age_ms, f"{latency_s:.6f}",
+            ]
+        )  # fmt: skip
+
+    def flush(self) -> None:
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def initial_trajectory(config: ServiceConfig) -> Trajectory | None:
+    """The trajectory of the config file (shape or file), validated like an upload."""
+    t = config.tracking
+    traj: Trajectory | None = t.trajectory
+    if t.trajectory_file is not None:
+        from rov_companion.trajectory.files import load_trajectory
+
+        traj = load_trajectory(config.resolve(t.trajectory_file))
+    if traj is not None:
+        validate_trajectory(traj, feasibility_limits(config))
+    return traj
+
+
+async def run_service(
+    config: ServiceConfig,
+    *,
+    stderr: IO[str] = sys.stderr,
+    environ: Mapping[str, str] = os.environ,
+    shutdown: asyncio.Event | None = None,
+    tick_s: float = 0.02,
+) -> int:
+    """Run the daemon until SIGTERM / SIGINT (or `shutdown` is set); returns the exit code."""
+    log = JsonLog(stderr, config.log.level)
+    notifier = SystemdNotifier(environ)
+    try:
+        trajectory = initial_trajectory(config)
+    except TrajectoryError as exc:
+        log.write(LogLine("error", "config", f"tracking trajectory: {exc}"))
+        return 2
+    core = ServiceCore(config, trajectory)
+    csv_log = CsvStepLog(config.resolve(config.log.csv_path)) if config.log.csv_path else None
+    own = config.identity
+    loop = asyncio.get_running_loop()
+    clock = time.monotonic
+    links: dict[str, MavlinkLink] = {}
+
+    def dispatch(out: CoreOutput) -> None:
+        for s in out.sends:
+            targets = ("autopilot", "ground") if s.to == "both" else (s.to,)
+            for name in targets:
+                link = links.get(name)
+                if link is not None:
+                    link.send(s.msg)
+        if out.step is not None and csv_log is not None:
+            csv_log.write(out.step, (time.monotonic_ns() - out.step.rx_ns) * 1e-9)
+        for line in out.logs:
+            log.write(line)
+
+    def on_autopilot(msg: MavMessage, rx_ns: int) -> None:
+        dispatch(core.on_autopilot(msg, rx_ns, clock()))
+
+    def on_ground(msg: MavMessage, rx_ns: int) -> None:
+        dispatch(core.on_ground(msg, clock()))
+
+    try:
+        links["autopilot"] = await open_link(
+            config.autopilot.endpoint, MavlinkCodec(own.system_id, own.component_id), on_autopilot
+        )
+        if config.ground.endpoint is not None:
+            links["ground"] = await open_link(
+                config.ground.endpoint, MavlinkCodec(own.system_id, own.component_id), on_ground
+            )
+    except OSError as exc:
+        log.write(LogLine("error", "link", f"cannot open a link: {exc}"))
+        for link in links.values():
+            await link.close()
+        return 1
+    stop_event = shutdown or asyncio.Event()
+
+    def on_signal(name: str) -> None:
+        dispatch(core.request_shutdown(f"{name} received", clock()))
+
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, on_signal, sig.name)
+    log.write(
+        LogLine(
+            "info",
+            "started",
+            f"rov-companion running: autopilot {config.autopilot.endpoint}, "
+            f"ground {config.ground.endpoint}, controller {config.loop.controller}",
+            (("autopilot_port", links["autopilot"].local_port),)
+            + ((("ground_port", links["ground"].local_port),) if "ground" in links else ()),
+        )
+    )
+    notifier.notify("READY=1\nSTATUS=idle: waiting for the autopilot")
+    watchdog_every_s = notifier.watchdog_s / 2 if notifier.watchdog_s else None
+    next_watchdog_s = 0.0
+    last_status = ""
+    next_flush_s = 0.0
+    try:
+        while not core.finished:
+            if stop_event.is_set() and not core.shutting_down:
+                dispatch(core.request_shutdown("shutdown requested", clock()))
+            core.rx_errors = sum(link.stats.rx_parse_errors for link in links.values())
+            now = clock()
+            dispatch(core.tick(now))
+            status = core.status_text()
+            if status != last_status:
+                last_status = status
+                notifier.notify(f"STATUS={status}")
+            if watchdog_every_s is not None and now >= next_watchdog_s:
+                next_watchdog_s = now + watchdog_every_s
+                notifier.notify("WATCHDOG=1")
+            if csv_log is not None and now >= next_flush_s:
+                next_flush_s = now + 1.0
+                csv_log.flush()
+            await asyncio.sleep(tick_s)
+    finally:
+        notifier.notify("STOPPING=1")
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.remove_signal_handler(sig)
+        for link in links.values():
+            await link.close()
+        if csv_log is not None:
+            csv_log.close()
+    log.write(LogLine("info", "exit", f"stopped: {core.stop_reason or 'shutdown'}"))
+    return 0
+
+
+async def send_neutral_async(
+    config: ServiceConfig, *, timeout_s: float = 5.0, stderr: IO[str] = sys.stderr
+) -> int:
+    """Neutral on the passthrough channels for neutral_hold_s, then release; 0 if sent.
+
+    For `rov-companion neutral` (the systemd unit's ExecStopPost): it runs after the daemon,
+    whatever way the daemon ended, so that no thruster keeps its last command. On a udpin
+    endpoint it waits (up to `timeout_s`) to hear from the autopilot, to know where to send.
+    """
+    log = JsonLog(stderr, config.log.level)
+    own = config.identity
+    heard = asyncio.Event()
+    link = await open_link(
+        config.autopilot.endpoint,
+        MavlinkCodec(own.system_id, own.component_id),
+        lambda m, t: heard.set(),
+    )
+    try:
+        if link.endpoint.kind == "udpin":
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(heard.wait(), timeout_s)
+        if not link.has_peer:
+            log.write(LogLine("error", "neutral", "no autopilot heard: neutral not sent"))
+            return 1
+        target = (config.autopilot.system_id, config.autopilot.component_id)
+        channels = tuple(o.rc_channel for o in config.vehicle.thrusters.outputs)
+        period_s = config.loop.period_s
+        n_neutral = max(1, math.ceil(config.safety.neutral_hold_s / period_s))
+        for _ in range(n_neutral):
+            link.send(override_message(*target, neutral_pwm(channels)))
+            await asyncio.sleep(period_s)
+        for _ in range(RELEASE_REPEATS):
+            link.send(override_message(*target, release_pwm(channels)))
+            await asyncio.sleep(period_s)
+        log.write(
+            LogLine(
+                "info",
+                "neutral",
+                f"neutral sent to RC channels {', '.join(map(str, channels))}, then released",
+            )
+        )
+        return 0
+    finally:
+        await link.close()
+
+
+def send_neutral(config: ServiceConfig, *, timeout_s: float = 5.0) -> int:
+    """Blocking form of `send_neutral_async` (for the CLI)."""
+    return asyncio.run(send_neutral_async(config, timeout_s=timeout_s))
+
+
+# -- ground tools: commands and status --------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DaemonStatus:
+    """What `rov-companion status` shows."""
+
+    mode: str
+    system_status: int
+    values: dict[str, float]
+    text: str
+
+
+GROUND_TOOL_IDS = (255, mav.MAV_COMP_ID_MISSIONPLANNER)
+CONTROL_COMMANDS: dict[str, tuple[int, float]] = {
+    "start": (CMD_START, 0.0),
+    "hold": (CMD_HOLD, 0.0),
+    "continue": (CMD_HOLD, 1.0),
+    "stop": (CMD_STOP, 1.0),
+}
+
+
+async def _tool_link(endpoint: str, inbox: asyncio.Queue[MavMessage]) -> MavlinkLink:
+    return await open_link(
+        endpoint, MavlinkCodec(*GROUND_TOOL_IDS), lambda m, t: inbox.put_nowait(m)
+    )
+
+
+async def control_command(
+    endpoint: str, action: str, target: tuple[int, int] = (255, 191), timeout_s: float = 5.0
+) -> tuple[bool, str]:
+    """Send start / hold / continue / stop to the daemon and wait for its COMMAND_ACK."""
+    command, param1 = CONTROL_COMMANDS[action]
+    inbox: asyncio.Queue[MavMessage] = asyncio.Queue()
+    link = await _tool_link(endpoint, inbox)
+    loop = asyncio.get_running_loop()
+    try:
+        end = loop.time() + timeout_s
+        refusal = ""
+        while loop.time() < end:
+            link.send(
+                mav.MAVLink_command_long_message(*target, command, 0, param1, 0, 0, 0, 0, 0, 0)
+            )
+            resend_at = min(end, loop.time() + 0.5)
+            while loop.time() < resend_at:
+                try:
+                    msg = await asyncio.wait_for(inbox.get(), resend_at - loop.time())
+                except TimeoutError:
+                    break
+                if msg.get_type() == "STATUSTEXT" and "refused" in msg.text:
+                    refusal = msg.text
+                if msg.get_type() == "COMMAND_ACK" and int(msg.command) == command:
+                    if int(msg.result) == mav.MAV_RESULT_ACCEPTED:
+                        return True, f"{action}: accepted"
+                    # The STATUSTEXT with the reason is sent just before the ACK.
+                    name = mav.enums["MAV_RESULT"][int(msg.result)].name
+                    return False, f"{action}: {name}" + (f" ({refusal})" if refusal else "")
+        return False, f"{action}: no answer from the daemon at {endpoint}"
+    finally:
+        await link.close()
+
+
+async def read_status(
+    endpoint: str, target: tuple[int, int] = (255, 191), timeout_s: float = 3.0
+) -> DaemonStatus | None:
+    """Collect the daemon's HEARTBEAT, NAMED_VALUE_FLOATs and status text; None if silent."""
+    inbox: asyncio.Queue[MavMessage] = asyncio.Queue()
+    link = await _tool_link(endpoint, inbox)
+    loop = asyncio.get_running_loop()
+    heartbeat: MavMessage | None = None
+    values: dict[str, float] = {}
+    text = ""
+    chunks: dict[int, list[str]] = {}
+    try:
+        end = loop.time() + timeout_s
+        next_request = 0.0
+        while loop.time() < end:
+            if not text and loop.time() >= next_request:
+                next_request = loop.time() + 0.5
+                link.send(
+                    mav.MAVLink_command_long_message(
+                        *target, CMD_STATUS, 0, mav.MAVLINK_MSG_ID_STATUSTEXT, 0, 0, 0, 0, 0, 0
+                    )
+                )
+            try:
+                msg = await asyncio.wait_for(inbox.get(), 0.1)
+            except TimeoutError:
+                continue
+            if (msg.get_srcSystem(), msg.get_srcComponent()) != target:
+                continue
+            kind = msg.get_type()
+            if kind == "HEARTBEAT":
+                heartbeat = msg
+            elif kind == "NAMED_VALUE_FLOAT":
+                values[str(msg.name)] = float(msg.value)
+            elif kind == "STATUSTEXT":
+                # MAVLink 2 chunks: same id, chunk_seq 0, 1, ...; a short chunk ends the text.
+                piece = str(msg.text)
+                if msg.id == 0:
+                    if piece.startswith("mode="):
+                        text = piece
+                else:
+                    parts = chunks.setdefault(int(msg.id), [])
+                    if int(msg.chunk_seq) == len(parts):
+                        parts.append(piece)
+                    whole = "".join(parts)
+                    if len(piece) < 50 and whole.startswith("mode="):
+                        text = whole
+            if heartbeat is not None and text and set(TELEMETRY_NAMES) <= set(values):
+                break
+        if heartbeat is None:
+            return None
+        mode = Mode(int(heartbeat.custom_mode)).name.lower() if heartbeat.custom_mode < 4 else "?"
+        return DaemonStatus(mode, int(heartbeat.system_status), values, text)
+    finally:
+        await link.close()
+
+
+def apply_overrides(
+    config: ServiceConfig,
+    *,
+    autopilot: str | None = None,
+    ground: str | None = None,
+    controller: str | None = None,
+    csv_path: str | None = None,
+    autostart: bool | None = None,
+    log_level: str | None = None,
+) -> ServiceConfig:
+    """The config with the command-line flags that were given laid over it, checked again."""
+    c = config
+    if autopilot is not None:
+        c = replace(c, autopilot=replace(c.autopilot, endpoint=autopilot))
+    if ground is not None:
+        c = replace(c, ground=replace(c.ground, endpoint=None if ground == "none" else ground))
+    if controller is not None:
+        c = replace(c, loop=replace(c.loop, controller=controller))  # type: ignore[arg-type]
+    if csv_path is not None:
+        c = replace(c, log=replace(c.log, csv_path=str(Path(csv_path).resolve())))
+    if log_level is not None:
+        c = replace(c, log=replace(c.log, level=log_level))  # type: ignore[arg-type]
+    if autostart is not None:
+        c = replace(c, tracking=replace(c.tracking, autostart=autostart))
+    check_service(c)
+    return c
