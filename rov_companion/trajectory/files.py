@@ -22,7 +22,8 @@ file's stem); unknown keys are errors, omitted keys take the defaults shown.
   path passes through the points and curves between them).
 
 CSV (``.csv``): a header ``t_s,x_m,y_m,yaw_rad`` (or ``t,x,y,yaw``, same units), then one timed
-point per row; ``#`` starts a comment line. Times are shifted so the first row is t = 0.
+point per row; ``#`` starts a comment line. Times are shifted so the first row is t = 0. Rows are
+interpolated by `SampledTrajectory`: a position repeated on the next row is a stop there.
 
 QGC WPL 110 (``.waypoints``, as written by QGroundControl and Mission Planner): tab-separated
 rows ``INDEX CURRENT FRAME COMMAND P1 P2 P3 P4 LAT LON ALT AUTOCONTINUE``. Row 0 is the home

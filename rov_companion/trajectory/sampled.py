@@ -81,9 +81,9 @@ class SampledTrajectory:
     coefficients: FloatArray  # (N-1, 6, 3): p(s) = sum_j c_j s^j on each interval
 
     @classmethod
-    def from_points(cls, name: str, time_s: Sequence[float] | FloatArray, eta: FloatArray) -> (
-        SampledTrajectory
-    ):
+    def from_points(
+        cls, name: str, time_s: Sequence[float] | FloatArray, eta: FloatArray
+    ) -> SampledTrajectory:
         """Interpolate timed poses; TrajectoryError (with the point index) on bad input."""
         t = np.asarray(time_s, dtype=float)
         poses = np.array(eta, dtype=float)

@@ -322,6 +322,20 @@ def test_csv_loads_with_either_header_comments_and_time_shift(tmp_path: Path) ->
     np.testing.assert_allclose(traj.eta[2], [1, 1, 0.2])
 
 
+def test_csv_repeated_position_is_a_stop_without_overshoot(tmp_path: Path) -> None:
+    path = _write(tmp_path, "stop.csv", "t_s,x_m,y_m,yaw_rad\n0,0,0,0\n2,1,0,0\n4,1,0,0.5\n"
+                                        "6,2,1,0.5\n")  # fmt: skip
+    traj = load_trajectory(path)
+    assert isinstance(traj, SampledTrajectory)
+    t = np.linspace(0.0, 6.0, 6001)
+    pos, vel, _ = traj.sample_many(t)
+    stopped = (t >= 2.0) & (t <= 4.0)
+    np.testing.assert_array_equal(pos[stopped, :2], np.broadcast_to([1.0, 0.0], (stopped.sum(), 2)))
+    np.testing.assert_array_equal(vel[stopped, :2], 0.0)
+    assert pos[t <= 2.0, 0].max() <= 1.0 + 1e-12  # it comes to rest at the point, not beyond
+    assert np.abs(vel[stopped, 2]).max() > 0.1  # yaw still turns while the position holds
+
+
 @pytest.mark.parametrize(
     ("text", "needle"),
     [
