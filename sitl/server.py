@@ -64,6 +64,10 @@ class Simulator:
         """Simulated time since the simulator started [us] (continuous across reboots)."""
         return self._time_us
 
+    def truth(self) -> TruthState:
+        """The true state now (what the truth log records)."""
+        return self._plant.state()
+
     def start(self) -> list[Message]:
         """The first messages (boot banner, first telemetry); logs the initial state."""
         state = self._plant.state()
