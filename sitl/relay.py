@@ -16,11 +16,14 @@ this order:
    lost with `burst_drop`): mean burst length 1 / `burst_exit` datagrams, long-run fraction in
    the bad state `burst_enter / (burst_enter + burst_exit)`;
 3. random loss: independent, probability `drop`;
-4. truncation (probability `truncate`): cut to a uniformly drawn shorter length, 0 included;
+4. truncation (probability `truncate`): cut to a uniformly drawn shorter length of at least
+   one byte (asyncio does not send empty datagrams);
 5. corruption (probability `corrupt`): `corrupt_bits` bit flips at uniformly drawn positions;
 6. delay: `delay_s` plus a uniform jitter in [-`jitter_s`, +`jitter_s`] (never below zero);
    with `keep_order` a datagram is never delivered before the one received just before it,
-   so jitter alone does not reorder (a network path usually keeps order);
+   so jitter alone does not reorder (a network path usually keeps order); datagrams closer
+   together than the jitter's range then queue behind each other, which lengthens their
+   mean delay (turn `keep_order` off for independent delays);
 7. reordering (probability `reorder`): the datagram is held back a further `reorder_hold_s`,
    so those sent after it overtake it;
 8. duplication (probability `duplicate`): a second copy is delivered right after the first.
@@ -233,8 +236,8 @@ class FaultInjector:
         if self._draw("drop", f.drop):
             c["dropped_random"] += 1
             return []
-        if data and self._draw("truncate", f.truncate):
-            data = data[: self._rng["truncate"].randrange(len(data))]
+        if len(data) > 1 and self._draw("truncate", f.truncate):
+            data = data[: self._rng["truncate"].randrange(1, len(data))]
             c["truncated"] += 1
         if data and self._draw("corrupt", f.corrupt):
             data = _flip_bits(data, f.corrupt_bits, self._rng["corrupt"])

@@ -155,12 +155,12 @@ def test_duplicates_are_identical_copies_at_the_same_time() -> None:
     assert all(len(d) in (1, 2) for d in out)
 
 
-def test_truncation_cuts_to_a_shorter_length_zero_included() -> None:
+def test_truncation_cuts_to_a_shorter_length_not_empty() -> None:
     payload = bytes(range(40))
     inj = FaultInjector(DirectionFaults(truncate=1.0), 2, "up")
     lengths = [len(inj.process(payload, i * PERIOD_S)[0].data) for i in range(5000)]
     assert max(lengths) == len(payload) - 1
-    assert min(lengths) == 0
+    assert min(lengths) == 1
     assert inj.counts.truncated == 5000
     sample = inj.process(payload, 0.0)[0].data
     assert payload.startswith(sample)
@@ -181,10 +181,12 @@ def test_corruption_flips_the_configured_number_of_bits() -> None:
     assert sum(bin(b).count("1") for b in inj.process(payload, 0.0)[0].data) == 1
 
 
-def test_empty_datagrams_pass_truncation_and_corruption() -> None:
+def test_empty_and_one_byte_datagrams_are_not_truncated() -> None:
     inj = FaultInjector(DirectionFaults(truncate=1.0, corrupt=1.0), 0, "up")
-    assert inj.process(b"", 0.0) == [inj.process(b"", 0.0)[0]]
-    assert inj.counts.truncated == inj.counts.corrupted == 0
+    assert [d.data for d in inj.process(b"", 0.0)] == [b""]
+    assert len(inj.process(b"x", 0.0)[0].data) == 1
+    assert inj.counts.truncated == 0
+    assert inj.counts.corrupted == 1
 
 
 def test_outage_windows_relative_to_start() -> None:
