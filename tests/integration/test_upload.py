@@ -1,6 +1,7 @@
-"""Real uploads between two processes over UDP loopback: `rov-companion upload` and a receiver.
+"""Real uploads between processes over UDP loopback: `rov-companion upload` and a receiver.
 
-The receiver peer is this file run as a script: a MissionReceiver behind a MAVLink link on
+The receiver is the daemon itself (`rov-companion run`, no autopilot attached) or a peer: this
+file run as a script, a MissionReceiver behind a MAVLink link on
 udpin:127.0.0.1:0 (it prints the bound port), optionally dropping a fraction of the messages
 in each direction, that writes what it accepted to an .npz file and exits after one upload.
 """
@@ -273,6 +274,77 @@ def test_invalid_file_is_refused_before_anything_is_sent(tmp_path: Path) -> None
     assert done.stderr.strip() == (
         f"rov-companion: error: {path}:4: t_s: time 1 s does not increase (previous 1 s)"
     )
+
+
+@pytest.fixture
+def daemon() -> Iterator[int]:
+    """The real daemon (no autopilot attached): its ground port, once it has started."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rov_companion", "run", "--config", "configs/service.yaml",
+         "--autopilot", "udpin:127.0.0.1:0", "--ground", "udpin:127.0.0.1:0"],
+        stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, cwd=REPO, env=_env(),
+    )  # fmt: skip
+    try:
+        assert proc.stderr is not None
+        deadline = time.monotonic() + PEER_START_TIMEOUT_S
+        port = None
+        while port is None and time.monotonic() < deadline:
+            line = proc.stderr.readline()
+            if not line and proc.poll() is not None:
+                break
+            if line.startswith("{") and json.loads(line).get("event") == "started":
+                port = int(json.loads(line)["ground_port"])
+        assert port is not None, "daemon did not start"
+        yield port
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=10)
+        if proc.stderr is not None:
+            proc.stderr.close()
+
+
+def _status(port: int) -> dict[str, object]:
+    done = subprocess.run(
+        [sys.executable, "-m", "rov_companion", "status", "--connect",
+         f"udpout:127.0.0.1:{port}", "--json"],
+        capture_output=True, text=True, cwd=REPO, env=_env(), timeout=60,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    status: dict[str, object] = json.loads(done.stdout)
+    return status
+
+
+@pytest.mark.integration
+def test_daemon_swaps_in_a_good_upload_and_keeps_it_after_a_bad_one(
+    daemon: int, tmp_path: Path
+) -> None:
+    square = REPO / "configs/trajectories/waypoints_square.yaml"
+    good = _upload(square, daemon)
+    assert good.returncode == 0, good.stderr
+    after_good = _status(daemon)
+    assert "square" in str(after_good["summary"])
+    duration_s = after_good["values"]["traj_dur"]  # type: ignore[index]
+    # Fine for a client told 3 m/s is fine; the daemon's own limit is 1 m/s.
+    fast = _write(tmp_path, "fast.yaml", "shape: line\nspeed_m_s: 1.5\nramp_s: 10\n"
+                                         "duration_s: 30\n")  # fmt: skip
+    bad = _upload(fast, daemon, "--max-speed", "3")
+    assert bad.returncode == 2
+    # Refused at the first moment the ramp passes 1 m/s (between 5 and 10 s), saying why.
+    assert "MAV_MISSION_INVALID" in bad.stderr
+    assert re.search(r"t=[5-9]\.\d\d s: speed 1\.00\d m/s above 1 m/s", bad.stderr), bad.stderr
+    after_bad = _status(daemon)
+    assert "square" in str(after_bad["summary"])
+    assert after_bad["values"]["traj_dur"] == duration_s  # type: ignore[index]
+
+
+def _write(tmp_path: Path, name: str, text: str) -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
 
 
 if __name__ == "__main__":
