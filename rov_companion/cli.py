@@ -188,14 +188,103 @@ def _cmd_control(args: argparse.Namespace) -> int:
 
 
 def _add_upload(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Handler:
-    p = sub.add_parser("upload", help="upload a trajectory file to the daemon over MAVLink")
+    p = sub.add_parser(
+        "upload",
+        help="upload a trajectory file to the daemon over MAVLink",
+        description="Check a trajectory file (finite, increasing time, speed and thrust limits) "
+        "and upload it to the daemon's component with the MAVLink mission protocol. The daemon "
+        "checks it again and swaps it in only if it is accepted.",
+    )
     p.add_argument("file", help="trajectory file (.yaml, .csv, .waypoints)")
-    p.add_argument("--connect", required=True, help="daemon endpoint")
+    p.add_argument(
+        "--connect", required=True, help="daemon endpoint, e.g. udpout:127.0.0.1:14771"
+    )
+    p.add_argument("--target-system", type=int, default=255, help="daemon system id (255)")
+    p.add_argument("--target-component", type=int, default=191, help="daemon component (191)")
+    p.add_argument("--source-system", type=int, default=255, help="this tool's system id (255)")
+    p.add_argument(
+        "--source-component", type=int, default=195, help="this tool's component id (195)"
+    )
+    p.add_argument(
+        "--speed", type=float, default=0.3, help=".waypoints: leg speed [m/s] (0.3)"
+    )
+    p.add_argument(
+        "--origin",
+        choices=("first", "home"),
+        default="first",
+        help=".waypoints: NED origin, the first waypoint or the home row (first)",
+    )
+    p.add_argument(
+        "--sample-period",
+        type=float,
+        default=0.1,
+        help="sample period [s] of parametric shapes (0.1)",
+    )
+    p.add_argument("--max-speed", type=float, default=1.0, help="speed limit [m/s] (1.0)")
+    p.add_argument("--timeout", type=float, default=0.5, help="time-out per message [s] (0.5)")
+    p.add_argument("--retries", type=int, default=5, help="retries in a row before giving up (5)")
+    p.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="progress bar on stderr (default: when stderr is a terminal)",
+    )
+    p.add_argument("--dry-run", action="store_true", help="check the file, send nothing")
     return _cmd_upload
 
 
 def _cmd_upload(args: argparse.Namespace) -> int:
-    raise CliError("upload: not available yet")
+    import asyncio
+    from pathlib import Path
+
+    from rov_companion import upload
+    from rov_companion.mavlink.link import parse_endpoint
+    from rov_companion.trajectory.files import QgcOptions, TrajectoryError, load_trajectory
+    from rov_companion.trajectory.sampled import RouteOptions
+    from rov_companion.trajectory.validate import FeasibilityLimits
+
+    try:
+        endpoint = parse_endpoint(args.connect)
+        settings = upload.UploadSettings(
+            source_system=args.source_system,
+            source_component=args.source_component,
+            target_system=args.target_system,
+            target_component=args.target_component,
+            timeout_s=args.timeout,
+            max_retries=args.retries,
+        )
+        limits = FeasibilityLimits(max_speed_m_s=args.max_speed)
+    except ValueError as exc:
+        raise CliError(f"upload: {exc}") from None
+    path = Path(args.file)
+    try:
+        qgc = QgcOptions(route=RouteOptions(speed_m_s=args.speed), origin=args.origin)
+        trajectory = load_trajectory(path, qgc)
+        prepared = upload.prepare(trajectory, sample_period_s=args.sample_period, limits=limits)
+    except TrajectoryError as exc:
+        message = str(exc)
+        raise CliError(message if message.startswith(str(path)) else f"{path}: {message}") from None
+    summary = (
+        f"'{prepared.name}': {len(prepared.points)} points, "
+        f"{prepared.trajectory.duration_s:.1f} s"
+    )
+    if args.dry_run:
+        print(f"{summary}: valid (not sent)")
+        return 0
+    show = sys.stderr.isatty() if args.progress is None else args.progress
+    bar = upload.ProgressBar(sys.stderr) if show else None
+    try:
+        report = asyncio.run(upload.send(prepared, endpoint, settings, progress=bar))
+    except upload.UploadError as exc:
+        raise CliError(f"upload: {exc}") from None
+    finally:
+        if bar is not None:
+            bar.close()
+    print(
+        f"uploaded {summary} to {settings.target_system}/{settings.target_component} "
+        f"in {report.elapsed_s:.2f} s ({report.retransmissions} retransmissions)"
+    )
+    return 0
 
 
 def _add_sim(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Handler:
