@@ -167,6 +167,7 @@ class SitlServer:
         self._fixed_peers = [parse_address(a) for a in config.network.out]
         self._learned_peers: dict[tuple[str, int], None] = {}
         self._tcp_writers: list[asyncio.StreamWriter] = []
+        self._tcp_tasks: set[asyncio.Task[None]] = set()
         self._udp: asyncio.DatagramTransport | None = None
         self._commanded = asyncio.Event()
         self._last_step_wall_s = 0.0
@@ -225,6 +226,9 @@ class SitlServer:
     ) -> None:
         parser = new_parser()
         self._tcp_writers.append(writer)
+        task = asyncio.current_task()
+        if task is not None:
+            self._tcp_tasks.add(task)
         try:
             while data := await reader.read(4096):
                 messages = parse(parser, data)
@@ -238,6 +242,8 @@ class SitlServer:
             if writer in self._tcp_writers:
                 self._tcp_writers.remove(writer)
             writer.close()
+            if task is not None:
+                self._tcp_tasks.discard(task)
 
     # ----------------------------------------------------------------- clock
     def _step(self, dt_s: float) -> None:
@@ -299,4 +305,7 @@ class SitlServer:
                 tcp_server.close()
             for writer in self._tcp_writers:
                 writer.close()
+            if self._tcp_tasks:
+                # Closed connections end their readers; let them finish before the loop goes.
+                await asyncio.wait(self._tcp_tasks, timeout=1.0)
             transport.close()
