@@ -17,6 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -298,3 +299,26 @@ def test_udp_peers_given_with_out_receive_telemetry_unasked(sitl_factory: Factor
         assert any(m.get_srcSystem() == 1 for m in parser.parse_buffer(data) or [])
     finally:
         listener.close()
+
+
+def test_world_flags_reach_the_truth_and_noise_only_what_is_reported(
+    sitl_factory: Factory,
+) -> None:
+    sim = sitl_factory(
+        {"autopilot": {"ekf_position_delay_s": 0.0}},
+        args=["--current-min", "0.08", "--current-max", "0.08", "--current-initial", "0.08",
+              "--current-direction-rad", "1.5707963", "--noise-pos-m", "0.2", "--seed", "4",
+              "--set", "world.vehicle.current.noise_variance=0"],
+    )  # fmt: skip
+    conn = gcs(sim)
+    command(conn, 511, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 100_000)
+    reported = collect(conn, ["LOCAL_POSITION_NED"], 1.5)
+    log = read_truth_log(sim.truth_log)
+    assert log["current_east_m_s"] == pytest.approx(0.08, abs=1e-9)  # towards east
+    assert log["current_north_m_s"] == pytest.approx(0.0, abs=1e-8)
+    by_time = dict(zip(log["time_boot_ms"], log["x_m"], strict=True))
+    errors = [m.x - by_time[m.time_boot_ms] for m in reported if m.time_boot_ms in by_time]
+    assert len(errors) >= 10
+    # 0.2 m noise on what is reported, none in the truth log (its x moves smoothly).
+    assert 0.1 < float(np.std(errors)) < 0.35
+    assert np.max(np.abs(np.diff(log["x_m"]))) < 0.01
