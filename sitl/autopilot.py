@@ -862,7 +862,11 @@ class ArduSubAutopilot:
         handler = self._commands.get(msg.command)
         if handler is None:
             return [self._ack(msg.command, mavlink.MAV_RESULT_UNSUPPORTED, msg)]
-        result, before, after = handler(params, now_us)
+        try:
+            result, before, after = handler(params, now_us)
+        except (ValueError, OverflowError):
+            # A NaN or infinite parameter where a number is needed: refuse, as ArduPilot does.
+            result, before, after = mavlink.MAV_RESULT_DENIED, [], []
         return [*before, self._ack(msg.command, result, msg), *after]
 
     def _command_table(self) -> dict[int, Callable[[tuple[float, ...], int], _CommandResult]]:

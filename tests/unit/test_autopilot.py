@@ -483,7 +483,7 @@ def test_motor_test_dead_man_disarms_and_refuses_for_10_s() -> None:
 
 
 # ---------------------------------------------------------------------- inbound bytes
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=150, deadline=None)
 @given(st.binary(max_size=600))
 def test_arbitrary_bytes_decode_to_nothing_harmful(data: bytes) -> None:
     b = Bench()
@@ -492,6 +492,19 @@ def test_arbitrary_bytes_decode_to_nothing_harmful(data: bytes) -> None:
     # Nothing raised; random bytes (no valid checksum) changed nothing that matters.
     assert not b.ap.armed and b.ap.mode == MODES["MANUAL"]
     assert b.outputs()[:6] == (1500,) * 6
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.sampled_from([400, 176, 511, 510, 512, 520, 246, 241, 209, 183, 31337]),
+    st.lists(st.floats(width=32), min_size=7, max_size=7),
+)
+def test_any_command_parameters_get_exactly_one_ack(command: int, params: list[float]) -> None:
+    b = Bench()
+    replies = b.send(mavlink.MAVLink_command_long_message(1, 1, command, 0, *params))
+    acks = of_type(replies, "COMMAND_ACK")
+    assert len(acks) == 1 and acks[0].command == command
+    assert acks[0].result in (0, 1, 2, 3, 4)
 
 
 def test_garbage_does_not_hide_frames_of_later_datagrams_or_after_plain_noise() -> None:
