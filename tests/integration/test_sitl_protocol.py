@@ -251,27 +251,38 @@ def test_tcp_clients_get_the_same_vehicle(sitl_factory: Factory) -> None:
 
 
 # ---------------------------------------------------------------------- lockstep
-def test_lockstep_steps_once_per_gcs_override_and_falls_back_to_real_time(
-    sitl_factory: Factory,
-) -> None:
+def test_lockstep_steps_exactly_once_per_gcs_override(sitl_factory: Factory) -> None:
+    # speed 0.05: the wall-clock fallback would wait 2 s, so every step here is an override's.
+    sim = sitl_factory({"autopilot": {"ekf_position_delay_s": 0.0}, "clock": {"speed": 0.05}},
+                       lockstep=True)  # fmt: skip
+    conn = sim.connect()  # no waiting for a heartbeat: at this pace one comes every 20 s
+    conn.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    command(conn, 511, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 100_000)
+    override(conn, {5: 1500})
+    start = wait_message(conn, "LOCAL_POSITION_NED").time_boot_ms
+    wall0 = time.monotonic()
+    times = [start]
+    for _ in range(100):
+        override(conn, {5: 1500})
+        newer = wait_message(conn, "LOCAL_POSITION_NED", lambda m, t=times[-1]: m.time_boot_ms > t)
+        times.append(newer.time_boot_ms)
+    assert {b - a for a, b in itertools.pairwise(times)} == {100}
+    assert time.monotonic() - wall0 < 5.0  # 10 simulated seconds, far faster than real time
+    intruder = sim.connect(source_system=7)
+    override(intruder, {5: 1500})  # not the GCS id: no step
+    assert collect(conn, ["LOCAL_POSITION_NED"], 0.5) == []
+
+
+def test_lockstep_falls_back_to_real_time_pace_without_commands(sitl_factory: Factory) -> None:
     sim = sitl_factory({"autopilot": {"ekf_position_delay_s": 0.0}}, lockstep=True)
     conn = gcs(sim)
     command(conn, 511, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 100_000)
-    start = wait_message(conn, "LOCAL_POSITION_NED").time_boot_ms
-    wall0 = time.monotonic()
-    last = start
-    for _ in range(100):
-        override(conn, {5: 1500})
-        last = wait_message(
-            conn, "LOCAL_POSITION_NED", lambda m, t=last: m.time_boot_ms > t
-        ).time_boot_ms
-    wall = time.monotonic() - wall0
-    # 100 overrides: 10 simulated seconds (a fallback step may slip in), far faster than real time.
-    assert 10_000 <= last - start <= 10_300
-    assert wall < 5.0
-    idle = collect(conn, ["LOCAL_POSITION_NED"], 1.0)
-    # No commands: the wall-clock fallback keeps time moving at about real-time pace.
-    assert 6 <= len(idle) <= 12
+    wait_message(conn, "LOCAL_POSITION_NED")
+    idle = collect(conn, ["LOCAL_POSITION_NED"], 2.0)
+    # One 0.1 s step per 0.1 s of wall time (a loaded machine may lag a little).
+    assert 12 <= len(idle) <= 22
+    times = [m.time_boot_ms for m in idle]
+    assert {b - a for a, b in itertools.pairwise(times)} == {100}
 
 
 @pytest.mark.slow
