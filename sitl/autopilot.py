@@ -371,19 +371,15 @@ class ArduSubAutopilot:
             return 0
         return override.value_us
 
-    def _motor_pwm_us(self, motor: int, now_us: int) -> int:
-        """Pulse of ArduSub motor `motor` (0-based) from the mixer, the motor test or disarm."""
-        if motor >= len(_VECTORED_MIX):
-            return 0  # Motor7 and Motor8 are not part of the vectored frame.
-        if not self._armed:
-            return PWM_NEUTRAL_US
+    def _motor_pulses_us(self, now_us: int) -> tuple[int, ...]:
+        """Pulses of ArduSub motors 1..6: neutral disarmed, the motor test, or the mixer."""
+        if not self._armed or self._mode == MODES["MOTOR_DETECT"]:
+            return (PWM_NEUTRAL_US,) * len(_VECTORED_MIX)
         if self._motor_test:
-            return self._motor_test_pwm.get(motor, PWM_NEUTRAL_US)
-        if self._mode == MODES["MOTOR_DETECT"]:
-            return PWM_NEUTRAL_US
-        return self._mix(now_us)[motor]
-
-    def _mix(self, now_us: int) -> tuple[int, ...]:
+            return tuple(
+                self._motor_test_pwm.get(motor, PWM_NEUTRAL_US)
+                for motor in range(len(_VECTORED_MIX))
+            )
         axes = []
         for channel in _MIX_CHANNELS:
             pwm = self.rc_in_us(channel, now_us) or PWM_NEUTRAL_US
@@ -404,15 +400,18 @@ class ArduSubAutopilot:
         """Pulse width [us] on outputs 1..16 now; 0 = no pulse."""
         if self.rebooting:
             return (0,) * NUM_OUTPUTS
-        return tuple(self._output_us(n, now_us) for n in range(1, NUM_OUTPUTS + 1))
+        motors = self._motor_pulses_us(now_us)
+        return tuple(self._output_us(n, now_us, motors) for n in range(1, NUM_OUTPUTS + 1))
 
-    def _output_us(self, output: int, now_us: int) -> int:
+    def _output_us(self, output: int, now_us: int, motors_us: tuple[int, ...]) -> int:
         function = self._function(output)
         boot_function = self._boot_functions[output - 1]
         if function != boot_function and (_is_motor(function) or _is_motor(boot_function)):
             return 0
         if _is_motor(function):
-            return self._motor_pwm_us(function - FUNCTION_MOTOR1, now_us)
+            motor = function - FUNCTION_MOTOR1
+            # Motor7 and Motor8 are not part of the vectored frame.
+            return motors_us[motor] if motor < len(motors_us) else 0
         if function == FUNCTION_RC_PASSTHRU:
             return self.rc_in_us(output, now_us)
         if FUNCTION_RCIN1 <= function <= FUNCTION_RCIN16:
