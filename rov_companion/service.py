@@ -265,12 +265,14 @@ class ServiceCore:
         self._last_ref: ReferencePoint | None = None
         self._next_tick_ms: int | None = None
         self._last_pos_ms: int | None = None
+        self._last_att_ms: int | None = None
         self._last_pos_wall_s: float | None = None
         self._active_since_s = 0.0
         self._fails = 0
         self._fallbacks = 0
         self._last_step: StepRecord | None = None
         self._start_deadline_s: float | None = None
+        self._arm_next_s = 0.0
         self._shutdown = False
         self._fault = False
         self._stop_next_s = 0.0
@@ -343,7 +345,7 @@ class ServiceCore:
             if kind == "LOCAL_POSITION_NED":
                 self._on_position(msg, rx_ns, now_s, out)
             elif kind == "ATTITUDE":
-                self._on_attitude(msg, now_s, out)
+                self._on_attitude(msg, rx_ns, now_s, out)
         else:
             self._on_tool_message(msg, "autopilot", now_s, out)
         return out
@@ -381,6 +383,11 @@ class ServiceCore:
         if now_s >= self._next_telemetry_s:
             self._next_telemetry_s = now_s + self.config.telemetry.period_s
             out.sends.extend(Send(m, "both") for m in self._telemetry(now_s))
+        if self._start_deadline_s is not None and now_s >= self._arm_next_s:
+            # ArduSub disarms when armed without pilot input for FS_PILOT_TIMEOUT; overrides
+            # count as pilot input, so neutral goes out while arming.
+            self._arm_next_s = now_s + self.config.loop.period_s
+            self._send_override(out, neutral_pwm(self.channels))
         if self._start_deadline_s is not None and now_s > self._start_deadline_s:
             self._start_deadline_s = None
             self._say(
@@ -416,7 +423,9 @@ class ServiceCore:
             self._start_deadline_s = None
             self._begin_tracking(out, "armed")
         elif e.kind is EventKind.DISARMED:
-            self._start_deadline_s = None
+            if self._start_deadline_s is not None:
+                self._start_deadline_s = None
+                self._say(out, Severity.ERROR, "start_failed", "start failed: autopilot disarmed")
             if self.active:
                 self._begin_stop(out, "autopilot disarmed", now_s, fault=True)
         elif e.kind is EventKind.HEARTBEAT_LOST:
@@ -425,8 +434,10 @@ class ServiceCore:
                 self._begin_stop(out, "autopilot heartbeat lost", now_s, fault=True)
         elif e.kind in (EventKind.REFUSED, EventKind.REBOOTED) and self.active:
             self._begin_stop(out, e.text, now_s, fault=True)
-        elif e.kind is EventKind.REBOOTED:
+        if e.kind is EventKind.REBOOTED:
+            # A new autopilot clock: forget the old one's samples.
             self.estimator.reset()
+            self._last_pos_ms = self._last_att_ms = self._next_tick_ms = None
 
     def _check_wall_staleness(self, now_s: float, out: CoreOutput) -> None:
         limit_s = self.config.safety.stale_periods * self.config.loop.period_s
@@ -452,9 +463,9 @@ class ServiceCore:
         self._last_pos_ms = sample.time_boot_ms
         self._last_pos_wall_s = now_s
         if self.active:
-            self._maybe_step(sample.time_boot_ms, rx_ns, out)
+            self._maybe_step(rx_ns, out)
 
-    def _on_attitude(self, msg: MavMessage, now_s: float, out: CoreOutput) -> None:
+    def _on_attitude(self, msg: MavMessage, rx_ns: int, now_s: float, out: CoreOutput) -> None:
         sample = AttitudeSample(
             int(msg.time_boot_ms),
             float(msg.roll),
@@ -468,11 +479,16 @@ class ServiceCore:
         if not result.accepted:
             self._on_rejected(result.reason, "ATTITUDE", now_s, out)
             return
-        if self.active and self._last_pos_ms is not None:
+        self._last_att_ms = sample.time_boot_ms
+        if not self.active:
+            return
+        if self._last_pos_ms is not None:
             # The attitude stream still runs: its clock tells how old the position is.
             age_ms = sample.time_boot_ms - self._last_pos_ms
             if age_ms > self.config.safety.stale_periods * self._period_ms:
                 self._begin_stop(out, f"stale state: position {age_ms} ms old", now_s, fault=True)
+                return
+        self._maybe_step(rx_ns, out)
 
     def _on_rejected(
         self, reason: RejectReason | None, what: str, now_s: float, out: CoreOutput
@@ -482,14 +498,28 @@ class ServiceCore:
         if reason is RejectReason.NON_FINITE and self.active:
             self._begin_stop(out, f"non-finite state ({what})", now_s, fault=True)
 
-    def _maybe_step(self, t_ms: int, rx_ns: int, out: CoreOutput) -> None:
-        tol_ms = self._period_ms // 4
-        if self._next_tick_ms is not None and t_ms < self._next_tick_ms - tol_ms:
+    def _maybe_step(self, rx_ns: int, out: CoreOutput) -> None:
+        """Step once both streams have reached the next tick (vehicle time).
+
+        The autopilot sends LOCAL_POSITION_NED and ATTITUDE at their own phases (ArduSub's
+        SITL, and this project's, send the position first): stepping on the first to arrive
+        would use an attitude a period old. If one stream lags by more than half a period,
+        the step goes ahead with the estimator's prediction for it.
+        """
+        if self._last_pos_ms is None or self._last_att_ms is None:
             return
-        nxt = (self._next_tick_ms if self._next_tick_ms is not None else t_ms) + self._period_ms
+        newest = max(self._last_pos_ms, self._last_att_ms)
+        oldest = min(self._last_pos_ms, self._last_att_ms)
+        tick = self._next_tick_ms
+        if tick is not None:
+            both_in = oldest >= tick - self._period_ms // 4
+            one_late = newest >= tick + self._period_ms // 2
+            if not (both_in or one_late):
+                return
+        nxt = (tick if tick is not None else newest) + self._period_ms
         # After a gap, tick from now rather than catching up with a burst of steps.
-        self._next_tick_ms = nxt if nxt > t_ms else t_ms + self._period_ms
-        self._control_step(t_ms, rx_ns, out)
+        self._next_tick_ms = nxt if nxt > newest else newest + self._period_ms
+        self._control_step(newest, rx_ns, out)
 
     def _reference(self, t_ms: int, out: CoreOutput) -> ReferencePoint | None:
         if self.mode is Mode.HOLDING:
@@ -593,6 +623,7 @@ class ServiceCore:
         if setup.arm_on_start and not self.session.armed:
             self._apply_session(self.session.request_arm(True, now_s), out)
             self._start_deadline_s = now_s + self.config.safety.arm_timeout_s
+            self._arm_next_s = now_s
             self._say(out, Severity.INFO, "arming", "arming the autopilot to start")
             return mav.MAV_RESULT_ACCEPTED, "arming"
         if not self.session.armed:
@@ -714,6 +745,15 @@ class ServiceCore:
             result = mav.MAV_RESULT_UNSUPPORTED
         if not addressed:
             return
+        if result != mav.MAV_RESULT_ACCEPTED and text:
+            # Before the ACK: a tool that stops listening at the ACK has the reason already.
+            self._say(
+                out,
+                Severity.WARNING,
+                "command_refused",
+                f"command {cmd} refused: {text}",
+                to=origin,
+            )
         out.sends.append(
             Send(
                 mav.MAVLink_command_ack_message(
@@ -722,14 +762,6 @@ class ServiceCore:
                 origin,
             )
         )
-        if result != mav.MAV_RESULT_ACCEPTED and text:
-            self._say(
-                out,
-                Severity.WARNING,
-                "command_refused",
-                f"command {cmd} refused: {text}",
-                to=origin,
-            )
         self._log(
             out, "info", "command", f"command {cmd}: result {result}", command=cmd, result=result
         )
@@ -1127,6 +1159,7 @@ async def control_command(
     loop = asyncio.get_running_loop()
     try:
         end = loop.time() + timeout_s
+        texts: dict[int, str] = {}
         refusal = ""
         while loop.time() < end:
             link.send(
@@ -1138,8 +1171,12 @@ async def control_command(
                     msg = await asyncio.wait_for(inbox.get(), resend_at - loop.time())
                 except TimeoutError:
                     break
-                if msg.get_type() == "STATUSTEXT" and "refused" in msg.text:
-                    refusal = msg.text
+                if msg.get_type() == "STATUSTEXT":
+                    # Reassemble MAVLink 2 chunks (same id); id 0 is a single-chunk text.
+                    key = int(msg.id)
+                    texts[key] = (texts.get(key, "") if key else "") + str(msg.text)
+                    if "refused:" in texts[key]:
+                        refusal = texts[key].split("refused: ", 1)[1]
                 if msg.get_type() == "COMMAND_ACK" and int(msg.command) == command:
                     if int(msg.result) == mav.MAV_RESULT_ACCEPTED:
                         return True, f"{action}: accepted"

@@ -361,6 +361,10 @@ class VehicleSession:
         self._msgs.append(msg)
 
     def _on_ack(self, msg: MavMessage) -> None:
+        # The autopilot sends its ACKs to every peer: one addressed elsewhere is someone else's.
+        target = int(getattr(msg, "target_system", 0))
+        if target not in (0, self.config.gcs_system_id):
+            return
         # A COMMAND_ACK names the command, not the request: answer the oldest one pending.
         label = next((k for k, p in self._commands.items() if p.command == int(msg.command)), None)
         if label is None:

@@ -340,6 +340,20 @@ def test_arm_refusal_is_reported() -> None:
     assert any("arm: refused" in t for t in h.texts(EventKind.COMMAND_FAILED))
 
 
+def test_acks_for_other_systems_are_ignored() -> None:
+    h = Harness(_config(), FakeArduSub())
+    h.run(3.0)
+    out = h.session.request_arm(True, h.now_s)
+    assert len(out.messages) == 1
+    other = h.ardusub.frame(
+        mav.MAVLink_command_ack_message(400, mav.MAV_RESULT_DENIED, 0, 0, 250, 1)
+    )
+    assert h.session.handle(other, h.now_s).events == ()
+    h._feed(out)
+    h.run(1.1)
+    assert h.session.armed and EventKind.COMMAND_FAILED not in h.kinds()
+
+
 def test_reboot_seen_in_the_clock_restarts_the_set_up() -> None:
     h = Harness(_config(), FakeArduSub())
     h.run(3.0)

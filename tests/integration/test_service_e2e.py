@@ -1,0 +1,430 @@
+"""End to end: the real SITL process and the real daemon process over UDP on 127.0.0.1.
+
+The SITL runs in lockstep (one 0.1 s step per override, real-time pace while the daemon is
+idle); the metrics are computed on its truth log against the paper's circle over the steady
+window [30 s, 120 s] of trajectory time. Also here: the set-up path (passthrough parameters
+written, autopilot rebooted, waiting for the position estimate), the ground-tool commands and
+status, a trajectory upload, and a refusal.
+
+This module also holds the process helpers that test_service_safety.py imports.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import csv
+import json
+import math
+import selectors
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+from numpy.typing import NDArray
+
+from rov_companion.trajectory import Circle
+
+pytestmark = pytest.mark.integration
+
+REPO = Path(__file__).resolve().parents[2]
+PY = sys.executable
+START_TIMEOUT_S = 30.0
+PASSTHROUGH_PARAMS = (
+    "SERVO1_FUNCTION=61",
+    "SERVO2_FUNCTION=62",
+    "SERVO3_FUNCTION=63",
+    "SERVO4_FUNCTION=64",
+    "RC_OVERRIDE_TIME=1",
+)
+PAPER_CIRCLE = Circle(radius_m=5.0, duration=120.0)
+
+
+# ---------------------------------------------------------------- processes
+
+
+def _stop(proc: subprocess.Popen[Any], timeout_s: float = 10.0) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5.0)
+
+
+@dataclass
+class Sitl:
+    proc: subprocess.Popen[str]
+    port: int
+    truth_path: Path
+
+    def truth(self) -> dict[str, NDArray[np.float64]]:
+        return read_csv_columns(self.truth_path)
+
+
+@contextlib.contextmanager
+def sitl_process(
+    tmp_path: Path,
+    *,
+    params: tuple[str, ...] = PASSTHROUGH_PARAMS,
+    ekf_delay_s: float = 1.0,
+    speed: float = 1.0,
+    extra: tuple[str, ...] = (),
+    name: str = "truth.csv",
+) -> Iterator[Sitl]:
+    truth = tmp_path / name
+    cmd = [
+        PY, "-m", "sitl", "--listen", "127.0.0.1:0", "--lockstep", "--speed", str(speed),
+        "--ekf-delay-s", str(ekf_delay_s), "--seed", "1", "--truth-log", str(truth),
+        *(a for p in params for a in ("--param", p)), *extra,
+    ]  # fmt: skip
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, text=True)
+    try:
+        line = _read_line(proc, START_TIMEOUT_S)
+        # "rov-sitl: udp 127.0.0.1:PORT"
+        port = int(line.split("udp ", 1)[1].split()[0].rsplit(":", 1)[1])
+        yield Sitl(proc, port, truth)
+    finally:
+        _stop(proc)
+        if proc.stdout is not None:
+            proc.stdout.close()
+
+
+def _read_line(proc: subprocess.Popen[str], timeout_s: float) -> str:
+    assert proc.stdout is not None
+    with selectors.DefaultSelector() as sel:
+        sel.register(proc.stdout, selectors.EVENT_READ)
+        if not sel.select(timeout_s):
+            raise AssertionError(f"no output from {proc.args!r} within {timeout_s} s")
+    line = proc.stdout.readline()
+    if not line:
+        raise AssertionError(f"{proc.args!r} exited with {proc.wait()}")
+    return line
+
+
+def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(base)
+    for k, v in extra.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def service_config(
+    tmp_path: Path, autopilot_port: int, vehicle: dict[str, Any] | None = None, **sections: Any
+) -> Path:
+    """A service file for the daemon on loopback; `sections` are laid over the defaults."""
+    vehicle_data = yaml.safe_load((REPO / "configs" / "vehicle.yaml").read_text())
+    base: dict[str, Any] = {
+        "vehicle": _merge(vehicle_data, vehicle or {}),
+        "autopilot": {"endpoint": f"udpout:127.0.0.1:{autopilot_port}"},
+        "ground": {"endpoint": "udpin:127.0.0.1:0"},
+        "tracking": {"trajectory": {"shape": "circle", "radius_m": 5.0, "duration": 120.0}},
+        "log": {"csv_path": str(tmp_path / "steps.csv")},
+        "safety": {"heartbeat_timeout_s": 2.0},
+        "setup": {"retry_s": 0.5},
+    }
+    path = tmp_path / "service.yaml"
+    path.write_text(yaml.safe_dump(_merge(base, sections)))
+    return path
+
+
+@dataclass
+class Daemon:
+    proc: subprocess.Popen[bytes]
+    log_path: Path
+
+    def events(self) -> list[dict[str, Any]]:
+        out = []
+        for line in self.log_path.read_text().splitlines():
+            with contextlib.suppress(json.JSONDecodeError):
+                out.append(json.loads(line))
+        return out
+
+    def wait_for(
+        self, pred: Callable[[dict[str, Any]], bool], timeout_s: float = 30.0
+    ) -> dict[str, Any]:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            for e in self.events():
+                if pred(e):
+                    return e
+            if self.proc.poll() is not None:
+                break
+            time.sleep(0.05)
+        tail = "\n".join(self.log_path.read_text().splitlines()[-15:])
+        raise AssertionError(f"daemon log never matched (exit {self.proc.poll()}):\n{tail}")
+
+    def wait_mode(self, mode: str, timeout_s: float = 30.0) -> dict[str, Any]:
+        return self.wait_for(
+            lambda e: e.get("event") == "mode" and e["msg"].startswith(f"mode {mode}"), timeout_s
+        )
+
+    @property
+    def ground_port(self) -> int:
+        return int(self.wait_for(lambda e: e.get("event") == "started")["ground_port"])
+
+    def steps(self, path: Path) -> dict[str, NDArray[np.float64]]:
+        return read_csv_columns(path)
+
+
+@contextlib.contextmanager
+def daemon_process(config: Path, *args: str) -> Iterator[Daemon]:
+    log_path = config.parent / f"daemon-{config.stem}.log"
+    with log_path.open("wb") as log:
+        proc = subprocess.Popen(
+            [PY, "-m", "rov_companion", "run", "--config", str(config), *args],
+            cwd=REPO,
+            stderr=log,
+            stdout=subprocess.DEVNULL,
+        )
+    try:
+        d = Daemon(proc, log_path)
+        d.wait_for(lambda e: e.get("event") == "started", START_TIMEOUT_S)
+        yield d
+    finally:
+        _stop(proc)
+
+
+def cli(*args: str, timeout_s: float = 30.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [PY, "-m", "rov_companion", *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        check=False,
+    )
+
+
+def read_csv_columns(path: Path) -> dict[str, NDArray[np.float64]]:
+    with path.open() as f:
+        rows = list(csv.reader(f))
+    header, body = rows[0], [r for r in rows[1:] if len(r) == len(rows[0])]
+    cols: dict[str, Any] = {}
+    for i, name in enumerate(header):
+        values = [r[i] for r in body]
+        try:
+            cols[name] = np.array([float(v) for v in values])
+        except ValueError:
+            cols[name] = np.array(values)
+    return cols
+
+
+def wait_until(pred: Callable[[], bool], timeout_s: float, what: str) -> None:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if pred():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def servo(truth: dict[str, NDArray[np.float64]]) -> NDArray[np.float64]:
+    """(n, 4) pulse widths of outputs 1..4 per truth-log row."""
+    return np.stack([truth[f"servo{k}_us"] for k in range(1, 5)], axis=1)
+
+
+def tracking_metrics(
+    truth: dict[str, NDArray[np.float64]],
+    steps: dict[str, NDArray[np.float64]],
+    reference: Circle = PAPER_CIRCLE,
+    window_s: tuple[float, float] = (30.0, 120.0),
+) -> dict[str, float]:
+    """Position / yaw error RMS of the truth against the reference over the window.
+
+    Trajectory time is aligned through the daemon's step log (time_boot_ms at t = 0).
+    """
+    t0_ms = steps["time_boot_ms"][0] - round(steps["traj_time_s"][0] * 1000)
+    t = (truth["time_boot_ms"] - t0_ms) / 1000.0
+    sel = (t >= window_s[0]) & (t <= window_s[1]) & (truth["time_boot_ms"] >= 0)
+    refs = [reference.sample(float(ti)) for ti in t[sel]]
+    ref = np.array([r.eta for r in refs])
+    pos_err = np.hypot(truth["x_m"][sel] - ref[:, 0], truth["y_m"][sel] - ref[:, 1])
+    d_yaw = truth["yaw_rad"][sel] - ref[:, 2]
+    yaw_err = np.array([math.remainder(a, 2 * math.pi) for a in d_yaw])
+    return {
+        "rows": float(sel.sum()),
+        "pos_err_rms_m": float(np.sqrt(np.mean(pos_err**2))),
+        "pos_err_max_m": float(pos_err.max()),
+        "yaw_err_rms_deg": float(np.degrees(np.sqrt(np.mean(yaw_err**2)))),
+    }
+
+
+# ---------------------------------------------------------------- the paper's scenario
+
+
+def _fly_circle(tmp_path: Path, controller: str, *, noise: bool = False) -> dict[str, Any]:
+    """Cold SITL (motors on SERVO1..4); the daemon writes the passthrough parameters, reboots
+    the autopilot, waits for the position estimate, arms and flies the circle to its end."""
+    extra = ("--noise-pos-m", "0.02", "--noise-yaw-rad", str(math.radians(0.5))) if noise else ()
+    with sitl_process(tmp_path, params=(), ekf_delay_s=2.0, extra=extra) as sim:
+        cfg = service_config(
+            tmp_path,
+            sim.port,
+            setup={"set_params": True, "allow_reboot": True, "rc_override_time_s": 0.5},
+            loop={"controller": controller},
+            tracking={"autostart": True, "on_end": "neutral"},
+        )
+        with daemon_process(cfg) as daemon:
+            daemon.wait_mode("tracking", timeout_s=60.0)
+            started = time.monotonic()
+            daemon.wait_mode("idle", timeout_s=90.0)
+            wall_s = time.monotonic() - started
+            events = daemon.events()
+        truth = sim.truth()
+    steps = read_csv_columns(tmp_path / "steps.csv")
+    metrics = tracking_metrics(truth, steps)
+    metrics["wall_s"] = wall_s
+    metrics["fallbacks"] = float(np.sum(steps["ok"] == 0))
+    metrics["latency_p99_ms"] = float(np.percentile(steps["latency_s"], 99) * 1e3)
+    return {"metrics": metrics, "events": events, "truth": truth, "steps": steps}
+
+
+@pytest.fixture(scope="module")
+def dobmpc_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    return _fly_circle(tmp_path_factory.mktemp("dobmpc"), "dobmpc")
+
+
+@pytest.fixture(scope="module")
+def mpc_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    return _fly_circle(tmp_path_factory.mktemp("mpc"), "mpc")
+
+
+def test_set_up_reboots_waits_arms_and_tracks(dobmpc_run: dict[str, Any]) -> None:
+    texts = [e["msg"] for e in dobmpc_run["events"]]
+    joined = "\n".join(texts)
+    assert "SERVO1_FUNCTION set to 61" in joined
+    assert "rebooting the autopilot" in joined
+    assert "autopilot rebooted" in joined
+    assert "waiting for LOCAL_POSITION_NED" in joined
+    assert "autopilot armed" in joined
+    assert any(t.startswith("mode tracking") for t in texts)
+    assert any("circle ended" in t for t in texts)
+    truth = dobmpc_run["truth"]
+    # After the end: neutral, then released (no pulse) on all four thrusters.
+    assert np.all(servo(truth)[-1] == 0)
+    assert np.any(np.all(servo(truth) == 1500, axis=1))
+
+
+def test_dobmpc_tracks_the_paper_circle(dobmpc_run: dict[str, Any]) -> None:
+    m = dobmpc_run["metrics"]
+    print(f"\nDOBMPC over MAVLink (lockstep): {json.dumps(m)}")
+    assert m["rows"] >= 890  # 90 s at 10 Hz
+    assert m["pos_err_rms_m"] <= 0.01
+    assert m["yaw_err_rms_deg"] <= 0.2
+    assert m["fallbacks"] == 0
+
+
+def test_mpc_baseline_is_at_least_five_times_worse(
+    dobmpc_run: dict[str, Any], mpc_run: dict[str, Any]
+) -> None:
+    d, m = dobmpc_run["metrics"], mpc_run["metrics"]
+    print(f"\nMPC baseline over MAVLink (lockstep): {json.dumps(m)}")
+    assert m["pos_err_rms_m"] >= 5.0 * d["pos_err_rms_m"]
+
+
+@pytest.mark.slow
+def test_with_sensor_noise(tmp_path: Path) -> None:
+    """Position noise 2 cm and yaw noise 0.5 deg (standard deviations) in what the SITL reports."""
+    run = _fly_circle(tmp_path, "dobmpc", noise=True)
+    m = run["metrics"]
+    steps = run["steps"]
+    est_err = np.hypot(steps["est_x_m"] - steps["ref_x_m"], steps["est_y_m"] - steps["ref_y_m"])
+    m["estimate_vs_reference_rms_m"] = float(np.sqrt(np.mean(est_err[300:] ** 2)))
+    print(f"\nDOBMPC with sensor noise: {json.dumps(m)}")
+    # Stated bound with noise: below the position noise itself.
+    assert m["pos_err_rms_m"] <= 0.02
+    assert m["yaw_err_rms_deg"] <= 0.5
+
+
+# ---------------------------------------------------------------- ground tools
+
+
+def test_commands_status_and_upload(tmp_path: Path) -> None:
+    with sitl_process(tmp_path) as sim:
+        cfg = service_config(tmp_path, sim.port)
+        with daemon_process(cfg) as daemon:
+            ground = f"udpout:127.0.0.1:{daemon.ground_port}"
+            daemon.wait_for(lambda e: e.get("event") == "vehicle_ready")
+            status = cli("status", "--connect", ground, "--json")
+            assert status.returncode == 0, status.stderr
+            s = json.loads(status.stdout)
+            assert s["mode"] == "idle" and s["values"]["ready"] == 1.0
+            assert "traj=circle" in s["summary"]
+
+            # An hour-long figure-eight: in lockstep a 120 s one would end between two calls.
+            long8 = tmp_path / "figure8.yaml"
+            spec = yaml.safe_load((REPO / "configs" / "trajectories" / "figure8.yaml").read_text())
+            long8.write_text(yaml.safe_dump({**spec, "duration_s": 3600.0}))
+            up = cli("upload", str(long8), "--connect", ground, "--no-progress")
+            assert up.returncode == 0, up.stderr
+            daemon.wait_for(lambda e: "trajectory figure8 loaded" in e.get("msg", ""))
+
+            start = cli("start", "--connect", ground)
+            assert start.returncode == 0, start.stderr
+            daemon.wait_mode("tracking")
+            wait_until(
+                lambda: (
+                    json.loads(cli("status", "--connect", ground, "--json").stdout)["values"][
+                        "traj_t"
+                    ]
+                    > 1.0
+                ),
+                20.0,
+                "trajectory time to advance",
+            )
+            s = json.loads(cli("status", "--connect", ground, "--json").stdout)
+            assert s["mode"] == "tracking" and "traj=figure8" in s["summary"]
+            assert s["values"]["traj_dur"] == pytest.approx(3600.0)
+
+            assert cli("hold", "--connect", ground).returncode == 0
+            daemon.wait_mode("holding")
+            assert cli("hold", "--resume", "--connect", ground).returncode == 0
+            daemon.wait_for(lambda e: e.get("msg", "").startswith("mode tracking: continue"))
+            human = cli("status", "--connect", ground)
+            assert human.returncode == 0 and "mode=tracking" in human.stdout
+            assert "solver" in human.stdout
+
+            assert cli("stop", "--connect", ground).returncode == 0
+            daemon.wait_mode("idle")
+            wait_until(lambda: servo(sim.truth())[-1].tolist() == [0, 0, 0, 0], 10.0, "release")
+
+
+def test_refuses_to_track_without_passthrough(tmp_path: Path) -> None:
+    """Motors still on SERVO1..4 and no permission to change them: refuse, and say why."""
+    with sitl_process(tmp_path, params=()) as sim:
+        cfg = service_config(tmp_path, sim.port)
+        with daemon_process(cfg) as daemon:
+            refusal = daemon.wait_for(lambda e: e.get("event") == "vehicle_refused")
+            assert "SERVO1_FUNCTION is 33 (Motor1)" in refusal["msg"]
+            ground = f"udpout:127.0.0.1:{daemon.ground_port}"
+            start = cli("start", "--connect", ground)
+            assert start.returncode != 0
+            assert "SERVO1_FUNCTION" in start.stderr
+        truth = sim.truth()
+    # The outputs stayed ArduSub's disarmed motor outputs (1500 us); never armed.
+    assert np.all(servo(truth) == 1500)
+    assert np.all(truth["armed"] == 0)
+
+
+def test_neutral_command_without_an_autopilot_fails_cleanly(tmp_path: Path) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cfg = service_config(tmp_path, 9, autopilot={"endpoint": f"udpin:127.0.0.1:{port}"})
+    r = cli("neutral", "--config", str(cfg), "--timeout", "0.5")
+    assert r.returncode != 0
+    assert "no autopilot heard" in r.stderr
