@@ -943,8 +943,7 @@ class CsvStepLog:
                 f"{s.step_time_s:.6f}", int(s.slack_active), e.pos_age_ms, f"{latency_s:.6f}",
             ]
         )  # fmt: skip
-
-    def flush(self) -> None:
+        # Row by row, after the override went out: a crash loses nothing of what was flown.
         self._file.flush()
 
     def close(self) -> None:
@@ -1039,7 +1038,6 @@ async def run_service(
     watchdog_every_s = notifier.watchdog_s / 2 if notifier.watchdog_s else None
     next_watchdog_s = 0.0
     last_status = ""
-    next_flush_s = 0.0
     try:
         while not core.finished:
             if stop_event.is_set() and not core.shutting_down:
@@ -1054,9 +1052,6 @@ async def run_service(
             if watchdog_every_s is not None and now >= next_watchdog_s:
                 next_watchdog_s = now + watchdog_every_s
                 notifier.notify("WATCHDOG=1")
-            if csv_log is not None and now >= next_flush_s:
-                next_flush_s = now + 1.0
-                csv_log.flush()
             await asyncio.sleep(tick_s)
     finally:
         notifier.notify("STOPPING=1")

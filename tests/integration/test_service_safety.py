@@ -1,0 +1,434 @@
+"""Every safety path ends in neutral (1500 us) and then release, shown on the SITL's side.
+
+Real SITL and daemon processes on 127.0.0.1 (lockstep). Faults in the state the daemon sees
+come from a MAVLink-aware relay in this test process (real sockets, real pymavlink frames)
+between the daemon and the SITL: it drops or NaN-poisons chosen messages from the autopilot
+and notes when the daemon's overrides turn neutral. What the thrusters did is read from the
+SITL's truth log (servo pulses per 0.1 s step, 0 = no pulse) and, for the SIGKILL case, from
+SERVO_OUTPUT_RAW as an independent client sees it.
+
+Stated times (simulated time unless marked wall):
+    SIGTERM             neutral at the next step (<= 0.2 s); the process exits within 5 s wall
+    stale state         <= (stale_periods + 2) periods = 0.7 s after the last position
+    non-finite state    <= 0.2 s after the first NaN sample
+    solver failure      <= (max_solver_failures + 1) periods = 0.4 s after tracking starts
+    heartbeat loss      <= heartbeat_timeout_s + 0.5 s wall after the last heartbeat
+    disarm              <= 1.2 s after the disarm (ArduSub reports it in its 1 Hz heartbeat)
+    trajectory end      <= 0.2 s after the end
+    SIGKILL + neutral   the last command stays (RC_OVERRIDE_TIME = -1) until `neutral` runs;
+                        then neutral at the next step, then released
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import signal
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from tests.integration.test_service_e2e import (
+    PASSTHROUGH_PARAMS,
+    Daemon,
+    cli,
+    daemon_process,
+    read_csv_columns,
+    service_config,
+    servo,
+    sitl_process,
+    wait_until,
+)
+
+pytestmark = pytest.mark.integration
+
+PERIOD_MS = 100
+CHANNELS = (11, 12, 13, 14)
+
+
+class FaultRelay:
+    """UDP relay daemon <-> SITL that can drop or poison messages from the autopilot.
+
+    `fault` is None, "drop_position", "nan_position" or "drop_heartbeat"; set it with
+    `inject`. It records the vehicle time (or wall time, for heartbeats) of the first
+    message it spoiled, and the wall time of the first neutral override after that.
+    """
+
+    def __init__(self, upstream_port: int) -> None:
+        self.upstream = ("127.0.0.1", upstream_port)
+        self.down = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.down.bind(("127.0.0.1", 0))
+        self.up = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.up.bind(("127.0.0.1", 0))
+        self.port = self.down.getsockname()[1]
+        self.peer: tuple[str, int] | None = None
+        self.fault: str | None = None
+        self.fault_time_boot_ms: int | None = None
+        self.last_heartbeat_wall_s: float | None = None
+        self.first_neutral_wall_s: float | None = None
+        self.spoiled = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def inject(self, fault: str) -> None:
+        self.fault = fault
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5.0)
+        self.down.close()
+        self.up.close()
+
+    def _parser(self) -> Any:
+        p = mav.MAVLink(None)
+        p.robust_parsing = True
+        return p
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self.down, self.up], [], [], 0.05)
+            for sock in ready:
+                data, addr = sock.recvfrom(65535)
+                if sock is self.down:
+                    self.peer = addr
+                    self._watch_overrides(data)
+                    self.up.sendto(data, self.upstream)
+                elif self.peer is not None:
+                    out = self._filter(data)
+                    if out is not None:
+                        self.down.sendto(out, self.peer)
+
+    def _watch_overrides(self, data: bytes) -> None:
+        if self.fault is None or self.first_neutral_wall_s is not None:
+            return
+        for m in self._parser().parse_buffer(data) or []:
+            if m.get_type() != "RC_CHANNELS_OVERRIDE":
+                continue
+            if all(getattr(m, f"chan{ch}_raw") == 1500 for ch in CHANNELS):
+                self.first_neutral_wall_s = time.monotonic()
+
+    def _filter(self, data: bytes) -> bytes | None:
+        msgs = [m for m in self._parser().parse_buffer(data) or [] if m.get_type() != "BAD_DATA"]
+        if len(msgs) != 1:
+            return data
+        m = msgs[0]
+        kind = m.get_type()
+        if kind == "HEARTBEAT" and m.get_srcComponent() == 1:
+            if self.fault == "drop_heartbeat":
+                self.spoiled += 1
+                return None
+            self.last_heartbeat_wall_s = time.monotonic()
+            return data
+        if kind != "LOCAL_POSITION_NED" or self.fault not in ("drop_position", "nan_position"):
+            return data
+        if self.fault_time_boot_ms is None:
+            self.fault_time_boot_ms = int(m.time_boot_ms)
+        self.spoiled += 1
+        if self.fault == "drop_position":
+            return None
+        m.x = math.nan
+        packer = mav.MAVLink(None, srcSystem=m.get_srcSystem(), srcComponent=m.get_srcComponent())
+        packer.seq = m.get_seq()
+        return bytes(m.pack(packer))
+
+
+@contextmanager
+def fault_relay(upstream_port: int) -> Iterator[FaultRelay]:
+    relay = FaultRelay(upstream_port)
+    try:
+        yield relay
+    finally:
+        relay.close()
+
+
+def _steps(tmp_path: Path) -> dict[str, NDArray[np.float64]]:
+    return read_csv_columns(tmp_path / "steps.csv")
+
+
+def _wait_tracking(daemon: Daemon, tmp_path: Path, steps: int = 50) -> None:
+    daemon.wait_mode("tracking", timeout_s=60.0)
+    wait_until(
+        lambda: (
+            (tmp_path / "steps.csv").exists() and len(_steps(tmp_path)["time_boot_ms"]) >= steps
+        ),
+        30.0,
+        f"{steps} control steps",
+    )
+
+
+def _neutral_rows(truth: dict[str, NDArray[np.float64]]) -> NDArray[np.bool_]:
+    return np.all(servo(truth) == 1500, axis=1)
+
+
+def _first_neutral_ms(truth: dict[str, NDArray[np.float64]], after_ms: float) -> float:
+    sel = _neutral_rows(truth) & (truth["time_boot_ms"] >= after_ms)
+    assert sel.any(), "never neutral"
+    return float(truth["time_boot_ms"][np.flatnonzero(sel)[0]])
+
+
+def _tracking_start_ms(tmp_path: Path) -> float:
+    s = _steps(tmp_path)
+    return float(s["time_boot_ms"][0] - round(s["traj_time_s"][0] * 1000))
+
+
+def _assert_ends_released(truth: dict[str, NDArray[np.float64]], after_ms: float) -> None:
+    """After the neutral phase, every thruster output sends no pulse (released)."""
+    tail = servo(truth)[truth["time_boot_ms"] >= after_ms]
+    assert np.all(tail[-1] == 0), tail[-5:]
+    # Nothing but neutral or nothing between the first neutral and the end.
+    assert np.all((tail == 1500) | (tail == 0)), tail
+
+
+def _long_circle() -> dict[str, Any]:
+    return {"trajectory": {"shape": "circle", "radius_m": 5.0, "duration": 3600.0}}
+
+
+def _start(tmp_path: Path, autopilot_port: int, **sections: Any) -> tuple[Path, dict[str, Any]]:
+    tracking = {**_long_circle(), "autostart": True, **sections.pop("tracking", {})}
+    return service_config(tmp_path, autopilot_port, tracking=tracking, **sections), tracking
+
+
+def test_sigterm(tmp_path: Path) -> None:
+    with sitl_process(tmp_path) as sim:
+        cfg, _ = _start(tmp_path, sim.port)
+        with daemon_process(cfg) as daemon:
+            _wait_tracking(daemon, tmp_path)
+            sent = time.monotonic()
+            daemon.proc.send_signal(signal.SIGTERM)
+            assert daemon.proc.wait(10.0) == 0
+            exit_wall_s = time.monotonic() - sent
+            daemon.wait_for(lambda e: e.get("msg") == "mode stopping: SIGTERM received")
+        time.sleep(0.3)
+        truth = sim.truth()
+    steps = _steps(tmp_path)
+    last_cmd_ms = float(steps["time_boot_ms"][-1])
+    neutral_ms = _first_neutral_ms(truth, last_cmd_ms)
+    assert neutral_ms - last_cmd_ms <= 2 * PERIOD_MS
+    assert exit_wall_s <= 5.0
+    _assert_ends_released(truth, neutral_ms)
+
+
+def test_stale_state(tmp_path: Path) -> None:
+    with sitl_process(tmp_path) as sim, fault_relay(sim.port) as relay:
+        cfg, _ = _start(tmp_path, relay.port)
+        with daemon_process(cfg) as daemon:
+            _wait_tracking(daemon, tmp_path)
+            relay.inject("drop_position")
+            stop = daemon.wait_mode("stopping")
+            assert "stale state" in stop["msg"]
+            daemon.wait_mode("idle")
+        truth = sim.truth()
+    assert relay.fault_time_boot_ms is not None
+    last_pos_ms = relay.fault_time_boot_ms - PERIOD_MS
+    neutral_ms = _first_neutral_ms(truth, last_pos_ms)
+    assert neutral_ms - last_pos_ms <= (5 + 2) * PERIOD_MS
+    _assert_ends_released(truth, neutral_ms)
+
+
+def test_non_finite_state(tmp_path: Path) -> None:
+    with sitl_process(tmp_path) as sim, fault_relay(sim.port) as relay:
+        cfg, _ = _start(tmp_path, relay.port)
+        with daemon_process(cfg) as daemon:
+            _wait_tracking(daemon, tmp_path)
+            relay.inject("nan_position")
+            stop = daemon.wait_mode("stopping")
+            assert "non-finite state" in stop["msg"]
+            daemon.wait_mode("idle")
+        truth = sim.truth()
+    assert relay.fault_time_boot_ms is not None
+    neutral_ms = _first_neutral_ms(truth, relay.fault_time_boot_ms)
+    assert neutral_ms - relay.fault_time_boot_ms <= 2 * PERIOD_MS
+    _assert_ends_released(truth, neutral_ms)
+
+
+def test_repeated_solver_failure(tmp_path: Path) -> None:
+    """OSQP limited to one iteration: every step falls back; after three, neutral."""
+    with sitl_process(tmp_path) as sim:
+        cfg, _ = _start(
+            tmp_path,
+            sim.port,
+            vehicle={"controller": {"mpc": {"osqp_max_iter": 1}}},
+            safety={"max_solver_failures": 3},
+        )
+        with daemon_process(cfg) as daemon:
+            stop = daemon.wait_mode("stopping", timeout_s=60.0)
+            assert "solver failed 3 times" in stop["msg"]
+            daemon.wait_mode("idle")
+        truth = sim.truth()
+    steps = _steps(tmp_path)
+    assert len(steps["ok"]) == 3 and np.all(steps["ok"] == 0)
+    start_ms = _tracking_start_ms(tmp_path)
+    neutral_ms = _first_neutral_ms(truth, start_ms + PERIOD_MS)
+    assert neutral_ms - start_ms <= (3 + 1) * PERIOD_MS
+    _assert_ends_released(truth, neutral_ms)
+
+
+def test_heartbeat_loss(tmp_path: Path) -> None:
+    with sitl_process(tmp_path) as sim, fault_relay(sim.port) as relay:
+        cfg, _ = _start(tmp_path, relay.port, safety={"heartbeat_timeout_s": 2.0})
+        with daemon_process(cfg) as daemon:
+            _wait_tracking(daemon, tmp_path)
+            relay.inject("drop_heartbeat")
+            stop = daemon.wait_mode("stopping", timeout_s=10.0)
+            assert "heartbeat lost" in stop["msg"]
+            daemon.wait_mode("idle")
+        truth = sim.truth()
+    assert relay.spoiled >= 1
+    assert relay.last_heartbeat_wall_s is not None and relay.first_neutral_wall_s is not None
+    assert relay.first_neutral_wall_s - relay.last_heartbeat_wall_s <= 2.0 + 0.5
+    neutral_ms = _first_neutral_ms(truth, _tracking_start_ms(tmp_path) + PERIOD_MS)
+    _assert_ends_released(truth, neutral_ms)
+
+
+def test_disarm(tmp_path: Path) -> None:
+    """Passthrough is not gated by arming: after a disarm the thrusters would keep going."""
+    with sitl_process(tmp_path) as sim:
+        cfg, _ = _start(tmp_path, sim.port)
+        with daemon_process(cfg) as daemon:
+            _wait_tracking(daemon, tmp_path)
+            gcs = mavutil.mavlink_connection(
+                f"udpout:127.0.0.1:{sim.port}", source_system=250, source_component=1
+            )
+            try:
+                gcs.mav.command_long_send(1, 1, 400, 0, 0, 0, 0, 0, 0, 0, 0)
+                stop = daemon.wait_mode("stopping", timeout_s=10.0)
+            finally:
+                gcs.close()
+            assert "disarmed" in stop["msg"]
+            daemon.wait_mode("idle")
+        truth = sim.truth()
+    start_ms = _tracking_start_ms(tmp_path)
+    armed = truth["armed"] == 1
+    after = truth["time_boot_ms"] > start_ms
+    disarm_ms = float(truth["time_boot_ms"][np.flatnonzero(after & ~armed)[0]])
+    neutral_ms = _first_neutral_ms(truth, start_ms + PERIOD_MS)
+    assert 0 <= neutral_ms - disarm_ms <= 1200
+    _assert_ends_released(truth, neutral_ms)
+
+
+@pytest.mark.parametrize("on_end", ["neutral", "hold"])
+def test_trajectory_end(tmp_path: Path, on_end: str) -> None:
+    tracking = {
+        "trajectory": {"shape": "circle", "radius_m": 5.0, "duration": 20.0},
+        "on_end": on_end,
+    }
+    with sitl_process(tmp_path) as sim:
+        cfg, _ = _start(tmp_path, sim.port, tracking=tracking)
+        with daemon_process(cfg) as daemon:
+            if on_end == "neutral":
+                daemon.wait_mode("idle", timeout_s=60.0)
+            else:
+                daemon.wait_mode("holding", timeout_s=60.0)
+                wait_until(
+                    lambda: (
+                        _steps(tmp_path)["traj_time_s"][-1] >= 20.0
+                        and len(_steps(tmp_path)["time_boot_ms"]) >= 300
+                    ),
+                    30.0,
+                    "10 s of holding",
+                )
+        truth = sim.truth()
+    end_ms = _tracking_start_ms(tmp_path) + 20_000
+    if on_end == "neutral":
+        neutral_ms = _first_neutral_ms(truth, end_ms - PERIOD_MS)
+        assert neutral_ms - end_ms <= 2 * PERIOD_MS
+        assert not _neutral_rows(truth)[truth["time_boot_ms"] < end_ms - PERIOD_MS][-50:].any()
+        _assert_ends_released(truth, neutral_ms)
+        return
+    # Holding: still commanding after the end, station-keeping at the circle's end point.
+    steps = _steps(tmp_path)
+    held = steps["mode"] == "holding"
+    assert held.sum() >= 90
+    end_point = np.array(
+        [
+            5.0 * math.cos(-math.pi / 2 + math.pi / 3),
+            5.0 * (1 + math.sin(-math.pi / 2 + math.pi / 3)),
+        ]
+    )
+    late = (truth["time_boot_ms"] > end_ms + 5000) & (
+        truth["time_boot_ms"] < steps["time_boot_ms"][-1]
+    )
+    dist = np.hypot(truth["x_m"][late] - end_point[0], truth["y_m"][late] - end_point[1])
+    assert dist.max() < 0.05
+    assert not _neutral_rows(truth)[late].any()
+
+
+def _servo_raw_seen(conn: Any, timeout_s: float) -> list[tuple[float, tuple[int, ...]]]:
+    seen = []
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        m = conn.recv_match(type="SERVO_OUTPUT_RAW", blocking=True, timeout=0.2)
+        if m is not None:
+            seen.append(
+                (time.monotonic(), (m.servo1_raw, m.servo2_raw, m.servo3_raw, m.servo4_raw))
+            )
+    return seen
+
+
+def test_sigkill_then_neutral_command(tmp_path: Path) -> None:
+    """The passthrough hazard: with RC_OVERRIDE_TIME = -1 a killed daemon's last command
+    stays on the thrusters forever; `rov-companion neutral` (the unit's ExecStopPost) ends it."""
+    params = (*PASSTHROUGH_PARAMS[:-1], "RC_OVERRIDE_TIME=-1")
+    with sitl_process(tmp_path, params=params) as sim:
+        cfg, _ = _start(tmp_path, sim.port)
+        observer = mavutil.mavlink_connection(
+            f"udpout:127.0.0.1:{sim.port}", source_system=250, source_component=1
+        )
+        try:
+            observer.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            observer.mav.command_long_send(
+                1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
+                100_000, 0, 0, 0, 0, 0,
+            )  # fmt: skip
+            with daemon_process(cfg) as daemon:
+                _wait_tracking(daemon, tmp_path)
+                daemon.wait_for(lambda e: "RC_OVERRIDE_TIME is -1" in e.get("msg", ""))
+                daemon.proc.kill()
+                daemon.proc.wait(5.0)
+            killed_ms = float(_steps(tmp_path)["time_boot_ms"][-1])
+            held = _servo_raw_seen(observer, 1.5)
+            assert held, "no SERVO_OUTPUT_RAW"
+            # The last command is still on every thruster: not neutral, not released.
+            assert all(v not in (0, 1500) for _, outs in held[-3:] for v in outs), held[-3:]
+            result = cli("neutral", "--config", str(cfg))
+            assert result.returncode == 0, result.stderr
+            after = _servo_raw_seen(observer, 1.0)
+        finally:
+            observer.close()
+        time.sleep(0.2)
+        truth = sim.truth()
+    assert after and after[-1][1] == (0, 0, 0, 0)
+    # On the SITL's clock: the held command runs on after the kill, until neutral.
+    neutral_ms = _first_neutral_ms(truth, killed_ms)
+    rows = (truth["time_boot_ms"] > killed_ms + 2 * PERIOD_MS) & (
+        truth["time_boot_ms"] < neutral_ms
+    )
+    assert rows.sum() >= 10
+    assert np.all(servo(truth)[rows] == servo(truth)[rows][0])
+    _assert_ends_released(truth, neutral_ms)
+
+
+def test_unit_neutral_command_is_quick(tmp_path: Path) -> None:
+    """`rov-companion neutral` on its own finishes in well under systemd's stop timeout."""
+    with sitl_process(tmp_path) as sim:
+        cfg = service_config(tmp_path, sim.port)
+        started = time.monotonic()
+        result = cli("neutral", "--config", str(cfg))
+        elapsed = time.monotonic() - started
+        time.sleep(0.2)
+        truth = sim.truth()
+    assert result.returncode == 0, result.stderr
+    assert elapsed < 10.0
+    assert _neutral_rows(truth).any()
+    assert np.all(servo(truth)[-1] == 0)
