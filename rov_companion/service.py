@@ -987,14 +987,18 @@ async def run_service(
     links: dict[str, MavlinkLink] = {}
 
     def dispatch(out: CoreOutput) -> None:
+        tx_ns = 0
         for s in out.sends:
             targets = ("autopilot", "ground") if s.to == "both" else (s.to,)
             for name in targets:
                 link = links.get(name)
                 if link is not None:
                     link.send(s.msg)
+            if out.step is not None and not tx_ns and s.msg.get_type() == "RC_CHANNELS_OVERRIDE":
+                # Added latency: state datagram in (DatagramProtocol) -> override handed to sendto.
+                tx_ns = time.monotonic_ns()
         if out.step is not None and csv_log is not None:
-            csv_log.write(out.step, (time.monotonic_ns() - out.step.rx_ns) * 1e-9)
+            csv_log.write(out.step, (tx_ns - out.step.rx_ns) * 1e-9 if tx_ns else math.nan)
         for line in out.logs:
             log.write(line)
 
@@ -1020,6 +1024,7 @@ async def run_service(
     stop_event = shutdown or asyncio.Event()
 
     def on_signal(name: str) -> None:
+        notifier.notify(f"STOPPING=1\nSTATUS=stopping: {name} received")
         dispatch(core.request_shutdown(f"{name} received", clock()))
 
     for sig in (signal.SIGTERM, signal.SIGINT):

@@ -16,6 +16,7 @@ import copy
 import csv
 import json
 import math
+import os
 import selectors
 import signal
 import socket
@@ -181,7 +182,7 @@ class Daemon:
 
 
 @contextlib.contextmanager
-def daemon_process(config: Path, *args: str) -> Iterator[Daemon]:
+def daemon_process(config: Path, *args: str, env: dict[str, str] | None = None) -> Iterator[Daemon]:
     log_path = config.parent / f"daemon-{config.stem}.log"
     with log_path.open("wb") as log:
         proc = subprocess.Popen(
@@ -189,6 +190,7 @@ def daemon_process(config: Path, *args: str) -> Iterator[Daemon]:
             cwd=REPO,
             stderr=log,
             stdout=subprocess.DEVNULL,
+            env={**os.environ, **(env or {})},
         )
     try:
         d = Daemon(proc, log_path)
@@ -428,3 +430,30 @@ def test_neutral_command_without_an_autopilot_fails_cleanly(tmp_path: Path) -> N
     r = cli("neutral", "--config", str(cfg), "--timeout", "0.5")
     assert r.returncode != 0
     assert "no autopilot heard" in r.stderr
+
+
+def test_systemd_notify_ready_status_watchdog(tmp_path: Path) -> None:
+    """READY, STATUS and WATCHDOG reach $NOTIFY_SOCKET (a datagram socket, as systemd's)."""
+    path = tmp_path / "notify.sock"
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as sock:
+        sock.bind(str(path))
+        sock.settimeout(0.2)
+        with sitl_process(tmp_path) as sim:
+            cfg = service_config(tmp_path, sim.port)
+            env = {"NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "1000000"}
+            with daemon_process(cfg, env=env) as daemon:
+                got: list[str] = []
+                end = time.monotonic() + 5.0
+                while time.monotonic() < end:
+                    with contextlib.suppress(TimeoutError):
+                        got.extend(sock.recv(4096).decode().splitlines())
+                daemon.proc.send_signal(signal.SIGTERM)
+                assert daemon.proc.wait(10.0) == 0
+                with contextlib.suppress(TimeoutError):
+                    while True:
+                        got.extend(sock.recv(4096).decode().splitlines())
+    assert got[0] == "READY=1"
+    assert any(g.startswith("STATUS=mode=idle") and "vehicle=ready" in g for g in got)
+    # Every WatchdogSec / 2 = 0.5 s from the loop: about ten in 5 s.
+    assert 7 <= got.count("WATCHDOG=1") <= 12
+    assert got[-1] == "STOPPING=1"

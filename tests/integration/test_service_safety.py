@@ -22,9 +22,13 @@ Stated times (simulated time unless marked wall):
 from __future__ import annotations
 
 import math
+import re
 import select
+import shutil
 import signal
 import socket
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -40,6 +44,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from tests.integration.test_service_e2e import (
     PASSTHROUGH_PARAMS,
+    REPO,
     Daemon,
     cli,
     daemon_process,
@@ -432,3 +437,39 @@ def test_unit_neutral_command_is_quick(tmp_path: Path) -> None:
     assert elapsed < 10.0
     assert _neutral_rows(truth).any()
     assert np.all(servo(truth)[-1] == 0)
+
+
+# ---------------------------------------------------------------- systemd
+
+
+def _analyze(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        ["systemd-analyze", *args], capture_output=True, text=True, timeout=60, check=False
+    )
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze missing")
+def test_systemd_unit_verifies_and_is_sandboxed(tmp_path: Path) -> None:
+    """`systemd-analyze verify` passes and `security --offline=yes` rates the unit <= 2.0.
+
+    verify checks that the executables exist, so the unit is checked with its
+    /opt/rov-companion paths pointed at this environment's `rov-companion`.
+    """
+    exe = Path(sys.executable).parent / "rov-companion"
+    if not exe.exists():
+        pytest.skip("rov-companion is not installed in this environment")
+    unit = (REPO / "systemd" / "rov-companion.service").read_text()
+    for key in ("Type=notify", "WatchdogSec=", "Restart=on-failure", "ExecStopPost="):
+        assert key in unit
+    assert "rov-companion neutral" in unit.split("ExecStopPost=", 1)[1].splitlines()[0]
+    rendered = tmp_path / "rov-companion.service"
+    rendered.write_text(unit.replace("/opt/rov-companion/bin/rov-companion", str(exe)))
+    verify = _analyze("verify", str(rendered))
+    assert verify.returncode == 0, verify.stderr
+    assert "rov-companion.service" not in verify.stderr, verify.stderr
+    security = _analyze("security", "--offline=yes", str(rendered))
+    match = re.search(r"Overall exposure level for \S+: ([0-9.]+)", security.stdout)
+    assert match, security.stdout[-500:]
+    exposure = float(match.group(1))
+    print(f"\nsystemd-analyze security --offline=yes: exposure {exposure}")
+    assert exposure <= 2.0
