@@ -9,6 +9,7 @@ from __future__ import annotations
 import os
 import queue
 import shutil
+import signal
 import subprocess
 import sys
 import threading
@@ -89,7 +90,8 @@ class MavProxy:
 
     def stop(self) -> None:
         if self.process.poll() is None:
-            self.process.terminate()
+            # MAVProxy ignores SIGTERM while it waits on its link; it acts on SIGINT at once.
+            self.process.send_signal(signal.SIGINT)
             try:
                 self.process.wait(timeout=5.0)
             except subprocess.TimeoutExpired:
