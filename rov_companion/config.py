@@ -25,12 +25,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
+import numpy as np
 import yaml
 
-from rov_companion.controllers import CONTROLLER_NAMES, ControllerParams
+from rov_companion.controllers import CONTROLLER_NAMES, ControllerParams, make_controller
 from rov_companion.estimator import EstimatorParams
 from rov_companion.mavlink.link import parse_endpoint
-from rov_companion.mpc import MpcParams
+from rov_companion.model import rigid_body_mass
+from rov_companion.mpc import MpcError, MpcParams
 from rov_companion.observer import ObserverParams
 from rov_companion.thrusters import ThrustCurve, ThrusterOutput
 from rov_companion.trajectory import Circle, FigureEight, Hold, Line
@@ -53,6 +55,10 @@ ModeName = Literal[
     "STABILIZE", "ACRO", "ALT_HOLD", "AUTO", "GUIDED", "CIRCLE", "SURFACE", "POSHOLD", "MANUAL"
 ]
 ControllerName = Literal["dobmpc", "mpc", "pid"]
+
+# More sides than this buy nothing (the inscribed polygon is within 0.1 % of the disc) and
+# only grow the QP.
+MAX_POLYGON_SIDES = 64
 
 # PyYAML (YAML 1.1) reads "1e-3" as a string; such strings are numbers here.
 _FLOAT_TEXT = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$")
@@ -120,6 +126,8 @@ def _coerce(tp: Any, value: Any, path: str) -> Any:
             raise ConfigError(path, f"expected a number, got {value!r}")
         if math.isnan(value):
             raise ConfigError(path, "is not a number (NaN)")
+        if math.isinf(value):
+            raise ConfigError(path, f"{value} is not finite")
         return float(value)
     if tp is str:
         if not isinstance(value, str):
@@ -157,6 +165,8 @@ def load_dataclass(cls: type[T], data: Any, path: str = "") -> T:
 
 def _check_field(cls: type[Any], name: str, value: Any, path: str) -> None:
     """Checks that must name an element, before the dataclass's own checks run."""
+    if (cls, name) == (MpcParams, "polygon_sides") and not 4 <= value <= MAX_POLYGON_SIDES:
+        raise ConfigError(path, f"{value} not in 4..{MAX_POLYGON_SIDES}")
     sizes = {(MpcParams, "Q_diag"): 6, (MpcParams, "R_diag"): 4}
     if (cls, name) in sizes and len(value) != sizes[(cls, name)]:
         raise ConfigError(path, f"expected {sizes[(cls, name)]} values, got {len(value)}")
@@ -361,12 +371,23 @@ def check_vehicle(v: VehicleConfig, base_dir: Path, path: str = "vehicle") -> Th
         raise ConfigError(f"{path}.controller.rigid_body.mass_kg", "must be > 0")
     if not (math.isfinite(rb.inertia_z_kg_m2) and rb.inertia_z_kg_m2 > 0):
         raise ConfigError(f"{path}.controller.rigid_body.inertia_z_kg_m2", "must be > 0")
+    if np.linalg.eigvalsh(rigid_body_mass(rb)).min() <= 0.0:
+        raise ConfigError(
+            f"{path}.controller.rigid_body",
+            "the mass matrix is not positive definite: inertia_z_kg_m2 must exceed "
+            "mass_kg * (x_g^2 + y_g^2)",
+        )
     geo = cp.geometry
     n = len(geo.angles_rad)
     if len(geo.positions_body_m) != n:
         raise ConfigError(
             f"{path}.controller.geometry.positions_body_m",
             f"{len(geo.positions_body_m)} positions for {n} angles",
+        )
+    if n < 3 or np.linalg.matrix_rank(geo.B_h()) < 3:
+        raise ConfigError(
+            f"{path}.controller.geometry",
+            "the thrusters cannot produce every horizontal force and moment (rank < 3)",
         )
     outs = v.thrusters.outputs
     if len(outs) != n:
@@ -405,6 +426,13 @@ def check_vehicle(v: VehicleConfig, base_dir: Path, path: str = "vehicle") -> Th
             f"{mpc_path}.thrust_max_n",
             f"{cp.mpc.thrust_max_n:g} N is beyond the thrust curve's {curve.thrust_max_n:.2f} N",
         )
+    try:
+        # Builds the MPC (terminal law, Lyapunov P, QP set-up): what the daemon will run.
+        make_controller("dobmpc", cp)
+    except (MpcError, ValueError, np.linalg.LinAlgError) as exc:
+        raise ConfigError(
+            f"{path}.controller.mpc", f"the controller cannot be built: {exc}"
+        ) from exc
     return curve
 
 
@@ -482,7 +510,7 @@ def _load_trajectory(data: Any, path: str) -> TrajectorySpec | None:
     if not isinstance(data, Mapping) or "shape" not in data:
         raise ConfigError(path, f"expected a mapping with shape: {' | '.join(_SHAPES)}")
     shape = data["shape"]
-    if shape not in _SHAPES:
+    if not isinstance(shape, str) or shape not in _SHAPES:
         raise ConfigError(f"{path}.shape", f"{shape!r} is not one of {', '.join(_SHAPES)}")
     spec: TrajectorySpec = load_dataclass(
         _SHAPES[shape], {k: v for k, v in data.items() if k != "shape"}, path
@@ -492,9 +520,11 @@ def _load_trajectory(data: Any, path: str) -> TrajectorySpec | None:
 
 def _read_yaml(path: Path) -> Any:
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError("", f"cannot read {path}: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise ConfigError("", f"{path}: not UTF-8 text (byte {exc.start})") from exc
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:

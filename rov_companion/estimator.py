@@ -27,6 +27,8 @@ from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
 
+MAX_STD = 1e3
+
 _H_POSITION = np.array(
     [
         [1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
@@ -68,23 +70,27 @@ class EstimatorParams:
 
     def __post_init__(self) -> None:
         stds = (
-            self.pos_std_m,
-            self.vel_std_m_s,
-            self.yaw_std_rad,
-            self.yaw_rate_std_rad_s,
-            self.accel_std_m_s2,
-            self.yaw_accel_std_rad_s2,
+            "pos_std_m",
+            "vel_std_m_s",
+            "yaw_std_rad",
+            "yaw_rate_std_rad_s",
+            "accel_std_m_s2",
+            "yaw_accel_std_rad_s2",
         )
-        if not all(math.isfinite(s) and s > 0.0 for s in stds):
-            raise ValueError("estimator: standard deviations must be finite and > 0")
-        limits = (
-            self.max_abs_pos_m,
-            self.max_speed_m_s,
-            self.max_yaw_rate_rad_s,
-            self.max_abs_roll_pitch_rad,
-        )
-        if not all(math.isfinite(v) and v > 0.0 for v in limits):
-            raise ValueError("estimator: limits must be finite and > 0")
+        for name in stds:
+            value = getattr(self, name)
+            # The upper bound keeps the variances (std squared) far from overflow.
+            if not (math.isfinite(value) and 0.0 < value <= MAX_STD):
+                raise ValueError(f"estimator.{name}: {value} not in (0, {MAX_STD:g}]")
+        for name in (
+            "max_abs_pos_m",
+            "max_speed_m_s",
+            "max_yaw_rate_rad_s",
+            "max_abs_roll_pitch_rad",
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"estimator.{name}: must be finite and > 0")
         if self.max_age_ms <= 0 or self.clock_reset_ms <= 0:
             raise ValueError("estimator: max_age_ms and clock_reset_ms must be > 0")
 

@@ -204,7 +204,44 @@ def _edit(path: str, value: Any, delete: bool = False) -> dict[str, Any]:
             "tracking.trajectory.radius",
             "unknown key",
         ),
-        ("estimator.pos_std_m", 0.0, "estimator", "standard deviations"),
+        ("estimator.pos_std_m", 0.0, "estimator", "pos_std_m"),
+        ("estimator.yaw_std_rad", 1e308, "estimator", "yaw_std_rad"),
+        (
+            "vehicle.controller.geometry.angles_rad",
+            [0.0] * 4,
+            "vehicle.controller.geometry",
+            "rank",
+        ),
+        (
+            "vehicle.controller.geometry.angles_rad",
+            [float("inf"), 0, 1, 2],
+            "vehicle.controller.geometry.angles_rad[0]",
+            "finite",
+        ),
+        (
+            "vehicle.controller.rigid_body.mass_kg",
+            1e4,
+            "vehicle.controller.rigid_body",
+            "positive definite",
+        ),
+        (
+            "vehicle.controller.mpc.polygon_sides",
+            10**6,
+            "vehicle.controller.mpc.polygon_sides",
+            "4..64",
+        ),
+        (
+            "vehicle.controller.mpc.c_s_times_dt",
+            1e-300,
+            "vehicle.controller.mpc",
+            "cannot be built",
+        ),
+        (
+            "tracking.trajectory",
+            {"shape": ["circle"]},
+            "tracking.trajectory.shape",
+            "is not one of",
+        ),
     ],
 )
 def test_mistakes_name_their_key(path: str, value: Any, key_path: str, text: str) -> None:
@@ -247,6 +284,9 @@ def test_unreadable_and_invalid_files(tmp_path: Path) -> None:
     (tmp_path / "bad.yaml").write_text("loop: [unclosed\n")
     with pytest.raises(ConfigError, match="not valid YAML"):
         load_service_config(tmp_path / "bad.yaml")
+    (tmp_path / "latin1.yaml").write_bytes(b"loop: {controller: dobmpc}\n# \xff\n")
+    with pytest.raises(ConfigError, match="not UTF-8"):
+        load_service_config(tmp_path / "latin1.yaml")
     (tmp_path / "list.yaml").write_text("- 1\n- 2\n")
     with pytest.raises(ConfigError, match="mapping"):
         load_service_config(tmp_path / "list.yaml")
