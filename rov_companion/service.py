@@ -728,14 +728,14 @@ class ServiceCore:
         if cmd == CMD_START:
             result, text = self._start(out, now_s)
         elif cmd == CMD_HOLD:
-            result, text = self._continue(out) if round(msg.param1) == 1 else self._hold(out)
+            result, text = self._continue(out) if msg.param1 == 1.0 else self._hold(out)
         elif cmd == CMD_STOP:
             result, text = mav.MAV_RESULT_ACCEPTED, "stopping"
             if self.mode is Mode.IDLE and self._start_deadline_s is None:
                 text = "idle"
             else:
                 self._begin_stop(out, "stop command", now_s, fault=False)
-        elif cmd == CMD_STATUS and round(msg.param1) == mav.MAVLINK_MSG_ID_STATUSTEXT:
+        elif cmd == CMD_STATUS and msg.param1 == float(mav.MAVLINK_MSG_ID_STATUSTEXT):
             result = mav.MAV_RESULT_ACCEPTED
             self._text_id = self._text_id % 65535 + 1
             for m in status_texts(self.status_text(), self._text_id):
@@ -1181,7 +1181,8 @@ async def control_command(
                     if int(msg.result) == mav.MAV_RESULT_ACCEPTED:
                         return True, f"{action}: accepted"
                     # The STATUSTEXT with the reason is sent just before the ACK.
-                    name = mav.enums["MAV_RESULT"][int(msg.result)].name
+                    entry = mav.enums["MAV_RESULT"].get(int(msg.result))
+                    name = entry.name if entry is not None else f"result {msg.result}"
                     return False, f"{action}: {name}" + (f" ({refusal})" if refusal else "")
         return False, f"{action}: no answer from the daemon at {endpoint}"
     finally:

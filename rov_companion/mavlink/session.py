@@ -558,7 +558,8 @@ class VehicleSession:
             return
         changes: list[tuple[str, float]] = []
         for p in c.passthrough:
-            have = round(values[p.param_id])
+            raw = values[p.param_id]
+            have = round(raw) if math.isfinite(raw) else -1
             if have == p.function:
                 continue
             if not c.set_params:
@@ -571,6 +572,9 @@ class VehicleSession:
             changes.append((p.param_id, float(p.function)))
             self._needs_reboot.append(f"{p.param_id} {have} -> {p.function}")
         rc_time = values["RC_OVERRIDE_TIME"]
+        if not math.isfinite(rc_time):
+            self._refuse(f"RC_OVERRIDE_TIME reads {rc_time}")
+            return
         if (
             c.set_params
             and c.rc_override_time_s is not None
@@ -610,9 +614,9 @@ class VehicleSession:
                     Severity.WARNING,
                 )
             return True
-        if round(gcs) != self.config.gcs_system_id:
+        if not math.isfinite(gcs) or round(gcs) != self.config.gcs_system_id:
             self._refuse(
-                f"the autopilot's GCS id is {round(gcs)} but this service sends as system "
+                f"the autopilot's GCS id is {gcs:g} but this service sends as system "
                 f"{self.config.gcs_system_id}: ArduSub would ignore its overrides"
             )
             return False

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import pytest
@@ -372,3 +373,14 @@ def test_quiet_stream_is_requested_again() -> None:
     h.run(4.0, position=False)  # a ground station reset the rates
     after = [m for m in h.ardusub.seen if m.get_type() == "COMMAND_LONG"][before:]
     assert any(m.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL and m.param1 == 32.0 for m in after)
+
+
+@pytest.mark.parametrize("name", ["SERVO2_FUNCTION", "RC_OVERRIDE_TIME", "MAV_GCS_SYSID"])
+@pytest.mark.parametrize("value", [math.nan, math.inf])
+def test_non_finite_parameter_is_refused_not_raised(name: str, value: float) -> None:
+    ardusub = FakeArduSub()
+    ardusub.params[name] = value
+    h = Harness(_config(), ardusub)
+    h.run(3.0)
+    assert h.session.phase is Phase.REFUSED
+    assert name.split("_")[0] in (h.session.refusal or "") or "GCS id" in (h.session.refusal or "")
