@@ -303,7 +303,9 @@ class StateEstimator:
         return (self._time_ms - time_boot_ms) * 1e-3
 
     def _update_position(self, s: PositionSample) -> None:
-        z = np.array([s.pos_ned_m[0], s.pos_ned_m[1], s.vel_ned_m_s[0], s.vel_ned_m_s[1]])
+        z = np.array(
+            [s.pos_ned_m[0], s.pos_ned_m[1], s.vel_ned_m_s[0], s.vel_ned_m_s[1]], dtype=float
+        )
         self._last_pos_ms = s.time_boot_ms
         if not self._pos_init:
             self._advance(s.time_boot_ms)

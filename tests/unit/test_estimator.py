@@ -197,3 +197,14 @@ def test_sample_late_against_the_other_stream_is_moved_forward() -> None:
     est.update(_pos(4000, v * 4.0, 0.0, v, 0.0))
     s = est.estimate(4047)
     assert s.eta[0] == pytest.approx(v * 4.047, abs=1e-6)
+
+
+def test_integer_samples_are_numbers_too() -> None:
+    """Samples built from ints (e.g. by a test tool) fuse like floats, late ones included."""
+    est = StateEstimator(EstimatorParams())
+    est.update(AttitudeSample(100, 0, 0, 0, 0, 0, 0))
+    est.update(PositionSample(100, (1, 2, 0), (0, 0, 0)))
+    est.update(AttitudeSample(200, 0, 0, 0, 0, 0, 0))
+    # Older than the filter (the attitude ran ahead), newer than the last position: fused.
+    assert est.update(PositionSample(150, (1, 2, 0), (0, 0, 0))).accepted
+    np.testing.assert_allclose(est.estimate(200).eta[:2], [1.0, 2.0], atol=1e-9)
