@@ -196,18 +196,14 @@ def _add_upload(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Han
         "checks it again and swaps it in only if it is accepted.",
     )
     p.add_argument("file", help="trajectory file (.yaml, .csv, .waypoints)")
-    p.add_argument(
-        "--connect", required=True, help="daemon endpoint, e.g. udpout:127.0.0.1:14771"
-    )
+    p.add_argument("--connect", required=True, help="daemon endpoint, e.g. udpout:127.0.0.1:14771")
     p.add_argument("--target-system", type=int, default=255, help="daemon system id (255)")
     p.add_argument("--target-component", type=int, default=191, help="daemon component (191)")
     p.add_argument("--source-system", type=int, default=255, help="this tool's system id (255)")
     p.add_argument(
         "--source-component", type=int, default=195, help="this tool's component id (195)"
     )
-    p.add_argument(
-        "--speed", type=float, default=0.3, help=".waypoints: leg speed [m/s] (0.3)"
-    )
+    p.add_argument("--speed", type=float, default=0.3, help=".waypoints: leg speed [m/s] (0.3)")
     p.add_argument(
         "--origin",
         choices=("first", "home"),
@@ -265,8 +261,7 @@ def _cmd_upload(args: argparse.Namespace) -> int:
         message = str(exc)
         raise CliError(message if message.startswith(str(path)) else f"{path}: {message}") from None
     summary = (
-        f"'{prepared.name}': {len(prepared.points)} points, "
-        f"{prepared.trajectory.duration_s:.1f} s"
+        f"'{prepared.name}': {len(prepared.points)} points, {prepared.trajectory.duration_s:.1f} s"
     )
     if args.dry_run:
         print(f"{summary}: valid (not sent)")
@@ -288,12 +283,32 @@ def _cmd_upload(args: argparse.Namespace) -> int:
 
 
 def _add_sim(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Handler:
-    p = sub.add_parser("sim", help="run the paper's scenario and write metrics, logs and plots")
+    from rov_companion.sim_mavlink import PAPER_TRAJECTORY
+
+    p = sub.add_parser(
+        "sim",
+        help="run the paper's scenario and write metrics, logs and plots",
+        description="Run a scenario for each controller and compare them. By default the SITL "
+        "(lockstep), the daemon and the upload run as real processes over UDP loopback; "
+        "--in-process runs the controller against the same truth model with no sockets. "
+        "Metrics are computed on the simulated truth.",
+    )
     p.add_argument("--in-process", action="store_true", help="controller and plant in one process")
     p.add_argument("--out", default="out/sim", help="output folder (default: out/sim)")
     p.add_argument("--controllers", default="dobmpc,mpc", help="comma-separated: dobmpc, mpc, pid")
-    p.add_argument("--duration", type=float, default=120.0, help="seconds of simulated time")
-    p.add_argument("--seed", type=int, default=1, help="random seed of the current")
+    p.add_argument(
+        "--trajectory", default=str(PAPER_TRAJECTORY), help="trajectory file (the paper's circle)"
+    )
+    p.add_argument(
+        "--duration", type=float, default=None, help="seconds (in-process; default: trajectory's)"
+    )
+    p.add_argument("--seed", type=int, default=1, help="random seed of the current and noise")
+    p.add_argument("--current-max", type=float, default=0.1, help="current speed max [m/s] (0.1)")
+    p.add_argument("--noise-pos-m", type=float, default=0.0, help="position noise std [m] (0)")
+    p.add_argument("--noise-yaw-deg", type=float, default=0.0, help="yaw noise std [deg] (0)")
+    p.add_argument(
+        "--mass-scale", type=float, default=1.0, help="true mass / model mass (mismatch; 1)"
+    )
     return _cmd_sim
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -17,11 +18,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rov_companion.controllers import ControllerParams, VehicleState, make_controller
+from rov_companion.estimator import (
+    AttitudeSample,
+    EstimatorParams,
+    PositionSample,
+    StateEstimator,
+)
 from rov_companion.model import HorizontalModel
 from rov_companion.trajectory import Circle, Trajectory
 from rov_companion.trajectory.base import wrap_angle_rad
 from sitl.current import CurrentParams
-from sitl.dynamics import TruthParams, TruthPlant
+from sitl.dynamics import TruthParams, TruthPlant, TruthState
+from sitl.sensors import NavMeasurement, SensorNoise, Sensors
 
 FloatArray = NDArray[np.float64]
 
@@ -30,12 +38,23 @@ PAPER_START_ETA = (0.2, -0.5, np.pi / 18)
 
 class SimError(Exception):
     """A scenario that cannot be run as asked."""
+
+
 STEADY_WINDOW_S = (30.0, 120.0)
 
 
 @dataclass(frozen=True)
 class Scenario:
-    """One closed-loop run: world, start, reference and timing (defaults: the paper's)."""
+    """One closed-loop run: world, start, reference and timing (defaults: the paper's).
+
+    Navigation (both off by default, when the controller sees the true state of the step):
+    `sensor_noise` adds seeded white noise to position, velocity, yaw and yaw rate, and a
+    Kalman filter (`estimator`) turns the noisy samples into the controller's state;
+    `latency_steps` delivers each state (true or estimated) that many control steps late,
+    stamped with the time it was measured, with nothing predicting it forward. Until the
+    first delayed state arrives the controller sees the state at t = 0. The sensor noise has
+    its own random stream, so switching it on leaves the current's realisation unchanged.
+    """
 
     truth: TruthParams = field(default_factory=TruthParams)
     controller: ControllerParams = field(default_factory=ControllerParams)
@@ -45,6 +64,13 @@ class Scenario:
     dt_s: float = 0.1
     seed: int = 1
     steady_window_s: tuple[float, float] = STEADY_WINDOW_S
+    sensor_noise: SensorNoise | None = None
+    estimator: EstimatorParams = field(default_factory=EstimatorParams)
+    latency_steps: int = 0
+
+    def __post_init__(self) -> None:
+        if self.latency_steps < 0:
+            raise SimError(f"latency_steps must be >= 0, got {self.latency_steps}")
 
 
 @dataclass(frozen=True)
@@ -94,11 +120,59 @@ class RunLog:
                 f.write(f"{values},{self.status[k]}\n")
 
 
+class _Navigation:
+    """What the controller sees of the truth: exact or estimated from noisy samples, and late.
+
+    `observe(time_s, truth)` takes the truth of the present step and returns the state the
+    controller gets at it (see `Scenario` for the model).
+    """
+
+    def __init__(self, scenario: Scenario) -> None:
+        noise = scenario.sensor_noise
+        self._sensors = (
+            None
+            if noise is None
+            else Sensors(noise, np.random.default_rng([scenario.seed, 1]), depth_m=0.0)
+        )
+        self._estimator = StateEstimator(scenario.estimator)
+        self._queue: deque[tuple[float, TruthState | NavMeasurement]] = deque(
+            maxlen=scenario.latency_steps + 1
+        )
+        self._last_fused_ms: int | None = None
+
+    def observe(self, time_s: float, truth: TruthState) -> VehicleState:
+        if self._sensors is None:
+            self._queue.append((time_s, truth))
+        else:
+            self._queue.append((time_s, self._sensors.measure(truth)))
+        measured_s, sample = self._queue[0]
+        if isinstance(sample, TruthState):
+            return VehicleState(measured_s, sample.eta, sample.eta_dot)
+        time_ms = round(measured_s * 1000.0)
+        if time_ms != self._last_fused_ms:
+            self._estimator.update(PositionSample(time_ms, sample.pos_ned_m, sample.vel_ned_m_s))
+            self._estimator.update(
+                AttitudeSample(
+                    time_ms,
+                    sample.roll_rad,
+                    sample.pitch_rad,
+                    sample.yaw_rad,
+                    0.0,
+                    0.0,
+                    sample.yaw_rate_rad_s,
+                )
+            )
+            self._last_fused_ms = time_ms
+        estimate = self._estimator.estimate(time_ms)
+        return VehicleState(measured_s, estimate.eta, estimate.eta_dot)
+
+
 def run_in_process(controller_name: str, scenario: Scenario) -> RunLog:
     """Controller + truth plant in one process, stepped at `scenario.dt_s`."""
     controller = make_controller(controller_name, scenario.controller)
     model = HorizontalModel(scenario.controller.rigid_body, scenario.controller.geometry)
     plant = TruthPlant(scenario.truth, np.array(scenario.eta0), seed=scenario.seed)
+    navigation = _Navigation(scenario)
     n = round(scenario.duration_s / scenario.dt_s)
     rec: dict[str, list[object]] = {
         k: [] for k in ("t", "eta", "eta_dot", "ref", "dh", "dt", "f", "c")
@@ -112,7 +186,7 @@ def run_in_process(controller_name: str, scenario: Scenario) -> RunLog:
     for k in range(n + 1):
         t = k * scenario.dt_s
         reference = scenario.trajectory.sample(t)
-        step = controller.step(VehicleState(t, truth.eta, truth.eta_dot), reference)
+        step = controller.step(navigation.observe(t, truth), reference)
         psi = float(truth.eta[2])
         d_true = plant.eta_ddot(step.forces_n) - model.known_acceleration(
             psi, truth.eta_dot, step.forces_n
@@ -197,17 +271,17 @@ def run_metrics(log: RunLog, scenario: Scenario) -> dict[str, object]:
         thrust_saturated_fraction=float(np.mean(saturated)),
         wall_time_s=float(log.wall_time_s),
         realtime_factor=float(scenario.duration_s / log.wall_time_s),
-        disturbance_est_err_rms=[
-            float(v)
-            for v in np.sqrt(
-                np.mean(
-                    (log.d_hat - log.d_true)[log.time_s >= scenario.steady_window_s[0]] ** 2,
-                    axis=0,
-                )
-            )
-        ],
+        disturbance_est_err_rms=_disturbance_error_rms(log, scenario.steady_window_s[0]),
     )
     return m
+
+
+def _disturbance_error_rms(log: RunLog, since_s: float) -> list[float] | None:
+    """RMS of D_hat - d_M per axis after `since_s`; None where the true d_M is not known."""
+    err = (log.d_hat - log.d_true)[log.time_s >= since_s]
+    if err.size == 0 or not np.all(np.isfinite(err)):
+        return None
+    return [float(v) for v in np.sqrt(np.mean(err**2, axis=0))]
 
 
 def write_plots(logs: list[RunLog], out_dir: Path) -> list[Path]:
@@ -244,7 +318,7 @@ def write_plots(logs: list[RunLog], out_dir: Path) -> list[Path]:
     fig.savefig(paths[-1], dpi=110, bbox_inches="tight")
     plt.close(fig)
 
-    observed = [log for log in logs if np.any(log.d_hat != 0.0)]
+    observed = [log for log in logs if np.any(log.d_hat != 0.0) and np.all(np.isfinite(log.d_true))]
     if observed:
         fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
         for log in observed:
@@ -298,22 +372,46 @@ def format_table(metrics: dict[str, dict[str, object]]) -> str:
 
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
-    current = CurrentParams()
+    """The in-process scenario the `sim` flags describe (the paper's by default)."""
+    from rov_companion.trajectory.files import TrajectoryError, load_trajectory
+
+    try:
+        trajectory = load_trajectory(Path(args.trajectory))
+    except TrajectoryError as exc:
+        raise SimError(str(exc)) from None
+    duration = float(args.duration) if args.duration is not None else trajectory.duration_s
+    if not np.isfinite(duration) or duration <= 0.0:
+        raise SimError("give --duration for a trajectory without an end")
+    current = CurrentParams(speed_max_m_s=float(args.current_max))
+    noise = None
+    if args.noise_pos_m > 0.0 or args.noise_yaw_deg > 0.0:
+        noise = SensorNoise(
+            pos_m=float(args.noise_pos_m), yaw_rad=float(np.radians(args.noise_yaw_deg))
+        )
     return Scenario(
-        truth=TruthParams(current=current),
-        duration_s=float(args.duration),
+        truth=TruthParams(current=current).scaled(mass=float(args.mass_scale)),
+        trajectory=trajectory,
+        duration_s=duration,
         seed=int(args.seed),
-        steady_window_s=(min(STEADY_WINDOW_S[0], float(args.duration) / 4), float(args.duration)),
+        steady_window_s=(min(STEADY_WINDOW_S[0], duration / 4), duration),
+        sensor_noise=noise,
     )
+
+
+def _sitl_world_args(args: argparse.Namespace) -> list[str]:
+    """The same world options as SITL flags."""
+    out = ["--current-max", str(float(args.current_max))]
+    if args.noise_pos_m > 0.0:
+        out += ["--noise-pos-m", str(float(args.noise_pos_m))]
+    if args.noise_yaw_deg > 0.0:
+        out += ["--noise-yaw-rad", str(float(np.radians(args.noise_yaw_deg)))]
+    if args.mass_scale != 1.0:
+        out += ["--scale-mass", str(float(args.mass_scale))]
+    return out
 
 
 def main_sim(args: argparse.Namespace) -> int:
     """`rov-companion sim`: run each controller, print the table, write metrics, logs, plots."""
-    if not args.in_process:
-        raise SimError(
-            "sim over MAVLink (SITL + daemon processes) is not available in this version; "
-            "use --in-process"
-        )
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
     names = [n.strip() for n in str(args.controllers).split(",") if n.strip()]
@@ -321,9 +419,23 @@ def main_sim(args: argparse.Namespace) -> int:
     logs = []
     metrics: dict[str, dict[str, object]] = {}
     for name in names:
-        log = run_in_process(name, scenario)
+        if args.in_process:
+            log = run_in_process(name, scenario)
+        else:
+            from rov_companion import sim_mavlink
+
+            print(f"{name}: SITL + daemon + upload over UDP loopback ...", flush=True)
+            log = sim_mavlink.fly(
+                name,
+                Path(args.trajectory),
+                scenario.trajectory,
+                out_dir / name,
+                scenario.seed,
+                _sitl_world_args(args),
+            )
         log.write_csv(out_dir / f"{name}_log.csv")
         metrics[name] = run_metrics(log, scenario)
+        metrics[name]["mode"] = "in-process" if args.in_process else "sitl+daemon over UDP"
         logs.append(log)
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     write_plots(logs, out_dir)

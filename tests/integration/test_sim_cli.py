@@ -1,0 +1,78 @@
+"""`rov-companion sim` end to end: real SITL, daemon and upload processes, files checked."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.integration
+
+METRIC_KEYS = {
+    "pos_err_rms_m", "pos_err_max_m", "yaw_err_rms_rad", "steady_window_s", "step_time_p50_s",
+    "step_time_p99_s", "solver_failures", "thrust_saturated_fraction", "wall_time_s",
+    "realtime_factor",
+}  # fmt: skip
+PLOTS = ("fig4a_path.png", "fig4b_errors.png", "fig4c_estimation_error.png", "fig5_thrusts.png")
+
+
+def short_circle(tmp_path: Path) -> Path:
+    path = tmp_path / "circle20.yaml"
+    path.write_text("name: circle20\nshape: circle\nradius_m: 5.0\nduration_s: 20.0\n")
+    return path
+
+
+def run_sim(*args: str, timeout_s: float = 180.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "rov_companion", "sim", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        check=False,
+    )
+
+
+def check_outputs(out: Path, controllers: tuple[str, ...]) -> dict[str, dict[str, object]]:
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics) == set(controllers)
+    for name in controllers:
+        assert METRIC_KEYS <= set(metrics[name])
+        assert metrics[name]["steady_window_s"] == [5.0, 20.0]
+        lines = (out / f"{name}_log.csv").read_text().splitlines()
+        assert lines[0].startswith("time_s,") and len(lines) > 150
+    for plot in PLOTS:
+        assert (out / plot).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    return metrics
+
+
+def test_sim_over_mavlink_writes_metrics_logs_and_plots(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    result = run_sim("--out", str(out), "--trajectory", str(short_circle(tmp_path)))
+    assert result.returncode == 0, result.stderr
+    assert "DOBMPC" in result.stdout and "MPC" in result.stdout
+    metrics = check_outputs(out, ("dobmpc", "mpc"))
+    for name in ("dobmpc", "mpc"):
+        assert metrics[name]["mode"] == "sitl+daemon over UDP"
+        assert metrics[name]["solver_failures"] == 0
+    # Over [5 s, 20 s] the baseline has not converged to its steady error yet; DOBMPC has.
+    assert metrics["dobmpc"]["pos_err_rms_m"] <= 0.01
+    assert metrics["mpc"]["pos_err_rms_m"] >= 5 * metrics["dobmpc"]["pos_err_rms_m"]
+    # The daemons, SITLs and their logs stay in per-controller folders.
+    assert (out / "dobmpc" / "truth.csv").exists() and (out / "mpc" / "steps.csv").exists()
+
+
+def test_sim_in_process_writes_the_same_files(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    result = run_sim("--in-process", "--out", str(out), "--trajectory", str(short_circle(tmp_path)))
+    assert result.returncode == 0, result.stderr
+    metrics = check_outputs(out, ("dobmpc", "mpc"))
+    assert metrics["dobmpc"]["mode"] == "in-process"
+
+
+def test_sim_rejects_a_bad_trajectory_file_in_one_line(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("shape: circle\nradius_m: -5\n")
+    result = run_sim("--in-process", "--out", str(tmp_path / "o"), "--trajectory", str(bad))
+    assert result.returncode == 2
+    assert result.stderr.count("\n") == 1 and "bad.yaml" in result.stderr
