@@ -334,6 +334,47 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return bench.main_bench(args)
 
 
+def _add_sweep(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Handler:
+    p = sub.add_parser(
+        "sweep",
+        help="run a Monte Carlo sweep (currents, model errors, noise, latency) and summarise it",
+        description="Run every run of a sweep file that is not yet in its results file "
+        "(in-process closed loop), then write the summary (JSON) and plots and print the "
+        "summary or, with --markdown, the README table.",
+    )
+    p.add_argument("file", help="sweep file (YAML), e.g. configs/sweeps/quick.yaml")
+    p.add_argument("--out", help="output folder (default: out/sweep/NAME)")
+    p.add_argument(
+        "--backend",
+        choices=("process", "ray", "serial"),
+        default="process",
+        help="process pool on this machine (default), Ray, or one run after another here",
+    )
+    p.add_argument("--workers", type=int, help="processes / local Ray CPUs (default: all cores)")
+    p.add_argument("--address", help="Ray cluster to use, e.g. auto (with --backend ray)")
+    p.add_argument("--markdown", action="store_true", help="print the README table (markdown)")
+    p.add_argument("--dry-run", action="store_true", help="count the runs to do, run nothing")
+    p.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="progress bar on stderr (default: when stderr is a terminal)",
+    )
+    p.add_argument(
+        "--through-sitl", action="store_true", help="run over MAVLink (not in this version)"
+    )
+    return _cmd_sweep
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from rov_companion import sweep
+
+    try:
+        return sweep.main_sweep(args)
+    except sweep.SweepError as exc:
+        raise CliError(f"sweep: {exc}") from None
+
+
 def build_parser() -> tuple[argparse.ArgumentParser, dict[str, Handler]]:
     parser = argparse.ArgumentParser(
         prog="rov-companion",
@@ -341,7 +382,15 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, Handler]]:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     handlers: dict[str, Handler] = {}
-    for add in (_add_run, _add_neutral, _add_status, _add_upload, _add_sim, _add_bench):
+    for add in (
+        _add_run,
+        _add_neutral,
+        _add_status,
+        _add_upload,
+        _add_sim,
+        _add_bench,
+        _add_sweep,
+    ):
         handlers[add.__name__.removeprefix("_add_")] = add(sub)
     control = _add_control(sub)
     for name in ("start", "hold", "stop"):
