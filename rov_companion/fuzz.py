@@ -34,6 +34,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import itertools
 import json
 import math
 import random
@@ -47,7 +48,7 @@ import tempfile
 import threading
 import time
 import types
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final, Literal
@@ -108,11 +109,16 @@ class Datagram:
 
 @dataclass(frozen=True)
 class FuzzPeers:
-    """Who is who: the autopilot's ids, the daemon's (targets) and a ground tool's (sources)."""
+    """Who is who: the autopilot's ids, the daemon's (targets) and a ground tool's (sources).
+
+    `wrong_ids` never sends from these, nor from `never_from` (to fuzz with foreign ids only,
+    pass other ids here and the real autopilot's in `never_from`).
+    """
 
     autopilot: Ids = (1, 1)
     daemon: Ids = (255, 191)
     ground: Ids = (255, 190)
+    never_from: tuple[Ids, ...] = ()
 
 
 class MavlinkFuzzer:
@@ -137,7 +143,7 @@ class MavlinkFuzzer:
         self._kinds = tuple(kinds)
         self._mav = mavlink2.MAVLink(None)
         self._signed = mavlink2.MAVLink(None)
-        self._signed.signing.secret_key = bytes(self._rng.randrange(256) for _ in range(32))
+        self._signed.signing.secret_key = self._rng.randbytes(32)
         self._signed.signing.sign_outgoing = True
         self._types = FROM_AUTOPILOT + FROM_GROUND if stream == "autopilot" else FROM_GROUND
         self._time_boot_ms = self._rng.randrange(10_000, 1_000_000)
@@ -201,7 +207,7 @@ class MavlinkFuzzer:
     def _random_value(self, ftype: str, n: int) -> Any:
         rng = self._rng
         if ftype == "char":
-            return bytes(rng.randrange(256) for _ in range(rng.randint(0, n)))
+            return rng.randbytes(rng.randint(0, n))
         if ftype in ("float", "double"):
             one: Callable[[], Any] = lambda: rng.choice(  # noqa: E731
                 (rng.uniform(-1e6, 1e6), rng.choice(_NONFINITE), rng.choice(_ABSURD_FLOATS))
@@ -231,7 +237,7 @@ class MavlinkFuzzer:
     # -- the kinds ------------------------------------------------------------------------
 
     def _make_random_bytes(self) -> bytes:
-        return bytes(self._rng.randrange(256) for _ in range(self._rng.randint(0, 300)))
+        return self._rng.randbytes(self._rng.randint(0, 300))
 
     def _make_random_frame(self) -> bytes:
         rng = self._rng
@@ -246,7 +252,7 @@ class MavlinkFuzzer:
             + bytes([rng.randrange(256), rng.randrange(256)])
             + msgid.to_bytes(3, "little")
         )
-        body = bytes(rng.randrange(256) for _ in range(length + 2))
+        body = rng.randbytes(length + 2)
         return header + body
 
     def _make_random_fields(self) -> bytes:
@@ -282,7 +288,8 @@ class MavlinkFuzzer:
     def _make_wrong_ids(self) -> bytes:
         cls = self._message_class()
         values = self._plausible(cls)
-        right = {self.peers.autopilot, self.peers.ground, self.peers.daemon}
+        p = self.peers
+        right = {p.autopilot, p.ground, p.daemon, *p.never_from}
         while (source := (self._rng.randrange(256), self._rng.randrange(256))) in right:
             pass
         if "target_system" in values and self._rng.random() < 0.5:
@@ -318,7 +325,7 @@ class MavlinkFuzzer:
     def _make_oversized(self) -> bytes:
         rng = self._rng
         if rng.random() < 0.5:
-            junk = bytes(rng.randrange(256) for _ in range(rng.randint(1, 1500)))
+            junk = rng.randbytes(rng.randint(1, 1500))
             return self._good_frame() + junk
         frames = b"".join(self._good_frame() for _ in range(rng.randint(2, 30)))
         # A frame's payload is at most 255 bytes: this is far past one frame's 280.
@@ -354,15 +361,16 @@ class SendReport:
 
 def send_udp(
     address: tuple[str, int],
-    fuzzer: MavlinkFuzzer,
-    count: int,
+    datagrams: Iterable[Datagram],
     max_seconds: float,
     rate_hz: float | None = None,
     *,
     clock: Callable[[], float] = time.monotonic,
     sleep: Callable[[float], None] = time.sleep,
 ) -> SendReport:
-    """Send up to `count` datagrams to `address` within `max_seconds`, at most `rate_hz`.
+    """Send `datagrams` (e.g. ``itertools.islice(fuzzer, n)``, or a list made beforehand so
+    that making them does not slow the sending) to `address` within `max_seconds`, at most
+    `rate_hz` per second.
 
     Pacing matters when the receiver's counts are compared with what was sent: a burst
     faster than the receiver reads overflows its socket buffer, and the kernel's drops are
@@ -373,7 +381,7 @@ def send_udp(
     start = clock()
     stopped_by: Literal["count", "time"] = "count"
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        for i in range(count):
+        for i, d in enumerate(datagrams):
             now = clock()
             if now - start >= max_seconds:
                 stopped_by = "time"
@@ -382,7 +390,6 @@ def send_udp(
                 ahead_s = start + i / rate_hz - now
                 if ahead_s > 0.0:
                     sleep(ahead_s)
-            d = fuzzer.next()
             try:
                 sock.sendto(d.data, address)
             except OSError:
@@ -1019,7 +1026,8 @@ def _mavlink(args: argparse.Namespace) -> dict[str, Any]:
     kinds = tuple(k.strip() for k in args.kinds.split(",")) if args.kinds else DATAGRAM_KINDS
     fuzzer = MavlinkFuzzer(args.seed, args.stream, peers, kinds)
     if args.target is not None:
-        report: Any = send_udp(args.target, fuzzer, args.count, args.max_seconds, args.rate_hz)
+        datagrams = itertools.islice(fuzzer, args.count)
+        report: Any = send_udp(args.target, datagrams, args.max_seconds, args.rate_hz)
     else:
         report = fuzz_service_core(args.in_process, fuzzer, args.count, args.max_seconds)
     return dataclasses.asdict(report)

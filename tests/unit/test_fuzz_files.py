@@ -52,13 +52,7 @@ KNOWN_FAILURES = (
     r"trajectory crashed (MemoryError|OverflowError)",
     r"trajectory timeout",
     r"trajectory unclear TrajectoryError: the route does not move",
-    r"config crashed UnicodeDecodeError",
-    r"config crashed TypeError: unhashable type",
-    r"config crashed (ValueError|LinAlgError): (thruster geometry|SVD did not converge)",
-    r"config crashed LinAlgError: Singular matrix",
-    r"config crashed OverflowError: \(#, 'Numerical result out of range'\)",
-    r"config crashed ValueError: Maximum allowed size exceeded",
-    r"config crashed MpcError",
+    # A trajectory configured in the service file meets the same defects.
     r"config (crashed (MemoryError|OverflowError)|timeout)",
 )
 
@@ -316,19 +310,12 @@ def test_config_with_a_control_character(config_dir: Path) -> None:
     _rejects_config(config_dir)
 
 
-@pytest.mark.xfail(
-    strict=True, reason="config.py: _read_yaml catches OSError only, not UnicodeDecodeError"
-)
 def test_config_not_utf8(config_dir: Path) -> None:
     p = config_dir / "vehicle.yaml"
     p.write_bytes(p.read_bytes() + b"\xff\xfe")
     _rejects_config(config_dir)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="config.py: _load_trajectory tests `shape not in _SHAPES` on an unhashable value",
-)
 def test_config_trajectory_shape_as_a_list(config_dir: Path) -> None:
     _edit(
         config_dir / "service.yaml",
@@ -337,11 +324,6 @@ def test_config_trajectory_shape_as_a_list(config_dir: Path) -> None:
     _rejects_config(config_dir, "tracking.trajectory.shape")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="config.py: check_vehicle does not check the geometry's rank (the model raises "
-    "ValueError when the daemon's core is built)",
-)
 def test_config_thrusters_all_pointing_one_way(config_dir: Path) -> None:
     _edit(
         config_dir / "vehicle.yaml",
@@ -350,11 +332,6 @@ def test_config_thrusters_all_pointing_one_way(config_dir: Path) -> None:
     _rejects_config(config_dir, "geometry")
 
 
-@pytest.mark.filterwarnings("ignore::RuntimeWarning")
-@pytest.mark.xfail(
-    strict=True,
-    reason="config.py: _coerce rejects NaN but not infinity (SVD fails in the model)",
-)
 def test_config_infinite_thruster_angle(config_dir: Path) -> None:
     def edit(d: dict[str, Any]) -> None:
         d["controller"]["geometry"]["angles_rad"][0] = float("-inf")
@@ -363,18 +340,11 @@ def test_config_infinite_thruster_angle(config_dir: Path) -> None:
     _rejects_config(config_dir, "angles_rad")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="estimator.py: EstimatorParams accepts std 1e308, whose square overflows in reset()",
-)
 def test_config_enormous_estimator_std(config_dir: Path) -> None:
     _edit(config_dir / "service.yaml", lambda d: d["estimator"].update(pos_std_m=1e308))
     _rejects_config(config_dir, "pos_std_m")
 
 
-@pytest.mark.xfail(
-    strict=True, reason="config.py / mpc.py: polygon_sides has no upper bound (numpy ValueError)"
-)
 def test_config_enormous_polygon(config_dir: Path) -> None:
     _edit(
         config_dir / "vehicle.yaml", lambda d: d["controller"]["mpc"].update(polygon_sides=10**23)
@@ -382,21 +352,11 @@ def test_config_enormous_polygon(config_dir: Path) -> None:
     _rejects_config(config_dir, "polygon_sides")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="config.py: the controller is not built while loading, so MpcError (terminal law "
-    "unstable) escapes when the daemon's core is built",
-)
 def test_config_terminal_law_that_does_not_stabilise(config_dir: Path) -> None:
     _edit(config_dir / "vehicle.yaml", lambda d: d["controller"]["mpc"].update(c_s_times_dt=1e-300))
     _rejects_config(config_dir, "mpc")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="config.py: the rigid-body mass matrix is not checked (I_z <= m (x_g^2 + y_g^2) "
-    "makes it singular; the model raises LinAlgError when the trajectory is validated)",
-)
 def test_config_mass_matrix_not_positive_definite(config_dir: Path) -> None:
     # 2 kg m^2 - 10 000 kg * (0.01^2 + 0.01^2) m^2 = 0.
     _edit(config_dir / "vehicle.yaml", lambda d: d["controller"]["rigid_body"].update(mass_kg=1e4))
