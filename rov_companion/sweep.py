@@ -56,7 +56,9 @@ import math
 import multiprocessing
 import os
 import re
+import shutil
 import sys
+import tempfile
 import time
 import types
 import zlib
@@ -75,7 +77,9 @@ from rov_companion.estimator import EstimatorParams
 from rov_companion.sim import (
     PAPER_START_ETA,
     STEADY_WINDOW_S,
+    RunLog,
     Scenario,
+    SimError,
     run_in_process,
     run_metrics,
 )
@@ -210,6 +214,9 @@ class RunSettings:
     sensor_noise: SensorNoise = field(default_factory=_default_sensor_noise)
     estimator: EstimatorParams = field(default_factory=EstimatorParams)
     failure: FailureLimits = field(default_factory=FailureLimits)
+    # Each run over MAVLink: SITL, daemon and CLI as processes (`sim_mavlink.fly`). Added to
+    # the run id only when set, so that in-process runs keep the ids they always had.
+    through_sitl: bool = field(default=False, metadata={"in_run_id": False})
 
 
 @dataclass(frozen=True)
@@ -664,7 +671,9 @@ def _canonical(value: Any) -> Any:
         return {
             "type": type(value).__name__,
             "fields": {
-                f.name: _canonical(getattr(value, f.name)) for f in dataclasses.fields(value)
+                f.name: _canonical(getattr(value, f.name))
+                for f in dataclasses.fields(value)
+                if f.metadata.get("in_run_id", True)
             },
         }
     if isinstance(value, bool | str | None):
@@ -682,11 +691,10 @@ def _canonical(value: Any) -> Any:
 
 def task_id(task: RunTask) -> str:
     """Stable hash of everything a run depends on (16 hex digits of SHA-256)."""
-    payload = json.dumps(
-        {"version": RESULTS_VERSION, "task": _canonical(task)},
-        sort_keys=True,
-        separators=(",", ":"),
-    )
+    content: dict[str, Any] = {"version": RESULTS_VERSION, "task": _canonical(task)}
+    if task.settings.through_sitl:
+        content["through_sitl"] = True
+    payload = json.dumps(content, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
@@ -729,7 +737,10 @@ def run_one(task: RunTask) -> Row:
     started = time.perf_counter()
     try:
         scenario = task.scenario()
-        log = run_in_process(task.controller, scenario)
+        if task.settings.through_sitl:
+            log = _fly_through_sitl(task.controller, scenario)
+        else:
+            log = run_in_process(task.controller, scenario)
         m = run_metrics(log, scenario)
     except Exception as exc:
         row.update({c: math.nan for c in METRIC_COLUMNS})
@@ -772,6 +783,74 @@ def run_one(task: RunTask) -> Row:
         wall_time_s=time.perf_counter() - started,
     )
     return row
+
+
+def _plain(value: Any) -> Any:
+    """Dataclass fields as YAML-safe lists and mappings."""
+    if isinstance(value, Mapping):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    return value
+
+
+def _fly_through_sitl(controller: str, scenario: Scenario) -> RunLog:
+    """One run over MAVLink: the scenario's world as a SITL configuration file, the reference
+    as timed points up to the run's duration (the run ends where the upload ends).
+
+    The work folder is removed after a run that worked and kept (named in the error) after
+    one that did not.
+    """
+    from rov_companion import sim_mavlink
+    from rov_companion.trajectory.files import load_trajectory
+
+    work_dir = Path(tempfile.mkdtemp(prefix="rov-sweep-"))
+    try:
+        steps = round(scenario.duration_s / scenario.dt_s)
+        reference = work_dir / "reference.csv"
+        with reference.open("w", newline="") as f:
+            writer = csv.writer(f)
+            writer.writerow(("t_s", "x_m", "y_m", "yaw_rad"))
+            for k in range(steps + 1):
+                t = k * scenario.dt_s
+                eta = scenario.trajectory.sample(t).eta
+                writer.writerow((repr(t), *(repr(float(v)) for v in eta)))
+        noise = scenario.sensor_noise or SensorNoise()
+        config = {
+            "world": {
+                "vehicle": _plain(dataclasses.asdict(scenario.truth)),
+                "initial_pos_ned_m": list(scenario.eta0[:2]),
+                "initial_yaw_rad": scenario.eta0[2],
+            },
+            "sensors": dataclasses.asdict(noise),
+        }
+        sitl_config = work_dir / "sitl.yaml"
+        sitl_config.write_text(yaml.safe_dump(config))
+        log = sim_mavlink.fly(
+            controller,
+            reference,
+            load_trajectory(reference),
+            work_dir / "run",
+            scenario.seed,
+            ["--config", str(sitl_config)],
+        )
+    except Exception as exc:
+        raise SimError(f"{exc} (work folder {work_dir})") from exc
+    shutil.rmtree(work_dir, ignore_errors=True)
+    return log
+
+
+def check_through_sitl(spec: SweepSpec) -> None:
+    """What a run over MAVLink cannot vary: the daemon brings its own controller and estimator
+    (configs/vehicle.yaml, configs/service.yaml), and the link adds no latency of its own."""
+    for axis in spec.axes:
+        values = axis.values if isinstance(axis, GridAxis) else axis.params
+        if axis.name == "latency_steps" and any(v != 0 for v in values):
+            raise SweepError(f"axes.{axis.name}", "is not available with --through-sitl")
+    if spec.settings.controller != ControllerParams():
+        raise SweepError("controller", "with --through-sitl the daemon's vehicle file is used")
+    if spec.settings.estimator != EstimatorParams():
+        raise SweepError("estimator", "with --through-sitl the daemon's service file is used")
 
 
 # -------------------------------------------------------------------------- results file
@@ -1322,11 +1401,8 @@ def main_sweep(args: argparse.Namespace) -> int:
     """`rov-companion sweep FILE`: run what is not done yet, then summary, plots, table."""
     spec = load_sweep(Path(args.file))
     if args.through_sitl:
-        raise SweepError(
-            "--through-sitl",
-            "runs over MAVLink (SITL + daemon processes) are not available "
-            "in this version; sweeps run the in-process closed loop",
-        )
+        check_through_sitl(spec)
+        spec = replace(spec, settings=replace(spec.settings, through_sitl=True))
     backend = make_backend(args.backend, args.workers, args.address)
     out_dir = Path(args.out) if args.out else Path("out") / "sweep" / spec.name
     results_path = out_dir / "results.csv"

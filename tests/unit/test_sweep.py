@@ -31,6 +31,7 @@ from rov_companion.sweep import (
     SerialBackend,
     SweepError,
     SweepOutcome,
+    check_through_sitl,
     execute,
     expand,
     load_sweep,
@@ -216,6 +217,22 @@ def test_run_id_changes_with_every_input_and_not_otherwise() -> None:
         ids.add(task_id(v))
     assert len(ids) == 1 + len(variants)
     assert task_id(RunTask("dobmpc", Circle(), 1, RunSettings())) == task_id(base)
+
+
+def test_runs_through_the_sitl_have_their_own_ids() -> None:
+    base = RunTask("dobmpc", Circle(), 1, RunSettings())
+    sitl = dataclasses.replace(base, settings=RunSettings(through_sitl=True))
+    assert task_id(sitl) != task_id(base)
+
+
+def test_what_a_run_through_the_sitl_cannot_vary_is_refused() -> None:
+    check_through_sitl(spec_of(axes={"latency_steps": 0}))
+    with pytest.raises(SweepError, match=r"axes\.latency_steps"):
+        check_through_sitl(spec_of(axes={"latency_steps": {"choice": [0, 1]}}))
+    with pytest.raises(SweepError, match="controller: with --through-sitl"):
+        check_through_sitl(spec_of(controller={"pid": {"damping_ratio": [0.8, 0.8, 0.8]}}))
+    with pytest.raises(SweepError, match="estimator: with --through-sitl"):
+        check_through_sitl(spec_of(estimator={"pos_std_m": 0.05}))
 
 
 def test_run_ids_are_the_same_in_another_process() -> None:
@@ -507,7 +524,7 @@ def test_sweep_command_prints_the_table_and_resumes(tmp_path: Path, capsys) -> N
 @pytest.mark.parametrize(
     ("extra", "message"),
     [
-        (["--through-sitl"], "--through-sitl: runs over MAVLink"),
+        (["--through-sitl"], "axes.latency_steps: is not available with --through-sitl"),
         (["--address", "auto"], "--address: only with --backend ray"),
         (["--workers", "0"], "--workers: must be >= 1"),
     ],
