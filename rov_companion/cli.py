@@ -339,8 +339,8 @@ def _add_sweep(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Hand
         "sweep",
         help="run a Monte Carlo sweep (currents, model errors, noise, latency) and summarise it",
         description="Run every run of a sweep file that is not yet in its results file "
-        "(in-process closed loop), then write the summary (JSON) and plots and print the "
-        "summary or, with --markdown, the README table.",
+        "(in-process closed loop by default), then write the summary (JSON) and plots and "
+        "print the summary or, with --markdown, the README table.",
     )
     p.add_argument("file", help="sweep file (YAML), e.g. configs/sweeps/quick.yaml")
     p.add_argument("--out", help="output folder (default: out/sweep/NAME)")
@@ -361,7 +361,9 @@ def _add_sweep(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Hand
         help="progress bar on stderr (default: when stderr is a terminal)",
     )
     p.add_argument(
-        "--through-sitl", action="store_true", help="run over MAVLink (not in this version)"
+        "--through-sitl",
+        action="store_true",
+        help="each run over MAVLink: SITL, daemon and CLI as processes (slower)",
     )
     return _cmd_sweep
 
