@@ -42,6 +42,11 @@ controller. Random axes are drawn once per (seed, axis) from a generator seeded 
 
 Mismatch axes scale the simulated vehicle (the truth) while the controller keeps its nominal
 model: ``mass_scale`` 1.3 is a vehicle 30 % heavier than the controller believes.
+
+With ``--through-sitl`` each run goes over MAVLink instead (`sim_mavlink.fly`: SITL, daemon
+and CLI processes on UDP loopback), the world handed to the SITL as a configuration file and
+the reference uploaded as timed points; the daemon then uses its own vehicle and service
+files, so such a sweep may not change the controller, the estimator or the latency.
 """
 
 from __future__ import annotations
