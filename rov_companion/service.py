@@ -272,7 +272,6 @@ class ServiceCore:
         self._fallbacks = 0
         self._last_step: StepRecord | None = None
         self._start_deadline_s: float | None = None
-        self._arm_next_s = 0.0
         self._shutdown = False
         self._fault = False
         self._stop_next_s = 0.0
@@ -383,11 +382,6 @@ class ServiceCore:
         if now_s >= self._next_telemetry_s:
             self._next_telemetry_s = now_s + self.config.telemetry.period_s
             out.sends.extend(Send(m, "both") for m in self._telemetry(now_s))
-        if self._start_deadline_s is not None and now_s >= self._arm_next_s:
-            # ArduSub disarms when armed without pilot input for FS_PILOT_TIMEOUT; overrides
-            # count as pilot input, so neutral goes out while arming.
-            self._arm_next_s = now_s + self.config.loop.period_s
-            self._send_override(out, neutral_pwm(self.channels))
         if self._start_deadline_s is not None and now_s > self._start_deadline_s:
             self._start_deadline_s = None
             self._say(
@@ -462,7 +456,7 @@ class ServiceCore:
             return
         self._last_pos_ms = sample.time_boot_ms
         self._last_pos_wall_s = now_s
-        if self.active:
+        if self.active or self._start_deadline_s is not None:
             self._maybe_step(rx_ns, out)
 
     def _on_attitude(self, msg: MavMessage, rx_ns: int, now_s: float, out: CoreOutput) -> None:
@@ -480,6 +474,9 @@ class ServiceCore:
             self._on_rejected(result.reason, "ATTITUDE", now_s, out)
             return
         self._last_att_ms = sample.time_boot_ms
+        if self._start_deadline_s is not None and not self.active:
+            self._maybe_step(rx_ns, out)
+            return
         if not self.active:
             return
         if self._last_pos_ms is not None:
@@ -499,12 +496,16 @@ class ServiceCore:
             self._begin_stop(out, f"non-finite state ({what})", now_s, fault=True)
 
     def _maybe_step(self, rx_ns: int, out: CoreOutput) -> None:
-        """Step once both streams have reached the next tick (vehicle time).
+        """One override per control period, when both state streams reach the next tick.
 
         The autopilot sends LOCAL_POSITION_NED and ATTITUDE at their own phases (ArduSub's
         SITL, and this project's, send the position first): stepping on the first to arrive
         would use an attitude a period old. If one stream lags by more than half a period,
         the step goes ahead with the estimator's prediction for it.
+
+        While arming for a start the override is neutral: ArduSub disarms when armed without
+        pilot input for FS_PILOT_TIMEOUT, and overrides count as pilot input. Both go out on
+        the vehicle's clock, so a lockstep simulator gets exactly one override per state.
         """
         if self._last_pos_ms is None or self._last_att_ms is None:
             return
@@ -519,7 +520,10 @@ class ServiceCore:
         nxt = (tick if tick is not None else newest) + self._period_ms
         # After a gap, tick from now rather than catching up with a burst of steps.
         self._next_tick_ms = nxt if nxt > newest else newest + self._period_ms
-        self._control_step(newest, rx_ns, out)
+        if self.active:
+            self._control_step(newest, rx_ns, out)
+        else:
+            self._send_override(out, neutral_pwm(self.channels))
 
     def _reference(self, t_ms: int, out: CoreOutput) -> ReferencePoint | None:
         if self.mode is Mode.HOLDING:
@@ -623,7 +627,6 @@ class ServiceCore:
         if setup.arm_on_start and not self.session.armed:
             self._apply_session(self.session.request_arm(True, now_s), out)
             self._start_deadline_s = now_s + self.config.safety.arm_timeout_s
-            self._arm_next_s = now_s
             self._say(out, Severity.INFO, "arming", "arming the autopilot to start")
             return mav.MAV_RESULT_ACCEPTED, "arming"
         if not self.session.armed:
@@ -639,7 +642,7 @@ class ServiceCore:
         self._t0_ms = None
         self._traj_offset_s = 0.0
         self._traj_time_s = 0.0
-        self._next_tick_ms = None
+        # The tick keeps its phase from the arming overrides: one override per state goes on.
         self._fails = 0
         self._fault = False
         self._active_since_s = self._now_s
@@ -927,6 +930,7 @@ class CsvStepLog:
         self._file = path.open("w", newline="")
         self._writer = csv.writer(self._file)
         self._writer.writerow(CSV_COLUMNS)
+        self._file.flush()
 
     def write(self, r: StepRecord, latency_s: float) -> None:
         s, e = r.step, r.estimate

@@ -24,7 +24,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -146,13 +146,20 @@ def service_config(
 class Daemon:
     proc: subprocess.Popen[bytes]
     log_path: Path
+    _events: list[dict[str, Any]] = field(default_factory=list)
+    _offset: int = 0
 
     def events(self) -> list[dict[str, Any]]:
-        out = []
-        for line in self.log_path.read_text().splitlines():
+        """The log's JSON records so far, read incrementally (polling stays cheap)."""
+        with self.log_path.open("rb") as f:
+            f.seek(self._offset)
+            data = f.read()
+        complete = data[: data.rfind(b"\n") + 1]
+        self._offset += len(complete)
+        for line in complete.decode(errors="replace").splitlines():
             with contextlib.suppress(json.JSONDecodeError):
-                out.append(json.loads(line))
-        return out
+                self._events.append(json.loads(line))
+        return self._events
 
     def wait_for(
         self, pred: Callable[[dict[str, Any]], bool], timeout_s: float = 30.0
@@ -164,7 +171,7 @@ class Daemon:
                     return e
             if self.proc.poll() is not None:
                 break
-            time.sleep(0.05)
+            time.sleep(0.1)
         tail = "\n".join(self.log_path.read_text().splitlines()[-15:])
         raise AssertionError(f"daemon log never matched (exit {self.proc.poll()}):\n{tail}")
 
@@ -211,9 +218,19 @@ def cli(*args: str, timeout_s: float = 30.0) -> subprocess.CompletedProcess[str]
     )
 
 
+def count_rows(path: Path) -> int:
+    """Data rows written so far to a CSV log (without parsing it)."""
+    if not path.exists():
+        return 0
+    with path.open("rb") as f:
+        return max(0, f.read().count(b"\n") - 1)
+
+
 def read_csv_columns(path: Path) -> dict[str, NDArray[np.float64]]:
     with path.open() as f:
         rows = list(csv.reader(f))
+    if not rows:
+        return {}
     header, body = rows[0], [r for r in rows[1:] if len(r) == len(rows[0])]
     cols: dict[str, Any] = {}
     for i, name in enumerate(header):
@@ -230,7 +247,7 @@ def wait_until(pred: Callable[[], bool], timeout_s: float, what: str) -> None:
     while time.monotonic() < end:
         if pred():
             return
-        time.sleep(0.05)
+        time.sleep(0.2)
     raise AssertionError(f"timed out waiting for {what}")
 
 

@@ -47,6 +47,7 @@ from tests.integration.test_service_e2e import (
     REPO,
     Daemon,
     cli,
+    count_rows,
     daemon_process,
     read_csv_columns,
     service_config,
@@ -158,15 +159,14 @@ def fault_relay(upstream_port: int) -> Iterator[FaultRelay]:
 
 
 def _steps(tmp_path: Path) -> dict[str, NDArray[np.float64]]:
-    return read_csv_columns(tmp_path / "steps.csv")
+    path = tmp_path / "steps.csv"
+    return read_csv_columns(path) if path.exists() else {}
 
 
 def _wait_tracking(daemon: Daemon, tmp_path: Path, steps: int = 50) -> None:
     daemon.wait_mode("tracking", timeout_s=60.0)
     wait_until(
-        lambda: (
-            (tmp_path / "steps.csv").exists() and len(_steps(tmp_path)["time_boot_ms"]) >= steps
-        ),
+        lambda: count_rows(tmp_path / "steps.csv") >= steps,
         30.0,
         f"{steps} control steps",
     )
@@ -337,8 +337,8 @@ def test_trajectory_end(tmp_path: Path, on_end: str) -> None:
                 daemon.wait_mode("holding", timeout_s=60.0)
                 wait_until(
                     lambda: (
-                        _steps(tmp_path)["traj_time_s"][-1] >= 20.0
-                        and len(_steps(tmp_path)["time_boot_ms"]) >= 300
+                        count_rows(tmp_path / "steps.csv") >= 300
+                        and _steps(tmp_path)["traj_time_s"][-1] >= 20.0
                     ),
                     30.0,
                     "10 s of holding",
