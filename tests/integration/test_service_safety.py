@@ -10,6 +10,7 @@ SERVO_OUTPUT_RAW as an independent client sees it.
 Stated times (simulated time unless marked wall):
     SIGTERM             neutral at the next step (<= 0.2 s); the process exits within 5 s wall
     stale state         <= (stale_periods + 2) periods = 0.7 s after the last position
+    no state at all     <= stale_periods periods + 0.3 s wall after the last state
     non-finite state    <= 0.2 s after the first NaN sample
     solver failure      <= (max_solver_failures + 1) periods = 0.4 s after tracking starts
     heartbeat loss      <= heartbeat_timeout_s + 0.5 s wall after the last heartbeat
@@ -65,7 +66,8 @@ CHANNELS = (11, 12, 13, 14)
 class FaultRelay:
     """UDP relay daemon <-> SITL that can drop or poison messages from the autopilot.
 
-    `fault` is None, "drop_position", "nan_position" or "drop_heartbeat"; set it with
+    `fault` is None, "drop_position", "drop_state" (position and attitude), "nan_position" or
+    "drop_heartbeat"; set it with
     `inject`. It records the vehicle time (or wall time, for heartbeats) of the first
     message it spoiled, and the wall time of the first neutral override after that.
     """
@@ -80,6 +82,7 @@ class FaultRelay:
         self.peer: tuple[str, int] | None = None
         self.fault: str | None = None
         self.fault_time_boot_ms: int | None = None
+        self.fault_wall_s: float | None = None
         self.last_heartbeat_wall_s: float | None = None
         self.first_neutral_wall_s: float | None = None
         self.spoiled = 0
@@ -136,12 +139,16 @@ class FaultRelay:
                 return None
             self.last_heartbeat_wall_s = time.monotonic()
             return data
-        if kind != "LOCAL_POSITION_NED" or self.fault not in ("drop_position", "nan_position"):
+        state = ("LOCAL_POSITION_NED", "ATTITUDE") if self.fault == "drop_state" else ()
+        if kind not in state and (
+            kind != "LOCAL_POSITION_NED" or self.fault not in ("drop_position", "nan_position")
+        ):
             return data
         if self.fault_time_boot_ms is None:
             self.fault_time_boot_ms = int(m.time_boot_ms)
+            self.fault_wall_s = time.monotonic()
         self.spoiled += 1
-        if self.fault == "drop_position":
+        if self.fault in ("drop_position", "drop_state"):
             return None
         m.x = math.nan
         packer = mav.MAVLink(None, srcSystem=m.get_srcSystem(), srcComponent=m.get_srcComponent())
@@ -239,6 +246,24 @@ def test_stale_state(tmp_path: Path) -> None:
     neutral_ms = _first_neutral_ms(truth, last_pos_ms)
     assert neutral_ms - last_pos_ms <= (5 + 2) * PERIOD_MS
     _assert_ends_released(truth, neutral_ms)
+
+
+def test_no_state_at_all(tmp_path: Path) -> None:
+    """Position and attitude both stop: no vehicle time passes, the wall clock decides."""
+    with sitl_process(tmp_path) as sim, fault_relay(sim.port) as relay:
+        cfg, _ = _start(tmp_path, relay.port)
+        with daemon_process(cfg) as daemon:
+            _wait_tracking(daemon, tmp_path)
+            relay.inject("drop_state")
+            stop = daemon.wait_mode("stopping")
+            assert "stale state: no position" in stop["msg"]
+            daemon.wait_mode("idle")
+        truth = sim.truth()
+    assert relay.fault_wall_s is not None and relay.first_neutral_wall_s is not None
+    # stale_periods x period = 0.5 s of wall time, plus the 20 ms housekeeping tick and slack.
+    assert relay.first_neutral_wall_s - relay.fault_wall_s <= 0.5 + 0.3
+    assert relay.fault_time_boot_ms is not None
+    _assert_ends_released(truth, _first_neutral_ms(truth, relay.fault_time_boot_ms))
 
 
 def test_non_finite_state(tmp_path: Path) -> None:
