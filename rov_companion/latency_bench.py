@@ -4,8 +4,10 @@ Runs the SITL (lockstep) and the daemon as separate processes on 127.0.0.1, flie
 circle with autostart, and reads the daemon's per-step log. Its `latency_s` column is taken
 inside the daemon, on the monotonic clock: from the moment the datagram that completed the
 state (LOCAL_POSITION_NED + ATTITUDE of a tick) reached the daemon's DatagramProtocol, to the
-moment the RC_CHANNELS_OVERRIDE was handed to sendto: estimator, controller (observer, MPC
-solve), thrust curve, framing. Network transit is not part of it.
+moment the framed RC_CHANNELS_OVERRIDE was handed to the socket: decoding, estimator,
+controller (observer, MPC solve), thrust curve, framing. The kernel's send is not part of it:
+on a machine with two cores the sendto of a loopback datagram often returns only after the
+woken receiver (the SITL) has had its turn, which says nothing about the daemon.
 
 Prints one JSON object: percentiles over all steps and over the steady part (after
 `--skip-s` seconds of trajectory, when the start transient's long solves are over), plus the

@@ -996,11 +996,11 @@ async def run_service(
             targets = ("autopilot", "ground") if s.to == "both" else (s.to,)
             for name in targets:
                 link = links.get(name)
-                if link is not None:
-                    link.send(s.msg)
-            if out.step is not None and not tx_ns and s.msg.get_type() == "RC_CHANNELS_OVERRIDE":
-                # Added latency: state datagram in (DatagramProtocol) -> override handed to sendto.
-                tx_ns = time.monotonic_ns()
+                if link is not None and link.send(s.msg) and not tx_ns and out.step is not None:
+                    if s.msg.get_type() == "RC_CHANNELS_OVERRIDE":
+                        # Added latency: state datagram in -> override framed and handed to
+                        # the socket.
+                        tx_ns = link.last_tx_ns
         if out.step is not None and csv_log is not None:
             csv_log.write(out.step, (tx_ns - out.step.rx_ns) * 1e-9 if tx_ns else math.nan)
         for line in out.logs:

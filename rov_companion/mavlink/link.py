@@ -199,6 +199,9 @@ class MavlinkLink:
         self._tx_errors = 0
         self._tx_no_peer = 0
         self._closed = False
+        # Monotonic time [ns] the last frame was handed to the socket (latency measurements:
+        # what follows is the kernel's, and on a busy machine the receiver's turn to run).
+        self.last_tx_ns = 0
 
     @property
     def stats(self) -> LinkStats:
@@ -279,6 +282,7 @@ class MavlinkLink:
         if self._closed:
             return False
         data = self.codec.encode(msg)
+        self.last_tx_ns = self._clock_ns()
         try:
             if self._tcp is not None:
                 self._tcp.write(data)

@@ -474,3 +474,23 @@ def test_systemd_notify_ready_status_watchdog(tmp_path: Path) -> None:
     # Every WatchdogSec / 2 = 0.5 s from the loop: about ten in 5 s.
     assert 7 <= got.count("WATCHDOG=1") <= 12
     assert got[-1] == "STOPPING=1"
+
+
+def test_latency_benchmark_runs_and_reports(tmp_path: Path) -> None:
+    """The benchmark's JSON (figures are printed; the 5 ms target is judged on a quiet machine)."""
+    run = subprocess.run(
+        [PY, "-m", "rov_companion.latency_bench", "--duration", "20", "--out", str(tmp_path)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert run.returncode == 0, run.stderr
+    result = json.loads(run.stdout)
+    print(f"\nlatency benchmark: {run.stdout.strip()}")
+    assert result["latency_all"]["n"] >= 190
+    steady = result["latency_steady"]
+    assert 0.0 < steady["p50_ms"] <= steady["p99_ms"] <= steady["max_ms"]
+    # Latency includes the controller step, so it is never below it.
+    assert steady["p50_ms"] >= result["controller_step_steady"]["p50_ms"]
