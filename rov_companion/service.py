@@ -1080,8 +1080,8 @@ async def send_neutral_async(
     """Neutral on the passthrough channels for neutral_hold_s, then release; 0 if sent.
 
     For `rov-companion neutral` (the systemd unit's ExecStopPost): it runs after the daemon,
-    whatever way the daemon ended, so that no thruster keeps its last command. On a udpin
-    endpoint it waits (up to `timeout_s`) to hear from the autopilot, to know where to send.
+    whatever way the daemon ended, so that no thruster keeps its last command. On a udpin or
+    tcp endpoint it waits (up to `timeout_s`) to hear from the autopilot, to know where to send.
     """
     log = JsonLog(stderr, config.log.level)
     own = config.identity
@@ -1092,7 +1092,8 @@ async def send_neutral_async(
         lambda m, t: heard.set(),
     )
     try:
-        if link.endpoint.kind == "udpin":
+        if link.endpoint.kind != "udpout":
+            # udpin learns where the autopilot is from its first datagram; TCP must connect.
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(heard.wait(), timeout_s)
         if not link.has_peer:

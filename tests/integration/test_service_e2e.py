@@ -68,6 +68,7 @@ class Sitl:
     proc: subprocess.Popen[str]
     port: int
     truth_path: Path
+    tcp_port: int | None = None
 
     def truth(self) -> dict[str, NDArray[np.float64]]:
         return read_csv_columns(self.truth_path)
@@ -91,10 +92,12 @@ def sitl_process(
     ]  # fmt: skip
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, text=True)
     try:
-        line = _read_line(proc, START_TIMEOUT_S)
-        # "rov-sitl: udp 127.0.0.1:PORT"
-        port = int(line.split("udp ", 1)[1].split()[0].rsplit(":", 1)[1])
-        yield Sitl(proc, port, truth)
+        # "rov-sitl: udp 127.0.0.1:PORT [tcp 127.0.0.1:PORT]"
+        words = _read_line(proc, START_TIMEOUT_S).split()
+        ports = {
+            k: int(a.rsplit(":", 1)[1]) for k, a in zip(words[1::2], words[2::2], strict=False)
+        }
+        yield Sitl(proc, ports["udp"], truth, ports.get("tcp"))
     finally:
         _stop(proc)
         if proc.stdout is not None:
@@ -494,3 +497,29 @@ def test_latency_benchmark_runs_and_reports(tmp_path: Path) -> None:
     assert 0.0 < steady["p50_ms"] <= steady["p99_ms"] <= steady["max_ms"]
     # Latency includes the controller step, so it is never below it.
     assert steady["p50_ms"] >= result["controller_step_steady"]["p50_ms"]
+
+
+def test_autopilot_over_tcp(tmp_path: Path) -> None:
+    """The same daemon over a TCP autopilot link: set-up, tracking, and `neutral`."""
+    with sitl_process(tmp_path, extra=("--tcp", "127.0.0.1:0")) as sim:
+        assert sim.tcp_port is not None
+        cfg = service_config(
+            tmp_path,
+            sim.port,
+            autopilot={"endpoint": f"tcp:127.0.0.1:{sim.tcp_port}"},
+            tracking={"autostart": True, "on_end": "neutral",
+                      "trajectory": {"shape": "circle", "radius_m": 5.0, "duration": 30.0}},
+        )  # fmt: skip
+        with daemon_process(cfg) as daemon:
+            daemon.wait_mode("tracking", timeout_s=60.0)
+            daemon.wait_mode("idle", timeout_s=60.0)
+        result = cli("neutral", "--config", str(cfg))
+        assert result.returncode == 0, result.stderr
+        time.sleep(0.3)
+        truth = sim.truth()
+    steps = read_csv_columns(tmp_path / "steps.csv")
+    assert len(steps["time_boot_ms"]) >= 290 and np.all(steps["ok"] == 1)
+    assert np.all(servo(truth)[-1] == 0)
+    # Twice neutral: at the trajectory's end and from the `neutral` command.
+    starts = np.flatnonzero(np.diff(np.all(servo(truth) == 1500, axis=1).astype(int)) == 1)
+    assert len(starts) >= 2
