@@ -56,7 +56,7 @@ from rov_companion.trajectory.sampled import (
     route_trajectory,
 )
 from rov_companion.trajectory.shapes import Circle, FigureEight, Hold, Line
-from rov_companion.trajectory.validate import TrajectoryError
+from rov_companion.trajectory.validate import MAX_DURATION_S, TrajectoryError
 
 __all__ = ["QgcOptions", "TrajectoryError", "load_trajectory"]
 
@@ -155,6 +155,14 @@ class _Node:
         return tuple(item.number() for item in items)
 
 
+def _duration(node: _Node) -> float:
+    """A trajectory duration [s]: positive and at most MAX_DURATION_S."""
+    value = _positive(node)
+    if value > MAX_DURATION_S:
+        raise node.error(f"{value:g} s is longer than the {MAX_DURATION_S:g} s limit")
+    return value
+
+
 def _positive(node: _Node) -> float:
     value = node.number()
     if value <= 0.0:
@@ -170,7 +178,11 @@ def _not_negative(node: _Node) -> float:
 
 
 def _load_yaml(path: Path, text: str) -> Trajectory:
-    loader = yaml.SafeLoader(text)
+    try:
+        loader = yaml.SafeLoader(text)
+    except yaml.YAMLError as exc:
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise TrajectoryError(f"{path}:1: YAML: {problem}") from None
     try:
         root_node = loader.get_single_node()
         if root_node is None:
@@ -216,7 +228,7 @@ def _build_circle(name: str, keys: Keys, root: _Node) -> Trajectory:
         rate_rad_s=rate,
         phase0_rad=keys["phase0_rad"].number() if "phase0_rad" in keys else d.phase0_rad,
         center_offset_m=(cx, cy),
-        duration=_positive(keys["duration_s"]) if "duration_s" in keys else d.duration,
+        duration=_duration(keys["duration_s"]) if "duration_s" in keys else d.duration,
         name=name,
     )
 
@@ -226,7 +238,7 @@ def _build_figure8(name: str, keys: Keys, root: _Node) -> Trajectory:
     return FigureEight(
         size_m=_positive(keys["size_m"]) if "size_m" in keys else d.size_m,
         rate_rad_s=_positive(keys["rate_rad_s"]) if "rate_rad_s" in keys else d.rate_rad_s,
-        duration=_positive(keys["duration_s"]) if "duration_s" in keys else d.duration,
+        duration=_duration(keys["duration_s"]) if "duration_s" in keys else d.duration,
         name=name,
     )
 
@@ -239,7 +251,7 @@ def _build_line(name: str, keys: Keys, root: _Node) -> Trajectory:
         heading_rad=keys["heading_rad"].number() if "heading_rad" in keys else d.heading_rad,
         speed_m_s=_positive(keys["speed_m_s"]) if "speed_m_s" in keys else d.speed_m_s,
         ramp_s=_not_negative(keys["ramp_s"]) if "ramp_s" in keys else d.ramp_s,
-        duration=_positive(keys["duration_s"]) if "duration_s" in keys else d.duration,
+        duration=_duration(keys["duration_s"]) if "duration_s" in keys else d.duration,
         name=name,
     )
 
@@ -249,7 +261,7 @@ def _build_hold(name: str, keys: Keys, root: _Node) -> Trajectory:
         if required not in keys:
             raise root.error(f"missing key {required!r} for shape 'hold'")
     x, y, yaw = keys["pose"].vector(3)
-    return Hold(eta_hold=(x, y, yaw), duration=_positive(keys["duration_s"]), name=name)
+    return Hold(eta_hold=(x, y, yaw), duration=_duration(keys["duration_s"]), name=name)
 
 
 _ROUTE_KEYS = frozenset({"x_m", "y_m", "yaw_rad", "dwell_s", "speed_m_s"})
@@ -295,7 +307,10 @@ def _build_waypoints(name: str, keys: Keys, root: _Node) -> Trajectory:
                 speed_m_s=_positive(wp["speed_m_s"]) if "speed_m_s" in wp else None,
             )
         )
-    return route_trajectory(name, waypoints, options)
+    try:
+        return route_trajectory(name, waypoints, options)
+    except TrajectoryError as exc:
+        raise root.error(str(exc)) from None
 
 
 def _timed_waypoints(name: str, items: list[_Node], fixed_yaw: float | None) -> Trajectory:
@@ -456,7 +471,10 @@ def _load_qgc(path: Path, text: str, options: QgcOptions) -> Trajectory:
         )
         for _, lat, lon, hold, leg_speed in geo
     ]
-    return route_trajectory(path.stem, waypoints, options.route)
+    try:
+        return route_trajectory(path.stem, waypoints, options.route)
+    except TrajectoryError as exc:
+        raise TrajectoryError(f"{path}: {exc}") from None
 
 
 def _wrap_degrees(delta_deg: float) -> float:

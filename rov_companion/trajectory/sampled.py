@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rov_companion.trajectory.base import FloatArray, ReferencePoint, Trajectory, at_rest
-from rov_companion.trajectory.validate import TrajectoryError, check_timed_points
+from rov_companion.trajectory.validate import MAX_DURATION_S, TrajectoryError, check_timed_points
 
 
 def _knot_derivatives(t: FloatArray, p: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -235,8 +235,15 @@ def route_trajectory(
     times: list[float] = [0.0]
     poses: list[FloatArray] = [np.array([x, y, yaw])]
 
+    def fits(more_s: float) -> None:
+        if times[-1] + more_s > MAX_DURATION_S:
+            raise TrajectoryError(
+                f"the route lasts longer than {MAX_DURATION_S:g} s at these speeds"
+            )
+
     def hold(duration_s: float) -> None:
         # Sampled like a move, so that the knot derivatives at the stop see rest on both sides.
+        fits(duration_s)
         if duration_s > 0.0:
             n = math.ceil(duration_s / options.sample_period_s)
             t0 = times[-1]
@@ -253,6 +260,7 @@ def route_trajectory(
             return
         ramp_s = min(options.ramp_s, cruise_s)
         total_s = cruise_s + ramp_s
+        fits(total_s)
         n = math.ceil(total_s / options.sample_period_s)
         tau = np.linspace(0.0, total_s, n + 1)[1:]
         done = _move_profile(tau, cruise_s, ramp_s)

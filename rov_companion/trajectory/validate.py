@@ -31,6 +31,10 @@ from rov_companion.trajectory.base import FloatArray, Trajectory
 BoolArray = NDArray[np.bool_]
 
 
+# The longest trajectory accepted: a day. Longer ones are refused before anything is sampled.
+MAX_DURATION_S = 86400.0
+
+
 class TrajectoryError(ValueError):
     """A trajectory that cannot be used; the message is one line naming where and why."""
 
@@ -128,6 +132,8 @@ def check_times_s(trajectory: Trajectory, period_s: float) -> FloatArray:
     duration = trajectory.duration_s
     if not (math.isfinite(duration) and duration > 0.0):
         raise TrajectoryError(f"duration {duration} s is not a positive finite number")
+    if duration > MAX_DURATION_S:
+        raise TrajectoryError(f"duration {duration:g} s is longer than {MAX_DURATION_S:g} s")
     grid = np.linspace(0.0, duration, math.ceil(duration / period_s) + 1)
     if isinstance(trajectory, BatchSampled):
         grid = np.union1d(grid, trajectory.check_times_s)

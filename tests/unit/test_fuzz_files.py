@@ -3,11 +3,11 @@ own error type (TrajectoryError, ConfigError) and a message that names the probl
 another exception, never a hang.
 
 Three parts: the harness itself (classification, bounds, reproducibility); hand-made cases,
-one per kind of defect the fuzzer found (marked xfail, strict, until the loader named in the
-reason is fixed: they then pass and the mark must go); and a bounded campaign, run as a
+one per kind of defect the fuzzer found (each fixed: a control character in YAML, durations
+and routes too long to sample, an unprefixed route error); and a bounded campaign, run as a
 separate process with an address-space limit so that a case that allocates without bound
-fails there and not in the test process. The campaign passes when every failure it finds is
-one of those known kinds; a new kind fails it.
+fails there and not in the test process. The campaign passes only when no case crashes,
+hangs or is rejected without naming the problem.
 """
 
 from __future__ import annotations
@@ -46,15 +46,10 @@ REPO = Path(__file__).resolve().parents[2]
 CONFIGS = REPO / "configs"
 TRAJECTORIES = sorted((CONFIGS / "trajectories").glob("*.*"))
 
-# Failure signatures (see FileFuzzReport) of the defects reproduced by the xfail cases below.
-KNOWN_FAILURES = (
-    r"trajectory crashed ReaderError: unacceptable character",
-    r"trajectory crashed (MemoryError|OverflowError)",
-    r"trajectory timeout",
-    r"trajectory unclear TrajectoryError: the route does not move",
-    # A trajectory configured in the service file meets the same defects.
-    r"config (crashed (MemoryError|OverflowError)|timeout)",
-)
+# Failure signatures (see FileFuzzReport) of known, unfixed defects: none. Every defect the
+# fuzzer found has its hand-made case below and is fixed; a failure of any kind fails the
+# campaign.
+KNOWN_FAILURES: tuple[str, ...] = ()
 
 
 # ---------------------------------------------------------------- the harness
@@ -228,40 +223,22 @@ def test_trajectory_not_utf8(tmp_path: Path) -> None:
     _rejects_trajectory(_trajectory(tmp_path, "bad.yaml", b"shape: line\nname: \xff\xfe\n"))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="trajectory/files.py: yaml.SafeLoader(text) is built outside the try, so a control "
-    "character raises yaml.reader.ReaderError",
-)
 def test_trajectory_yaml_with_a_control_character(tmp_path: Path) -> None:
     _rejects_trajectory(_trajectory(tmp_path, "ctl.yaml", "shape: line\nname: a\x1bb\n"))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="trajectory/validate.py: check_times_s samples any duration; 1e12 s allocates TiB",
-)
 def test_trajectory_with_an_enormous_duration(tmp_path: Path) -> None:
     _rejects_trajectory(
         _trajectory(tmp_path, "long.yaml", "shape: circle\nduration_s: 1.0e+12\n"), "duration"
     )
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="trajectory/validate.py: an infinite-length grid (duration 1e308 s) overflows",
-)
 def test_trajectory_with_the_largest_duration(tmp_path: Path) -> None:
     _rejects_trajectory(
         _trajectory(tmp_path, "huge.yaml", "shape: figure8\nduration_s: 1.0e+308\n"), "duration"
     )
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="trajectory/sampled.py: route_trajectory samples any route length; a 1e12 m leg "
-    "allocates TiB",
-)
 def test_route_with_an_enormous_leg(tmp_path: Path) -> None:
     text = (
         "shape: waypoints\nspeed_m_s: 0.3\nwaypoints:\n"
@@ -270,11 +247,6 @@ def test_route_with_an_enormous_leg(tmp_path: Path) -> None:
     _rejects_trajectory(_trajectory(tmp_path, "far.yaml", text))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="trajectory/files.py: route_trajectory's error for a route that does not move is "
-    "not prefixed with the file",
-)
 def test_qgc_mission_that_does_not_move(tmp_path: Path) -> None:
     row = "0\t3\t16\t0\t0\t0\t0\t47.3977420\t8.5455940\t-2.0\t1"
     text = f"QGC WPL 110\n1\t{row}\n2\t{row}\n"
