@@ -39,6 +39,7 @@ import asyncio
 import contextlib
 import csv
 import enum
+import gc
 import json
 import math
 import os
@@ -1043,6 +1044,9 @@ async def run_service(
             + ((("ground_port", links["ground"].local_port),) if "ground" in links else ()),
         )
     )
+    # Everything built so far (pymavlink's dialect, the QP, the config) lives as long as the
+    # daemon: out of the collector's way, a full collection no longer walks it in mid-step.
+    gc.freeze()
     notifier.notify("READY=1\nSTATUS=idle: waiting for the autopilot")
     watchdog_every_s = notifier.watchdog_s / 2 if notifier.watchdog_s else None
     next_watchdog_s = 0.0
