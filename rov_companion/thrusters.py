@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 from dataclasses import dataclass
+from functools import cached_property
 from importlib import resources
 from pathlib import Path
 
@@ -104,19 +105,24 @@ class ThrustCurve:
         )
         return thrust
 
+    @cached_property
+    def _inverse_tables(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Strictly increasing (thrust, pwm) tables on each side of the dead band."""
+        upper = self.pwm_table_us >= PWM_NEUTRAL_US
+        lower = self.pwm_table_us <= PWM_NEUTRAL_US
+        up_pwm, up_f = self._strict(self.pwm_table_us[upper], self.thrust_table_n[upper], True)
+        lo_pwm, lo_f = self._strict(self.pwm_table_us[lower], self.thrust_table_n[lower], False)
+        return up_f, up_pwm, lo_f, lo_pwm
+
     def pwm_us(self, thrust_n: FloatArray | float) -> NDArray[np.int64]:
         """Integer pulse width [us] giving the force nearest `thrust_n` (clamped to the table)."""
         f = np.atleast_1d(np.asarray(thrust_n, dtype=float))
         if not np.all(np.isfinite(f)):
             raise ValueError("thrust command is not finite")
+        up_f, up_pwm, lo_f, lo_pwm = self._inverse_tables
         out = np.full(f.shape, PWM_NEUTRAL_US, dtype=np.int64)
         pos = f > 0.0
         neg = f < 0.0
-        upper = self.pwm_table_us >= PWM_NEUTRAL_US
-        lower = self.pwm_table_us <= PWM_NEUTRAL_US
-        # Strictly increasing parts of the curve on each side of the dead band.
-        up_pwm, up_f = self._strict(self.pwm_table_us[upper], self.thrust_table_n[upper], True)
-        lo_pwm, lo_f = self._strict(self.pwm_table_us[lower], self.thrust_table_n[lower], False)
         out[pos] = np.rint(np.interp(f[pos], up_f, up_pwm)).astype(np.int64)
         out[neg] = np.rint(np.interp(f[neg], lo_f, lo_pwm)).astype(np.int64)
         return np.clip(out, int(self.pwm_table_us[0]), int(self.pwm_table_us[-1]))

@@ -27,9 +27,9 @@ class CurrentParams:
 
     def __post_init__(self) -> None:
         if not self.speed_min_m_s <= self.speed_max_m_s:
-            raise ValueError("current: speed_min_m_s must not exceed speed_max_m_s")
+            raise ValueError("speed_min_m_s must not exceed speed_max_m_s")
         if self.noise_variance < 0 or self.hold_s <= 0:
-            raise ValueError("current: noise_variance must be >= 0 and hold_s > 0")
+            raise ValueError("noise_variance must be >= 0 and hold_s > 0")
 
 
 class GaussMarkovCurrent:
