@@ -12,6 +12,7 @@ with v_c the earth-frame current. It is integrated with fixed-step RK4.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -111,7 +112,12 @@ class TruthPlant:
             for (x, y), g in zip(p.thruster_positions_body_m, p.thruster_angles_rad, strict=True)
         ]
         self._B = np.array(cols).T * np.asarray(p.thruster_efficiency)
+        # The derivative runs 40 times per 0.1 s step: plain floats beat small numpy arrays.
+        self._B_rows = [list(map(float, row)) for row in self._B]
+        self._M_inv_rows = [list(map(float, row)) for row in self._M_inv]
+        self._M_A_diag = (-p.X_udot, -p.Y_vdot)
         self.current = GaussMarkovCurrent(p.current, np.random.default_rng(seed))
+        self._direction = tuple(map(float, self.current.direction_earth))
         self._time_s = 0.0
         self._eta = np.asarray(eta0, dtype=float).copy()
         self._nu = np.zeros(3) if nu0 is None else np.asarray(nu0, dtype=float).copy()
@@ -119,92 +125,103 @@ class TruthPlant:
 
     def _derivative(
         self,
-        x: FloatArray,
-        thrust_cmd_n: FloatArray,
+        x: list[float],
+        thrust_cmd_n: list[float],
         speed_m_s: float,
         rate_m_s2: float,
-    ) -> FloatArray:
+    ) -> list[float]:
         p = self.params
         m = p.mass_kg
         xg, yg = p.cg_body_m
-        psi = x[2]
-        u, v, r = x[3:6]
+        psi, u, v, r = x[2], x[3], x[4], x[5]
         thrust = x[6:]
-        c, s = np.cos(psi), np.sin(psi)
-        d = self.current.direction_earth
-        vc_e = speed_m_s * d
-        vc_e_dot = rate_m_s2 * d
+        c, s = math.cos(psi), math.sin(psi)
+        dn, de = self._direction
+        vcn, vce = speed_m_s * dn, speed_m_s * de
+        vcn_dot, vce_dot = rate_m_s2 * dn, rate_m_s2 * de
         # Body-frame current and its derivative: nu_c = J^T v_c, d/dt = J^T v_c_dot + Jdot^T v_c.
-        nu_c = np.array([c * vc_e[0] + s * vc_e[1], -s * vc_e[0] + c * vc_e[1], 0.0])
-        nu_c_dot = np.array(
-            [
-                c * vc_e_dot[0] + s * vc_e_dot[1] + r * (-s * vc_e[0] + c * vc_e[1]),
-                -s * vc_e_dot[0] + c * vc_e_dot[1] + r * (-c * vc_e[0] - s * vc_e[1]),
-                0.0,
-            ]
-        )
-        ur, vr, rr = u - nu_c[0], v - nu_c[1], r
+        uc = c * vcn + s * vce
+        vc = -s * vcn + c * vce
+        uc_dot = c * vcn_dot + s * vce_dot + r * (-s * vcn + c * vce)
+        vc_dot = -s * vcn_dot + c * vce_dot + r * (-c * vcn - s * vce)
+        ur, vr, rr = u - uc, v - vc, r
         # Rigid-body Coriolis/centripetal terms from Newton-Euler with the CG at (xg, yg).
-        c_rb = np.array(
-            [m * (-v * r - xg * r * r), m * (u * r - yg * r * r), m * (xg * u * r + yg * v * r)]
+        c_rb = (m * (-v * r - xg * r * r), m * (u * r - yg * r * r), m * (xg * u * r + yg * v * r))
+        c_a = (
+            p.Y_vdot * vr * rr,
+            -p.X_udot * ur * rr,
+            -p.Y_vdot * vr * ur + p.X_udot * ur * vr,
         )
-        c_a = np.array(
-            [
-                p.Y_vdot * vr * rr,
-                -p.X_udot * ur * rr,
-                -p.Y_vdot * vr * ur + p.X_udot * ur * vr,
-            ]
+        damping = (
+            -(p.X_u + p.X_uu * abs(ur)) * ur,
+            -(p.Y_v + p.Y_vv * abs(vr)) * vr,
+            -(p.N_r + p.N_rr * abs(rr)) * rr,
         )
-        damping = np.array(
-            [
-                -(p.X_u + p.X_uu * abs(ur)) * ur,
-                -(p.Y_v + p.Y_vv * abs(vr)) * vr,
-                -(p.N_r + p.N_rr * abs(rr)) * rr,
-            ]
-        )
-        tau = self._B @ thrust
-        nu_dot = self._M_inv @ (tau - c_rb - c_a - damping + self._M_A @ nu_c_dot)
-        eta_dot = np.array([c * u - s * v, s * u + c * v, r])
-        if p.thruster_time_constant_s > 0.0:
-            thrust_dot = (thrust_cmd_n - thrust) / p.thruster_time_constant_s
+        added = (self._M_A_diag[0] * uc_dot, self._M_A_diag[1] * vc_dot, 0.0)
+        force = [
+            sum(b * f for b, f in zip(self._B_rows[i], thrust, strict=True))
+            - c_rb[i]
+            - c_a[i]
+            - damping[i]
+            + added[i]
+            for i in range(3)
+        ]
+        nu_dot = [sum(a * f for a, f in zip(row, force, strict=True)) for row in self._M_inv_rows]
+        eta_dot = [c * u - s * v, s * u + c * v, r]
+        tc = p.thruster_time_constant_s
+        if tc > 0.0:
+            thrust_dot = [(cmd - f) / tc for cmd, f in zip(thrust_cmd_n, thrust, strict=True)]
         else:
-            thrust_dot = np.zeros_like(thrust)
-        return np.concatenate([eta_dot, nu_dot, thrust_dot])
+            thrust_dot = [0.0] * len(thrust)
+        return eta_dot + nu_dot + thrust_dot
 
-    def _rk4(self, x: FloatArray, thrust_cmd_n: FloatArray, h: float) -> FloatArray:
+    def _rk4(self, x: list[float], thrust_cmd_n: list[float], h: float) -> list[float]:
         v0, rate = self.current.segment(h)
+        half = 0.5 * h
         k1 = self._derivative(x, thrust_cmd_n, v0, rate)
-        k2 = self._derivative(x + 0.5 * h * k1, thrust_cmd_n, v0 + 0.5 * h * rate, rate)
-        k3 = self._derivative(x + 0.5 * h * k2, thrust_cmd_n, v0 + 0.5 * h * rate, rate)
-        k4 = self._derivative(x + h * k3, thrust_cmd_n, v0 + h * rate, rate)
+        k2 = self._derivative(
+            [a + half * k for a, k in zip(x, k1, strict=True)], thrust_cmd_n, v0 + half * rate, rate
+        )
+        k3 = self._derivative(
+            [a + half * k for a, k in zip(x, k2, strict=True)], thrust_cmd_n, v0 + half * rate, rate
+        )
+        k4 = self._derivative(
+            [a + h * k for a, k in zip(x, k3, strict=True)], thrust_cmd_n, v0 + h * rate, rate
+        )
         self.current.advance(h)
-        result: FloatArray = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-        return result
+        sixth = h / 6.0
+        return [
+            a + sixth * (b + 2.0 * c + 2.0 * d + e)
+            for a, b, c, d, e in zip(x, k1, k2, k3, k4, strict=True)
+        ]
 
     def step(self, thrust_cmd_n: FloatArray, dt_s: float) -> TruthState:
         """Advance by `dt_s` with the thrusters commanded to `thrust_cmd_n` [N], held constant."""
-        cmd = np.asarray(thrust_cmd_n, dtype=float)
-        if cmd.shape != self._thrust.shape or not np.all(np.isfinite(cmd)):
+        cmd_arr = np.asarray(thrust_cmd_n, dtype=float)
+        if cmd_arr.shape != self._thrust.shape or not np.all(np.isfinite(cmd_arr)):
             raise ValueError(f"thrust command must be {self._thrust.shape[0]} finite values")
         if self.params.thruster_time_constant_s <= 0.0:
-            self._thrust = cmd.copy()
-        x = np.concatenate([self._eta, self._nu, self._thrust])
+            self._thrust = cmd_arr.copy()
+        cmd = cmd_arr.tolist()
+        x = [*self._eta.tolist(), *self._nu.tolist(), *self._thrust.tolist()]
         remaining = dt_s
         while remaining > 1e-12:
             h = min(self.params.substep_s, remaining, self.current.max_step_s())
             x = self._rk4(x, cmd, h)
             remaining -= h
             self._time_s += h
-        self._eta, self._nu, self._thrust = x[0:3], x[3:6], x[6:]
+        arr = np.array(x)
+        self._eta, self._nu, self._thrust = arr[0:3], arr[3:6], arr[6:]
         return self.state()
 
     def eta_ddot(self, thrust_cmd_n: FloatArray) -> FloatArray:
         """True earth-frame acceleration now, under `thrust_cmd_n`: J nu_dot + Jdot nu."""
         cmd = np.asarray(thrust_cmd_n, dtype=float)
         lagged = self.params.thruster_time_constant_s > 0.0
-        x = np.concatenate([self._eta, self._nu, self._thrust if lagged else cmd])
+        thrust = self._thrust if lagged else cmd
+        x = [*self._eta.tolist(), *self._nu.tolist(), *thrust.tolist()]
         speed, rate = self.current.speed_m_s, self.current.rate_m_s2
-        nu_dot = self._derivative(x, cmd, speed, rate)[3:6]
+        nu_dot = np.array(self._derivative(x, cmd.tolist(), speed, rate)[3:6])
         c, s = np.cos(self._eta[2]), np.sin(self._eta[2])
         u, v, r = self._nu
         J = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
