@@ -8,7 +8,10 @@ Endpoints use pymavlink's connection-string forms:
 - ``tcp:HOST:PORT``: connect to a TCP server, reconnecting after a loss.
 
 Frames are MAVLink 2 (pymavlink's v2.0 ardupilotmega dialect). The codec does no I/O; the
-protocols hand it bytes. Bytes that do not parse are counted, never raised.
+protocols hand it bytes. Bytes that do not parse are counted, never raised. With a
+`LinkSigning` the codec signs every frame and refuses what fails the signing checks
+(`rov_companion.mavlink.signing`); each refusal is counted and handed to the link's
+`refusal_handler`.
 """
 
 from __future__ import annotations
@@ -23,9 +26,19 @@ from typing import Any, Literal
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from pymavlink.dialects.v20.ardupilotmega import MAVLink_message as MavMessage
 
+from rov_companion.mavlink.signing import (
+    LinkSigning,
+    RefusedFrame,
+    SigningMavlink,
+    StreamTable,
+    WallClock,
+)
+
 # Receives each decoded message and the monotonic time [ns] its bytes arrived.
 MessageHandler = Callable[[MavMessage, int], None]
 ClockNs = Callable[[], int]
+# Receives each frame the signing checks refused and the monotonic time [ns] it arrived.
+RefusalHandler = Callable[[RefusedFrame, int], None]
 
 EndpointKind = Literal["udpin", "udpout", "tcp"]
 
@@ -36,6 +49,7 @@ __all__ = [
     "MavlinkCodec",
     "MavlinkLink",
     "MessageHandler",
+    "RefusalHandler",
     "open_link",
     "parse_endpoint",
 ]
@@ -85,18 +99,54 @@ class LinkStats:
     tx_messages: int
     tx_errors: int
     tx_no_peer: int
+    rx_refused: int = 0
+
+
+# Refusals kept for `take_refused` when nobody takes them (they are all counted).
+_MAX_PENDING_REFUSALS = 64
 
 
 class MavlinkCodec:
     """pymavlink's MAVLink 2 codec without its file object: bytes in, messages out, and back.
 
-    `source_system` / `source_component` are the ids written into every frame sent.
+    `source_system` / `source_component` are the ids written into every frame sent. With
+    `signing`, frames are signed and checked (`SigningMavlink`); `streams` is the table of
+    signed streams' last timestamps, shared by the codecs of one process (a new table if
+    None), and `wall_clock` the Unix time [s] that outgoing timestamps follow.
     """
 
-    def __init__(self, source_system: int, source_component: int) -> None:
-        self._mav = mavlink2.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
+    def __init__(
+        self,
+        source_system: int,
+        source_component: int,
+        *,
+        signing: LinkSigning | None = None,
+        streams: StreamTable | None = None,
+        wall_clock: WallClock = time.time,
+    ) -> None:
+        self._signer: SigningMavlink | None = None
+        if signing is None:
+            self._mav = mavlink2.MAVLink(
+                None, srcSystem=source_system, srcComponent=source_component
+            )
+        else:
+            self._signer = SigningMavlink(
+                source_system,
+                source_component,
+                signing,
+                {} if streams is None else streams,
+                wall_clock,
+            )
+            self._mav = self._signer
         self._mav.robust_parsing = True
         self.parse_errors = 0
+        self.refused = 0
+        self._refused: list[RefusedFrame] = []
+
+    @property
+    def signed(self) -> bool:
+        """True when this codec signs what it sends and checks what it receives."""
+        return self._signer is not None
 
     @property
     def source_system(self) -> int:
@@ -119,16 +169,34 @@ class MavlinkCodec:
             # pymavlink raises on some malformed frames even in robust mode.
             self.parse_errors += 1
             self._drop_partial()
+            self._take_signer_refusals()
             return out
+        bad = 0
         for m in msgs:
             if m.get_type() == "BAD_DATA":
-                self.parse_errors += 1
+                bad += 1
             else:
                 out.append(m)
+        # Each refused frame came out as one BAD_DATA: those are not parse errors.
+        self.parse_errors += max(0, bad - self._take_signer_refusals())
         if datagram and self._mav.buf_len() > 0:
             self.parse_errors += 1
             self._drop_partial()
         return out
+
+    def _take_signer_refusals(self) -> int:
+        if self._signer is None:
+            return 0
+        refused = self._signer.take_refused()
+        self.refused += len(refused)
+        self._refused.extend(refused)
+        del self._refused[:-_MAX_PENDING_REFUSALS]
+        return len(refused)
+
+    def take_refused(self) -> list[RefusedFrame]:
+        """Frames the signing checks refused since the last call (all are in `refused`)."""
+        refused, self._refused = self._refused, []
+        return refused
 
     def _drop_partial(self) -> None:
         self._mav.buf = bytearray()
@@ -137,6 +205,8 @@ class MavlinkCodec:
 
     def encode(self, msg: MavMessage) -> bytes:
         """One MAVLink 2 frame with this codec's ids and the next sequence number."""
+        if self._signer is not None:
+            self._signer.sync_clock()
         buf = bytes(msg.pack(self._mav))
         self._mav.seq = (self._mav.seq + 1) % 256
         return buf
@@ -182,10 +252,12 @@ class MavlinkLink:
         clock_ns: ClockNs = time.monotonic_ns,
         peer_timeout_s: float = 10.0,
         reconnect_s: float = 1.0,
+        refusal_handler: RefusalHandler | None = None,
     ) -> None:
         self.endpoint = endpoint
         self.codec = codec
         self._handler = handler
+        self._refusal_handler = refusal_handler
         self._clock_ns = clock_ns
         self._peer_timeout_ns = int(peer_timeout_s * 1e9)
         self._reconnect_s = reconnect_s
@@ -212,6 +284,7 @@ class MavlinkLink:
             tx_messages=self._tx_messages,
             tx_errors=self._tx_errors,
             tx_no_peer=self._tx_no_peer,
+            rx_refused=self.codec.refused,
         )
 
     @property
@@ -271,8 +344,13 @@ class MavlinkLink:
         rx_ns = self._clock_ns()
         self._rx_bytes += len(data)
         msgs = self.codec.decode(data, datagram=datagram)
+        # A peer is a sender whose frames passed: one that fails signing gets no telemetry.
         if addr is not None and msgs and self.endpoint.kind == "udpin":
             self._peers[addr] = rx_ns
+        refused = self.codec.take_refused()
+        if self._refusal_handler is not None:
+            for r in refused:
+                self._refusal_handler(r, rx_ns)
         for m in msgs:
             self._rx_messages += 1
             self._handler(m, rx_ns)
@@ -326,9 +404,17 @@ async def open_link(
     *,
     clock_ns: ClockNs = time.monotonic_ns,
     peer_timeout_s: float = 10.0,
+    refusal_handler: RefusalHandler | None = None,
 ) -> MavlinkLink:
     """Open a link (TCP connects in the background and retries until `close`)."""
     ep = parse_endpoint(endpoint) if isinstance(endpoint, str) else endpoint
-    link = MavlinkLink(ep, codec, handler, clock_ns=clock_ns, peer_timeout_s=peer_timeout_s)
+    link = MavlinkLink(
+        ep,
+        codec,
+        handler,
+        clock_ns=clock_ns,
+        peer_timeout_s=peer_timeout_s,
+        refusal_handler=refusal_handler,
+    )
     await link._open()
     return link
