@@ -14,6 +14,14 @@ autopilot:
 
 ground:                           # ground tools (rov-companion status/start/hold/stop/upload)
   endpoint: udpin:127.0.0.1:14771 # udpin:0.0.0.0:14771 to serve the surface computer; null: none
+  allowed_system_ids: [255]       # commands and uploads only from these (on either link)
+
+signing:                          # MAVLink 2: with a key, all sent is signed and commands and
+                                  # uploads must be signed (the tools: --signing-key FILE)
+  key_file: null                  # 64 hex digits or a passphrase (SHA-256, as MAVProxy), mode 600
+  link_id: 0                      # autopilot link; the ground link signs as +1, neutral as +2
+  require_ground: true            # with a key: refuse every unsigned frame on the ground link
+  require_autopilot: false        # with a key: ... on the autopilot link (if the autopilot signs)
 
 setup:
   set_params: false               # write SERVOn_FUNCTION / RC_OVERRIDE_TIME when they are wrong

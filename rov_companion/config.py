@@ -31,6 +31,7 @@ import yaml
 from rov_companion.controllers import CONTROLLER_NAMES, ControllerParams, make_controller
 from rov_companion.estimator import EstimatorParams
 from rov_companion.mavlink.link import parse_endpoint
+from rov_companion.mavlink.signing import SigningKeyError, load_key
 from rov_companion.model import rigid_body_mass
 from rov_companion.mpc import MpcError, MpcParams
 from rov_companion.observer import ObserverParams
@@ -229,9 +230,33 @@ class AutopilotConfig:
 
 @dataclass(frozen=True)
 class GroundConfig:
-    """Optional second link for ground tools (status, start/hold/stop, upload)."""
+    """Optional second link for ground tools (status, start/hold/stop, upload), and who they
+    are: commands and uploads (on either link) are accepted only from `allowed_system_ids`
+    (255: the shipped tools and most ground stations), and with a signing key only signed."""
 
     endpoint: str | None = None
+    allowed_system_ids: tuple[int, ...] = (255,)
+
+
+@dataclass(frozen=True)
+class SigningConfig:
+    """MAVLink 2 signing (`rov_companion.mavlink.signing`).
+
+    key_file: the 32-byte key as 64 hex digits, or a passphrase whose SHA-256 is the key (as
+    MAVProxy's ``signing setup``), in a file only its owner may read, relative to the service
+    file; none: no signing. With a key the daemon signs everything it sends, and commands
+    and uploads are accepted only when signed with it. link_id: the link id the daemon signs
+    with on the autopilot link; the ground link signs as link_id + 1 and
+    `rov-companion neutral` as link_id + 2 (each is a stream of its own to a receiver).
+    require_ground / require_autopilot: with a key, refuse every unsigned frame on that link,
+    not only commands (on the ground link only signed peers then get telemetry; on the
+    autopilot link set it when the autopilot signs as well, after SETUP_SIGNING).
+    """
+
+    key_file: str | None = None
+    link_id: int = 0
+    require_ground: bool = True
+    require_autopilot: bool = False
 
 
 @dataclass(frozen=True)
@@ -321,6 +346,7 @@ class ServiceConfig:
     autopilot: AutopilotConfig
     identity: IdentityConfig = field(default_factory=IdentityConfig)
     ground: GroundConfig = field(default_factory=GroundConfig)
+    signing: SigningConfig = field(default_factory=SigningConfig)
     setup: SetupConfig = field(default_factory=SetupConfig)
     loop: LoopConfig = field(default_factory=LoopConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
@@ -336,6 +362,15 @@ class ServiceConfig:
 
     def thrust_curve(self) -> ThrustCurve:
         return load_thrust_curve(self.vehicle.thrusters.curve, Path(self.base_dir))
+
+    def signing_key(self) -> bytes | None:
+        """The signing key (read from `signing.key_file`), None without one."""
+        if self.signing.key_file is None:
+            return None
+        try:
+            return load_key(self.resolve(self.signing.key_file))
+        except SigningKeyError as exc:
+            raise ConfigError("signing.key_file", str(exc)) from None
 
     def resolve(self, relative: str) -> Path:
         """A path named in the service file, relative to that file's folder."""
@@ -457,6 +492,20 @@ def check_service(c: ServiceConfig) -> None:
             parse_endpoint(endpoint)
         except ValueError as exc:
             raise ConfigError(key, str(exc)) from exc
+    ids = c.ground.allowed_system_ids
+    if not ids:
+        raise ConfigError("ground.allowed_system_ids", "empty: no tool could command the daemon")
+    for i, system_id in enumerate(ids):
+        key = f"ground.allowed_system_ids[{i}]"
+        if not 1 <= system_id <= 255:
+            raise ConfigError(key, f"{system_id} not in 1..255")
+        if system_id in ids[:i]:
+            raise ConfigError(key, f"{system_id} is listed twice")
+    if not 0 <= c.signing.link_id <= 253:
+        raise ConfigError(
+            "signing.link_id", f"{c.signing.link_id} not in 0..253 (the daemon signs as it, +1 and +2)"
+        )
+    c.signing_key()
     dt = c.vehicle.controller.mpc.dt_s
     if not (math.isfinite(c.loop.period_s) and c.loop.period_s > 0):
         raise ConfigError("loop.period_s", "must be > 0")
