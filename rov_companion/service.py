@@ -29,6 +29,11 @@ answered with COMMAND_ACK:
     status    MAV_CMD_REQUEST_MESSAGE (512), p1=253  a STATUSTEXT summary in reply
 
 Trajectory uploads use the mission protocol to this component (`mavlink.mission`).
+Commands and uploads, on either link, are accepted only from `ground.allowed_system_ids`
+and, with a signing key, only when signed with it (`mavlink.signing`); with a key the daemon
+signs all it sends. A refused frame or message changes nothing: it is counted (telemetry
+`refused`) and reported in a STATUSTEXT at most every `REFUSAL_REPORT_S`; the sender gets
+no answer.
 Telemetry: HEARTBEAT at 1 Hz (type ONBOARD_CONTROLLER, custom_mode = mode), STATUSTEXT on
 every change, NAMED_VALUE_FLOAT every `telemetry.period_s` (see `TELEMETRY_NAMES`).
 """
@@ -55,7 +60,7 @@ from typing import IO, Any, Literal
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from rov_companion.config import ARDUSUB_MODES, ServiceConfig, check_service
+from rov_companion.config import ARDUSUB_MODES, ConfigError, ServiceConfig, check_service
 from rov_companion.controllers import ControlStep, VehicleState, make_controller
 from rov_companion.estimator import (
     AttitudeSample,
@@ -75,6 +80,13 @@ from rov_companion.mavlink.session import (
     Severity,
     VehicleSession,
 )
+from rov_companion.mavlink.signing import (
+    LinkSigning,
+    RefusalReport,
+    RefusedFrame,
+    SenderPolicy,
+    StreamTable,
+)
 from rov_companion.thrusters import PWM_NEUTRAL_US, forces_to_pwm
 from rov_companion.trajectory import ReferencePoint, Trajectory
 from rov_companion.trajectory.base import at_rest
@@ -93,6 +105,8 @@ UINT16_MAX = 65535
 # RC_CHANNELS_OVERRIDE, MAVLink 2 extension channels 9-18: 0 ignores the field, this releases it.
 RC_RELEASE_EXT = UINT16_MAX - 1
 RELEASE_REPEATS = 3
+# At most one STATUSTEXT about refused frames per this many seconds: a flood costs one text.
+REFUSAL_REPORT_S = 5.0
 TELEMETRY_NAMES = (
     "mode",  # service mode (0 idle, 1 tracking, 2 holding, 3 stopping)
     "ready",  # 1 when the vehicle is set up and has a position estimate
@@ -112,6 +126,7 @@ TELEMETRY_NAMES = (
     "hb_age",  # seconds since the autopilot's last heartbeat
     "rejects",  # state samples rejected since start
     "rx_errors",  # undecodable bytes on the links since start
+    "refused",  # frames and messages refused by the signing and sender checks since start
 )
 
 
@@ -284,6 +299,11 @@ class ServiceCore:
         self._started_s: float | None = None
         self._autostart_pending = config.tracking.autostart
         self.rx_errors = 0
+        self.senders = SenderPolicy(
+            frozenset(c.ground.allowed_system_ids),
+            require_signature=c.signing.key_file is not None,
+        )
+        self.refusals = RefusalReport(REFUSAL_REPORT_S)
 
     # -- small helpers -------------------------------------------------------------------
 
@@ -357,6 +377,13 @@ class ServiceCore:
         self._on_tool_message(msg, "ground", now_s, out)
         return out
 
+    def on_refused(self, refused: RefusedFrame, origin: Destination, now_s: float) -> CoreOutput:
+        """A frame a link's signing checks refused: counted and reported, nothing else."""
+        out = CoreOutput()
+        self._now_s = now_s
+        self._note_refusal(refused, origin, now_s, out)
+        return out
+
     def request_shutdown(self, reason: str, now_s: float) -> CoreOutput:
         """SIGTERM / SIGINT: neutral, release, then `finished`."""
         out = CoreOutput()
@@ -377,6 +404,9 @@ class ServiceCore:
         for m in self.mission.poll():
             out.sends.append(Send(m, self._mission_origin))
         self._take_upload(out)
+        refusals = self.refusals.poll(now_s)
+        if refusals is not None:
+            self._say(out, Severity.WARNING, "refused", refusals)
         if now_s >= self._next_heartbeat_s:
             self._next_heartbeat_s = now_s + 1.0
             out.sends.append(Send(self._heartbeat(), "both"))
@@ -705,19 +735,42 @@ class ServiceCore:
 
     # -- ground tools ----------------------------------------------------------------------
 
+    def _for_this_component(self, msg: MavMessage) -> bool:
+        """A command or mission message the daemon would act on (see `_on_command`)."""
+        own = self.config.identity
+        target = (getattr(msg, "target_system", None), getattr(msg, "target_component", None))
+        if target == (own.system_id, own.component_id):
+            return True
+        broadcast = 0 in target
+        return broadcast and msg.get_type() == "COMMAND_LONG" and int(msg.command) == CMD_STOP
+
+    def _note_refusal(
+        self, refused: RefusedFrame, origin: Destination, now_s: float, out: CoreOutput
+    ) -> None:
+        text = self.refusals.record(refused, origin, now_s)
+        if text is not None:
+            self._say(out, Severity.WARNING, "refused", text)
+
     def _on_tool_message(
         self, msg: MavMessage, origin: Destination, now_s: float, out: CoreOutput
     ) -> None:
         kind = msg.get_type()
+        if kind != "COMMAND_LONG" and not kind.startswith("MISSION_"):
+            return
+        if not self._for_this_component(msg):
+            return
+        refusal = self.senders.check(msg)
+        if refusal is not None:
+            self._note_refusal(RefusedFrame.of_message(msg, refusal), origin, now_s, out)
+            return
         if kind == "COMMAND_LONG":
             self._on_command(msg, origin, now_s, out)
             return
-        if kind.startswith("MISSION_"):
-            replies = self.mission.handle(msg)
-            if replies:
-                self._mission_origin = origin
-            out.sends.extend(Send(m, origin) for m in replies)
-            self._take_upload(out)
+        replies = self.mission.handle(msg)
+        if replies:
+            self._mission_origin = origin
+        out.sends.extend(Send(m, origin) for m in replies)
+        self._take_upload(out)
 
     def _on_command(
         self, msg: MavMessage, origin: Destination, now_s: float, out: CoreOutput
@@ -817,6 +870,7 @@ class ServiceCore:
         values["hb_age"] = min(self.session.heartbeat_age_s(now_s), 1e6)
         values["rejects"] = float(self.estimator.rejections.total)
         values["rx_errors"] = float(self.rx_errors)
+        values["refused"] = float(self.refusals.total)
         s = self._last_step
         if s is not None:
             e = s.step.error
@@ -968,6 +1022,36 @@ def initial_trajectory(config: ServiceConfig) -> Trajectory | None:
     return traj
 
 
+def link_codecs(config: ServiceConfig) -> dict[str, MavlinkCodec]:
+    """The daemon's codecs by link name, signing with the configured key if there is one.
+
+    Both share one table of signed streams: a frame accepted on one link is a replay on the
+    other. Raises ConfigError if the key file cannot be read.
+    """
+    own = config.identity
+    key = config.signing_key()
+    if key is None:
+        return {
+            name: MavlinkCodec(own.system_id, own.component_id) for name in ("autopilot", "ground")
+        }
+    sc = config.signing
+    streams: StreamTable = {}
+    return {
+        "autopilot": MavlinkCodec(
+            own.system_id,
+            own.component_id,
+            signing=LinkSigning(key, sc.link_id, sc.require_autopilot),
+            streams=streams,
+        ),
+        "ground": MavlinkCodec(
+            own.system_id,
+            own.component_id,
+            signing=LinkSigning(key, sc.link_id + 1, sc.require_ground),
+            streams=streams,
+        ),
+    }
+
+
 async def run_service(
     config: ServiceConfig,
     *,
@@ -984,9 +1068,13 @@ async def run_service(
     except TrajectoryError as exc:
         log.write(LogLine("error", "config", f"tracking trajectory: {exc}"))
         return 2
+    try:
+        codecs = link_codecs(config)
+    except ConfigError as exc:
+        log.write(LogLine("error", "config", str(exc)))
+        return 2
     core = ServiceCore(config, trajectory)
     csv_log = CsvStepLog(config.resolve(config.log.csv_path)) if config.log.csv_path else None
-    own = config.identity
     loop = asyncio.get_running_loop()
     clock = time.monotonic
     links: dict[str, MavlinkLink] = {}
@@ -1013,13 +1101,25 @@ async def run_service(
     def on_ground(msg: MavMessage, rx_ns: int) -> None:
         dispatch(core.on_ground(msg, clock()))
 
+    def on_refused_autopilot(refused: RefusedFrame, rx_ns: int) -> None:
+        dispatch(core.on_refused(refused, "autopilot", clock()))
+
+    def on_refused_ground(refused: RefusedFrame, rx_ns: int) -> None:
+        dispatch(core.on_refused(refused, "ground", clock()))
+
     try:
         links["autopilot"] = await open_link(
-            config.autopilot.endpoint, MavlinkCodec(own.system_id, own.component_id), on_autopilot
+            config.autopilot.endpoint,
+            codecs["autopilot"],
+            on_autopilot,
+            refusal_handler=on_refused_autopilot,
         )
         if config.ground.endpoint is not None:
             links["ground"] = await open_link(
-                config.ground.endpoint, MavlinkCodec(own.system_id, own.component_id), on_ground
+                config.ground.endpoint,
+                codecs["ground"],
+                on_ground,
+                refusal_handler=on_refused_ground,
             )
     except OSError as exc:
         log.write(LogLine("error", "link", f"cannot open a link: {exc}"))
@@ -1089,10 +1189,22 @@ async def send_neutral_async(
     """
     log = JsonLog(stderr, config.log.level)
     own = config.identity
+    try:
+        key = config.signing_key()
+    except ConfigError as exc:
+        log.write(LogLine("error", "neutral", f"{exc}: neutral sent unsigned"))
+        key = None
+    # Signed as a stream of its own (a daemon that died may have sent later timestamps on
+    # its own); it listens only to find the autopilot, so unsigned frames are let in.
+    signing = (
+        LinkSigning(key, config.signing.link_id + 2, require_signed=False)
+        if key is not None
+        else None
+    )
     heard = asyncio.Event()
     link = await open_link(
         config.autopilot.endpoint,
-        MavlinkCodec(own.system_id, own.component_id),
+        MavlinkCodec(own.system_id, own.component_id, signing=signing),
         lambda m, t: heard.set(),
     )
     try:
@@ -1152,19 +1264,49 @@ CONTROL_COMMANDS: dict[str, tuple[int, float]] = {
 }
 
 
-async def _tool_link(endpoint: str, inbox: asyncio.Queue[MavMessage]) -> MavlinkLink:
+# The link id a ground tool signs with (a stream of its own per tool component).
+TOOL_LINK_ID = 0
+
+
+def tool_signing(key: bytes | None) -> LinkSigning | None:
+    """How a ground tool signs: with a key it signs and believes only signed answers."""
+    return None if key is None else LinkSigning(key, TOOL_LINK_ID, require_signed=True)
+
+
+async def _tool_link(
+    endpoint: str, inbox: asyncio.Queue[MavMessage], signing_key: bytes | None
+) -> MavlinkLink:
     return await open_link(
-        endpoint, MavlinkCodec(*GROUND_TOOL_IDS), lambda m, t: inbox.put_nowait(m)
+        endpoint,
+        MavlinkCodec(*GROUND_TOOL_IDS, signing=tool_signing(signing_key)),
+        lambda m, t: inbox.put_nowait(m),
     )
 
 
+def _no_answer(endpoint: str, signing_key: bytes | None) -> str:
+    hint = (
+        "signed: does the daemon have the same key?"
+        if signing_key is not None
+        else "a daemon with a signing key ignores unsigned commands"
+    )
+    return f"no answer from the daemon at {endpoint} ({hint})"
+
+
 async def control_command(
-    endpoint: str, action: str, target: tuple[int, int] = (255, 191), timeout_s: float = 5.0
+    endpoint: str,
+    action: str,
+    target: tuple[int, int] = (255, 191),
+    timeout_s: float = 5.0,
+    *,
+    signing_key: bytes | None = None,
 ) -> tuple[bool, str]:
-    """Send start / hold / continue / stop to the daemon and wait for its COMMAND_ACK."""
+    """Send start / hold / continue / stop to the daemon and wait for its COMMAND_ACK.
+
+    With `signing_key` the command is signed and only signed answers count.
+    """
     command, param1 = CONTROL_COMMANDS[action]
     inbox: asyncio.Queue[MavMessage] = asyncio.Queue()
-    link = await _tool_link(endpoint, inbox)
+    link = await _tool_link(endpoint, inbox, signing_key)
     loop = asyncio.get_running_loop()
     try:
         end = loop.time() + timeout_s
@@ -1193,17 +1335,24 @@ async def control_command(
                     entry = mav.enums["MAV_RESULT"].get(int(msg.result))
                     name = entry.name if entry is not None else f"result {msg.result}"
                     return False, f"{action}: {name}" + (f" ({refusal})" if refusal else "")
-        return False, f"{action}: no answer from the daemon at {endpoint}"
+        return False, f"{action}: {_no_answer(endpoint, signing_key)}"
     finally:
         await link.close()
 
 
 async def read_status(
-    endpoint: str, target: tuple[int, int] = (255, 191), timeout_s: float = 3.0
+    endpoint: str,
+    target: tuple[int, int] = (255, 191),
+    timeout_s: float = 3.0,
+    *,
+    signing_key: bytes | None = None,
 ) -> DaemonStatus | None:
-    """Collect the daemon's HEARTBEAT, NAMED_VALUE_FLOATs and status text; None if silent."""
+    """Collect the daemon's HEARTBEAT, NAMED_VALUE_FLOATs and status text; None if silent.
+
+    With `signing_key` the request is signed and only signed messages count.
+    """
     inbox: asyncio.Queue[MavMessage] = asyncio.Queue()
-    link = await _tool_link(endpoint, inbox)
+    link = await _tool_link(endpoint, inbox, signing_key)
     loop = asyncio.get_running_loop()
     heartbeat: MavMessage | None = None
     values: dict[str, float] = {}
