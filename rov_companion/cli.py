@@ -93,6 +93,28 @@ def _cmd_neutral(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_signing_key(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        help="MAVLink 2 signing key file (64 hex digits or a passphrase, mode 600): sign what "
+        "is sent and believe only signed answers",
+    )
+
+
+def _signing_key(args: argparse.Namespace, what: str) -> bytes | None:
+    from pathlib import Path
+
+    from rov_companion.mavlink.signing import SigningKeyError, load_key
+
+    if args.signing_key is None:
+        return None
+    try:
+        return load_key(Path(args.signing_key))
+    except SigningKeyError as exc:
+        raise CliError(f"{what}: --signing-key {exc}") from None
+
+
 def _add_status(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Handler:
     p = sub.add_parser(
         "status",
@@ -105,6 +127,7 @@ def _add_status(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Han
     p.add_argument("--target-component", type=int, default=191, help="daemon component (191)")
     p.add_argument("--timeout", type=float, default=3.0, help="seconds to listen (3)")
     p.add_argument("--json", action="store_true", help="print JSON")
+    _add_signing_key(p)
     return _cmd_status
 
 
@@ -114,9 +137,15 @@ def _cmd_status(args: argparse.Namespace) -> int:
 
     from rov_companion.service import read_status
 
+    key = _signing_key(args, "status")
     try:
         status = asyncio.run(
-            read_status(args.connect, (args.target_system, args.target_component), args.timeout)
+            read_status(
+                args.connect,
+                (args.target_system, args.target_component),
+                args.timeout,
+                signing_key=key,
+            )
         )
     except (ValueError, OSError) as exc:
         raise CliError(f"status: {exc}") from None
@@ -163,6 +192,7 @@ def _add_control(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Ha
         p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the ACK (5)")
         if name == "hold":
             p.add_argument("--resume", action="store_true", help="continue the held trajectory")
+        _add_signing_key(p)
         p.set_defaults(action=name)
     return _cmd_control
 
@@ -173,10 +203,15 @@ def _cmd_control(args: argparse.Namespace) -> int:
     from rov_companion.service import control_command
 
     action = "continue" if getattr(args, "resume", False) else args.action
+    key = _signing_key(args, action)
     try:
         ok, text = asyncio.run(
             control_command(
-                args.connect, action, (args.target_system, args.target_component), args.timeout
+                args.connect,
+                action,
+                (args.target_system, args.target_component),
+                args.timeout,
+                signing_key=key,
             )
         )
     except (ValueError, OSError) as exc:
@@ -226,6 +261,7 @@ def _add_upload(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Han
         help="progress bar on stderr (default: when stderr is a terminal)",
     )
     p.add_argument("--dry-run", action="store_true", help="check the file, send nothing")
+    _add_signing_key(p)
     return _cmd_upload
 
 
@@ -235,6 +271,7 @@ def _cmd_upload(args: argparse.Namespace) -> int:
 
     from rov_companion import upload
     from rov_companion.mavlink.link import parse_endpoint
+    from rov_companion.service import tool_signing
     from rov_companion.trajectory.files import QgcOptions, TrajectoryError, load_trajectory
     from rov_companion.trajectory.sampled import RouteOptions
     from rov_companion.trajectory.validate import FeasibilityLimits
@@ -266,10 +303,13 @@ def _cmd_upload(args: argparse.Namespace) -> int:
     if args.dry_run:
         print(f"{summary}: valid (not sent)")
         return 0
+    signing = tool_signing(_signing_key(args, "upload"))
     show = sys.stderr.isatty() if args.progress is None else args.progress
     bar = upload.ProgressBar(sys.stderr) if show else None
     try:
-        report = asyncio.run(upload.send(prepared, endpoint, settings, progress=bar))
+        report = asyncio.run(
+            upload.send(prepared, endpoint, settings, progress=bar, signing=signing)
+        )
     except upload.UploadError as exc:
         raise CliError(f"upload: {exc}") from None
     finally:

@@ -5,7 +5,8 @@ sampled trajectory, or uniform samples of a parametric one), quantised exactly a
 receiver decodes them, and validates the trajectory rebuilt from them, so that the daemon's
 own check sees the same numbers. `send` runs the mission-upload handshake
 (`rov_companion.mavlink.mission`) over a MAVLink 2 link (`udpout:HOST:PORT`, `udpin:HOST:PORT`
-or `tcp:HOST:PORT`) and works from any host of the vehicle's MAVLink network.
+or `tcp:HOST:PORT`) and works from any host of the vehicle's MAVLink network; with a
+`LinkSigning` every message is signed and only signed answers count.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from rov_companion.mavlink.mission import (
     result_name,
     trajectory_from_points,
 )
+from rov_companion.mavlink.signing import LinkSigning
 from rov_companion.trajectory.base import Trajectory
 from rov_companion.trajectory.sampled import SampledTrajectory, timed_points
 from rov_companion.trajectory.validate import FeasibilityLimits, validate_trajectory
@@ -105,6 +107,7 @@ async def send(
     *,
     clock: Clock = time.monotonic,
     progress: Progress | None = None,
+    signing: LinkSigning | None = None,
 ) -> UploadReport:
     """Upload over MAVLink 2; returns on MAV_MISSION_ACCEPTED, raises UploadError otherwise."""
     sender = MissionSender(
@@ -128,7 +131,7 @@ async def send(
         if sender.outcome is not None:
             finished.set()
 
-    codec = MavlinkCodec(settings.source_system, settings.source_component)
+    codec = MavlinkCodec(settings.source_system, settings.source_component, signing=signing)
     link = await open_link(endpoint, codec, on_message)
     try:
         if endpoint.kind == "udpin":

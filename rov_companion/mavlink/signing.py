@@ -332,7 +332,9 @@ class RefusalReport:
             text = f"refused {last}"
         else:
             counts = ", ".join(
-                f"{n} {reason.value}" for reason, n in self._pending.items() if n > 0
+                f"{n} {reason.value.replace('_', ' ')}"
+                for reason, n in self._pending.items()
+                if n > 0
             )
             since = "" if first else f" in {now_s - self._last_report_s:.0f} s"
             text = f"refused {pending} messages{since} ({counts}); last {last}"
