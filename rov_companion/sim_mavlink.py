@@ -7,6 +7,12 @@ the autopilot and waits for its position estimate; the trajectory goes up throug
 processes talking to the daemon's ground port, as from a surface computer. The run ends when
 the daemon reports idle after the trajectory (on_end: neutral). Metrics come from the SITL's
 truth log, aligned to trajectory time through the daemon's step log.
+
+The process helpers here are the one way this project starts the SITL (`sitl_process`) and
+the daemon (`write_service_config`, `daemon_process`) on 127.0.0.1, runs the CLI
+(`run_cli`) and reads their logs while they run (`read_csv_columns`, `count_rows`,
+`DaemonProcess.events`); the integration tests use them too. Every process is stopped when
+its context ends, however it ends.
 """
 
 from __future__ import annotations
@@ -20,10 +26,10 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import numpy as np
 import yaml
@@ -32,6 +38,7 @@ from numpy.typing import NDArray
 from rov_companion.model import HorizontalModel, RigidBodyParams, ThrusterGeometry
 from rov_companion.sim import RunLog, SimError
 from rov_companion.trajectory.base import Trajectory
+from sitl.config import merge
 from sitl.truthlog import read_truth_log
 
 FloatArray = NDArray[np.float64]
@@ -40,11 +47,19 @@ REPO_CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 PAPER_TRAJECTORY = REPO_CONFIGS / "trajectories" / "paper_circle.yaml"
 START_TIMEOUT_S = 30.0
 SETUP_TIMEOUT_S = 90.0
+CLI_TIMEOUT_S = 30.0
+# An upload of a long trajectory, or a start while the vehicle is set up, may take longer.
+SLOW_CLI_TIMEOUT_S = 60.0
+POLL_S = 0.05
 TRACKING_MODE = "tracking"
 
 
-def _stop(proc: subprocess.Popen[Any], timeout_s: float = 10.0) -> None:
-    """SIGTERM, then SIGKILL if the process does not exit in time."""
+# ---------------------------------------------------------------- processes
+
+
+def stop_process(proc: subprocess.Popen[Any], timeout_s: float = 10.0) -> None:
+    """SIGTERM (the daemon's and the SITL's clean exit), then SIGKILL if it does not exit
+    within `timeout_s` [s, wall]."""
     if proc.poll() is None:
         proc.send_signal(signal.SIGTERM)
         try:
@@ -54,7 +69,14 @@ def _stop(proc: subprocess.Popen[Any], timeout_s: float = 10.0) -> None:
             proc.wait(5.0)
 
 
-def _read_line(stream: IO[str], proc: subprocess.Popen[str], timeout_s: float) -> str:
+def read_line(proc: subprocess.Popen[str], timeout_s: float) -> str:
+    """The next line of the process's stdout pipe, waiting at most `timeout_s` [s, wall].
+
+    SimError if nothing comes in time or the process exits first.
+    """
+    stream = proc.stdout
+    if stream is None:
+        raise SimError(f"{proc.args!r} has no stdout pipe")
     with selectors.DefaultSelector() as sel:
         sel.register(stream, selectors.EVENT_READ)
         if not sel.select(timeout_s):
@@ -65,62 +87,169 @@ def _read_line(stream: IO[str], proc: subprocess.Popen[str], timeout_s: float) -
     return line
 
 
+def parse_sitl_ready_line(line: str) -> dict[str, int]:
+    """The ports of the SITL's ready line ``rov-sitl: udp HOST:PORT [tcp HOST:PORT]``.
+
+    Returns {"udp": port} plus "tcp" when it serves TCP; SimError for any other line.
+    """
+    words = line.split()
+    if words[:1] != ["rov-sitl:"] or len(words) % 2 != 1:
+        raise SimError(f"not the SITL's ready line: {line.strip()!r}")
+    ports: dict[str, int] = {}
+    for kind, address in zip(words[1::2], words[2::2], strict=True):
+        _, sep, port = address.rpartition(":")
+        if not sep or not port.isdigit():
+            raise SimError(f"not the SITL's ready line: {line.strip()!r}")
+        ports[kind] = int(port)
+    if "udp" not in ports:
+        raise SimError(f"not the SITL's ready line: {line.strip()!r}")
+    return ports
+
+
+def read_csv_columns(path: Path) -> dict[str, NDArray[Any]]:
+    """A CSV log as columns: numbers as float arrays, anything else as string arrays.
+
+    Safe on a log that is still being written: a last row cut short is left out.
+    """
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return {}
+    header, body = rows[0], [r for r in rows[1:] if len(r) == len(rows[0])]
+    cols: dict[str, NDArray[Any]] = {}
+    for i, name in enumerate(header):
+        values = [r[i] for r in body]
+        try:
+            cols[name] = np.array([float(v) for v in values])
+        except ValueError:
+            cols[name] = np.array(values)
+    return cols
+
+
+def count_rows(path: Path) -> int:
+    """Data rows written so far to a CSV log (0 before it exists), without parsing it."""
+    if not path.exists():
+        return 0
+    with path.open("rb") as f:
+        return max(0, f.read().count(b"\n") - 1)
+
+
+@dataclass(frozen=True)
+class SitlProcess:
+    """A running SITL: its process, UDP port (and TCP port if it serves TCP), truth log."""
+
+    proc: subprocess.Popen[str]
+    port: int
+    truth_path: Path
+    tcp_port: int | None = None
+
+    def truth(self) -> dict[str, NDArray[Any]]:
+        """The truth log so far (see sitl.truthlog for its columns)."""
+        return read_csv_columns(self.truth_path)
+
+
 @contextlib.contextmanager
 def sitl_process(
-    work_dir: Path, seed: int, world_args: Sequence[str]
-) -> Iterator[tuple[int, Path]]:
-    """A lockstep SITL on a free loopback port: yields (port, truth-log path)."""
-    truth = work_dir / "truth.csv"
+    work_dir: Path,
+    *,
+    seed: int = 1,
+    params: Sequence[str] = (),
+    ekf_delay_s: float = 1.0,
+    speed: float = 1.0,
+    lockstep: bool = True,
+    extra_args: Sequence[str] = (),
+    truth_name: str = "truth.csv",
+    stderr_path: Path | None = None,
+) -> Iterator[SitlProcess]:
+    """`python -m sitl` on a free UDP port of 127.0.0.1, stopped when the context ends.
+
+    `params` are autopilot parameters at power-on (``NAME=VALUE``), `ekf_delay_s` [s] the time
+    from boot to a position estimate, `speed` the real-time factor (in lockstep: the pace of
+    its fallback steps), `extra_args` more SITL flags (world options, ``--tcp``,
+    ``--config``), `truth_name` the truth log's file name in `work_dir`. The SITL's stderr
+    goes to `stderr_path`, or is inherited when None.
+    """
+    truth = work_dir / truth_name
     cmd = [
-        sys.executable, "-m", "sitl", "--listen", "127.0.0.1:0", "--lockstep",
-        "--ekf-delay-s", "2", "--seed", str(seed), "--truth-log", str(truth), *world_args,
+        sys.executable, "-m", "sitl", "--listen", "127.0.0.1:0",
+        *(["--lockstep"] if lockstep else []), "--speed", str(speed),
+        "--ekf-delay-s", str(ekf_delay_s), "--seed", str(seed), "--truth-log", str(truth),
+        *(a for p in params for a in ("--param", p)), *extra_args,
     ]  # fmt: skip
-    with (work_dir / "sitl.log").open("w") as err:
+    with contextlib.ExitStack() as files:
+        err = files.enter_context(stderr_path.open("w")) if stderr_path is not None else None
         proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err, text=True)
     try:
-        assert proc.stdout is not None
-        line = _read_line(proc.stdout, proc, START_TIMEOUT_S)
-        # Ready line: "rov-sitl: udp 127.0.0.1:PORT ..."
-        port = int(line.split("udp ", 1)[1].split()[0].rsplit(":", 1)[1])
-        yield port, truth
+        ports = parse_sitl_ready_line(read_line(proc, START_TIMEOUT_S))
+        yield SitlProcess(proc, ports["udp"], truth, ports.get("tcp"))
     finally:
-        _stop(proc)
+        stop_process(proc)
         if proc.stdout is not None:
             proc.stdout.close()
 
 
-def service_config(work_dir: Path, autopilot_port: int, controller: str) -> Path:
-    """The shipped service file, pointed at the SITL, with set-up allowed and no trajectory."""
+def write_service_config(
+    work_dir: Path,
+    autopilot_port: int,
+    overrides: Mapping[str, Any] | None = None,
+    *,
+    vehicle: Mapping[str, Any] | None = None,
+    name: str = "service.yaml",
+) -> Path:
+    """The shipped configs/service.yaml for a daemon on loopback, written to `work_dir/name`.
+
+    The autopilot link goes out to 127.0.0.1:`autopilot_port`, the ground link listens on a
+    free port of 127.0.0.1 (the daemon logs it), the step log is `work_dir`/steps.csv. Then
+    `overrides` are laid over it (nested mappings merge key by key, anything else replaces,
+    so ``{"tracking": {"trajectory": None}}`` leaves no trajectory), and `vehicle` over
+    configs/vehicle.yaml (written inline when given).
+    """
     data = yaml.safe_load((REPO_CONFIGS / "service.yaml").read_text())
-    data["vehicle"] = str(REPO_CONFIGS / "vehicle.yaml")
+    vehicle_file = REPO_CONFIGS / "vehicle.yaml"
+    data["vehicle"] = (
+        merge(yaml.safe_load(vehicle_file.read_text()), vehicle)
+        if vehicle is not None
+        else str(vehicle_file)
+    )
     data["autopilot"]["endpoint"] = f"udpout:127.0.0.1:{autopilot_port}"
     data["ground"]["endpoint"] = "udpin:127.0.0.1:0"
-    data["setup"].update(set_params=True, allow_reboot=True, rc_override_time_s=0.5, retry_s=0.5)
-    data["loop"]["controller"] = controller
-    data["tracking"].update(trajectory=None, autostart=False, on_end="neutral")
     data["log"]["csv_path"] = str(work_dir / "steps.csv")
-    path = work_dir / "service.yaml"
-    path.write_text(yaml.safe_dump(data))
+    path = work_dir / name
+    path.write_text(yaml.safe_dump(merge(data, overrides or {})))
     return path
 
 
 @dataclass
 class DaemonProcess:
-    """The daemon as a process; its JSON log lines on stderr are read back from a file."""
+    """A running daemon; its JSON log records (stderr) are read back from `log_path`."""
 
     proc: subprocess.Popen[bytes]
     log_path: Path
+    _events: list[dict[str, Any]] = field(default_factory=list)
+    _offset: int = 0
 
     def events(self) -> list[dict[str, Any]]:
-        out = []
-        for line in self.log_path.read_text().splitlines():
+        """The log's JSON records so far, read incrementally (polling stays cheap)."""
+        with self.log_path.open("rb") as f:
+            f.seek(self._offset)
+            data = f.read()
+        complete = data[: data.rfind(b"\n") + 1]
+        self._offset += len(complete)
+        for line in complete.decode(errors="replace").splitlines():
             with contextlib.suppress(json.JSONDecodeError):
-                out.append(json.loads(line))
-        return out
+                self._events.append(json.loads(line))
+        return self._events
 
     def wait_for(
-        self, pred: Callable[[dict[str, Any]], bool], timeout_s: float, what: str
+        self,
+        pred: Callable[[dict[str, Any]], bool],
+        timeout_s: float = 30.0,
+        what: str = "the awaited log record",
     ) -> dict[str, Any]:
+        """The first log record that satisfies `pred`, waiting up to `timeout_s` [s, wall].
+
+        SimError, with the log's last lines, if none comes in time or the daemon exits.
+        """
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             for e in self.events():
@@ -128,29 +257,53 @@ class DaemonProcess:
                     return e
             if self.proc.poll() is not None:
                 break
-            time.sleep(0.05)
-        raise SimError(f"daemon: {what} did not happen (see {self.log_path})")
+            time.sleep(POLL_S)
+        tail = "\n".join(self.log_path.read_text(errors="replace").splitlines()[-15:])
+        raise SimError(
+            f"daemon: {what} did not happen (exit {self.proc.poll()}); {self.log_path} ends:\n"
+            f"{tail}"
+        )
+
+    def wait_mode(self, mode: str, timeout_s: float = 30.0) -> dict[str, Any]:
+        """The first record of a change to service mode `mode` ("tracking", "idle", ...)."""
+        return self.wait_for(
+            lambda e: e.get("event") == "mode" and str(e.get("msg", "")).startswith(f"mode {mode}"),
+            timeout_s,
+            f"mode {mode}",
+        )
+
+    @property
+    def ground_port(self) -> int:
+        """The UDP port of 127.0.0.1 the daemon's ground link listens on."""
+        started = self.wait_for(lambda e: e.get("event") == "started", what="start-up")
+        return int(started["ground_port"])
 
 
 @contextlib.contextmanager
-def daemon_process(config: Path) -> Iterator[DaemonProcess]:
-    log_path = config.parent / "daemon.log"
+def daemon_process(
+    config: Path, *, args: Sequence[str] = (), env: Mapping[str, str] | None = None
+) -> Iterator[DaemonProcess]:
+    """`rov-companion run --config CONFIG ARGS` once it has started (its links are open),
+    stopped when the context ends. Its log is `daemon-<config stem>.log` next to `config`;
+    `env` is added to this process's environment."""
+    log_path = config.parent / f"daemon-{config.stem}.log"
     with log_path.open("wb") as log:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "rov_companion", "run", "--config", str(config)],
+            [sys.executable, "-m", "rov_companion", "run", "--config", str(config), *args],
             stdout=subprocess.DEVNULL,
             stderr=log,
+            env={**os.environ, **(env or {})},
         )
     try:
         daemon = DaemonProcess(proc, log_path)
         daemon.wait_for(lambda e: e.get("event") == "started", START_TIMEOUT_S, "start-up")
         yield daemon
     finally:
-        _stop(proc)
+        stop_process(proc)
 
 
-def cli(*args: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess[str]:
-    """`rov-companion ARGS` as its own process."""
+def run_cli(*args: str, timeout_s: float = CLI_TIMEOUT_S) -> subprocess.CompletedProcess[str]:
+    """`rov-companion ARGS` as its own process; its exit code and output, as text."""
     return subprocess.run(
         [sys.executable, "-m", "rov_companion", *args],
         capture_output=True,
@@ -161,18 +314,7 @@ def cli(*args: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess[str]
     )
 
 
-def _columns(path: Path) -> dict[str, NDArray[Any]]:
-    with path.open(newline="") as f:
-        rows = list(csv.reader(f))
-    header, body = rows[0], [r for r in rows[1:] if len(r) == len(rows[0])]
-    cols: dict[str, NDArray[Any]] = {}
-    for i, name in enumerate(header):
-        values = [r[i] for r in body]
-        try:
-            cols[name] = np.array([float(v) for v in values])
-        except ValueError:
-            cols[name] = np.array(values)
-    return cols
+# ---------------------------------------------------------------- the experiment
 
 
 def fly(
@@ -185,30 +327,41 @@ def fly(
 ) -> RunLog:
     """One controller through SITL + daemon + CLI; the RunLog of the tracked part."""
     work_dir.mkdir(parents=True, exist_ok=True)
-    with sitl_process(work_dir, seed, world_args) as (port, truth_path):
-        config = service_config(work_dir, port, controller)
+    with sitl_process(
+        work_dir,
+        seed=seed,
+        ekf_delay_s=2.0,
+        extra_args=world_args,
+        stderr_path=work_dir / "sitl.log",
+    ) as sim:
+        config = write_service_config(
+            work_dir,
+            sim.port,
+            {
+                "setup": {"set_params": True, "allow_reboot": True, "rc_override_time_s": 0.5,
+                          "retry_s": 0.5},
+                "loop": {"controller": controller},
+                "tracking": {"trajectory": None, "autostart": False, "on_end": "neutral"},
+            },
+        )  # fmt: skip
         with daemon_process(config) as daemon:
-            started = daemon.wait_for(lambda e: e.get("event") == "started", 1.0, "start-up")
-            connect = f"udpout:127.0.0.1:{int(started['ground_port'])}"
-            upload = cli("upload", str(trajectory_file), "--connect", connect, "--no-progress")
+            connect = f"udpout:127.0.0.1:{daemon.ground_port}"
+            upload = run_cli(
+                "upload", str(trajectory_file), "--connect", connect, "--no-progress",
+                timeout_s=SLOW_CLI_TIMEOUT_S,
+            )  # fmt: skip
             if upload.returncode != 0:
                 raise SimError(f"upload failed: {upload.stderr.strip()}")
             deadline = time.monotonic() + SETUP_TIMEOUT_S
             while True:
                 # The daemon refuses `start` until the vehicle is set up: retry, as an operator.
-                result = cli("start", "--connect", connect)
+                result = run_cli("start", "--connect", connect, timeout_s=SLOW_CLI_TIMEOUT_S)
                 if result.returncode == 0:
                     break
                 if time.monotonic() > deadline:
                     raise SimError(f"start refused: {result.stderr.strip()}")
                 time.sleep(1.0)
-            daemon.wait_for(
-                lambda e: (
-                    e.get("event") == "mode" and str(e.get("msg", "")).startswith("mode tracking")
-                ),
-                SETUP_TIMEOUT_S,
-                "tracking",
-            )
+            daemon.wait_mode(TRACKING_MODE, SETUP_TIMEOUT_S)
             tracking_since = time.monotonic()
             daemon.wait_for(
                 lambda e: (
@@ -220,8 +373,8 @@ def fly(
                 "the end of the trajectory",
             )
             wall_s = time.monotonic() - tracking_since
-        truth = read_truth_log(truth_path)
-    steps = _columns(work_dir / "steps.csv")
+        truth = read_truth_log(sim.truth_path)
+    steps = read_csv_columns(work_dir / "steps.csv")
     return _run_log(controller, trajectory, truth, steps, wall_s)
 
 

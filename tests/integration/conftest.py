@@ -16,7 +16,6 @@ the defaults.
 
 from __future__ import annotations
 
-import select
 import subprocess
 import sys
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -28,6 +27,8 @@ import pytest
 import yaml
 from pymavlink import mavutil
 
+from rov_companion.sim import SimError
+from rov_companion.sim_mavlink import parse_sitl_ready_line, read_line, stop_process
 from sitl.config import merge, read_yaml
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -74,24 +75,10 @@ class SitlProcess:
         for conn in self.connections:
             conn.close()
         self.connections.clear()
-        if self.process.poll() is None:
-            self.process.terminate()
-            try:
-                self.process.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait()
+        stop_process(self.process, timeout_s)
         if self.process.stdout is not None:
             self.process.stdout.close()
         return int(self.process.returncode)
-
-
-def _read_ready_line(proc: subprocess.Popen[str], timeout_s: float) -> str:
-    stdout = proc.stdout
-    if stdout is None:
-        return ""
-    ready, _, _ = select.select([stdout], [], [], timeout_s)
-    return stdout.readline() if ready else ""
 
 
 @pytest.fixture
@@ -122,15 +109,11 @@ def sitl_factory(tmp_path: Path) -> Iterator[Callable[..., SitlProcess]]:
             )
         handle = SitlProcess(proc, 0, None, truth_log, config_path, stderr_path)
         started.append(handle)
-        # "rov-sitl: udp HOST:PORT [tcp HOST:PORT]"
-        words = _read_ready_line(proc, READY_TIMEOUT_S).split()
-        ports = {
-            kind: int(addr.rpartition(":")[2])
-            for kind, addr in zip(words[1::2], words[2::2], strict=False)
-        }
-        if words[:1] != ["rov-sitl:"] or "udp" not in ports:
+        try:
+            ports = parse_sitl_ready_line(read_line(proc, READY_TIMEOUT_S))
+        except SimError as exc:
             handle.stop()
-            raise RuntimeError(f"SITL did not start: {words!r}\n{handle.stderr()}")
+            raise RuntimeError(f"SITL did not start: {exc}\n{handle.stderr()}") from exc
         handle.port, handle.tcp_port = ports["udp"], ports.get("tcp")
         return handle
 

@@ -6,25 +6,22 @@ window [30 s, 120 s] of trajectory time. Also here: the set-up path (passthrough
 written, autopilot rebooted, waiting for the position estimate), the ground-tool commands and
 status, a trajectory upload, and a refusal.
 
-This module also holds the process helpers that test_service_safety.py imports.
+The processes are started with rov_companion.sim_mavlink's helpers; the test helpers here
+(the test service file, servo columns, tracking metrics) are shared with
+test_service_safety.py.
 """
 
 from __future__ import annotations
 
 import contextlib
-import copy
-import csv
 import json
 import math
-import os
-import selectors
 import signal
 import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -33,13 +30,21 @@ import pytest
 import yaml
 from numpy.typing import NDArray
 
+from rov_companion.sim_mavlink import (
+    DaemonProcess,
+    daemon_process,
+    read_csv_columns,
+    run_cli,
+    sitl_process,
+    write_service_config,
+)
 from rov_companion.trajectory import Circle
+from sitl.config import merge
 
 pytestmark = pytest.mark.integration
 
 REPO = Path(__file__).resolve().parents[2]
 PY = sys.executable
-START_TIMEOUT_S = 30.0
 PASSTHROUGH_PARAMS = (
     "SERVO1_FUNCTION=61",
     "SERVO2_FUNCTION=62",
@@ -48,201 +53,27 @@ PASSTHROUGH_PARAMS = (
     "RC_OVERRIDE_TIME=1",
 )
 PAPER_CIRCLE = Circle(radius_m=5.0, duration=120.0)
+# The names test_faults.py imports from here; rov_companion.sim_mavlink has them as
+# DaemonProcess and run_cli.
+Daemon = DaemonProcess
+cli = run_cli
 
 
-# ---------------------------------------------------------------- processes
+# ---------------------------------------------------------------- test helpers
 
-
-def _stop(proc: subprocess.Popen[Any], timeout_s: float = 10.0) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5.0)
-
-
-@dataclass
-class Sitl:
-    proc: subprocess.Popen[str]
-    port: int
-    truth_path: Path
-    tcp_port: int | None = None
-
-    def truth(self) -> dict[str, NDArray[np.float64]]:
-        return read_csv_columns(self.truth_path)
-
-
-@contextlib.contextmanager
-def sitl_process(
-    tmp_path: Path,
-    *,
-    params: tuple[str, ...] = PASSTHROUGH_PARAMS,
-    ekf_delay_s: float = 1.0,
-    speed: float = 1.0,
-    extra: tuple[str, ...] = (),
-    name: str = "truth.csv",
-) -> Iterator[Sitl]:
-    truth = tmp_path / name
-    cmd = [
-        PY, "-m", "sitl", "--listen", "127.0.0.1:0", "--lockstep", "--speed", str(speed),
-        "--ekf-delay-s", str(ekf_delay_s), "--seed", "1", "--truth-log", str(truth),
-        *(a for p in params for a in ("--param", p)), *extra,
-    ]  # fmt: skip
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, text=True)
-    try:
-        # "rov-sitl: udp 127.0.0.1:PORT [tcp 127.0.0.1:PORT]"
-        words = _read_line(proc, START_TIMEOUT_S).split()
-        ports = {
-            k: int(a.rsplit(":", 1)[1]) for k, a in zip(words[1::2], words[2::2], strict=False)
-        }
-        yield Sitl(proc, ports["udp"], truth, ports.get("tcp"))
-    finally:
-        _stop(proc)
-        if proc.stdout is not None:
-            proc.stdout.close()
-
-
-def _read_line(proc: subprocess.Popen[str], timeout_s: float) -> str:
-    assert proc.stdout is not None
-    with selectors.DefaultSelector() as sel:
-        sel.register(proc.stdout, selectors.EVENT_READ)
-        if not sel.select(timeout_s):
-            raise AssertionError(f"no output from {proc.args!r} within {timeout_s} s")
-    line = proc.stdout.readline()
-    if not line:
-        raise AssertionError(f"{proc.args!r} exited with {proc.wait()}")
-    return line
-
-
-def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
-    out = copy.deepcopy(base)
-    for k, v in extra.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _merge(out[k], v)
-        else:
-            out[k] = v
-    return out
+# Set-up retried every 0.5 s and heartbeat loss after 2 s: quicker than the shipped service
+# file, so that the tests wait less.
+TEST_SERVICE: dict[str, Any] = {"safety": {"heartbeat_timeout_s": 2.0}, "setup": {"retry_s": 0.5}}
 
 
 def service_config(
     tmp_path: Path, autopilot_port: int, vehicle: dict[str, Any] | None = None, **sections: Any
 ) -> Path:
-    """A service file for the daemon on loopback; `sections` are laid over the defaults."""
-    vehicle_data = yaml.safe_load((REPO / "configs" / "vehicle.yaml").read_text())
-    base: dict[str, Any] = {
-        "vehicle": _merge(vehicle_data, vehicle or {}),
-        "autopilot": {"endpoint": f"udpout:127.0.0.1:{autopilot_port}"},
-        "ground": {"endpoint": "udpin:127.0.0.1:0"},
-        "tracking": {"trajectory": {"shape": "circle", "radius_m": 5.0, "duration": 120.0}},
-        "log": {"csv_path": str(tmp_path / "steps.csv")},
-        "safety": {"heartbeat_timeout_s": 2.0},
-        "setup": {"retry_s": 0.5},
-    }
-    path = tmp_path / "service.yaml"
-    path.write_text(yaml.safe_dump(_merge(base, sections)))
-    return path
-
-
-@dataclass
-class Daemon:
-    proc: subprocess.Popen[bytes]
-    log_path: Path
-    _events: list[dict[str, Any]] = field(default_factory=list)
-    _offset: int = 0
-
-    def events(self) -> list[dict[str, Any]]:
-        """The log's JSON records so far, read incrementally (polling stays cheap)."""
-        with self.log_path.open("rb") as f:
-            f.seek(self._offset)
-            data = f.read()
-        complete = data[: data.rfind(b"\n") + 1]
-        self._offset += len(complete)
-        for line in complete.decode(errors="replace").splitlines():
-            with contextlib.suppress(json.JSONDecodeError):
-                self._events.append(json.loads(line))
-        return self._events
-
-    def wait_for(
-        self, pred: Callable[[dict[str, Any]], bool], timeout_s: float = 30.0
-    ) -> dict[str, Any]:
-        end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
-            for e in self.events():
-                if pred(e):
-                    return e
-            if self.proc.poll() is not None:
-                break
-            time.sleep(0.1)
-        tail = "\n".join(self.log_path.read_text().splitlines()[-15:])
-        raise AssertionError(f"daemon log never matched (exit {self.proc.poll()}):\n{tail}")
-
-    def wait_mode(self, mode: str, timeout_s: float = 30.0) -> dict[str, Any]:
-        return self.wait_for(
-            lambda e: e.get("event") == "mode" and e["msg"].startswith(f"mode {mode}"), timeout_s
-        )
-
-    @property
-    def ground_port(self) -> int:
-        return int(self.wait_for(lambda e: e.get("event") == "started")["ground_port"])
-
-    def steps(self, path: Path) -> dict[str, NDArray[np.float64]]:
-        return read_csv_columns(path)
-
-
-@contextlib.contextmanager
-def daemon_process(config: Path, *args: str, env: dict[str, str] | None = None) -> Iterator[Daemon]:
-    log_path = config.parent / f"daemon-{config.stem}.log"
-    with log_path.open("wb") as log:
-        proc = subprocess.Popen(
-            [PY, "-m", "rov_companion", "run", "--config", str(config), *args],
-            cwd=REPO,
-            stderr=log,
-            stdout=subprocess.DEVNULL,
-            env={**os.environ, **(env or {})},
-        )
-    try:
-        d = Daemon(proc, log_path)
-        d.wait_for(lambda e: e.get("event") == "started", START_TIMEOUT_S)
-        yield d
-    finally:
-        _stop(proc)
-
-
-def cli(*args: str, timeout_s: float = 30.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [PY, "-m", "rov_companion", *args],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=timeout_s,
-        check=False,
+    """The shipped service file with TEST_SERVICE for a daemon on loopback; `sections` (and
+    `vehicle`, over the shipped vehicle file) are laid over it."""
+    return write_service_config(
+        tmp_path, autopilot_port, merge(TEST_SERVICE, sections), vehicle=vehicle
     )
-
-
-def count_rows(path: Path) -> int:
-    """Data rows written so far to a CSV log (without parsing it)."""
-    if not path.exists():
-        return 0
-    with path.open("rb") as f:
-        return max(0, f.read().count(b"\n") - 1)
-
-
-def read_csv_columns(path: Path) -> dict[str, NDArray[np.float64]]:
-    with path.open() as f:
-        rows = list(csv.reader(f))
-    if not rows:
-        return {}
-    header, body = rows[0], [r for r in rows[1:] if len(r) == len(rows[0])]
-    cols: dict[str, Any] = {}
-    for i, name in enumerate(header):
-        values = [r[i] for r in body]
-        try:
-            cols[name] = np.array([float(v) for v in values])
-        except ValueError:
-            cols[name] = np.array(values)
-    return cols
 
 
 def wait_until(pred: Callable[[], bool], timeout_s: float, what: str) -> None:
@@ -292,7 +123,7 @@ def _fly_circle(tmp_path: Path, controller: str, *, noise: bool = False) -> dict
     """Cold SITL (motors on SERVO1..4); the daemon writes the passthrough parameters, reboots
     the autopilot, waits for the position estimate, arms and flies the circle to its end."""
     extra = ("--noise-pos-m", "0.02", "--noise-yaw-rad", str(math.radians(0.5))) if noise else ()
-    with sitl_process(tmp_path, params=(), ekf_delay_s=2.0, extra=extra) as sim:
+    with sitl_process(tmp_path, ekf_delay_s=2.0, extra_args=extra) as sim:
         cfg = service_config(
             tmp_path,
             sim.port,
@@ -376,12 +207,12 @@ def test_with_sensor_noise(tmp_path: Path) -> None:
 
 
 def test_commands_status_and_upload(tmp_path: Path) -> None:
-    with sitl_process(tmp_path) as sim:
+    with sitl_process(tmp_path, params=PASSTHROUGH_PARAMS) as sim:
         cfg = service_config(tmp_path, sim.port)
         with daemon_process(cfg) as daemon:
             ground = f"udpout:127.0.0.1:{daemon.ground_port}"
             daemon.wait_for(lambda e: e.get("event") == "vehicle_ready")
-            status = cli("status", "--connect", ground, "--json")
+            status = run_cli("status", "--connect", ground, "--json")
             assert status.returncode == 0, status.stderr
             s = json.loads(status.stdout)
             assert s["mode"] == "idle" and s["values"]["ready"] == 1.0
@@ -391,16 +222,16 @@ def test_commands_status_and_upload(tmp_path: Path) -> None:
             long8 = tmp_path / "figure8.yaml"
             spec = yaml.safe_load((REPO / "configs" / "trajectories" / "figure8.yaml").read_text())
             long8.write_text(yaml.safe_dump({**spec, "duration_s": 3600.0}))
-            up = cli("upload", str(long8), "--connect", ground, "--no-progress")
+            up = run_cli("upload", str(long8), "--connect", ground, "--no-progress")
             assert up.returncode == 0, up.stderr
             daemon.wait_for(lambda e: "trajectory figure8 loaded" in e.get("msg", ""))
 
-            start = cli("start", "--connect", ground)
+            start = run_cli("start", "--connect", ground)
             assert start.returncode == 0, start.stderr
             daemon.wait_mode("tracking")
             wait_until(
                 lambda: (
-                    json.loads(cli("status", "--connect", ground, "--json").stdout)["values"][
+                    json.loads(run_cli("status", "--connect", ground, "--json").stdout)["values"][
                         "traj_t"
                     ]
                     > 1.0
@@ -408,32 +239,32 @@ def test_commands_status_and_upload(tmp_path: Path) -> None:
                 20.0,
                 "trajectory time to advance",
             )
-            s = json.loads(cli("status", "--connect", ground, "--json").stdout)
+            s = json.loads(run_cli("status", "--connect", ground, "--json").stdout)
             assert s["mode"] == "tracking" and "traj=figure8" in s["summary"]
             assert s["values"]["traj_dur"] == pytest.approx(3600.0)
 
-            assert cli("hold", "--connect", ground).returncode == 0
+            assert run_cli("hold", "--connect", ground).returncode == 0
             daemon.wait_mode("holding")
-            assert cli("hold", "--resume", "--connect", ground).returncode == 0
+            assert run_cli("hold", "--resume", "--connect", ground).returncode == 0
             daemon.wait_for(lambda e: e.get("msg", "").startswith("mode tracking: continue"))
-            human = cli("status", "--connect", ground)
+            human = run_cli("status", "--connect", ground)
             assert human.returncode == 0 and "mode=tracking" in human.stdout
             assert "solver" in human.stdout
 
-            assert cli("stop", "--connect", ground).returncode == 0
+            assert run_cli("stop", "--connect", ground).returncode == 0
             daemon.wait_mode("idle")
             wait_until(lambda: servo(sim.truth())[-1].tolist() == [0, 0, 0, 0], 10.0, "release")
 
 
 def test_refuses_to_track_without_passthrough(tmp_path: Path) -> None:
     """Motors still on SERVO1..4 and no permission to change them: refuse, and say why."""
-    with sitl_process(tmp_path, params=()) as sim:
+    with sitl_process(tmp_path) as sim:
         cfg = service_config(tmp_path, sim.port)
         with daemon_process(cfg) as daemon:
             refusal = daemon.wait_for(lambda e: e.get("event") == "vehicle_refused")
             assert "SERVO1_FUNCTION is 33 (Motor1)" in refusal["msg"]
             ground = f"udpout:127.0.0.1:{daemon.ground_port}"
-            start = cli("start", "--connect", ground)
+            start = run_cli("start", "--connect", ground)
             assert start.returncode != 0
             assert "SERVO1_FUNCTION" in start.stderr
         truth = sim.truth()
@@ -447,7 +278,7 @@ def test_neutral_command_without_an_autopilot_fails_cleanly(tmp_path: Path) -> N
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     cfg = service_config(tmp_path, 9, autopilot={"endpoint": f"udpin:127.0.0.1:{port}"})
-    r = cli("neutral", "--config", str(cfg), "--timeout", "0.5")
+    r = run_cli("neutral", "--config", str(cfg), "--timeout", "0.5")
     assert r.returncode != 0
     assert "no autopilot heard" in r.stderr
 
@@ -458,7 +289,7 @@ def test_systemd_notify_ready_status_watchdog(tmp_path: Path) -> None:
     with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as sock:
         sock.bind(str(path))
         sock.settimeout(0.2)
-        with sitl_process(tmp_path) as sim:
+        with sitl_process(tmp_path, params=PASSTHROUGH_PARAMS) as sim:
             cfg = service_config(tmp_path, sim.port)
             env = {"NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "1000000"}
             with daemon_process(cfg, env=env) as daemon:
@@ -501,7 +332,9 @@ def test_latency_benchmark_runs_and_reports(tmp_path: Path) -> None:
 
 def test_autopilot_over_tcp(tmp_path: Path) -> None:
     """The same daemon over a TCP autopilot link: set-up, tracking, and `neutral`."""
-    with sitl_process(tmp_path, extra=("--tcp", "127.0.0.1:0")) as sim:
+    with sitl_process(
+        tmp_path, params=PASSTHROUGH_PARAMS, extra_args=("--tcp", "127.0.0.1:0")
+    ) as sim:
         assert sim.tcp_port is not None
         cfg = service_config(
             tmp_path,
@@ -513,7 +346,7 @@ def test_autopilot_over_tcp(tmp_path: Path) -> None:
         with daemon_process(cfg) as daemon:
             daemon.wait_mode("tracking", timeout_s=60.0)
             daemon.wait_mode("idle", timeout_s=60.0)
-        result = cli("neutral", "--config", str(cfg))
+        result = run_cli("neutral", "--config", str(cfg))
         assert result.returncode == 0, result.stderr
         time.sleep(0.3)
         truth = sim.truth()

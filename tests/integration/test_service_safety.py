@@ -43,17 +43,19 @@ from numpy.typing import NDArray
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from tests.integration.test_service_e2e import (
-    PASSTHROUGH_PARAMS,
-    REPO,
-    Daemon,
-    cli,
+from rov_companion.sim_mavlink import (
+    DaemonProcess,
     count_rows,
     daemon_process,
     read_csv_columns,
+    run_cli,
+    sitl_process,
+)
+from tests.integration.test_service_e2e import (
+    PASSTHROUGH_PARAMS,
+    REPO,
     service_config,
     servo,
-    sitl_process,
     wait_until,
 )
 
@@ -170,7 +172,7 @@ def _steps(tmp_path: Path) -> dict[str, NDArray[np.float64]]:
     return read_csv_columns(path) if path.exists() else {}
 
 
-def _wait_tracking(daemon: Daemon, tmp_path: Path, steps: int = 50) -> None:
+def _wait_tracking(daemon: DaemonProcess, tmp_path: Path, steps: int = 50) -> None:
     daemon.wait_mode("tracking", timeout_s=60.0)
     wait_until(
         lambda: count_rows(tmp_path / "steps.csv") >= steps,
@@ -180,7 +182,8 @@ def _wait_tracking(daemon: Daemon, tmp_path: Path, steps: int = 50) -> None:
 
 
 def _neutral_rows(truth: dict[str, NDArray[np.float64]]) -> NDArray[np.bool_]:
-    return np.all(servo(truth) == 1500, axis=1)
+    rows: NDArray[np.bool_] = np.all(servo(truth) == 1500, axis=1)
+    return rows
 
 
 def _first_neutral_ms(truth: dict[str, NDArray[np.float64]], after_ms: float) -> float:
@@ -212,7 +215,7 @@ def _start(tmp_path: Path, autopilot_port: int, **sections: Any) -> tuple[Path, 
 
 
 def test_sigterm(tmp_path: Path) -> None:
-    with sitl_process(tmp_path) as sim:
+    with sitl_process(tmp_path, params=PASSTHROUGH_PARAMS) as sim:
         cfg, _ = _start(tmp_path, sim.port)
         with daemon_process(cfg) as daemon:
             _wait_tracking(daemon, tmp_path)
@@ -232,7 +235,7 @@ def test_sigterm(tmp_path: Path) -> None:
 
 
 def test_stale_state(tmp_path: Path) -> None:
-    with sitl_process(tmp_path) as sim, fault_relay(sim.port) as relay:
+    with sitl_process(tmp_path, params=PASSTHROUGH_PARAMS) as sim, fault_relay(sim.port) as relay:
         cfg, _ = _start(tmp_path, relay.port)
         with daemon_process(cfg) as daemon:
             _wait_tracking(daemon, tmp_path)
@@ -250,7 +253,7 @@ def test_stale_state(tmp_path: Path) -> None:
 
 def test_no_state_at_all(tmp_path: Path) -> None:
     """Position and attitude both stop: no vehicle time passes, the wall clock decides."""
-    with sitl_process(tmp_path) as sim, fault_relay(sim.port) as relay:
+    with sitl_process(tmp_path, params=PASSTHROUGH_PARAMS) as sim, fault_relay(sim.port) as relay:
         cfg, _ = _start(tmp_path, relay.port)
         with daemon_process(cfg) as daemon:
             _wait_tracking(daemon, tmp_path)
@@ -267,7 +270,7 @@ def test_no_state_at_all(tmp_path: Path) -> None:
 
 
 def test_non_finite_state(tmp_path: Path) -> None:
-    with sitl_process(tmp_path) as sim, fault_relay(sim.port) as relay:
+    with sitl_process(tmp_path, params=PASSTHROUGH_PARAMS) as sim, fault_relay(sim.port) as relay:
         cfg, _ = _start(tmp_path, relay.port)
         with daemon_process(cfg) as daemon:
             _wait_tracking(daemon, tmp_path)
@@ -284,7 +287,7 @@ def test_non_finite_state(tmp_path: Path) -> None:
 
 def test_repeated_solver_failure(tmp_path: Path) -> None:
     """OSQP limited to one iteration: every step falls back; after three, neutral."""
-    with sitl_process(tmp_path) as sim:
+    with sitl_process(tmp_path, params=PASSTHROUGH_PARAMS) as sim:
         cfg, _ = _start(
             tmp_path,
             sim.port,
@@ -305,7 +308,7 @@ def test_repeated_solver_failure(tmp_path: Path) -> None:
 
 
 def test_heartbeat_loss(tmp_path: Path) -> None:
-    with sitl_process(tmp_path) as sim, fault_relay(sim.port) as relay:
+    with sitl_process(tmp_path, params=PASSTHROUGH_PARAMS) as sim, fault_relay(sim.port) as relay:
         cfg, _ = _start(tmp_path, relay.port, safety={"heartbeat_timeout_s": 2.0})
         with daemon_process(cfg) as daemon:
             _wait_tracking(daemon, tmp_path)
@@ -323,7 +326,7 @@ def test_heartbeat_loss(tmp_path: Path) -> None:
 
 def test_disarm(tmp_path: Path) -> None:
     """Passthrough is not gated by arming: after a disarm the thrusters would keep going."""
-    with sitl_process(tmp_path) as sim:
+    with sitl_process(tmp_path, params=PASSTHROUGH_PARAMS) as sim:
         cfg, _ = _start(tmp_path, sim.port)
         with daemon_process(cfg) as daemon:
             _wait_tracking(daemon, tmp_path)
@@ -353,7 +356,7 @@ def test_trajectory_end(tmp_path: Path, on_end: str) -> None:
         "trajectory": {"shape": "circle", "radius_m": 5.0, "duration": 20.0},
         "on_end": on_end,
     }
-    with sitl_process(tmp_path) as sim:
+    with sitl_process(tmp_path, params=PASSTHROUGH_PARAMS) as sim:
         cfg, _ = _start(tmp_path, sim.port, tracking=tracking)
         with daemon_process(cfg) as daemon:
             if on_end == "neutral":
@@ -395,7 +398,7 @@ def test_trajectory_end(tmp_path: Path, on_end: str) -> None:
 
 
 def _servo_raw_seen(conn: Any, timeout_s: float) -> list[tuple[float, tuple[int, ...]]]:
-    seen = []
+    seen: list[tuple[float, tuple[int, ...]]] = []
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         m = conn.recv_match(type="SERVO_OUTPUT_RAW", blocking=True, timeout=0.2)
@@ -431,7 +434,7 @@ def test_sigkill_then_neutral_command(tmp_path: Path) -> None:
             assert held, "no SERVO_OUTPUT_RAW"
             # The last command is still on every thruster: not neutral, not released.
             assert all(v not in (0, 1500) for _, outs in held[-3:] for v in outs), held[-3:]
-            result = cli("neutral", "--config", str(cfg))
+            result = run_cli("neutral", "--config", str(cfg))
             assert result.returncode == 0, result.stderr
             after = _servo_raw_seen(observer, 1.0)
         finally:
@@ -451,10 +454,10 @@ def test_sigkill_then_neutral_command(tmp_path: Path) -> None:
 
 def test_unit_neutral_command_is_quick(tmp_path: Path) -> None:
     """`rov-companion neutral` on its own finishes in well under systemd's stop timeout."""
-    with sitl_process(tmp_path) as sim:
+    with sitl_process(tmp_path, params=PASSTHROUGH_PARAMS) as sim:
         cfg = service_config(tmp_path, sim.port)
         started = time.monotonic()
-        result = cli("neutral", "--config", str(cfg))
+        result = run_cli("neutral", "--config", str(cfg))
         elapsed = time.monotonic() - started
         time.sleep(0.2)
         truth = sim.truth()
