@@ -124,7 +124,8 @@ class FuzzPeers:
 class MavlinkFuzzer:
     """Seeded generator of fuzzed MAVLink datagrams for one of the daemon's links.
 
-    `kinds` restricts the datagram kinds drawn (default: all of `DATAGRAM_KINDS`, uniformly).
+    `kinds` restricts the datagram kinds drawn (default: all of `DATAGRAM_KINDS`, uniformly),
+    `types` the message types (default: all the daemon reads on that link).
     """
 
     def __init__(
@@ -133,10 +134,14 @@ class MavlinkFuzzer:
         stream: Stream = "autopilot",
         peers: FuzzPeers | None = None,
         kinds: Sequence[str] = DATAGRAM_KINDS,
+        types: Sequence[str] | None = None,
     ) -> None:
         unknown = [k for k in kinds if k not in DATAGRAM_KINDS]
         if unknown or not kinds:
             raise ValueError(f"kinds: {unknown or 'none'} (one of: {', '.join(DATAGRAM_KINDS)})")
+        read = FROM_AUTOPILOT + FROM_GROUND if stream == "autopilot" else FROM_GROUND
+        if types is not None and (not types or any(t not in read for t in types)):
+            raise ValueError(f"types: {list(types)} (some of: {', '.join(dict.fromkeys(read))})")
         self._rng = random.Random(seed)
         self.stream = stream
         self.peers = peers or FuzzPeers()
@@ -145,7 +150,7 @@ class MavlinkFuzzer:
         self._signed = mavlink2.MAVLink(None)
         self._signed.signing.secret_key = self._rng.randbytes(32)
         self._signed.signing.sign_outgoing = True
-        self._types = FROM_AUTOPILOT + FROM_GROUND if stream == "autopilot" else FROM_GROUND
+        self._types = tuple(types) if types is not None else read
         self._time_boot_ms = self._rng.randrange(10_000, 1_000_000)
         self.counts: dict[str, int] = dict.fromkeys(self._kinds, 0)
 
