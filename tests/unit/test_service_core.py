@@ -1,0 +1,743 @@
+"""The daemon's pure core (`ServiceCore`) against a scripted ArduSub, in simulated time.
+
+No sockets and no wall clock: every message goes through pymavlink's MAVLink 2 framing (as
+the links do), the scripted autopilot streams LOCAL_POSITION_NED and ATTITUDE at the
+requested 10 Hz and a HEARTBEAT at 1 Hz, and the core is ticked every 20 ms of simulated time
+like the daemon's shell. The shipped configs/service.yaml (paper's vehicle, DOBMPC, the
+paper's circle) is the configuration unless a test lays something over it.
+
+Stated times are simulated: stale state after `stale_periods` periods (position stream)
+or `stale_periods` x period of the monotonic clock (no state at all); heartbeat loss after
+`heartbeat_timeout_s`; neutral the moment a stop begins, for `neutral_hold_s`, then three
+releases.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from rov_companion.config import ServiceConfig, parse_service_config
+from rov_companion.controllers import Controller, ControlStep, VehicleState
+from rov_companion.mavlink.link import MavlinkCodec, MavMessage
+from rov_companion.mavlink.mission import (
+    CANCELLED,
+    INVALID,
+    MissionSender,
+    SendOutcome,
+    TimedPoint,
+    points_from_arrays,
+)
+from rov_companion.mavlink.session import SessionOutput
+from rov_companion.service import (
+    CMD_HOLD,
+    CMD_START,
+    CMD_STOP,
+    RC_RELEASE_EXT,
+    CoreOutput,
+    LogLine,
+    Mode,
+    ServiceCore,
+    StepRecord,
+    initial_trajectory,
+)
+from rov_companion.thrusters import PWM_NEUTRAL_US
+from rov_companion.trajectory import ReferencePoint, Trajectory
+from sitl.config import merge
+from tests.unit.test_session import FakeArduSub
+
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+TICK_S = 0.02  # the shell's housekeeping tick
+TICKS_PER_PERIOD = 5  # in real time the autopilot streams state every 0.1 s, the period
+PERIOD_MS = 100
+GROUND = (255, 190)  # a ground tool (rov-companion status / start / upload)
+DAEMON = (255, 191)  # identity of the shipped service file
+EPS_S = 1e-9
+
+
+def service_config(vehicle: dict[str, Any] | None = None, **sections: Any) -> ServiceConfig:
+    """configs/service.yaml with `sections` laid over it, and `vehicle` over
+    configs/vehicle.yaml (nested mappings merge, anything else replaces)."""
+    data = yaml.safe_load((CONFIGS / "service.yaml").read_text())
+    if vehicle is not None:
+        data["vehicle"] = merge(yaml.safe_load((CONFIGS / "vehicle.yaml").read_text()), vehicle)
+    return parse_service_config(merge(data, sections), CONFIGS)
+
+
+class Loop:
+    """The core closed on a scripted ArduSub and a ground tool, in simulated time.
+
+    Every message either way is framed and decoded again. Switches: `heartbeats`,
+    `positions`, `attitudes` (streams on or off), `poison` (a field of the next message of
+    a type set to NaN) and `ticks_per_period` (fewer: the vehicle's clock runs faster than
+    real time, as in a lockstep simulation).
+    """
+
+    def __init__(
+        self,
+        config: ServiceConfig,
+        trajectory: Trajectory | None = None,
+        ardusub: FakeArduSub | None = None,
+    ) -> None:
+        self.core = ServiceCore(config, trajectory)
+        self.ardusub = ardusub or FakeArduSub()
+        self.ticks = 0
+        self.ticks_per_period = TICKS_PER_PERIOD
+        self.periods = 0
+        self.heartbeats = True
+        self.positions = True
+        self.attitudes = True
+        self.poison: tuple[str, str] | None = None
+        self.to_autopilot: list[tuple[float, MavMessage]] = []
+        self.to_ground: list[tuple[float, MavMessage]] = []
+        self.logs: list[tuple[float, LogLine]] = []
+        self.steps: list[StepRecord] = []
+        self.last_heartbeat_s = -math.inf
+        self.last_position_s = -math.inf
+        self.last_position_ms = -1
+        self._tx = MavlinkCodec(*DAEMON)
+        self._rx = MavlinkCodec(1, 1)
+        self._ground = MavlinkCodec(*GROUND)
+
+    @property
+    def now_s(self) -> float:
+        return self.ticks * TICK_S
+
+    # -- the wire ------------------------------------------------------------------------
+
+    def _deliver(self, msg: MavMessage) -> MavMessage:
+        (out,) = self._rx.decode(self._tx.encode(msg), datagram=True)
+        return out
+
+    def take(self, out: CoreOutput) -> list[MavMessage]:
+        """Record what the core produced, let the autopilot answer; the ground's messages."""
+        now = self.now_s
+        self.logs.extend((now, line) for line in out.logs)
+        if out.step is not None:
+            self.steps.append(out.step)
+        to_autopilot, to_ground = [], []
+        for send in out.sends:
+            msg = self._deliver(send.msg)
+            if send.to in ("autopilot", "both"):
+                to_autopilot.append(msg)
+            if send.to in ("ground", "both"):
+                to_ground.append(msg)
+        self.to_autopilot.extend((now, m) for m in to_autopilot)
+        self.to_ground.extend((now, m) for m in to_ground)
+        for reply in self.ardusub.answer(SessionOutput(tuple(to_autopilot))):
+            to_ground += self._from_autopilot(reply)
+        return to_ground
+
+    def _from_autopilot(self, msg: MavMessage) -> list[MavMessage]:
+        rx_ns = round(self.now_s * 1e9)
+        return self.take(self.core.on_autopilot(msg, rx_ns, self.now_s))
+
+    def from_ground(self, msg: MavMessage) -> list[MavMessage]:
+        """A message from the ground tool; the core's messages for the ground in reply."""
+        (framed,) = self._rx.decode(self._ground.encode(msg), datagram=True)
+        return self.take(self.core.on_ground(framed, self.now_s))
+
+    # -- time ------------------------------------------------------------------------------
+
+    def _state_message(self, msg: MavMessage) -> MavMessage:
+        if self.poison is not None and self.poison[0] == msg.get_type():
+            setattr(msg, self.poison[1], math.nan)
+            self.poison = None
+            return self.ardusub.frame(msg)
+        return msg
+
+    def _vehicle_period(self) -> None:
+        a = self.ardusub
+        a.boot_ms += PERIOD_MS
+        self.periods += 1
+        if self.heartbeats and self.periods % 10 == 0:
+            self.last_heartbeat_s = self.now_s
+            self._from_autopilot(a.heartbeat())
+        if not a.streaming:
+            return
+        # Position first, then attitude, as ArduSub's SITL sends them.
+        if self.positions:
+            self.last_position_s, self.last_position_ms = self.now_s, a.boot_ms
+            self._from_autopilot(self._state_message(a.position()))
+        if self.attitudes:
+            self._from_autopilot(self._state_message(a.attitude()))
+
+    def run(self, seconds: float) -> None:
+        for _ in range(round(seconds / TICK_S)):
+            self.step()
+
+    def step(self) -> None:
+        self.ticks += 1
+        if self.ticks % self.ticks_per_period == 0:
+            self._vehicle_period()
+        self.take(self.core.tick(self.now_s))
+
+    def until(self, pred: Callable[[], bool], timeout_s: float, what: str) -> float:
+        """Run until `pred` holds; the simulated time it took."""
+        start = self.now_s
+        while not pred():
+            if self.now_s - start > timeout_s:
+                raise AssertionError(f"{what}: not within {timeout_s} s of simulated time")
+            self.step()
+        return self.now_s - start
+
+    # -- what came out ---------------------------------------------------------------------
+
+    def command(self, command: int, param1: float = 0.0) -> tuple[int, list[str]]:
+        """A COMMAND_LONG to the daemon: the ACK's result and the texts that came before it."""
+        msg = mav.MAVLink_command_long_message(*DAEMON, command, 0, param1, 0, 0, 0, 0, 0, 0)
+        replies = self.from_ground(msg)
+        kinds = [m.get_type() for m in replies]
+        ack = replies[kinds.index("COMMAND_ACK")]
+        assert ack.command == command
+        assert (ack.target_system, ack.target_component) == GROUND
+        return int(ack.result), status_texts(replies[: kinds.index("COMMAND_ACK")])
+
+    def overrides(
+        self, start: int = 0, end: int | None = None
+    ) -> list[tuple[float, tuple[int, ...]]]:
+        """(time, PWM on the thruster channels) of each RC_CHANNELS_OVERRIDE sent, among
+        messages `start` to `end` of `to_autopilot`."""
+        return [
+            (t, tuple(int(getattr(m, f"chan{ch}_raw")) for ch in self.core.channels))
+            for t, m in self.to_autopilot[start:end]
+            if m.get_type() == "RC_CHANNELS_OVERRIDE"
+        ]
+
+    def last_text(self, prefix: str) -> tuple[int, float]:
+        """Index in `to_autopilot` and time of the last STATUSTEXT that starts with `prefix`."""
+        return next(
+            (i, t)
+            for i, (t, m) in reversed(list(enumerate(self.to_autopilot)))
+            if m.get_type() == "STATUSTEXT" and str(m.text).startswith(prefix)
+        )
+
+    def modes(self) -> list[tuple[float, str]]:
+        """(time, text) of each mode change, e.g. "mode tracking: start; following ..."."""
+        return [(t, line.text) for t, line in self.logs if line.event == "mode"]
+
+    def mode_since(self, mode: Mode) -> float:
+        """When the core last entered `mode`."""
+        prefix = f"mode {mode.name.lower()}"
+        return max(t for t, text in self.modes() if text.startswith(prefix))
+
+    def stop_text(self) -> str:
+        return next(text for _, text in reversed(self.modes()) if text.startswith("mode stopping"))
+
+    # -- set-ups ---------------------------------------------------------------------------
+
+    def ready(self) -> None:
+        self.until(lambda: self.core.session.ready, 5.0, "vehicle ready")
+
+    def tracking(self, seconds: float = 1.0) -> None:
+        """Ready, started, armed and tracking for `seconds`."""
+        self.ready()
+        assert self.command(CMD_START) == (mav.MAV_RESULT_ACCEPTED, [ARMING])
+        self.until(lambda: self.core.mode is Mode.TRACKING, 3.0, "tracking")
+        self.run(seconds)
+
+
+def status_texts(messages: list[MavMessage]) -> list[str]:
+    """The STATUSTEXTs among `messages`, their MAVLink 2 chunks joined."""
+    texts: list[str] = []
+    chunk_id = None
+    for m in messages:
+        if m.get_type() != "STATUSTEXT":
+            continue
+        if m.id != 0 and m.id == chunk_id:
+            texts[-1] += str(m.text)
+        else:
+            texts.append(str(m.text))
+        chunk_id = m.id
+    return texts
+
+
+def paper_loop(**sections: Any) -> Loop:
+    config = service_config(**sections)
+    return Loop(config, initial_trajectory(config))
+
+
+ARMING = "arming the autopilot to start"
+NEUTRAL = (PWM_NEUTRAL_US,) * 4
+RELEASED = (RC_RELEASE_EXT,) * 4
+
+
+def assert_neutral_then_released(loop: Loop) -> None:
+    """After the last stop began: neutral at once and every period for neutral_hold_s (to
+    within a tick), then three releases a period apart, then idle."""
+    start, stop_s = loop.last_text("mode stopping")
+    sent = loop.overrides(start)
+    period_s = loop.core.config.loop.period_s
+    hold_s = loop.core.config.safety.neutral_hold_s
+    n_neutral = len(sent) - 3
+    assert [p for _, p in sent] == [NEUTRAL] * n_neutral + [RELEASED] * 3, sent
+    assert sent[0][0] == stop_s
+    times = np.array([t for t, _ in sent])
+    assert np.all(np.diff(times) >= period_s - EPS_S)
+    assert np.all(np.diff(times) <= period_s + TICK_S + EPS_S)
+    assert hold_s - EPS_S <= times[n_neutral] - stop_s <= hold_s + period_s + EPS_S
+    assert loop.core.mode is Mode.IDLE
+    assert loop.mode_since(Mode.IDLE) - times[-1] == pytest.approx(period_s, abs=TICK_S + EPS_S)
+
+
+# ---------------------------------------------------------------- modes
+
+
+def test_idle_sends_no_overrides_while_it_sets_the_vehicle_up() -> None:
+    loop = paper_loop()
+    loop.run(3.0)
+    assert loop.core.session.ready and loop.core.mode is Mode.IDLE
+    assert loop.overrides() == []
+    beats = [m for _, m in loop.to_autopilot if m.get_type() == "HEARTBEAT"]
+    assert len(beats) == 3  # at 0, 1 and 2 s
+    assert all(
+        m.custom_mode == Mode.IDLE and m.system_status == mav.MAV_STATE_STANDBY for m in beats
+    )
+    assert all(m.get_srcSystem() == 255 and m.get_srcComponent() == 191 for m in beats)
+
+
+def test_start_arms_with_neutral_then_tracks_one_override_per_state() -> None:
+    loop = paper_loop()
+    loop.ready()
+    mark = len(loop.to_autopilot)
+    assert loop.command(CMD_START) == (mav.MAV_RESULT_ACCEPTED, [ARMING])
+    sent = [m for _, m in loop.to_autopilot[mark:] if m.get_type() == "COMMAND_LONG"]
+    assert [(m.command, m.param1) for m in sent] == [(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)]
+    # ArduSub reports the arming in its next heartbeat (1 Hz): until then one neutral
+    # override per state, so that its pilot-input failsafe does not disarm it.
+    loop.until(lambda: loop.core.mode is Mode.TRACKING, 1.1, "tracking")
+    tracking_from, _ = loop.last_text("mode tracking: armed; following circle (120 s)")
+    arming = loop.overrides(mark, tracking_from)
+    assert len(arming) >= 1 and all(p == NEUTRAL for _, p in arming)
+    assert np.diff([t for t, _ in arming]) == pytest.approx([0.1] * (len(arming) - 1))
+    loop.run(2.0)
+    # The first step in the period of the heartbeat that reported the arming, then 20.
+    tracked = loop.overrides(tracking_from)
+    assert len(tracked) == len(loop.steps) == 21
+    assert np.diff([t for t, _ in tracked]) == pytest.approx([0.1] * 20)
+    assert any(p != NEUTRAL for _, p in tracked)
+    assert np.all(np.diff([s.time_boot_ms for s in loop.steps]) == PERIOD_MS)
+    assert all(s.mode == "tracking" and s.step.ok for s in loop.steps)
+    assert [s.pwm_us for s in loop.steps] == [p for _, p in tracked]
+    # Trajectory time from 0 at the first step, on the vehicle's clock.
+    assert [s.traj_time_s for s in loop.steps] == pytest.approx([0.1 * k for k in range(21)])
+    beat = [m for _, m in loop.to_autopilot if m.get_type() == "HEARTBEAT"][-1]
+    assert beat.custom_mode == Mode.TRACKING and beat.system_status == mav.MAV_STATE_ACTIVE
+
+
+def test_stop_command_sends_neutral_then_releases() -> None:
+    loop = paper_loop()
+    loop.tracking()
+    assert loop.command(CMD_STOP) == (mav.MAV_RESULT_ACCEPTED, ["mode stopping: stop command"])
+    loop.run(2.0)
+    assert_neutral_then_released(loop)
+    assert loop.modes()[-1][1] == "mode idle: thrusters neutral, overrides released"
+    assert not loop.core.finished  # a stop command is not a shutdown
+    mark = len(loop.to_autopilot)
+    assert loop.command(CMD_STOP) == (mav.MAV_RESULT_ACCEPTED, [])  # idle: nothing to stop
+    loop.run(1.0)
+    assert loop.core.mode is Mode.IDLE and loop.overrides(mark) == []
+
+
+@pytest.mark.parametrize("tracking", [True, False])
+def test_shutdown_sends_neutral_then_releases_then_finishes(tracking: bool) -> None:
+    """Also when idle: neutral is the end of every exit."""
+    loop = paper_loop()
+    if tracking:
+        loop.tracking()
+    else:
+        loop.ready()
+    loop.take(loop.core.request_shutdown("SIGTERM received", loop.now_s))
+    assert loop.stop_text() == "mode stopping: SIGTERM received"
+    loop.until(lambda: loop.core.finished, 1.5, "finished")
+    assert_neutral_then_released(loop)
+
+
+def test_hold_and_continue() -> None:
+    loop = paper_loop()
+    loop.ready()
+    assert loop.command(CMD_HOLD) == (
+        mav.MAV_RESULT_TEMPORARILY_REJECTED,
+        ["command 193 refused: not tracking"],
+    )
+    loop.tracking(seconds=2.0)
+    last_tracking = loop.steps[-1]
+    held_at_s = last_tracking.traj_time_s
+    assert loop.command(CMD_HOLD, 1.0) == (
+        mav.MAV_RESULT_TEMPORARILY_REJECTED,
+        ["command 193 refused: not holding"],
+    )
+    assert loop.command(CMD_HOLD) == (
+        mav.MAV_RESULT_ACCEPTED,
+        [f"mode holding: hold command at t = {held_at_s:.1f} s"],
+    )
+    n = len(loop.steps)
+    loop.run(1.0)
+    held = loop.steps[n:]
+    assert len(held) == 10 and all(s.mode == "holding" for s in held)
+    # Station keeping at the last reference point, at rest; trajectory time stands still.
+    for s in held:
+        np.testing.assert_array_equal(s.reference.eta, last_tracking.reference.eta)
+        np.testing.assert_array_equal(s.reference.eta_dot, np.zeros(3))
+        assert s.traj_time_s == held_at_s
+    assert loop.command(CMD_HOLD) == (mav.MAV_RESULT_ACCEPTED, [])  # already holding
+    assert loop.command(CMD_HOLD, 1.0) == (
+        mav.MAV_RESULT_ACCEPTED,
+        [f"mode tracking: continue circle at t = {held_at_s:.1f} s"],
+    )
+    n = len(loop.steps)
+    loop.run(1.0)
+    resumed = loop.steps[n:]
+    assert len(resumed) == 10 and all(s.mode == "tracking" for s in resumed)
+    # From where it was held, not from where it would be without the hold.
+    assert [s.traj_time_s for s in resumed] == pytest.approx(
+        [held_at_s + 0.1 * k for k in range(10)], abs=1e-9
+    )
+    circle = loop.core.trajectory
+    assert circle is not None
+    for s in resumed:
+        np.testing.assert_allclose(s.reference.eta, circle.sample(s.traj_time_s).eta, atol=1e-12)
+
+
+@pytest.mark.parametrize("on_end", ["neutral", "hold"])
+def test_trajectory_end(on_end: str) -> None:
+    loop = paper_loop(
+        tracking={
+            "on_end": on_end,
+            "trajectory": {"shape": "circle", "radius_m": 5.0, "duration": 2.0},
+        }
+    )
+    loop.tracking(seconds=0.0)
+    loop.until(lambda: loop.core.mode is not Mode.TRACKING, 2.5, "the end")
+    ended = loop.steps[-1]
+    if on_end == "neutral":
+        assert loop.stop_text() == "mode stopping: circle ended"
+        assert ended.traj_time_s == pytest.approx(1.9)  # the last step before t = 2 s
+        loop.run(1.5)
+        assert_neutral_then_released(loop)
+        return
+    assert loop.modes()[-1][1] == "mode holding: circle ended; holding its last point"
+    n = len(loop.steps)
+    loop.run(1.0)
+    held = loop.steps[n - 1 :]
+    assert len(held) == 11 and all(s.mode == "holding" for s in held)
+    circle = loop.core.trajectory
+    assert circle is not None
+    for s in held:
+        np.testing.assert_allclose(s.reference.eta, circle.sample(2.0).eta, atol=1e-12)
+
+
+# ---------------------------------------------------------------- refusals
+
+
+def test_start_refused_without_a_trajectory_says_why_before_the_ack() -> None:
+    loop = Loop(service_config(tracking={"trajectory": None}))
+    loop.ready()
+    mark = len(loop.to_autopilot)
+    assert loop.command(CMD_START) == (
+        mav.MAV_RESULT_DENIED,
+        ["command 300 refused: no trajectory loaded"],
+    )
+    loop.run(1.0)
+    assert loop.core.mode is Mode.IDLE and loop.overrides() == []
+    assert "COMMAND_LONG" not in [m.get_type() for _, m in loop.to_autopilot[mark:]]  # no arming
+
+
+@pytest.mark.parametrize(
+    ("case", "reason"),
+    [
+        ("no heartbeat yet", "vehicle waiting_heartbeat"),
+        ("no position estimate yet", "vehicle waiting_position"),
+        ("outputs not in passthrough", "SERVO1_FUNCTION is 33 (Motor1); passthrough of RC channel"),
+    ],
+)
+def test_start_refused_before_set_up_says_why(case: str, reason: str) -> None:
+    ardusub = FakeArduSub()
+    if case == "outputs not in passthrough":
+        ardusub.params["SERVO1_FUNCTION"] = 33.0  # still Motor1, and set_params is off
+    config = service_config()
+    loop = Loop(config, initial_trajectory(config), ardusub)
+    loop.heartbeats = case != "no heartbeat yet"
+    loop.positions = case != "no position estimate yet"
+    loop.run(3.0)
+    result, texts = loop.command(CMD_START)
+    assert result == mav.MAV_RESULT_TEMPORARILY_REJECTED
+    assert len(texts) == 1 and texts[0].startswith(f"command 300 refused: {reason}"), texts
+    loop.run(1.0)
+    assert loop.core.mode is Mode.IDLE and loop.overrides() == []
+
+
+# ---------------------------------------------------------------- safety paths
+
+
+def test_stale_position_stops_after_stale_periods_of_vehicle_time() -> None:
+    """The position stream stops, the attitude stream goes on: its clock tells the age. The
+    vehicle runs at 2.5 x real time (a lockstep simulation), so that the vehicle's clock,
+    not the monotonic one, notices first."""
+    loop = paper_loop()
+    loop.tracking()
+    loop.ticks_per_period = 2
+    loop.positions = False
+    loop.until(lambda: loop.core.mode is Mode.STOPPING, 2.0, "stopping")
+    age_ms = loop.ardusub.boot_ms - loop.last_position_ms
+    stale_ms = loop.core.config.safety.stale_periods * PERIOD_MS
+    assert stale_ms < age_ms <= stale_ms + PERIOD_MS
+    assert loop.stop_text() == f"mode stopping: stale state: position {age_ms} ms old"
+    # Until then the steps went on with the estimator's prediction, never on a stale one.
+    late = [s for s in loop.steps if s.time_boot_ms > loop.last_position_ms]
+    assert late and all(0 < s.estimate.pos_age_ms <= stale_ms for s in late)
+    loop.run(1.5)
+    assert_neutral_then_released(loop)
+
+
+def test_stale_position_in_real_time_stops_on_the_monotonic_clock() -> None:
+    loop = paper_loop()
+    loop.tracking()
+    loop.positions = False
+    loop.until(lambda: loop.core.mode is Mode.STOPPING, 2.0, "stopping")
+    limit_s = loop.core.config.safety.stale_periods * loop.core.config.loop.period_s
+    waited_s = loop.now_s - loop.last_position_s
+    assert limit_s < waited_s <= limit_s + TICK_S + EPS_S
+    assert loop.stop_text() == f"mode stopping: stale state: no position for {waited_s:.2f} s"
+    loop.run(1.5)
+    assert_neutral_then_released(loop)
+
+
+def test_no_state_at_all_stops_on_the_monotonic_clock() -> None:
+    """Nothing arrives, so no vehicle time passes: the core's own clock decides."""
+    loop = paper_loop()
+    loop.tracking()
+    loop.positions = loop.attitudes = False
+    mark = len(loop.to_autopilot)
+    loop.until(lambda: loop.core.mode is Mode.STOPPING, 2.0, "stopping")
+    limit_s = loop.core.config.safety.stale_periods * loop.core.config.loop.period_s
+    waited_s = loop.now_s - loop.last_position_s
+    assert limit_s < waited_s <= limit_s + TICK_S + EPS_S
+    assert loop.stop_text() == f"mode stopping: stale state: no position for {waited_s:.2f} s"
+    assert loop.overrides(mark)[0][1] == NEUTRAL  # no step without state
+    loop.run(1.5)
+    assert_neutral_then_released(loop)
+
+
+@pytest.mark.parametrize(
+    ("message", "field"),
+    [
+        ("LOCAL_POSITION_NED", "x"),
+        ("LOCAL_POSITION_NED", "vy"),
+        ("ATTITUDE", "yaw"),
+        ("ATTITUDE", "yawspeed"),
+    ],
+)
+def test_non_finite_state_is_rejected_counted_and_stops_tracking(message: str, field: str) -> None:
+    loop = paper_loop()
+    loop.ready()
+    # Idle: rejected and counted, nothing else.
+    for _ in range(2):
+        loop.poison = (message, field)
+        loop.run(0.1)
+    assert loop.core.estimator.rejections.non_finite == 2
+    assert loop.core.telemetry_values(loop.now_s)["rejects"] == 2.0
+    rejected = [line for _, line in loop.logs if line.event == "sample_rejected"]
+    assert [line.text for line in rejected] == [f"{message} rejected: non_finite"] * 2
+    assert loop.core.mode is Mode.IDLE and loop.core.session.ready and loop.overrides() == []
+    # Tracking: the same sample stops it at once.
+    loop.tracking()
+    n = len(loop.steps)
+    loop.poison = (message, field)
+    loop.until(lambda: loop.core.mode is Mode.STOPPING, 0.1 + EPS_S, "stopping")
+    assert loop.stop_text() == f"mode stopping: non-finite state ({message})"
+    assert loop.core.estimator.rejections.non_finite == 3
+    assert all(np.all(np.isfinite(s.estimate.eta)) for s in loop.steps[n:])
+    loop.run(1.5)
+    assert_neutral_then_released(loop)
+
+
+def test_repeated_solver_failure_stops_after_max_solver_failures() -> None:
+    """OSQP limited to one iteration: every step is the fallback; after three, neutral."""
+    loop = paper_loop(
+        vehicle={"controller": {"mpc": {"osqp_max_iter": 1}}}, safety={"max_solver_failures": 3}
+    )
+    loop.tracking(seconds=0.0)
+    loop.until(lambda: loop.core.mode is Mode.STOPPING, 1.0, "stopping")
+    assert len(loop.steps) == 3 and not any(s.step.ok for s in loop.steps)
+    assert all(s.step.status.startswith("fallback") for s in loop.steps)
+    status = loop.steps[-1].step.status
+    assert loop.stop_text() == f"mode stopping: solver failed 3 times in a row ({status})"
+    assert loop.core.telemetry_values(loop.now_s)["fallbacks"] == 3.0
+    loop.run(1.5)
+    assert_neutral_then_released(loop)
+
+
+class FailingSteps:
+    """The configured controller, with the steps numbered in `failing` (from 1) turned into
+    fallbacks."""
+
+    def __init__(self, inner: Controller, failing: set[int]) -> None:
+        self.inner = inner
+        self.name = inner.name
+        self.failing = failing
+        self.count = 0
+
+    def step(self, state: VehicleState, reference: ReferencePoint) -> ControlStep:
+        self.count += 1
+        step = self.inner.step(state, reference)
+        if self.count in self.failing:
+            return replace(step, status="fallback:scripted", ok=False)
+        return step
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+
+def test_solver_failures_count_only_in_a_row() -> None:
+    loop = paper_loop()  # max_solver_failures: 3
+    loop.core.controller = FailingSteps(loop.core.controller, {1, 2, 4, 5, 7, 8, 9})
+    loop.tracking(seconds=0.0)
+    loop.until(lambda: len(loop.steps) == 8, 1.0, "eight steps")
+    assert loop.core.mode is Mode.TRACKING
+    assert loop.core.telemetry_values(loop.now_s)["fails"] == 2.0
+    loop.until(lambda: loop.core.mode is Mode.STOPPING, 0.2, "stopping")
+    assert len(loop.steps) == 9
+    assert loop.stop_text() == "mode stopping: solver failed 3 times in a row (fallback:scripted)"
+    assert loop.core.telemetry_values(loop.now_s)["fallbacks"] == 7.0
+
+
+def test_heartbeat_loss_stops_and_refuses_a_start() -> None:
+    loop = paper_loop()
+    loop.tracking()
+    loop.heartbeats = False  # the state streams go on
+    loop.until(lambda: loop.core.mode is Mode.STOPPING, 5.0, "stopping")
+    timeout_s = loop.core.config.safety.heartbeat_timeout_s
+    assert timeout_s < loop.now_s - loop.last_heartbeat_s <= timeout_s + TICK_S + EPS_S
+    assert loop.stop_text() == "mode stopping: autopilot heartbeat lost"
+    loop.run(1.5)
+    assert_neutral_then_released(loop)
+    assert loop.command(CMD_START) == (
+        mav.MAV_RESULT_TEMPORARILY_REJECTED,
+        ["command 300 refused: autopilot heartbeat lost"],
+    )
+
+
+def test_disarm_stops() -> None:
+    """Passthrough is not gated by arming: a disarmed vehicle's thrusters would keep going."""
+    loop = paper_loop()
+    loop.tracking()
+    loop.ardusub.armed = False
+    disarmed_s = loop.now_s
+    loop.until(lambda: loop.core.mode is Mode.STOPPING, 1.1, "stopping")
+    assert loop.now_s - disarmed_s <= 1.0 + EPS_S  # the next 1 Hz heartbeat says so
+    assert loop.stop_text() == "mode stopping: autopilot disarmed"
+    loop.run(1.5)
+    assert_neutral_then_released(loop)
+
+
+# ---------------------------------------------------------------- uploads
+
+
+def _points(speed_m_s: float, duration_s: float = 20.0) -> tuple[TimedPoint, ...]:
+    """A straight line north from the vehicle's position at `speed_m_s`, 0.5 s apart."""
+    t = np.arange(0.0, duration_s + 1e-9, 0.5)
+    eta = np.column_stack([0.2 + speed_m_s * t, np.full_like(t, -0.5), np.full_like(t, 0.17)])
+    return points_from_arrays(t, eta)
+
+
+def upload(
+    loop: Loop, points: Sequence[TimedPoint], name: str, items: int | None = None
+) -> MissionSender:
+    """Upload `points` from the ground tool, at once (no time passes); with `items`, the tool
+    goes silent after sending that many items."""
+    sender = MissionSender(
+        points,
+        name,
+        own_system=GROUND[0],
+        own_component=GROUND[1],
+        target_system=DAEMON[0],
+        target_component=DAEMON[1],
+        clock=lambda: loop.now_s,
+    )
+    outbox = sender.start()
+    sent_items = 0
+    while outbox:
+        msg = outbox.pop(0)
+        if msg.get_type() == "MISSION_ITEM_INT":
+            if items is not None and sent_items >= items:
+                break
+            sent_items += 1
+        for reply in loop.from_ground(msg):
+            outbox += sender.handle(reply)
+    return sender
+
+
+def test_a_good_upload_is_swapped_in_whole_and_used_at_the_next_start() -> None:
+    loop = paper_loop()
+    loop.tracking()
+    circle = loop.core.trajectory
+    sender = upload(loop, _points(0.05), "line_up")
+    assert sender.outcome == SendOutcome(True, mav.MAV_MISSION_ACCEPTED, "accepted")
+    new = loop.core.trajectory
+    assert new is not None and new is not circle
+    assert (new.name, new.duration_s) == ("line_up", 20.0)
+    texts = status_texts([m for _, m in loop.to_ground])
+    assert "trajectory line_up loaded (20 s); used at the next start" in texts
+    # The running trajectory goes on undisturbed.
+    n = len(loop.steps)
+    loop.run(1.0)
+    assert circle is not None and all(s.mode == "tracking" for s in loop.steps[n:])
+    for s in loop.steps[n:]:
+        np.testing.assert_allclose(s.reference.eta, circle.sample(s.traj_time_s).eta, atol=1e-12)
+    assert loop.command(CMD_STOP)[0] == mav.MAV_RESULT_ACCEPTED
+    loop.until(lambda: loop.core.mode is Mode.IDLE, 1.5, "idle")
+    # Still armed: the start follows the new trajectory at once.
+    assert loop.command(CMD_START) == (
+        mav.MAV_RESULT_ACCEPTED,
+        ["mode tracking: start; following line_up (20 s)"],
+    )
+    n = len(loop.steps)
+    loop.run(1.0)
+    for s in loop.steps[n:]:
+        np.testing.assert_allclose(s.reference.eta, new.sample(s.traj_time_s).eta, atol=1e-12)
+
+
+def test_an_infeasible_upload_is_refused_with_the_reason_and_changes_nothing() -> None:
+    loop = paper_loop()
+    loop.tracking()
+    circle = loop.core.trajectory
+    sender = upload(loop, _points(3.0), "too_fast")
+    outcome = sender.outcome
+    assert outcome is not None and not outcome.accepted and outcome.result == INVALID
+    assert outcome.detail.startswith("too_fast rejected: t=") and "speed" in outcome.detail
+    assert loop.core.trajectory is circle
+    assert loop.core.mode is Mode.TRACKING
+    n = len(loop.steps)
+    loop.run(1.0)
+    assert circle is not None and len(loop.steps) - n == 10
+    for s in loop.steps[n:]:
+        np.testing.assert_allclose(s.reference.eta, circle.sample(s.traj_time_s).eta, atol=1e-12)
+
+
+def test_an_interrupted_upload_times_out_and_changes_nothing() -> None:
+    loop = paper_loop()
+    loop.tracking()
+    circle = loop.core.trajectory
+    assert circle is not None
+    sender = upload(loop, _points(0.05), "cut_short", items=10)
+    assert sender.outcome is None and loop.core.mission.progress == (10, 41)
+    assert loop.core.trajectory is circle
+    # The receiver asks again a few times, then gives up; tracking goes on meanwhile.
+    n = len(loop.steps)
+    loop.run(3.0)
+    result = loop.core.mission.last_result
+    assert result is not None and not result.accepted and result.result == CANCELLED
+    assert result.detail == "timed out waiting for item 10 of 41"
+    assert loop.core.trajectory is circle and loop.core.mode is Mode.TRACKING
+    assert len(loop.steps) - n == 30
+    for s in loop.steps[n:]:
+        np.testing.assert_allclose(s.reference.eta, circle.sample(s.traj_time_s).eta, atol=1e-12)
