@@ -1022,11 +1022,14 @@ def initial_trajectory(config: ServiceConfig) -> Trajectory | None:
     return traj
 
 
-def link_codecs(config: ServiceConfig) -> dict[str, MavlinkCodec]:
+def link_codecs(
+    config: ServiceConfig, wall_clock: Callable[[], float] = time.time
+) -> dict[str, MavlinkCodec]:
     """The daemon's codecs by link name, signing with the configured key if there is one.
 
     Both share one table of signed streams: a frame accepted on one link is a replay on the
-    other. Raises ConfigError if the key file cannot be read.
+    other. `wall_clock` (Unix time [s]) sets the signing timestamps. Raises ConfigError if
+    the key file cannot be read.
     """
     own = config.identity
     key = config.signing_key()
@@ -1042,12 +1045,14 @@ def link_codecs(config: ServiceConfig) -> dict[str, MavlinkCodec]:
             own.component_id,
             signing=LinkSigning(key, sc.link_id, sc.require_autopilot),
             streams=streams,
+            wall_clock=wall_clock,
         ),
         "ground": MavlinkCodec(
             own.system_id,
             own.component_id,
             signing=LinkSigning(key, sc.link_id + 1, sc.require_ground),
             streams=streams,
+            wall_clock=wall_clock,
         ),
     }
 
