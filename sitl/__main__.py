@@ -18,8 +18,9 @@ from pathlib import Path
 from typing import Any
 
 from sitl.config import ConfigError, SitlConfig, load_config, parse_set
-from sitl.server import Simulator, SitlServer
+from sitl.server import SitlServer
 from sitl.truthlog import TruthLogWriter
+from sitl.vehicle import Simulator
 
 
 def _floats(count: int) -> Callable[[str], list[float]]:

@@ -26,7 +26,7 @@ from typing import Any, Final
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sitl.server import decode_datagram
+from sitl.link import decode_datagram
 from sitl.truthlog import read_truth_log
 
 BUDGET_WALL_S: Final = 10.0

@@ -1,0 +1,100 @@
+"""The simulated vehicle without I/O: autopilot emulation, thrusters, truth plant, sensors.
+
+The ArduSub emulation decides the servo outputs, the T200 curve turns the pulses on the wired
+outputs into thruster forces, the truth plant moves, the sensors report, and each step is
+written to the truth log. It runs on simulated time only; the shell (`sitl.server`) hands it
+decoded messages and decides when it steps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from numpy.typing import NDArray
+from pymavlink.dialects.v20.ardupilotmega import MAVLink_message as Message
+
+from rov_companion.thrusters import ThrustCurve
+from sitl.autopilot import ArduSubAutopilot
+from sitl.config import SitlConfig
+from sitl.dynamics import TruthPlant, TruthState
+from sitl.sensors import Sensors
+from sitl.truthlog import TruthLogWriter, TruthRow
+
+
+class Simulator:
+    """Autopilot emulation + thrusters + truth plant + sensors, stepped in simulated time."""
+
+    def __init__(self, config: SitlConfig, truth_log: TruthLogWriter | None = None) -> None:
+        world = config.world
+        eta0 = np.array([*world.initial_pos_ned_m, world.initial_yaw_rad], dtype=float)
+        self._plant = TruthPlant(world.truth_params(), eta0, seed=config.seed)
+        self._sensors = Sensors(
+            config.sensors,
+            np.random.default_rng([config.seed, 1]),
+            depth_m=world.depth_m,
+            roll_rad=world.roll_rad,
+            pitch_rad=world.pitch_rad,
+        )
+        self._curve = ThrustCurve.t200_16v()
+        self._wiring = config.thrusters
+        self._n_thrusters = len(world.vehicle.thruster_angles_rad)
+        self._log = truth_log
+        self._time_us = 0
+        self.autopilot = ArduSubAutopilot(
+            config.autopilot, self._sensors.measure(self._plant.state()), now_us=0
+        )
+
+    @property
+    def time_us(self) -> int:
+        """Simulated time since the simulator started [us] (continuous across reboots)."""
+        return self._time_us
+
+    def truth(self) -> TruthState:
+        """The true state now (what the truth log records)."""
+        return self._plant.state()
+
+    def start(self) -> list[Message]:
+        """The first messages (boot banner, first telemetry); logs the initial state."""
+        state = self._plant.state()
+        out = self.autopilot.start()
+        out += self.autopilot.update(self._time_us, self._sensors.measure(state))
+        self._write_log(state, self.autopilot.servo_outputs_us(self._time_us))
+        return out
+
+    def receive(self, msg: Message, mavlink2: bool, now_us: int | None = None) -> list[Message]:
+        """Hand one decoded message to the autopilot at `now_us` (default: the present step)."""
+        t = self._time_us if now_us is None else max(self._time_us, now_us)
+        return self.autopilot.receive(msg, t, mavlink2)
+
+    def thrust_from_outputs(self, outputs_us: tuple[int, ...]) -> NDArray[np.float64]:
+        """Force of each of the paper's thrusters [N] for the servo pulses [us]; 0 us -> 0 N."""
+        thrust = np.zeros(self._n_thrusters)
+        for w in self._wiring:
+            pwm = outputs_us[w.output - 1]
+            if pwm > 0:
+                thrust[w.paper_thruster - 1] = w.direction * float(self._curve.thrust_n(pwm))
+        return thrust
+
+    def step(self, dt_s: float) -> list[Message]:
+        """Advance by `dt_s` with the outputs held as they are now; returns the telemetry due."""
+        outputs = self.autopilot.servo_outputs_us(self._time_us)
+        state = self._plant.step(self.thrust_from_outputs(outputs), dt_s)
+        self._time_us += round(dt_s * 1e6)
+        out = self.autopilot.update(self._time_us, self._sensors.measure(state))
+        self._write_log(state, outputs)
+        return out
+
+    def _write_log(self, state: TruthState, outputs_us: tuple[int, ...]) -> None:
+        if self._log is None:
+            return
+        ap = self.autopilot
+        self._log.write(
+            TruthRow(
+                state=dataclasses.replace(state, time_s=self._time_us / 1e6),
+                time_boot_ms=-1 if ap.rebooting else ap.time_boot_ms(self._time_us),
+                servo_us=outputs_us,
+                armed=ap.armed,
+                mode=ap.mode,
+            )
+        )
