@@ -18,8 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import selectors
-import subprocess
 import sys
 import tempfile
 import time
@@ -28,76 +26,23 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from rov_companion.config import load_vehicle_config
-from rov_companion.estimator import EstimatorParams
+from rov_companion.sim_mavlink import (
+    count_rows,
+    daemon_process,
+    read_csv_columns,
+    sitl_process,
+    write_service_config,
+)
 
 TARGET_P99_S = 0.005
-_PASSTHROUGH = ("SERVO1_FUNCTION=61", "SERVO2_FUNCTION=62", "SERVO3_FUNCTION=63")
-_PARAMS = (*_PASSTHROUGH, "SERVO4_FUNCTION=64", "RC_OVERRIDE_TIME=1")
-
-
-def _vehicle_file() -> Path:
-    return Path(__file__).resolve().parents[1] / "configs" / "vehicle.yaml"
-
-
-def _start_sitl(truth: Path) -> tuple[subprocess.Popen[str], int]:
-    cmd = [
-        sys.executable, "-m", "sitl", "--listen", "127.0.0.1:0", "--lockstep",
-        "--ekf-delay-s", "1", "--truth-log", str(truth),
-        *(a for p in _PARAMS for a in ("--param", p)),
-    ]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
-    if proc.stdout is None:
-        raise RuntimeError("no pipe to the SITL")
-    with selectors.DefaultSelector() as sel:
-        sel.register(proc.stdout, selectors.EVENT_READ)
-        if not sel.select(30.0):
-            proc.kill()
-            raise RuntimeError("the SITL did not start")
-    line = proc.stdout.readline()
-    # "rov-sitl: udp 127.0.0.1:PORT"
-    return proc, int(line.split("udp ", 1)[1].split()[0].rsplit(":", 1)[1])
-
-
-def _service_file(folder: Path, port: int, controller: str, duration_s: float) -> Path:
-    vehicle = _vehicle_file()
-    load_vehicle_config(vehicle)
-    data: dict[str, Any] = {
-        "vehicle": str(vehicle),
-        "autopilot": {"endpoint": f"udpout:127.0.0.1:{port}"},
-        "ground": {"endpoint": None},
-        "loop": {"controller": controller},
-        "estimator": {"pos_std_m": EstimatorParams().pos_std_m},
-        "tracking": {
-            "trajectory": {"shape": "circle", "radius_m": 5.0, "duration": duration_s},
-            "autostart": True,
-            "on_end": "neutral",
-        },
-        "log": {"csv_path": str(folder / "steps.csv"), "level": "warning"},
-    }
-    path = folder / "service.yaml"
-    path.write_text(yaml.safe_dump(data))
-    return path
-
-
-def _stop(proc: subprocess.Popen[Any]) -> None:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(10.0)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5.0)
-
-
-def _columns(path: Path) -> dict[str, np.ndarray[Any, Any]]:
-    lines = path.read_text().splitlines()
-    header = lines[0].split(",")
-    rows = [r.split(",") for r in lines[1:] if r.count(",") == len(header) - 1]
-    keep = ("traj_time_s", "latency_s", "step_time_s", "solve_time_s", "iterations")
-    return {k: np.array([float(r[header.index(k)]) for r in rows]) for k in keep}
+_PARAMS = (
+    "SERVO1_FUNCTION=61",
+    "SERVO2_FUNCTION=62",
+    "SERVO3_FUNCTION=63",
+    "SERVO4_FUNCTION=64",
+    "RC_OVERRIDE_TIME=1",
+)
 
 
 def _percentiles(values_s: np.ndarray[Any, Any]) -> dict[str, float]:
@@ -115,27 +60,30 @@ def _percentiles(values_s: np.ndarray[Any, Any]) -> dict[str, float]:
 
 def run(controller: str, duration_s: float, skip_s: float, folder: Path) -> dict[str, Any]:
     """Fly once and return the figures (see module docstring)."""
-    sitl, port = _start_sitl(folder / "truth.csv")
-    try:
-        cfg = _service_file(folder, port, controller, duration_s)
-        started = time.monotonic()
-        daemon = subprocess.Popen(
-            [sys.executable, "-m", "rov_companion", "run", "--config", str(cfg)],
-            stderr=subprocess.DEVNULL,
-        )
-        try:
+    with sitl_process(folder, params=_PARAMS, stderr_path=folder / "sitl.log") as sitl:
+        overrides = {
+            "ground": {"endpoint": None},
+            "loop": {"controller": controller},
+            "tracking": {
+                "trajectory": {"shape": "circle", "radius_m": 5.0, "duration": duration_s},
+                "autostart": True,
+                "on_end": "neutral",
+            },
+        }
+        config = write_service_config(folder, sitl.port, overrides)
+        with daemon_process(config):
             steps_path = folder / "steps.csv"
             expected = round(duration_s / 0.1)
-            deadline = started + 60.0 + duration_s
+            deadline = time.monotonic() + 60.0 + duration_s
             while time.monotonic() < deadline:
-                if steps_path.exists() and len(steps_path.read_text().splitlines()) > expected:
+                if steps_path.exists() and count_rows(steps_path) > expected:
                     break
                 time.sleep(0.2)
-        finally:
-            _stop(daemon)
-    finally:
-        _stop(sitl)
-    cols = _columns(folder / "steps.csv")
+    cols = {
+        k: v.astype(float)
+        for k, v in read_csv_columns(folder / "steps.csv").items()
+        if k in ("traj_time_s", "latency_s", "step_time_s")
+    }
     steady = cols["traj_time_s"] >= skip_s
     p99_steady = _percentiles(cols["latency_s"][steady]).get("p99_ms", float("inf"))
     return {
