@@ -135,7 +135,7 @@ def _cmd_status(args: argparse.Namespace) -> int:
     import asyncio
     import json
 
-    from rov_companion.service import read_status
+    from rov_companion.service import read_status, signing_hint
 
     key = _signing_key(args, "status")
     try:
@@ -150,7 +150,9 @@ def _cmd_status(args: argparse.Namespace) -> int:
     except (ValueError, OSError) as exc:
         raise CliError(f"status: {exc}") from None
     if status is None:
-        raise CliError(f"status: no heartbeat from the daemon at {args.connect}")
+        raise CliError(
+            f"status: no heartbeat from the daemon at {args.connect} ({signing_hint(key)})"
+        )
     if args.json:
         print(json.dumps({"mode": status.mode, "summary": status.text, "values": status.values}))
         return 0

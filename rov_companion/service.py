@@ -1288,13 +1288,13 @@ async def _tool_link(
     )
 
 
-def _no_answer(endpoint: str, signing_key: bytes | None) -> str:
-    hint = (
+def signing_hint(signing_key: bytes | None) -> str:
+    """Why a daemon may be silent to a ground tool, as far as signing goes."""
+    return (
         "signed: does the daemon have the same key?"
         if signing_key is not None
-        else "a daemon with a signing key ignores unsigned commands"
+        else "a daemon with a signing key ignores unsigned messages"
     )
-    return f"no answer from the daemon at {endpoint} ({hint})"
 
 
 async def control_command(
@@ -1340,7 +1340,9 @@ async def control_command(
                     entry = mav.enums["MAV_RESULT"].get(int(msg.result))
                     name = entry.name if entry is not None else f"result {msg.result}"
                     return False, f"{action}: {name}" + (f" ({refusal})" if refusal else "")
-        return False, f"{action}: {_no_answer(endpoint, signing_key)}"
+        return False, (
+            f"{action}: no answer from the daemon at {endpoint} ({signing_hint(signing_key)})"
+        )
     finally:
         await link.close()
 

@@ -44,7 +44,8 @@ KEY_BYTES = 32
 # 2015-01-01 00:00:00 UTC as a Unix time [s]: the signing timestamp's epoch.
 SIGNING_EPOCH_S = 1_420_070_400
 TIMESTAMP_UNITS_PER_S = 100_000
-SIGNATURE_BLOCK_BYTES = mavlink2.MAVLINK_SIGNATURE_BLOCK_LEN
+# The signature proper: the last bytes of the 13-byte signature block.
+SIGNATURE_BYTES = 6
 # A key file is a key or a passphrase: anything longer is the wrong file.
 MAX_KEY_FILE_BYTES = 4096
 
@@ -186,22 +187,20 @@ class RefusedFrame:
 
     @classmethod
     def of_frame(cls, frame: bytes | bytearray, reason: Refusal) -> RefusedFrame:
-        """From the header of a MAVLink 2 or 1 frame (ids 0 where the frame is too short)."""
-        if frame[:1] == bytes([mavlink2.PROTOCOL_MARKER_V2]) and len(frame) >= 10:
+        """From the header of a whole MAVLink 2 or MAVLink 1 frame."""
+        if frame[0] == mavlink2.PROTOCOL_MARKER_V2:
             return cls(reason, frame[5], frame[6], frame[7] | frame[8] << 8 | frame[9] << 16)
-        if len(frame) >= 6:
-            return cls(reason, frame[3], frame[4], frame[5])
-        return cls(reason, 0, 0, 0)
+        return cls(reason, frame[3], frame[4], frame[5])
 
 
-class SigningMavlink(mavlink2.MAVLink):  # type: ignore[misc]  # pymavlink is untyped
+class SigningMavlink(mavlink2.MAVLink):  # type: ignore[misc]  # pymavlink has no py.typed
     """pymavlink's MAVLink 2 codec with signing on (see the module docstring).
 
     Signs every frame it packs with `signing`'s key and link id. Of the frames it decodes,
     a signed one passes only with a good signature and a newer timestamp; an unsigned one
     only when the link does not require signing (`MAVLink_message.get_signed()` then says
-    False). Refused frames come out of `parse_buffer` as BAD_DATA, and their descriptions
-    pile up in `refused` until `take_refused`.
+    False). Refused frames come out of `parse_buffer` as BAD_DATA; what they were is kept
+    for `take_refused`.
     """
 
     def __init__(
@@ -242,12 +241,10 @@ class SigningMavlink(mavlink2.MAVLink):  # type: ignore[misc]  # pymavlink is un
         return super().decode(msgbuf)
 
     def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
-        key = self.signing.secret_key
-        if key is None:
-            return False
-        body = bytes(msgbuf[:-6])
-        expected = hashlib.sha256(key + body).digest()[:6]
-        if not hmac.compare_digest(expected, bytes(msgbuf[-6:])):
+        key: bytes = self.signing.secret_key
+        body = bytes(msgbuf[:-SIGNATURE_BYTES])
+        expected = hashlib.sha256(key + body).digest()[:SIGNATURE_BYTES]
+        if not hmac.compare_digest(expected, bytes(msgbuf[-SIGNATURE_BYTES:])):
             self._failed = Refusal.BAD_SIGNATURE
             return False
         # Genuine: now pymavlink's timestamp rules (and its record of the stream).
