@@ -503,7 +503,7 @@ def check_service(c: ServiceConfig) -> None:
             raise ConfigError(key, f"{system_id} is listed twice")
     if not 0 <= c.signing.link_id <= 253:
         raise ConfigError(
-            "signing.link_id", f"{c.signing.link_id} not in 0..253 (the daemon signs as it, +1 and +2)"
+            "signing.link_id", f"{c.signing.link_id} not in 0..253 (it, +1 and +2 are used)"
         )
     c.signing_key()
     dt = c.vehicle.controller.mpc.dt_s
