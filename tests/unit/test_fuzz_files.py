@@ -253,6 +253,17 @@ def test_qgc_mission_that_does_not_move(tmp_path: Path) -> None:
     _rejects_trajectory(_trajectory(tmp_path, "still.waypoints", text))
 
 
+@pytest.mark.xfail(
+    strict=True,
+    reason="trajectory/shapes.py: FigureEight.sample divides by the speed squared, which "
+    "underflows to 0 at rate_rad_s 5e-324 (ZeroDivisionError in validation); files.py accepts "
+    "any positive rate",
+)
+def test_figure8_with_a_vanishing_rate(tmp_path: Path) -> None:
+    text = "shape: figure8\nrate_rad_s: 5.0e-324\nduration_s: 120.0\n"
+    _rejects_trajectory(_trajectory(tmp_path, "slow8.yaml", text), "rate_rad_s")
+
+
 @pytest.fixture
 def config_dir(tmp_path: Path) -> Path:
     target = tmp_path / "configs"
@@ -333,6 +344,20 @@ def test_config_mass_matrix_not_positive_definite(config_dir: Path) -> None:
     # 2 kg m^2 - 10 000 kg * (0.01^2 + 0.01^2) m^2 = 0.
     _edit(config_dir / "vehicle.yaml", lambda d: d["controller"]["rigid_body"].update(mass_kg=1e4))
     _rejects_config(config_dir, "rigid_body")
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # numpy's overflow: the defect itself
+@pytest.mark.xfail(
+    strict=True,
+    reason="config.py: the controller is built while loading, but osqp's OSQPException (here "
+    "a KKT matrix that fails to factor with a weight of 1e308) is not mapped to ConfigError",
+)
+def test_config_weight_too_large_for_the_solver(config_dir: Path) -> None:
+    def edit(d: dict[str, Any]) -> None:
+        d["controller"]["mpc"]["R_diag"][1] = 1e308
+
+    _edit(config_dir / "vehicle.yaml", edit)
+    _rejects_config(config_dir, "R_diag")
 
 
 # ---------------------------------------------------------------- the campaign
