@@ -52,4 +52,12 @@ network:
   listen: 127.0.0.1:5760
   out: [127.0.0.1:14550]              # like ArduPilot's SITL sending to a ground station
 
+# MAVLink 2 signing as ArduPilot does it. key: 64 hex digits stored at power-on (or null:
+# none until a SETUP_SIGNING sets one; also --signing-key-file). With a key, frames sent are
+# signed and unsigned or wrongly signed ones are refused (RADIO_STATUS and RADIO excepted);
+# require: false accepts them, as ArduPilot does on its channel 0 (USB, SERIAL0).
+signing:
+  key: null
+  require: true
+
 truth_log: null

@@ -3,7 +3,8 @@
 Flags override the YAML configuration only when given. Once the sockets are bound, one line
 `rov-sitl: udp HOST:PORT [tcp HOST:PORT]` goes to stdout (so `--listen 127.0.0.1:0` can be
 used and the port read back); everything else goes to stderr. SIGTERM and SIGINT end it
-cleanly, with the truth log flushed.
+cleanly, with the truth log flushed; while signing was on, a last line on stderr counts the
+frames the link accepted and refused (`rov-sitl: link: signed N, replayed M, ...`).
 """
 
 from __future__ import annotations
@@ -11,13 +12,17 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import hashlib
 import signal
+import string
 import sys
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 from sitl.config import ConfigError, SitlConfig, load_config, parse_set
+from sitl.link import LinkCounts, signing_timestamp
 from sitl.server import SitlServer
 from sitl.truthlog import TruthLogWriter
 from sitl.vehicle import Simulator
@@ -56,6 +61,11 @@ def build_parser() -> argparse.ArgumentParser:
     clock.add_argument("--lockstep-step-s", type=float, help="simulated seconds per lockstep step")
     clock.add_argument("--speed", type=float, help="real-time factor (and lockstep fallback pace)")
     p.add_argument("--seed", type=int, help="random seed (current, sensor noise)")
+    p.add_argument(
+        "--signing-key-file",
+        metavar="PATH",
+        help="MAVLink 2 signing key stored at power-on: a file of 64 hex digits or a passphrase",
+    )
     p.add_argument("--truth-log", metavar="PATH", help="write the truth log CSV here")
     world = p.add_argument_group("world")
     world.add_argument("--current-min", type=float, metavar="M_S", help="current speed minimum")
@@ -95,6 +105,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="any configuration key, VALUE in YAML syntax (repeatable)",
     )
     return p
+
+
+def _read_key_file(path: str) -> str:
+    """The key in a key file as 64 hex digits: the file holds them, or a passphrase whose
+    SHA-256 is the key (as MAVProxy's `signing setup` and the daemon's key files do)."""
+    try:
+        text = Path(path).read_text(encoding="utf-8").strip()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"--signing-key-file {path}: {exc}") from None
+    if not text:
+        raise ConfigError(f"--signing-key-file {path}: empty")
+    if len(text) == 64 and all(c in string.hexdigits for c in text):
+        return text
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
 def _overrides(args: argparse.Namespace) -> list[dict[str, Any]]:
@@ -170,6 +194,8 @@ def _overrides(args: argparse.Namespace) -> list[dict[str, Any]]:
             top[key] = section
     if args.seed is not None:
         top["seed"] = args.seed
+    if args.signing_key_file is not None:
+        top["signing"] = {"key": _read_key_file(args.signing_key_file)}
     if args.truth_log is not None:
         top["truth_log"] = args.truth_log
     return [top, *(parse_set(a) for a in args.set)]
@@ -184,7 +210,13 @@ async def _serve(config: SitlConfig, truth_log: TruthLogWriter | None) -> None:
     def ready(line: str) -> None:
         print(f"rov-sitl: {line}", flush=True)
 
-    await SitlServer(Simulator(config, truth_log), config).run(shutdown, ready)
+    # The key stored at power-on counts as saved now (as if the vehicle's clock were set).
+    sim = Simulator(config, truth_log, signing_timestamp=signing_timestamp(time.time()))
+    server = SitlServer(sim, config)
+    await server.run(shutdown, ready)
+    counts = server.link.counts()
+    if counts != LinkCounts():
+        print(f"rov-sitl: link: {counts.summary()}", file=sys.stderr, flush=True)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -24,6 +24,9 @@ for the servo outputs before each plant step and calls `update` after it. Behavi
 - Reboot (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN, param1 1 or 3, refused when armed): all outputs
   stop, the link goes quiet for `reboot_duration_s`, then time_boot_ms restarts at 0, the EKF
   position delay restarts, parameters are kept and the output roles are read again.
+- SETUP_SIGNING stores its key and timestamp (`signing_key`, kept over reboots as ArduPilot
+  keeps it in FRAM) for the link to load at once; refused while armed ("ERROR: Won't setup
+  signing when armed"). The link (`sitl.link`) applies the signing rules.
 
 Simplifications (stated, not hidden): one MAVLink channel for all peers (stream rates are
 shared); every mode mixes the pilot channels directly as MANUAL does (no attitude or depth
@@ -41,6 +44,7 @@ from typing import Final
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from pymavlink.dialects.v20.ardupilotmega import MAVLink_message as Message
 
+from sitl.link import SigningKey
 from sitl.sensors import NavMeasurement
 
 SYSTEM_ID: Final = 1
@@ -268,11 +272,18 @@ def _is_motor(function: int) -> bool:
 class ArduSubAutopilot:
     """The autopilot of the simulated vehicle; every method takes the simulated time `now_us`."""
 
-    def __init__(self, config: AutopilotConfig, nav: NavMeasurement, now_us: int = 0) -> None:
+    def __init__(
+        self,
+        config: AutopilotConfig,
+        nav: NavMeasurement,
+        now_us: int = 0,
+        signing_key: SigningKey | None = None,
+    ) -> None:
         self._config = config
         self._params = {spec.name: spec.default for spec in PARAMS}
         self._params.update(config.params)
         self._nav = nav
+        self._signing_key = signing_key
         self._rebooting_until_us: int | None = None
         self._factories = self._factory_table()
         self._commands = self._command_table()
@@ -326,6 +337,11 @@ class ArduSubAutopilot:
     @property
     def rebooting(self) -> bool:
         return self._rebooting_until_us is not None
+
+    @property
+    def signing_key(self) -> SigningKey | None:
+        """The stored signing key: the one at power-on or from the last SETUP_SIGNING."""
+        return self._signing_key
 
     @property
     def gcs_sysid(self) -> int:
@@ -704,6 +720,7 @@ class ArduSubAutopilot:
             "PARAM_REQUEST_READ": self._on_param_request_read,
             "PARAM_SET": self._on_param_set,
             "REQUEST_DATA_STREAM": self._on_request_data_stream,
+            "SETUP_SIGNING": self._on_setup_signing,
         }
 
     @staticmethod
@@ -782,6 +799,19 @@ class ArduSubAutopilot:
             out, result = [], mavlink.MAV_RESULT_DENIED
         # ArduPilot acknowledges SET_MODE with a COMMAND_ACK whose command is the message id.
         return [*out, self._ack(mavlink.MAVLINK_MSG_ID_SET_MODE, result, msg)]
+
+    def _on_setup_signing(self, msg: Message, now_us: int, mavlink2: bool) -> list[Message]:
+        if self._armed:
+            text = "ERROR: Won't setup signing when armed"
+            return [_statustext(mavlink.MAV_SEVERITY_WARNING, text)]
+        try:
+            key = SigningKey(bytes(msg.secret_key), int(msg.initial_timestamp))
+        except ValueError:
+            # A timestamp past what a frame's six bytes carry: ArduPilot would sign with a
+            # wrapped one that no peer accepts; the SITL keeps the key it has.
+            return []
+        self._signing_key = key
+        return []
 
     def _ack(self, command: int, result: int, msg: Message) -> Message:
         return mavlink.MAVLink_command_ack_message(

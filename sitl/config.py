@@ -11,6 +11,7 @@ what is left out keeps the default written here (ArduSub's and the paper's value
     autopilot:        emulated ArduSub (EKF delay, reboot time, home, parameter defaults)
     clock:            real time or lockstep, step sizes, speed
     network:          UDP listen address, peers to send to from the start, optional TCP
+    signing:          MAVLink 2 signing key stored at power-on, and whether it is required
     truth_log:        CSV path, or null for none
 """
 
@@ -29,6 +30,7 @@ import yaml
 
 from sitl.autopilot import NUM_OUTPUTS, AutopilotConfig
 from sitl.dynamics import TruthParams
+from sitl.link import SigningConfig
 from sitl.sensors import SensorNoise
 
 
@@ -195,6 +197,7 @@ class SitlConfig:
     autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
     clock: ClockConfig = field(default_factory=ClockConfig)
     network: NetworkConfig = field(default_factory=NetworkConfig)
+    signing: SigningConfig = field(default_factory=SigningConfig)
     truth_log: str | None = None
 
     def __post_init__(self) -> None:

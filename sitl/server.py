@@ -1,11 +1,11 @@
 """The simulator's asyncio shell: sockets, peers and the clock around the pure core.
 
-A UDP endpoint (and optionally a TCP server) speaking MAVLink 2 with pymavlink's codec as
-system 1 / component 1; the set of peers it sends to (every address that sent to it, plus
-the configured `out` peers); and the clock: real time at `speed` x, or lockstep, where each
-RC_CHANNELS_OVERRIDE from the GCS system id advances one step and a wall-clock fallback steps
-when none comes (`sitl.lockstep` decides which). The vehicle itself is
-`sitl.vehicle.Simulator`.
+A UDP endpoint (and optionally a TCP server) speaking MAVLink 2 as system 1 / component 1
+through `sitl.link` (pymavlink's codec with ArduPilot's signing rules); the set of peers it
+sends to (every address that sent to it, plus the configured `out` peers); and the clock:
+real time at `speed` x, or lockstep, where each RC_CHANNELS_OVERRIDE from the GCS system id
+advances one step and a wall-clock fallback steps when none comes (`sitl.lockstep` decides
+which). The vehicle itself is `sitl.vehicle.Simulator`.
 """
 
 from __future__ import annotations
@@ -15,12 +15,11 @@ import contextlib
 from collections.abc import Callable
 from typing import Final
 
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from pymavlink.dialects.v20.ardupilotmega import MAVLink_message as Message
 
 from sitl.autopilot import COMPONENT_ID, SYSTEM_ID
 from sitl.config import SitlConfig, parse_address
-from sitl.link import Decoded, decode_datagram, new_parser, parse
+from sitl.link import Decoded, MavlinkLink, decode_datagram
 from sitl.lockstep import LockstepPacer
 from sitl.vehicle import Simulator
 
@@ -51,7 +50,8 @@ class SitlServer:
         self._sim = sim
         self._clock = config.clock
         self._network = config.network
-        self._packer = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
+        self._link = MavlinkLink(SYSTEM_ID, COMPONENT_ID, require_signing=config.signing.require)
+        self._link.use_key(sim.autopilot.signing_key)
         self._fixed_peers = [parse_address(a) for a in config.network.out]
         self._learned_peers: dict[tuple[str, int], None] = {}
         self._tcp_writers: list[asyncio.StreamWriter] = []
@@ -60,6 +60,11 @@ class SitlServer:
         self._pacer: LockstepPacer | None = None
         self._pacer_changed = asyncio.Event()
         self._last_step_wall_s = 0.0
+
+    @property
+    def link(self) -> MavlinkLink:
+        """The vehicle's end of the link (its counts of accepted and refused frames)."""
+        return self._link
 
     # ----------------------------------------------------------------- sending
     def _write(self, frame: bytes) -> None:
@@ -75,8 +80,7 @@ class SitlServer:
 
     def _send(self, messages: list[Message]) -> None:
         for msg in messages:
-            self._write(bytes(msg.pack(self._packer)))
-            self._packer.seq = (self._packer.seq + 1) % 256
+            self._write(self._link.encode(msg))
 
     # ----------------------------------------------------------------- receiving
     def _now_us(self) -> int:
@@ -93,6 +97,8 @@ class SitlServer:
     def _handle(self, messages: Decoded) -> None:
         for msg, mavlink2 in messages:
             self._send(self._sim.receive(msg, mavlink2, self._now_us()))
+            # A key from SETUP_SIGNING is in force from the next datagram on.
+            self._link.use_key(self._sim.autopilot.signing_key)
             if (
                 self._pacer is not None
                 and msg.get_type() == "RC_CHANNELS_OVERRIDE"
@@ -109,21 +115,21 @@ class SitlServer:
             self._learned_peers[peer] = None
             while len(self._learned_peers) > _MAX_LEARNED_PEERS:
                 del self._learned_peers[next(iter(self._learned_peers))]
-        self._handle(decode_datagram(data))
+        self._handle(self._link.decode(data))
 
     async def _on_tcp_client(
         self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter
     ) -> None:
-        parser = new_parser()
+        parser = self._link.new_parser()
         self._tcp_writers.append(writer)
         task = asyncio.current_task()
         if task is not None:
             self._tcp_tasks.add(task)
         try:
             while data := await reader.read(4096):
-                messages = parse(parser, data)
+                messages = self._link.parse(parser, data)
                 if messages is None:
-                    parser = new_parser()
+                    parser = self._link.new_parser()
                 else:
                     self._handle(messages)
         except ConnectionError:

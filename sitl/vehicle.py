@@ -23,9 +23,18 @@ from sitl.truthlog import TruthLogWriter, TruthRow
 
 
 class Simulator:
-    """Autopilot emulation + thrusters + truth plant + sensors, stepped in simulated time."""
+    """Autopilot emulation + thrusters + truth plant + sensors, stepped in simulated time.
 
-    def __init__(self, config: SitlConfig, truth_log: TruthLogWriter | None = None) -> None:
+    `signing_timestamp` [10 us since 2015-01-01] is when the signing key stored at power-on
+    (configuration `signing.key`) was last saved; the shell gives the wall-clock time.
+    """
+
+    def __init__(
+        self,
+        config: SitlConfig,
+        truth_log: TruthLogWriter | None = None,
+        signing_timestamp: int = 0,
+    ) -> None:
         world = config.world
         eta0 = np.array([*world.initial_pos_ned_m, world.initial_yaw_rad], dtype=float)
         self._plant = TruthPlant(world.truth_params(), eta0, seed=config.seed)
@@ -42,7 +51,10 @@ class Simulator:
         self._log = truth_log
         self._time_us = 0
         self.autopilot = ArduSubAutopilot(
-            config.autopilot, self._sensors.measure(self._plant.state()), now_us=0
+            config.autopilot,
+            self._sensors.measure(self._plant.state()),
+            now_us=0,
+            signing_key=config.signing.stored_key(signing_timestamp),
         )
 
     @property

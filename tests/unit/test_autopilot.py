@@ -25,7 +25,14 @@ from sitl.autopilot import (
     AutopilotConfig,
 )
 from sitl.config import ConfigError, build_config
-from sitl.link import decode_datagram
+from sitl.link import (
+    LinkCounts,
+    MavlinkLink,
+    SigningConfig,
+    SigningKey,
+    decode_datagram,
+    signing_timestamp,
+)
 from sitl.lockstep import LockstepPacer
 from sitl.sensors import NavMeasurement
 
@@ -395,6 +402,32 @@ def test_do_set_servo_works_only_on_free_and_passthrough_outputs() -> None:
     assert b.command(183, 17, 1600).result == mavlink.MAV_RESULT_FAILED
 
 
+def setup_signing(secret: bytes, timestamp: int, target: int = 1) -> Message:
+    return mavlink.MAVLink_setup_signing_message(target, 1, list(secret), timestamp)
+
+
+def test_setup_signing_stores_the_key_over_reboots_and_is_refused_when_armed() -> None:
+    b = Bench(FS_PILOT_INPUT=0)
+    assert b.ap.signing_key is None
+    assert b.send(setup_signing(b"\x07" * 32, 123_456, target=2)) == []  # not for us
+    assert b.ap.signing_key is None
+    assert b.send(setup_signing(b"\x07" * 32, 123_456)) == []  # ArduPilot does not reply
+    assert b.ap.signing_key == SigningKey(b"\x07" * 32, 123_456)
+    b.command(246, 1)
+    b.run(1.0)
+    assert b.ap.signing_key == SigningKey(b"\x07" * 32, 123_456)  # kept as in FRAM
+    b.arm()
+    refused = b.send(setup_signing(b"\x09" * 32, 999))
+    assert texts(refused) == ["ERROR: Won't setup signing when armed"]
+    assert b.ap.signing_key == SigningKey(b"\x07" * 32, 123_456)
+
+
+def test_setup_signing_with_a_timestamp_no_frame_can_carry_is_ignored() -> None:
+    b = Bench()
+    b.send(setup_signing(b"\x07" * 32, 2**48))
+    assert b.ap.signing_key is None
+
+
 # ---------------------------------------------------------------------- failsafes
 def test_gcs_heartbeat_failsafe_disarms_only_armed_and_after_a_gcs_was_seen() -> None:
     b = Bench(FS_PILOT_INPUT=0)
@@ -613,3 +646,150 @@ def test_lockstep_a_silent_client_owes_nothing_when_it_speaks_again() -> None:
     for _ in range(5):  # no override ever: not late, silent
         fresh.on_fallback(fresh.deadline_s())
     assert fresh.owed == 0
+
+
+# ---------------------------------------------------------------------- link signing
+KEY = bytes(range(1, 33))
+KEY_SAVED_AT = 1_000_000_000  # 10 us units: the vehicle then signs from one minute later
+MINUTE = 6_000_000
+
+
+def client(
+    key: bytes | None, timestamp: int = KEY_SAVED_AT, link_id: int = 0, src: int = 255
+) -> mavlink.MAVLink:
+    """A peer's codec, signing with `key` from `timestamp` (pymavlink's own signing)."""
+    codec = mavlink.MAVLink(None, srcSystem=src, srcComponent=190)
+    if key is not None:
+        codec.signing.secret_key = key
+        codec.signing.sign_outgoing = True
+        codec.signing.timestamp = timestamp
+        codec.signing.link_id = link_id
+    return codec
+
+
+def keyed_link(require: bool = True) -> MavlinkLink:
+    link = MavlinkLink(1, 1, require_signing=require)
+    link.use_key(SigningKey(KEY, KEY_SAVED_AT))
+    return link
+
+
+def heartbeat() -> Message:
+    return mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3)
+
+
+def radio_status() -> Message:
+    return mavlink.MAVLink_radio_status_message(200, 180, 90, 40, 35, 0, 0)
+
+
+def kinds(decoded: list[tuple[Message, bool]]) -> list[str]:
+    return [m.get_type() for m, _ in decoded]
+
+
+def test_link_without_a_key_accepts_signed_and_unsigned_frames_and_signs_nothing() -> None:
+    link = MavlinkLink(1, 1)
+    assert kinds(link.decode(heartbeat().pack(client(None)))) == ["HEARTBEAT"]
+    assert kinds(link.decode(heartbeat().pack(client(b"\x05" * 32)))) == ["HEARTBEAT"]
+    frame = link.encode(heartbeat())
+    assert not frame[2] & mavlink.MAVLINK_IFLAG_SIGNED
+    assert link.counts() == LinkCounts()
+
+
+def test_link_with_a_key_accepts_only_frames_signed_with_it() -> None:
+    link = keyed_link()
+    gcs = client(KEY, KEY_SAVED_AT + 1)
+    ((msg, _),) = link.decode(heartbeat().pack(gcs))
+    assert msg.get_signed()
+    assert link.decode(heartbeat().pack(client(None))) == []
+    assert link.decode(heartbeat().pack(client(b"\x05" * 32, KEY_SAVED_AT + 1, src=7))) == []
+    assert link.decode(heartbeat().pack(client(KEY, KEY_SAVED_AT + 2), force_mavlink1=True)) == []
+    # Radios do not sign: RADIO_STATUS passes unsigned, and so does a wrongly signed one.
+    assert kinds(link.decode(radio_status().pack(client(None)))) == ["RADIO_STATUS"]
+    assert kinds(link.decode(radio_status().pack(client(b"\x05" * 32, src=7)))) == ["RADIO_STATUS"]
+    assert link.counts() == LinkCounts(
+        signed=1, unsigned_accepted=2, unsigned_refused=2, bad_signature=1
+    )
+    assert link.counts().refused == 3
+
+
+def test_link_refuses_replays_and_streams_more_than_a_minute_old() -> None:
+    link = keyed_link()
+    gcs = client(KEY, KEY_SAVED_AT + 10)
+    frame = heartbeat().pack(gcs)
+    assert len(link.decode(frame)) == 1
+    assert link.decode(frame) == []  # the same frame again: its timestamp is not newer
+    gcs.signing.timestamp = KEY_SAVED_AT + 5  # going back on the same stream
+    assert link.decode(heartbeat().pack(gcs)) == []
+    gcs.signing.timestamp = KEY_SAVED_AT + 11
+    assert len(link.decode(heartbeat().pack(gcs))) == 1
+    # A new stream (another link id) is accepted up to a minute behind the vehicle's time.
+    assert link.decode(heartbeat().pack(client(KEY, KEY_SAVED_AT - 1, link_id=3))) == []
+    assert len(link.decode(heartbeat().pack(client(KEY, KEY_SAVED_AT, link_id=4)))) == 1
+    assert link.counts() == LinkCounts(signed=3, replayed=2, old_stream=1)
+
+
+def test_link_a_forged_frame_cannot_move_a_stream_forward() -> None:
+    link = keyed_link()
+    # Wrong key, same stream as the GCS, a timestamp far ahead: refused before its
+    # timestamp is looked at, so the GCS's next frame is still accepted.
+    forged = heartbeat().pack(client(b"\x05" * 32, 2**47))
+    assert link.decode(forged) == []
+    assert len(link.decode(heartbeat().pack(client(KEY, KEY_SAVED_AT + 1)))) == 1
+
+
+def test_link_takes_at_most_16_streams() -> None:
+    link = keyed_link()
+    for component in range(16):
+        codec = client(KEY, KEY_SAVED_AT + 1)
+        codec.srcComponent = component
+        assert len(link.decode(heartbeat().pack(codec))) == 1
+    codec = client(KEY, KEY_SAVED_AT + 1)
+    codec.srcComponent = 200
+    assert link.decode(heartbeat().pack(codec)) == []
+    assert link.counts().too_many_streams == 1
+
+
+def test_link_signs_what_it_sends_and_a_peer_with_the_key_accepts_it() -> None:
+    link = keyed_link()
+    peer = client(KEY, KEY_SAVED_AT)
+    peer.robust_parsing = True
+    frames = [link.encode(heartbeat()) for _ in range(3)]
+    messages = [peer.parse_buffer(f)[0] for f in frames]
+    assert [m.get_type() for m in messages] == ["HEARTBEAT"] * 3
+    assert all(m.get_signed() for m in messages)
+    # The vehicle signs from a minute after the key's timestamp, one tick per frame.
+    stamps = [int.from_bytes(f[-12:-6], "little") for f in frames]
+    assert stamps == [KEY_SAVED_AT + MINUTE + k for k in range(3)]
+    assert [m.get_seq() for m in messages] == [0, 1, 2]
+
+
+def test_link_not_requiring_signing_accepts_unsigned_frames_but_signs() -> None:
+    link = keyed_link(require=False)  # ArduPilot's channel 0
+    assert kinds(link.decode(heartbeat().pack(client(None)))) == ["HEARTBEAT"]
+    assert kinds(link.decode(heartbeat().pack(client(b"\x05" * 32)))) == ["HEARTBEAT"]
+    assert link.encode(heartbeat())[2] & mavlink.MAVLINK_IFLAG_SIGNED
+
+
+def test_link_the_all_zero_key_turns_signing_off_and_a_new_key_loads_again() -> None:
+    link = keyed_link()
+    assert link.signing
+    link.use_key(SigningKey(bytes(32), 0))
+    assert not link.signing
+    assert kinds(link.decode(heartbeat().pack(client(None)))) == ["HEARTBEAT"]
+    link.use_key(SigningKey(bytes(32), 5))  # zero key, non-zero timestamp: signing with it
+    assert link.signing
+    again = SigningKey(KEY, KEY_SAVED_AT)
+    link.use_key(again)
+    link.encode(heartbeat())
+    link.use_key(again)  # the same stored key: not loaded again
+    assert int.from_bytes(link.encode(heartbeat())[-12:-6], "little") == KEY_SAVED_AT + MINUTE + 1
+
+
+def test_signing_configuration_wants_64_hex_digits() -> None:
+    assert SigningConfig(key="ab" * 32).stored_key(7) == SigningKey(b"\xab" * 32, 7)
+    assert SigningConfig().stored_key(7) is None
+    for bad in ("ab" * 31, "zz" * 32, "ab" * 33):
+        with pytest.raises(ValueError, match="key: must be 64 hex digits"):
+            SigningConfig(key=bad)
+    with pytest.raises(ConfigError, match=r"signing\.key: must be 64 hex digits"):
+        build_config({"signing": {"key": "12"}})
+    assert signing_timestamp(1_420_070_401.5) == 150_000
