@@ -532,7 +532,10 @@ class ServiceCore:
         The autopilot sends LOCAL_POSITION_NED and ATTITUDE at their own phases (ArduSub's
         SITL, and this project's, send the position first): stepping on the first to arrive
         would use an attitude a period old. If one stream lags by more than half a period,
-        the step goes ahead with the estimator's prediction for it.
+        the step goes ahead with the estimator's prediction for it. A step that went ahead
+        late (its newest sample well past the tick) moves the next tick on by a period when
+        the grid's next one is less than three quarters of a period away, so a lost sample
+        never costs two steps a few milliseconds apart.
 
         While arming for a start the override is neutral: ArduSub disarms when armed without
         pilot input for FS_PILOT_TIMEOUT, and overrides count as pilot input. Both go out on
@@ -549,8 +552,12 @@ class ServiceCore:
             if not (both_in or one_late):
                 return
         nxt = (tick if tick is not None else newest) + self._period_ms
-        # After a gap, tick from now rather than catching up with a burst of steps.
-        self._next_tick_ms = nxt if nxt > newest else newest + self._period_ms
+        if nxt <= newest:
+            # After a gap, tick from now rather than catching up with a burst of steps.
+            nxt = newest + self._period_ms
+        elif nxt - newest < self._period_ms * 3 // 4:
+            nxt += self._period_ms
+        self._next_tick_ms = nxt
         if self.active:
             self._control_step(newest, rx_ns, out)
         else:

@@ -485,11 +485,6 @@ def test_loss_10_percent_each_way_in_process(tmp_path: Path) -> None:
         assert ratio <= limit
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="service.py _maybe_step: when a position is lost and the attitude lags it, the "
-    "late step for the old tick is followed 10 ms later by the next tick's step",
-)
 def test_one_control_step_per_tick_under_loss(tmp_path: Path) -> None:
     r = _fly_in_process(tmp_path, LinkModel(loss=0.1, attitude_lag_s=0.01), noise=False)
     print(f"\nsteps {r['steps']}, shortest gap {r['min_step_gap_ms']} ms")

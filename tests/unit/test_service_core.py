@@ -77,8 +77,10 @@ class Loop:
 
     Every message either way is framed and decoded again. Switches: `heartbeats`,
     `positions`, `attitudes` (streams on or off), `poison` (a field of the next message of
-    a type set to NaN) and `ticks_per_period` (fewer: the vehicle's clock runs faster than
-    real time, as in a lockstep simulation).
+    a type set to NaN), `ticks_per_period` (fewer: the vehicle's clock runs faster than
+    real time, as in a lockstep simulation), `attitude_lag_ms` (the attitude stamped that
+    much after the position, at its own phase as on ArduSub) and `lose` (the state messages
+    of these periods that do not arrive, as (type, period number)).
     """
 
     def __init__(
@@ -96,6 +98,8 @@ class Loop:
         self.positions = True
         self.attitudes = True
         self.poison: tuple[str, str] | None = None
+        self.attitude_lag_ms = 0
+        self.lose: set[tuple[str, int]] = set()
         self.to_autopilot: list[tuple[float, MavMessage]] = []
         self.to_ground: list[tuple[float, MavMessage]] = []
         self.logs: list[tuple[float, LogLine]] = []
@@ -164,11 +168,15 @@ class Loop:
         if not a.streaming:
             return
         # Position first, then attitude, as ArduSub's SITL sends them.
-        if self.positions:
+        if self.positions and ("LOCAL_POSITION_NED", self.periods) not in self.lose:
             self.last_position_s, self.last_position_ms = self.now_s, a.boot_ms
             self._from_autopilot(self._state_message(a.position()))
-        if self.attitudes:
-            self._from_autopilot(self._state_message(a.attitude()))
+        if self.attitudes and ("ATTITUDE", self.periods) not in self.lose:
+            attitude = a.attitude()
+            if self.attitude_lag_ms:
+                attitude.time_boot_ms += self.attitude_lag_ms
+                attitude = a.frame(attitude)
+            self._from_autopilot(self._state_message(attitude))
 
     def run(self, seconds: float) -> None:
         for _ in range(round(seconds / TICK_S)):
@@ -331,6 +339,32 @@ def test_start_arms_with_neutral_then_tracks_one_override_per_state() -> None:
     assert [s.traj_time_s for s in loop.steps] == pytest.approx([0.1 * k for k in range(21)])
     beat = [m for _, m in loop.to_autopilot if m.get_type() == "HEARTBEAT"][-1]
     assert beat.custom_mode == Mode.TRACKING and beat.system_status == mav.MAV_STATE_ACTIVE
+
+
+def test_one_step_per_period_when_samples_are_lost_and_the_attitude_lags() -> None:
+    """A lost sample costs at most the step of its period, never a second step a few
+    milliseconds after the late one: steps stay at least 3/4 of a period apart.
+
+    Two positions lost in a row put the tick on the attitude's phase (a step on a late
+    attitude starts the grid again from it); then a single position, a single attitude and
+    both are lost, each with the tick on either stream's phase.
+    """
+    loop = paper_loop()
+    loop.attitude_lag_ms = 10
+    loop.tracking(1.0)
+    k = loop.periods + 1
+    pos, att = "LOCAL_POSITION_NED", "ATTITUDE"
+    pattern = [(pos, 0), (pos, 1), (pos, 6), (att, 11), (pos, 16), (att, 16), (pos, 21)]
+    loop.lose = {(kind, k + n) for kind, n in pattern}
+    mark = len(loop.steps)
+    loop.run(3.0)
+    times = np.array([s.time_boot_ms for s in loop.steps[mark:]])
+    gaps = np.diff(times)
+    assert loop.core.mode is Mode.TRACKING
+    assert gaps.min() >= 0.75 * PERIOD_MS, gaps
+    # 30 periods; at most one step missed for each period with a lost sample.
+    assert len(times) >= 30 - 6, gaps
+    assert gaps.max() <= 3 * PERIOD_MS, gaps
 
 
 def test_stop_command_sends_neutral_then_releases() -> None:
