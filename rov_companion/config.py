@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any, Literal, TypeVar
 
 import numpy as np
+import osqp
 import yaml
 
 from rov_companion.controllers import CONTROLLER_NAMES, ControllerParams, make_controller
@@ -464,7 +465,7 @@ def check_vehicle(v: VehicleConfig, base_dir: Path, path: str = "vehicle") -> Th
     try:
         # Builds the MPC (terminal law, Lyapunov P, QP set-up): what the daemon will run.
         make_controller("dobmpc", cp)
-    except (MpcError, ValueError, np.linalg.LinAlgError) as exc:
+    except (MpcError, ValueError, np.linalg.LinAlgError, osqp.OSQPException) as exc:
         raise ConfigError(
             f"{path}.controller.mpc", f"the controller cannot be built: {exc}"
         ) from exc

@@ -36,6 +36,7 @@ from rov_companion.model import HorizontalModel, rotation_J
 FloatArray = NDArray[np.float64]
 
 STATUS_SOLVED = "solved"
+MAX_WEIGHT = 1e6
 
 
 class MpcError(Exception):
@@ -71,6 +72,10 @@ class MpcParams:
             raise MpcError("mpc: Q_diag needs six positive entries")
         if len(self.R_diag) != 4 or min(self.R_diag) <= 0:
             raise MpcError("mpc: R_diag needs four positive entries")
+        for name, weights in (("Q_diag", self.Q_diag), ("R_diag", self.R_diag)):
+            # Beyond this the QP's KKT matrix no longer factors in double precision.
+            if max(weights) > MAX_WEIGHT:
+                raise MpcError(f"mpc: {name} entries must be at most {MAX_WEIGHT:g}")
         if not 0.0 < self.c_s_times_dt < 2.0:
             raise MpcError("mpc: c_s dt must be in (0, 2) so that |1 - c_s dt| < 1 (eq. 18)")
         if min(self.eps) <= 0 or min(self.eps_terminal) <= 0:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -104,6 +105,8 @@ class LinkStats:
 
 # Refusals kept for `take_refused` when nobody takes them (they are all counted).
 _MAX_PENDING_REFUSALS = 64
+# Receive queue asked of the kernel for UDP links (it may grant less: net.core.rmem_max).
+UDP_RCVBUF_BYTES = 1 << 20
 
 
 class MavlinkCodec:
@@ -323,7 +326,14 @@ class MavlinkLink:
                 lambda: _Udp(self), remote_addr=(ep.host, ep.port)
             )
             self._udp = transport
-        else:
+        if self._udp is not None:
+            sock = self._udp.get_extra_info("socket")
+            if sock is not None:
+                # A burst (a flood, a ground station's parameter download) must not push the
+                # autopilot's state datagrams out of a small kernel queue.
+                with contextlib.suppress(OSError):
+                    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RCVBUF_BYTES)
+        if ep.kind not in ("udpin", "udpout"):
             self._tcp_task = asyncio.create_task(self._tcp_loop())
 
     async def _tcp_loop(self) -> None:

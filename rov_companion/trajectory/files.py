@@ -155,6 +155,22 @@ class _Node:
         return tuple(item.number() for item in items)
 
 
+# The slowest shape rate accepted [rad/s]: a lap then takes 73 days, longer than any trajectory.
+MIN_RATE_RAD_S = 1e-6
+
+
+def _rate(node: _Node, signed: bool) -> float:
+    """A shape's angular rate [rad/s]: at least MIN_RATE_RAD_S in size (positive unless signed)."""
+    value = node.number()
+    if not signed and value <= 0.0:
+        raise node.error(f"{value:g} must be positive")
+    if value == 0.0:
+        raise node.error("must not be zero")
+    if abs(value) < MIN_RATE_RAD_S:
+        raise node.error(f"{value:g} rad/s is slower than {MIN_RATE_RAD_S:g} rad/s")
+    return value
+
+
 def _duration(node: _Node) -> float:
     """A trajectory duration [s]: positive and at most MAX_DURATION_S."""
     value = _positive(node)
@@ -219,9 +235,7 @@ Keys = dict[str, _Node]
 
 def _build_circle(name: str, keys: Keys, root: _Node) -> Trajectory:
     d = Circle()
-    rate = keys["rate_rad_s"].number() if "rate_rad_s" in keys else d.rate_rad_s
-    if rate == 0.0:
-        raise keys["rate_rad_s"].error("must not be zero")
+    rate = _rate(keys["rate_rad_s"], signed=True) if "rate_rad_s" in keys else d.rate_rad_s
     cx, cy = keys["center_offset_m"].vector(2) if "center_offset_m" in keys else (0.0, 0.0)
     return Circle(
         radius_m=_positive(keys["radius_m"]) if "radius_m" in keys else d.radius_m,
@@ -237,7 +251,9 @@ def _build_figure8(name: str, keys: Keys, root: _Node) -> Trajectory:
     d = FigureEight()
     return FigureEight(
         size_m=_positive(keys["size_m"]) if "size_m" in keys else d.size_m,
-        rate_rad_s=_positive(keys["rate_rad_s"]) if "rate_rad_s" in keys else d.rate_rad_s,
+        rate_rad_s=_rate(keys["rate_rad_s"], signed=False)
+        if "rate_rad_s" in keys
+        else d.rate_rad_s,
         duration=_duration(keys["duration_s"]) if "duration_s" in keys else d.duration,
         name=name,
     )

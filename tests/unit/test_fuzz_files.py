@@ -253,12 +253,6 @@ def test_qgc_mission_that_does_not_move(tmp_path: Path) -> None:
     _rejects_trajectory(_trajectory(tmp_path, "still.waypoints", text))
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="trajectory/shapes.py: FigureEight.sample divides by the speed squared, which "
-    "underflows to 0 at rate_rad_s 5e-324 (ZeroDivisionError in validation); files.py accepts "
-    "any positive rate",
-)
 def test_figure8_with_a_vanishing_rate(tmp_path: Path) -> None:
     text = "shape: figure8\nrate_rad_s: 5.0e-324\nduration_s: 120.0\n"
     _rejects_trajectory(_trajectory(tmp_path, "slow8.yaml", text), "rate_rad_s")
@@ -347,11 +341,6 @@ def test_config_mass_matrix_not_positive_definite(config_dir: Path) -> None:
 
 
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")  # numpy's overflow: the defect itself
-@pytest.mark.xfail(
-    strict=True,
-    reason="config.py: the controller is built while loading, but osqp's OSQPException (here "
-    "a KKT matrix that fails to factor with a weight of 1e308) is not mapped to ConfigError",
-)
 def test_config_weight_too_large_for_the_solver(config_dir: Path) -> None:
     def edit(d: dict[str, Any]) -> None:
         d["controller"]["mpc"]["R_diag"][1] = 1e308

@@ -213,3 +213,25 @@ def test_tcp_client_connects_and_reconnects() -> None:
             await server.wait_closed()
 
     asyncio.run(scenario())
+
+
+def test_udp_links_ask_for_a_large_receive_queue() -> None:
+    """A flood must not push state datagrams out of the kernel's queue: the link asks for
+    UDP_RCVBUF_BYTES (Linux reports twice what it grants, capped by net.core.rmem_max)."""
+    import socket
+    from pathlib import Path
+
+    from rov_companion.mavlink.link import UDP_RCVBUF_BYTES
+
+    rmem_max = int(Path("/proc/sys/net/core/rmem_max").read_text())
+
+    async def scenario() -> None:
+        link = await open_link("udpin:127.0.0.1:0", MavlinkCodec(255, 191), lambda m, t: None)
+        try:
+            sock = link._udp.get_extra_info("socket")  # type: ignore[union-attr]
+            granted = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+            assert granted >= min(UDP_RCVBUF_BYTES, rmem_max)
+        finally:
+            await link.close()
+
+    asyncio.run(scenario())
