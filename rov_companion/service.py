@@ -74,6 +74,7 @@ from rov_companion.mavlink.mission import MissionReceiver, status_texts
 from rov_companion.mavlink.session import (
     EventKind,
     Passthrough,
+    Phase,
     SessionConfig,
     SessionEvent,
     SessionOutput,
@@ -107,6 +108,9 @@ RC_RELEASE_EXT = UINT16_MAX - 1
 RELEASE_REPEATS = 3
 # At most one STATUSTEXT about refused frames per this many seconds: a flood costs one text.
 REFUSAL_REPORT_S = 5.0
+# How long a start waits for a refused vehicle's parameters to be read again and found
+# right [s]; the reads take one retry period when answered, attempts x retry when not.
+RECHECK_START_S = 10.0
 TELEMETRY_NAMES = (
     "mode",  # service mode (0 idle, 1 tracking, 2 holding, 3 stopping)
     "ready",  # 1 when the vehicle is set up and has a position estimate
@@ -288,6 +292,7 @@ class ServiceCore:
         self._fallbacks = 0
         self._last_step: StepRecord | None = None
         self._start_deadline_s: float | None = None
+        self._recheck_until_s: float | None = None
         self._shutdown = False
         self._fault = False
         self._stop_next_s = 0.0
@@ -421,6 +426,8 @@ class ServiceCore:
                 "start_failed",
                 f"start failed: not armed within {self.config.safety.arm_timeout_s:g} s",
             )
+        if self._recheck_until_s is not None:
+            self._start_after_recheck(now_s, out)
         if self._autostart_pending and self.session.ready and self.mode is Mode.IDLE:
             # Once: after a stop, tracking starts again only on command.
             self._autostart_pending = False
@@ -652,6 +659,12 @@ class ServiceCore:
             return mav.MAV_RESULT_TEMPORARILY_REJECTED, "stopping"
         if self.trajectory is None:
             return mav.MAV_RESULT_DENIED, "no trajectory loaded"
+        if self.session.phase is Phase.REFUSED and self.session.alive:
+            # The refusal may rest on a reading that is wrong no longer (a forged PARAM_VALUE,
+            # a parameter put right since): read again, start if they are right now.
+            self._apply_session(self.session.recheck(now_s), out)
+            self._recheck_until_s = now_s + RECHECK_START_S
+            return mav.MAV_RESULT_ACCEPTED, "reading the vehicle's parameters again"
         if not self.session.ready:
             why = self.session.refusal or f"vehicle {self.session.phase.value}"
             if not self.session.alive and self.session.phase.value != "waiting_heartbeat":
@@ -671,6 +684,24 @@ class ServiceCore:
             return mav.MAV_RESULT_DENIED, "autopilot not armed (setup.arm_on_start is off)"
         self._begin_tracking(out, "start")
         return mav.MAV_RESULT_ACCEPTED, "tracking"
+
+    def _start_after_recheck(self, now_s: float, out: CoreOutput) -> None:
+        """The start that asked for a re-read: goes ahead when the vehicle is ready, fails
+        with the reason when it is refused again or not ready within RECHECK_START_S."""
+        deadline = self._recheck_until_s
+        if deadline is None or self.mode is not Mode.IDLE or self._start_deadline_s is not None:
+            self._recheck_until_s = None
+            return
+        if self.session.ready:
+            self._recheck_until_s = None
+            result, text = self._start(out, now_s)
+            if result != mav.MAV_RESULT_ACCEPTED:
+                self._say(out, Severity.ERROR, "start_failed", f"start failed: {text}")
+            return
+        if self.session.phase is Phase.REFUSED or now_s > deadline:
+            self._recheck_until_s = None
+            why = self.session.refusal or f"vehicle still {self.session.phase.value}"
+            self._say(out, Severity.ERROR, "start_failed", f"start failed: {why}")
 
     def _begin_tracking(self, out: CoreOutput, why: str) -> None:
         traj = self.trajectory
@@ -715,7 +746,7 @@ class ServiceCore:
             return
         self._fault = fault
         self.stop_reason = reason
-        self._start_deadline_s = None
+        self._start_deadline_s = self._recheck_until_s = None
         self._set_mode(out, Mode.STOPPING, reason)
         self._send_override(out, neutral_pwm(self.channels))
         self._neutral_until_s = now_s + self.config.safety.neutral_hold_s
@@ -795,6 +826,7 @@ class ServiceCore:
             result, text = self._continue(out) if msg.param1 == 1.0 else self._hold(out)
         elif cmd == CMD_STOP:
             result, text = mav.MAV_RESULT_ACCEPTED, "stopping"
+            self._recheck_until_s = None
             if self.mode is Mode.IDLE and self._start_deadline_s is None:
                 text = "idle"
             else:

@@ -8,9 +8,14 @@ the autopilot when a re-assigned output needs it and the configuration allows it
 refuses, with the reason), arms and disarms on request, notices heartbeat loss and autopilot
 reboots, and waits, saying so, while the autopilot has no position estimate.
 
-No I/O and no clock of its own: `handle(msg, now_s)` takes a received message and `poll(now_s)`
-the passage of time (any monotonic clock, in seconds); both return the messages to send and
-the events to report. Messages are pymavlink message objects; the link packs them.
+Only the locked autopilot's messages count: a heartbeat, PARAM_VALUE or stepped-back clock
+from any other system or component changes nothing. A refusal stands until `recheck` (the
+service calls it on a start) reads the parameters again.
+
+No I/O and no clock of its own: `handle(msg, now_s)` takes a received message and
+`poll(now_s)` the passage of time (any monotonic clock, in seconds); both return the
+messages to send and the events to report. Messages are pymavlink message objects; the
+link packs them.
 """
 
 from __future__ import annotations
@@ -232,6 +237,23 @@ class VehicleSession:
             f"set mode {custom_mode}",
             now_s,
         )
+        return self._out()
+
+    def recheck(self, now_s: float) -> SessionOutput:
+        """After a refusal, read the set-up parameters again (an operator's start asks).
+
+        A refusal may rest on a reading that is wrong no longer: a forged or garbled
+        PARAM_VALUE, or a parameter the operator has put right since. The refusal clears
+        when the values read now are right, and comes back, with its reason, when they are
+        still wrong. Nothing happens in any other phase or while the autopilot is silent.
+        """
+        if self.phase is Phase.REFUSED and self.alive:
+            self._event(
+                EventKind.PARAM,
+                f"reading the vehicle's parameters again (refused: {self.refusal})",
+                Severity.NOTICE,
+            )
+            self._start_configuration(now_s)
         return self._out()
 
     # -- inputs -------------------------------------------------------------------------

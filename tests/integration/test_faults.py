@@ -507,12 +507,6 @@ def test_delay_50_ms_each_way_in_process(tmp_path: Path) -> None:
     assert r["pos_err_max_mm"] < 500.0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="mavlink/session.py: a refusal is final; a start does not read the parameters "
-    "again, so one bad MAV_GCS_SYSID value (a spoofed PARAM_VALUE after a spoofed reboot, as "
-    "the fuzzer found) leaves the daemon refusing until it is restarted",
-)
 def test_bad_parameter_value_does_not_block_later_starts(tmp_path: Path) -> None:
     loop = ClosedLoop(tmp_path)
     assert loop.run(10.0, until=loop.mode_is(Mode.TRACKING))

@@ -490,15 +490,11 @@ def test_start_refused_without_a_trajectory_says_why_before_the_ack() -> None:
     [
         ("no heartbeat yet", "vehicle waiting_heartbeat"),
         ("no position estimate yet", "vehicle waiting_position"),
-        ("outputs not in passthrough", "SERVO1_FUNCTION is 33 (Motor1); passthrough of RC channel"),
     ],
 )
 def test_start_refused_before_set_up_says_why(case: str, reason: str) -> None:
-    ardusub = FakeArduSub()
-    if case == "outputs not in passthrough":
-        ardusub.params["SERVO1_FUNCTION"] = 33.0  # still Motor1, and set_params is off
     config = service_config()
-    loop = Loop(config, initial_trajectory(config), ardusub)
+    loop = Loop(config, initial_trajectory(config))
     loop.heartbeats = case != "no heartbeat yet"
     loop.positions = case != "no position estimate yet"
     loop.run(3.0)
@@ -507,6 +503,75 @@ def test_start_refused_before_set_up_says_why(case: str, reason: str) -> None:
     assert len(texts) == 1 and texts[0].startswith(f"command 300 refused: {reason}"), texts
     loop.run(1.0)
     assert loop.core.mode is Mode.IDLE and loop.overrides() == []
+
+
+REFUSED_SERVO1 = "SERVO1_FUNCTION is 33 (Motor1); passthrough of RC channel"
+REREADING = "reading the vehicle's parameters again (refused: "
+
+
+def refused_loop() -> Loop:
+    """Set up against an autopilot whose SERVO1 is still Motor1 (set_params is off): refused."""
+    ardusub = FakeArduSub()
+    ardusub.params["SERVO1_FUNCTION"] = 33.0
+    config = service_config()
+    loop = Loop(config, initial_trajectory(config), ardusub)
+    loop.run(3.0)
+    assert (loop.core.session.refusal or "").startswith(REFUSED_SERVO1)
+    return loop
+
+
+def param_reads(loop: Loop, start: int = 0) -> list[str]:
+    return [
+        str(m.param_id)
+        for _, m in loop.to_autopilot[start:]
+        if m.get_type() == "PARAM_REQUEST_READ"
+    ]
+
+
+def test_start_while_refused_reads_again_and_fails_with_the_reason_if_still_wrong() -> None:
+    loop = refused_loop()
+    mark = len(loop.to_autopilot)
+    result, before_ack = loop.command(CMD_START)
+    assert result == mav.MAV_RESULT_ACCEPTED
+    assert len(before_ack) == 1 and before_ack[0].startswith(REREADING + REFUSED_SERVO1), before_ack
+    assert "SERVO1_FUNCTION" in param_reads(loop, mark)
+    loop.run(1.0)
+    texts = status_texts([m for _, m in loop.to_autopilot[mark:]])
+    failed = [t for t in texts if t.startswith("start failed")]
+    assert len(failed) == 1 and failed[0].startswith(f"start failed: {REFUSED_SERVO1}"), texts
+    assert (loop.core.session.refusal or "").startswith(REFUSED_SERVO1)
+    assert loop.core.mode is Mode.IDLE and loop.overrides() == []
+    # The next start reads again (the refusal never becomes final).
+    mark = len(loop.to_autopilot)
+    assert loop.command(CMD_START)[0] == mav.MAV_RESULT_ACCEPTED
+    assert "SERVO1_FUNCTION" in param_reads(loop, mark)
+
+
+def test_start_while_refused_tracks_once_the_parameters_are_right() -> None:
+    loop = refused_loop()
+    loop.ardusub.params["SERVO1_FUNCTION"] = 61.0  # the operator put it right
+    loop.run(2.0)
+    assert loop.core.session.phase.value == "refused"  # nothing reads on its own
+    assert loop.command(CMD_START)[0] == mav.MAV_RESULT_ACCEPTED
+    loop.until(lambda: loop.core.mode is Mode.TRACKING, 3.0, "tracking")
+    assert loop.core.session.refusal is None
+    assert not any(t.startswith("start failed") for t in texts_to_autopilot(loop))
+
+
+def test_stop_cancels_a_start_waiting_for_the_parameters() -> None:
+    loop = refused_loop()
+    loop.ardusub.params["SERVO1_FUNCTION"] = 61.0
+    loop.ardusub.drop_requests = 100  # the re-read goes unanswered for a while
+    assert loop.command(CMD_START)[0] == mav.MAV_RESULT_ACCEPTED
+    assert loop.command(CMD_STOP)[0] == mav.MAV_RESULT_ACCEPTED
+    loop.ardusub.drop_requests = 0
+    loop.run(8.0)
+    assert loop.core.session.ready  # the re-read itself went on
+    assert loop.core.mode is Mode.IDLE and loop.overrides() == []
+
+
+def texts_to_autopilot(loop: Loop) -> list[str]:
+    return status_texts([m for _, m in loop.to_autopilot])
 
 
 # ---------------------------------------------------------------- safety paths

@@ -384,3 +384,59 @@ def test_non_finite_parameter_is_refused_not_raised(name: str, value: float) -> 
     h.run(3.0)
     assert h.session.phase is Phase.REFUSED
     assert name.split("_")[0] in (h.session.refusal or "") or "GCS id" in (h.session.refusal or "")
+
+
+def test_recheck_clears_a_refusal_once_the_parameters_are_right() -> None:
+    ardusub = FakeArduSub()
+    ardusub.params["MAV_GCS_SYSID"] = 1.4e-45  # one garbled value
+    h = Harness(_config(), ardusub)
+    h.run(3.0)
+    assert h.session.phase is Phase.REFUSED and "GCS id" in (h.session.refusal or "")
+    ardusub.params["MAV_GCS_SYSID"] = 255.0
+    h.run(2.0)
+    assert h.session.phase is Phase.REFUSED  # a refusal stands until asked
+    out = h.session.recheck(h.now_s)
+    assert [m.get_type() for m in out.messages].count("PARAM_REQUEST_READ") == 6
+    assert out.events[0].text.startswith("reading the vehicle's parameters again (refused: ")
+    h._feed(out)
+    h.run(0.5)
+    assert h.session.ready and h.session.refusal is None
+
+
+def test_recheck_keeps_refusing_with_the_reason_while_still_wrong() -> None:
+    h = Harness(_config(gcs_system_id=200), FakeArduSub())
+    h.run(3.0)
+    reason = h.session.refusal
+    assert h.session.phase is Phase.REFUSED and reason is not None
+    refusals = len(h.texts(EventKind.REFUSED))
+    h._feed(h.session.recheck(h.now_s))
+    h.run(1.0)
+    assert h.session.phase is Phase.REFUSED and h.session.refusal == reason
+    assert h.texts(EventKind.REFUSED)[refusals:] == [f"cannot track: {reason}"]
+
+
+def test_recheck_does_nothing_unless_refused_and_alive() -> None:
+    h = Harness(_config(), FakeArduSub())
+    assert h.session.recheck(0.0) == SessionOutput()  # no autopilot yet
+    h.run(3.0)
+    assert h.session.ready
+    assert h.session.recheck(h.now_s) == SessionOutput()
+    assert h.session.ready
+
+
+@pytest.mark.parametrize("src", [(1, 2), (2, 1), (255, 190)])
+def test_parameters_and_clocks_from_others_change_nothing(src: tuple[int, int]) -> None:
+    """A forged PARAM_VALUE or stepped-back clock from anyone but 1/1 is ignored."""
+    h = Harness(_config(), FakeArduSub())
+    h.run(3.0)
+    assert h.session.ready
+    forged = mav.MAVLink_param_value_message(
+        b"MAV_GCS_SYSID", 1.4e-45, mav.MAV_PARAM_TYPE_REAL32, 6, 0
+    )
+    back = mav.MAVLink_attitude_message(h.ardusub.boot_ms - 5000, 0, 0, 0, 0, 0, 0)
+    for msg in (forged, back, h.ardusub.heartbeat(src)):
+        out = h.session.handle(h.ardusub.frame(msg, src), h.now_s)
+        assert out == SessionOutput()
+    h.run(1.0)
+    assert h.session.ready and h.session.found["MAV_GCS_SYSID"] == 255.0
+    assert EventKind.REBOOTED not in h.kinds()
