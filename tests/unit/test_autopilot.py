@@ -633,6 +633,14 @@ def test_lockstep_a_client_that_answers_only_the_newest_state_costs_one_window()
     assert pacer.on_override(0.6)  # and the next answer steps at once
 
 
+def test_lockstep_reply_window_is_configured_in_wall_seconds() -> None:
+    clock = build_config({"clock": {"lockstep_step_s": 0.1, "speed": 10.0}}).clock
+    assert clock.lockstep_fallback_s == pytest.approx(0.01)
+    assert clock.lockstep_reply_s == 0.5
+    with pytest.raises(ConfigError, match=r"clock\.lockstep_reply_s: must be in \[0, 10\] s"):
+        build_config({"clock": {"lockstep_reply_s": -0.1}})
+
+
 def test_lockstep_a_silent_client_owes_nothing_when_it_speaks_again() -> None:
     pacer = LockstepPacer(FALLBACK_S, REPLY_S, now_s=0.0)
     assert pacer.on_override(0.001)
