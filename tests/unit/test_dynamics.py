@@ -14,7 +14,7 @@ from sitl.config import SitlConfig, WorldConfig
 from sitl.current import CurrentParams
 from sitl.dynamics import TruthParams, TruthPlant
 from sitl.sensors import NavMeasurement, SensorNoise, Sensors, wrap_pi
-from sitl.server import Simulator
+from sitl.vehicle import Simulator
 
 STILL_WATER = CurrentParams(
     speed_min_m_s=0.0, speed_max_m_s=0.0, speed_initial_m_s=0.0, noise_variance=0.0
