@@ -109,7 +109,8 @@ RELEASE_REPEATS = 3
 # At most one STATUSTEXT about refused frames per this many seconds: a flood costs one text.
 REFUSAL_REPORT_S = 5.0
 # How long a start waits for a refused vehicle's parameters to be read again and found
-# right [s]; the reads take one retry period when answered, attempts x retry when not.
+# right [s]; the reads take one retry period when answered, attempts x retry when not. The
+# start's COMMAND_ACK is MAV_RESULT_IN_PROGRESS until then, and the final one follows.
 RECHECK_START_S = 10.0
 TELEMETRY_NAMES = (
     "mode",  # service mode (0 idle, 1 tracking, 2 holding, 3 stopping)
@@ -293,6 +294,8 @@ class ServiceCore:
         self._last_step: StepRecord | None = None
         self._start_deadline_s: float | None = None
         self._recheck_until_s: float | None = None
+        # The tool whose start waits for the re-read: its final COMMAND_ACK goes there.
+        self._recheck_reply: tuple[int, int, Destination] | None = None
         self._shutdown = False
         self._fault = False
         self._stop_next_s = 0.0
@@ -664,7 +667,7 @@ class ServiceCore:
             # a parameter put right since): read again, start if they are right now.
             self._apply_session(self.session.recheck(now_s), out)
             self._recheck_until_s = now_s + RECHECK_START_S
-            return mav.MAV_RESULT_ACCEPTED, "reading the vehicle's parameters again"
+            return mav.MAV_RESULT_IN_PROGRESS, "reading the vehicle's parameters again"
         if not self.session.ready:
             why = self.session.refusal or f"vehicle {self.session.phase.value}"
             if not self.session.alive and self.session.phase.value != "waiting_heartbeat":
@@ -689,19 +692,42 @@ class ServiceCore:
         """The start that asked for a re-read: goes ahead when the vehicle is ready, fails
         with the reason when it is refused again or not ready within RECHECK_START_S."""
         deadline = self._recheck_until_s
-        if deadline is None or self.mode is not Mode.IDLE or self._start_deadline_s is not None:
-            self._recheck_until_s = None
+        if deadline is None:
+            return
+        if self.mode is not Mode.IDLE or self._start_deadline_s is not None:
+            self._end_recheck(out, mav.MAV_RESULT_FAILED, f"superseded ({self.mode.name.lower()})")
             return
         if self.session.ready:
-            self._recheck_until_s = None
             result, text = self._start(out, now_s)
-            if result != mav.MAV_RESULT_ACCEPTED:
-                self._say(out, Severity.ERROR, "start_failed", f"start failed: {text}")
+            self._end_recheck(out, result, "" if result == mav.MAV_RESULT_ACCEPTED else text)
             return
         if self.session.phase is Phase.REFUSED or now_s > deadline:
-            self._recheck_until_s = None
             why = self.session.refusal or f"vehicle still {self.session.phase.value}"
-            self._say(out, Severity.ERROR, "start_failed", f"start failed: {why}")
+            self._end_recheck(out, mav.MAV_RESULT_TEMPORARILY_REJECTED, why)
+
+    def _end_recheck(self, out: CoreOutput, result: int, why: str) -> None:
+        """No start waits any more: the final COMMAND_ACK to the tool that asked (the reason
+        first, as for any refused command). Nothing when no start waits."""
+        if self._recheck_until_s is None:
+            return
+        self._recheck_until_s = None
+        reply, self._recheck_reply = self._recheck_reply, None
+        if reply is None:
+            if why:
+                self._say(out, Severity.ERROR, "start_failed", f"start failed: {why}")
+            return
+        system_id, component_id, origin = reply
+        if why:
+            self._say(
+                out,
+                Severity.WARNING,
+                "command_refused",
+                f"command {CMD_START} refused: {why}",
+                to=origin,
+            )
+        ack = mav.MAVLink_command_ack_message(CMD_START, result, 0, 0, system_id, component_id)
+        out.sends.append(Send(ack, origin))
+        self._log(out, "info", "command", f"command {CMD_START}: result {result}", result=result)
 
     def _begin_tracking(self, out: CoreOutput, why: str) -> None:
         traj = self.trajectory
@@ -746,7 +772,8 @@ class ServiceCore:
             return
         self._fault = fault
         self.stop_reason = reason
-        self._start_deadline_s = self._recheck_until_s = None
+        self._start_deadline_s = None
+        self._end_recheck(out, mav.MAV_RESULT_FAILED, f"cancelled: {reason}")
         self._set_mode(out, Mode.STOPPING, reason)
         self._send_override(out, neutral_pwm(self.channels))
         self._neutral_until_s = now_s + self.config.safety.neutral_hold_s
@@ -826,7 +853,7 @@ class ServiceCore:
             result, text = self._continue(out) if msg.param1 == 1.0 else self._hold(out)
         elif cmd == CMD_STOP:
             result, text = mav.MAV_RESULT_ACCEPTED, "stopping"
-            self._recheck_until_s = None
+            self._end_recheck(out, mav.MAV_RESULT_FAILED, "cancelled by a stop command")
             if self.mode is Mode.IDLE and self._start_deadline_s is None:
                 text = "idle"
             else:
@@ -841,7 +868,9 @@ class ServiceCore:
             result = mav.MAV_RESULT_UNSUPPORTED
         if not addressed:
             return
-        if result != mav.MAV_RESULT_ACCEPTED and text:
+        if result == mav.MAV_RESULT_IN_PROGRESS:
+            self._recheck_reply = (msg.get_srcSystem(), msg.get_srcComponent(), origin)
+        elif result != mav.MAV_RESULT_ACCEPTED and text:
             # Before the ACK: a tool that stops listening at the ACK has the reason already.
             self._say(
                 out,
@@ -1346,7 +1375,9 @@ async def control_command(
 ) -> tuple[bool, str]:
     """Send start / hold / continue / stop to the daemon and wait for its COMMAND_ACK.
 
-    With `signing_key` the command is signed and only signed answers count.
+    With `signing_key` the command is signed and only signed answers count. After a
+    MAV_RESULT_IN_PROGRESS (a start that reads a refused vehicle's parameters again) the
+    command is not sent again, and the final answer is awaited for RECHECK_START_S more.
     """
     command, param1 = CONTROL_COMMANDS[action]
     inbox: asyncio.Queue[MavMessage] = asyncio.Queue()
@@ -1356,10 +1387,12 @@ async def control_command(
         end = loop.time() + timeout_s
         texts: dict[int, str] = {}
         refusal = ""
+        in_progress = False
         while loop.time() < end:
-            link.send(
-                mav.MAVLink_command_long_message(*target, command, 0, param1, 0, 0, 0, 0, 0, 0)
-            )
+            if not in_progress:
+                link.send(
+                    mav.MAVLink_command_long_message(*target, command, 0, param1, 0, 0, 0, 0, 0, 0)
+                )
             resend_at = min(end, loop.time() + 0.5)
             while loop.time() < resend_at:
                 try:
@@ -1373,6 +1406,11 @@ async def control_command(
                     if "refused:" in texts[key]:
                         refusal = texts[key].split("refused: ", 1)[1]
                 if msg.get_type() == "COMMAND_ACK" and int(msg.command) == command:
+                    if int(msg.result) == mav.MAV_RESULT_IN_PROGRESS:
+                        if not in_progress:
+                            in_progress = True
+                            end = max(end, loop.time() + RECHECK_START_S + 1.0)
+                        continue
                     if int(msg.result) == mav.MAV_RESULT_ACCEPTED:
                         return True, f"{action}: accepted"
                     # The STATUSTEXT with the reason is sent just before the ACK.

@@ -528,22 +528,39 @@ def param_reads(loop: Loop, start: int = 0) -> list[str]:
     ]
 
 
+def final_start_ack(loop: Loop, start: int) -> tuple[int, list[str]]:
+    """After a start answered MAV_RESULT_IN_PROGRESS: the final COMMAND_ACK's result and
+    the texts to the ground tool before it (to_ground from `start`)."""
+    sent = [m for _, m in loop.to_ground[start:]]
+    acks = [
+        k
+        for k, m in enumerate(sent)
+        if m.get_type() == "COMMAND_ACK"
+        and m.command == CMD_START
+        and m.result != mav.MAV_RESULT_IN_PROGRESS
+    ]
+    assert len(acks) == 1, [m.to_dict() for m in sent if m.get_type() == "COMMAND_ACK"]
+    ack = sent[acks[0]]
+    assert (ack.target_system, ack.target_component) == GROUND
+    return int(ack.result), status_texts(sent[: acks[0]])
+
+
 def test_start_while_refused_reads_again_and_fails_with_the_reason_if_still_wrong() -> None:
     loop = refused_loop()
-    mark = len(loop.to_autopilot)
+    mark, ground = len(loop.to_autopilot), len(loop.to_ground)
     result, before_ack = loop.command(CMD_START)
-    assert result == mav.MAV_RESULT_ACCEPTED
+    assert result == mav.MAV_RESULT_IN_PROGRESS
     assert len(before_ack) == 1 and before_ack[0].startswith(REREADING + REFUSED_SERVO1), before_ack
     assert "SERVO1_FUNCTION" in param_reads(loop, mark)
     loop.run(1.0)
-    texts = status_texts([m for _, m in loop.to_autopilot[mark:]])
-    failed = [t for t in texts if t.startswith("start failed")]
-    assert len(failed) == 1 and failed[0].startswith(f"start failed: {REFUSED_SERVO1}"), texts
+    result, texts = final_start_ack(loop, ground)
+    assert result == mav.MAV_RESULT_TEMPORARILY_REJECTED
+    assert texts[-1].startswith(f"command 300 refused: {REFUSED_SERVO1}"), texts
     assert (loop.core.session.refusal or "").startswith(REFUSED_SERVO1)
     assert loop.core.mode is Mode.IDLE and loop.overrides() == []
     # The next start reads again (the refusal never becomes final).
     mark = len(loop.to_autopilot)
-    assert loop.command(CMD_START)[0] == mav.MAV_RESULT_ACCEPTED
+    assert loop.command(CMD_START)[0] == mav.MAV_RESULT_IN_PROGRESS
     assert "SERVO1_FUNCTION" in param_reads(loop, mark)
 
 
@@ -552,26 +569,38 @@ def test_start_while_refused_tracks_once_the_parameters_are_right() -> None:
     loop.ardusub.params["SERVO1_FUNCTION"] = 61.0  # the operator put it right
     loop.run(2.0)
     assert loop.core.session.phase.value == "refused"  # nothing reads on its own
-    assert loop.command(CMD_START)[0] == mav.MAV_RESULT_ACCEPTED
+    ground = len(loop.to_ground)
+    assert loop.command(CMD_START)[0] == mav.MAV_RESULT_IN_PROGRESS
     loop.until(lambda: loop.core.mode is Mode.TRACKING, 3.0, "tracking")
+    result, texts = final_start_ack(loop, ground)
+    assert (result, texts[-2:]) == (
+        mav.MAV_RESULT_ACCEPTED,
+        ["position estimate available: ready", ARMING],
+    )
     assert loop.core.session.refusal is None
-    assert not any(t.startswith("start failed") for t in texts_to_autopilot(loop))
 
 
 def test_stop_cancels_a_start_waiting_for_the_parameters() -> None:
     loop = refused_loop()
     loop.ardusub.params["SERVO1_FUNCTION"] = 61.0
     loop.ardusub.drop_requests = 100  # the re-read goes unanswered for a while
-    assert loop.command(CMD_START)[0] == mav.MAV_RESULT_ACCEPTED
-    assert loop.command(CMD_STOP)[0] == mav.MAV_RESULT_ACCEPTED
+    ground = len(loop.to_ground)
+    assert loop.command(CMD_START)[0] == mav.MAV_RESULT_IN_PROGRESS
+    stop = mav.MAVLink_command_long_message(*DAEMON, CMD_STOP, 0, 0, 0, 0, 0, 0, 0, 0)
+    acks = [m for m in loop.from_ground(stop) if m.get_type() == "COMMAND_ACK"]
+    assert [(m.command, m.result) for m in acks] == [
+        (CMD_START, mav.MAV_RESULT_FAILED),
+        (CMD_STOP, mav.MAV_RESULT_ACCEPTED),
+    ]
+    result, texts = final_start_ack(loop, ground)
+    assert (result, texts[-1]) == (
+        mav.MAV_RESULT_FAILED,
+        "command 300 refused: cancelled by a stop command",
+    )
     loop.ardusub.drop_requests = 0
     loop.run(8.0)
     assert loop.core.session.ready  # the re-read itself went on
     assert loop.core.mode is Mode.IDLE and loop.overrides() == []
-
-
-def texts_to_autopilot(loop: Loop) -> list[str]:
-    return status_texts([m for _, m in loop.to_autopilot])
 
 
 # ---------------------------------------------------------------- safety paths
