@@ -19,13 +19,9 @@ from pymavlink.dialects.v20.ardupilotmega import MAVLink_message as Message
 
 from sitl.autopilot import COMPONENT_ID, SYSTEM_ID
 from sitl.config import SitlConfig, parse_address
-from sitl.link import Decoded, MavlinkLink, decode_datagram
+from sitl.link import Decoded, MavlinkLink
 from sitl.lockstep import LockstepPacer
 from sitl.vehicle import Simulator
-
-# Simulator and decode_datagram were defined here before the pure core had its own modules;
-# tools and tests that import them from here keep working.
-__all__ = ["Simulator", "SitlServer", "decode_datagram"]
 
 _MAX_LEARNED_PEERS: Final = 32
 _TCP_WRITE_BUFFER_LIMIT: Final = 1 << 20

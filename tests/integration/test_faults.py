@@ -69,7 +69,8 @@ from rov_companion.sim_mavlink import (
 from rov_companion.thrusters import PWM_NEUTRAL_US
 from rov_companion.trajectory import Circle
 from sitl.config import load_config
-from sitl.server import Simulator, decode_datagram
+from sitl.link import decode_datagram
+from sitl.vehicle import Simulator
 from tests.integration.test_relay import relay_process
 from tests.integration.test_service_e2e import (
     PASSTHROUGH_PARAMS,
