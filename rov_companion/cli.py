@@ -93,6 +93,22 @@ def _cmd_neutral(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_daemon_target(p: argparse.ArgumentParser) -> None:
+    """Where a ground tool finds the daemon: its endpoint and MAVLink ids."""
+    p.add_argument("--connect", required=True, help="daemon endpoint, e.g. udpout:127.0.0.1:14771")
+    p.add_argument("--target-system", type=int, default=255, help="daemon system id (255)")
+    p.add_argument("--target-component", type=int, default=191, help="daemon component (191)")
+
+
+def _add_progress(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--progress",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="progress bar on stderr (default: when stderr is a terminal)",
+    )
+
+
 def _add_signing_key(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--signing-key",
@@ -122,9 +138,7 @@ def _add_status(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Han
         description="Ask the daemon for its status over MAVLink: its HEARTBEAT mode, its "
         "NAMED_VALUE_FLOAT telemetry and a one-line summary.",
     )
-    p.add_argument("--connect", required=True, help="daemon endpoint, e.g. udpout:127.0.0.1:14771")
-    p.add_argument("--target-system", type=int, default=255, help="daemon system id (255)")
-    p.add_argument("--target-component", type=int, default=191, help="daemon component (191)")
+    _add_daemon_target(p)
     p.add_argument("--timeout", type=float, default=3.0, help="seconds to listen (3)")
     p.add_argument("--json", action="store_true", help="print JSON")
     _add_signing_key(p)
@@ -186,11 +200,7 @@ def _add_control(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Ha
         p = sub.add_parser(
             name, help=text, description=f"{text[0].upper()}{text[1:]} ({command} to the daemon)."
         )
-        p.add_argument(
-            "--connect", required=True, help="daemon endpoint, e.g. udpout:127.0.0.1:14771"
-        )
-        p.add_argument("--target-system", type=int, default=255, help="daemon system id (255)")
-        p.add_argument("--target-component", type=int, default=191, help="daemon component (191)")
+        _add_daemon_target(p)
         p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the ACK (5)")
         if name == "hold":
             p.add_argument("--resume", action="store_true", help="continue the held trajectory")
@@ -233,9 +243,7 @@ def _add_upload(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Han
         "checks it again and swaps it in only if it is accepted.",
     )
     p.add_argument("file", help="trajectory file (.yaml, .csv, .waypoints)")
-    p.add_argument("--connect", required=True, help="daemon endpoint, e.g. udpout:127.0.0.1:14771")
-    p.add_argument("--target-system", type=int, default=255, help="daemon system id (255)")
-    p.add_argument("--target-component", type=int, default=191, help="daemon component (191)")
+    _add_daemon_target(p)
     p.add_argument("--source-system", type=int, default=255, help="this tool's system id (255)")
     p.add_argument(
         "--source-component", type=int, default=195, help="this tool's component id (195)"
@@ -256,12 +264,7 @@ def _add_upload(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Han
     p.add_argument("--max-speed", type=float, default=1.0, help="speed limit [m/s] (1.0)")
     p.add_argument("--timeout", type=float, default=0.5, help="time-out per message [s] (0.5)")
     p.add_argument("--retries", type=int, default=5, help="retries in a row before giving up (5)")
-    p.add_argument(
-        "--progress",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="progress bar on stderr (default: when stderr is a terminal)",
-    )
+    _add_progress(p)
     p.add_argument("--dry-run", action="store_true", help="check the file, send nothing")
     _add_signing_key(p)
     return _cmd_upload
@@ -396,12 +399,7 @@ def _add_sweep(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Hand
     p.add_argument("--address", help="Ray cluster to use, e.g. auto (with --backend ray)")
     p.add_argument("--markdown", action="store_true", help="print the README table (markdown)")
     p.add_argument("--dry-run", action="store_true", help="count the runs to do, run nothing")
-    p.add_argument(
-        "--progress",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="progress bar on stderr (default: when stderr is a terminal)",
-    )
+    _add_progress(p)
     p.add_argument(
         "--through-sitl",
         action="store_true",

@@ -17,22 +17,13 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sitl.link import signing_timestamp
+from tests.integration.test_sitl_protocol import wait_message
 
 pytestmark = pytest.mark.integration
 
 KEY = bytes(range(100, 132))
 OTHER_KEY = bytes(range(32))
 Factory = Callable[..., Any]
-
-
-def wait_message(conn: Any, kind: str, cond: Callable[[Any], bool] = lambda m: True,
-                 timeout_s: float = 5.0) -> Any:  # fmt: skip
-    deadline = time.monotonic() + timeout_s
-    while (left := deadline - time.monotonic()) > 0:
-        msg = conn.recv_match(type=kind, blocking=True, timeout=left)
-        if msg is not None and cond(msg):
-            return msg
-    raise AssertionError(f"no {kind} matching within {timeout_s} s")
 
 
 def no_message(conn: Any, kind: str, cond: Callable[[Any], bool], duration_s: float = 1.0) -> bool:
