@@ -45,6 +45,8 @@ safety:
   heartbeat_timeout_s: 3.0        # neutral when the autopilot's heartbeat is silent this long
   neutral_hold_s: 0.5             # neutral pulses for this long, then the channels are released
   arm_timeout_s: 5.0
+  on_link_return: idle            # after a lost link comes back: idle | hold | resume
+  link_return_window_s: 10.0      # ... only when it comes back within this long
 
 estimator:
   pos_std_m: 0.02

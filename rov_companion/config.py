@@ -291,6 +291,12 @@ class SafetyConfig:
     stale_periods: control periods without a fresh, valid state; max_solver_failures:
     consecutive fallback commands; heartbeat_timeout_s: autopilot silence; neutral_hold_s:
     how long neutral (1500 us) is sent before the channels are released.
+
+    on_link_return: after a stop for a lost link (stale state or the autopilot's heartbeat
+    lost), what to do when fresh state comes back within link_return_window_s of the loss
+    while the autopilot is still armed: stay idle until told (`idle`), hold the point where
+    tracking stopped (`hold`; `hold --resume` goes on), or go on along the trajectory from
+    there (`resume`). A stop command, a start, a hold or an upload in between cancels it.
     """
 
     stale_periods: int = 5
@@ -298,6 +304,8 @@ class SafetyConfig:
     heartbeat_timeout_s: float = 3.0
     neutral_hold_s: float = 0.5
     arm_timeout_s: float = 5.0
+    on_link_return: Literal["idle", "hold", "resume"] = "idle"
+    link_return_window_s: float = 10.0
 
 
 TrajectorySpec = Circle | FigureEight | Line | Hold
@@ -523,7 +531,7 @@ def check_service(c: ServiceConfig) -> None:
         raise ConfigError("safety.stale_periods", "must be >= 1")
     if s.max_solver_failures < 1:
         raise ConfigError("safety.max_solver_failures", "must be >= 1")
-    for key in ("heartbeat_timeout_s", "neutral_hold_s", "arm_timeout_s"):
+    for key in ("heartbeat_timeout_s", "neutral_hold_s", "arm_timeout_s", "link_return_window_s"):
         value = getattr(s, key)
         if not (math.isfinite(value) and value > 0):
             raise ConfigError(f"safety.{key}", "must be > 0")

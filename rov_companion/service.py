@@ -17,7 +17,9 @@ override), so it runs the same against real time and a lockstep simulator. Every
 tracking or holding goes through stopping: a stop command, the trajectory's end (if so
 configured), SIGTERM / SIGINT, stale state (no fresh position for `safety.stale_periods`
 periods, on the vehicle's clock or, when nothing arrives at all, the wall clock), a non-finite
-state, repeated solver fallbacks, autopilot heartbeat loss and disarming.
+state, repeated solver fallbacks, autopilot heartbeat loss and disarming. After a stop for a
+lost link (stale state, heartbeat loss) the daemon stays idle, or holds or resumes once the
+link is back, as `safety.on_link_return` says (`_LinkReturn`).
 
 Commands from ground tools, COMMAND_LONG to this component (system / component of `identity`),
 answered with COMMAND_ACK:
@@ -246,6 +248,21 @@ _SEVERITY_LEVEL = {
 }
 
 
+@dataclass(frozen=True)
+class _LinkReturn:
+    """What a stop for a lost link interrupted, to take up again when the link returns.
+
+    lost_s: when the stop began (monotonic) [s]; traj_time_s: trajectory time reached [s];
+    hold_ref: the point to hold (where tracking stopped, or the hold that was flown).
+    """
+
+    lost_s: float
+    trajectory: Trajectory
+    traj_time_s: float
+    hold_ref: ReferencePoint
+    was_holding: bool
+
+
 class ServiceCore:
     """The daemon's logic, without I/O (see module docstring).
 
@@ -306,6 +323,8 @@ class ServiceCore:
         self._text_id = 0
         self._started_s: float | None = None
         self._autostart_pending = config.tracking.autostart
+        self._link_return: _LinkReturn | None = None
+        self._fresh_since_s: float | None = None
         self.rx_errors = 0
         self.senders = SenderPolicy(
             frozenset(c.ground.allowed_system_ids),
@@ -397,6 +416,7 @@ class ServiceCore:
         out = CoreOutput()
         self._now_s = now_s
         self._shutdown = True
+        self._link_return = None
         if self.mode is not Mode.STOPPING:
             self._begin_stop(out, reason, now_s, fault=False)
         return out
@@ -438,6 +458,8 @@ class ServiceCore:
             self._log(out, "info", "autostart", f"autostart: {text}", result=result)
         if self.active:
             self._check_wall_staleness(now_s, out)
+        if self._link_return is not None and self.mode is Mode.IDLE:
+            self._try_link_return(now_s, out)
         if self.mode is Mode.STOPPING:
             self._stopping(now_s, out)
         elif self._shutdown:
@@ -466,9 +488,11 @@ class ServiceCore:
         elif e.kind is EventKind.HEARTBEAT_LOST:
             self._start_deadline_s = None
             if self.active:
-                self._begin_stop(out, "autopilot heartbeat lost", now_s, fault=True)
+                self._begin_stop(out, "autopilot heartbeat lost", now_s, fault=True, link_lost=True)
         elif e.kind in (EventKind.REFUSED, EventKind.REBOOTED) and self.active:
             self._begin_stop(out, e.text, now_s, fault=True)
+        if e.kind in (EventKind.REFUSED, EventKind.REBOOTED):
+            self._cancel_link_return(out, e.text)
         if e.kind is EventKind.REBOOTED:
             # A new autopilot clock: forget the old one's samples.
             self.estimator.reset()
@@ -480,8 +504,58 @@ class ServiceCore:
         since = max(last if last is not None else -math.inf, self._active_since_s)
         if now_s - since > limit_s:
             self._begin_stop(
-                out, f"stale state: no position for {now_s - since:.2f} s", now_s, fault=True
+                out,
+                f"stale state: no position for {now_s - since:.2f} s",
+                now_s,
+                fault=True,
+                link_lost=True,
             )
+
+    def _try_link_return(self, now_s: float, out: CoreOutput) -> None:
+        """Idle after a lost link: hold or resume once fresh state has come for the stale
+        limit and a heartbeat since says the autopilot is set up, alive and still armed;
+        give up after the window."""
+        r = self._link_return
+        assert r is not None
+        safety = self.config.safety
+        if now_s - r.lost_s > safety.link_return_window_s:
+            self._cancel_link_return(
+                out, f"the link did not come back within {safety.link_return_window_s:g} s"
+            )
+            return
+        since = self._fresh_since_s
+        heartbeat_s = now_s - self.session.heartbeat_age_s(now_s)
+        if since is None or heartbeat_s < since or not self.session.ready:
+            return
+        if not self.session.armed:
+            self._cancel_link_return(out, "the autopilot disarmed while the link was lost")
+            return
+        if now_s - since < safety.stale_periods * self.config.loop.period_s:
+            return
+        self._link_return = None
+        self._active = r.trajectory
+        self._traj_offset_s = self._traj_time_s = r.traj_time_s
+        self._t0_ms = None
+        self._hold_ref = r.hold_ref
+        self._fails = 0
+        self._fault = False
+        self._active_since_s = now_s
+        self.controller.reset()
+        back = f"link back after {now_s - r.lost_s:.1f} s"
+        if r.was_holding or safety.on_link_return == "hold":
+            self._set_mode(out, Mode.HOLDING, f"{back}; holding where it stopped")
+        else:
+            self._set_mode(
+                out,
+                Mode.TRACKING,
+                f"{back}; resuming {r.trajectory.name} at t = {r.traj_time_s:.1f} s",
+            )
+
+    def _cancel_link_return(self, out: CoreOutput, why: str) -> None:
+        if self._link_return is None:
+            return
+        self._link_return = None
+        self._say(out, Severity.NOTICE, "link_return", f"staying idle: {why}")
 
     # -- state samples and the control step ----------------------------------------------
 
@@ -496,6 +570,12 @@ class ServiceCore:
             self._on_rejected(result.reason, "LOCAL_POSITION_NED", now_s, out)
             return
         self._last_pos_ms = sample.time_boot_ms
+        if self._link_return is not None:
+            # Fresh since the loss, without a gap as long as half the stale limit.
+            gap_s = 0.5 * self.config.safety.stale_periods * self.config.loop.period_s
+            last = self._last_pos_wall_s
+            if self._fresh_since_s is None or last is None or now_s - last > gap_s:
+                self._fresh_since_s = now_s
         self._last_pos_wall_s = now_s
         if self.active or self._start_deadline_s is not None:
             self._maybe_step(rx_ns, out)
@@ -524,7 +604,13 @@ class ServiceCore:
             # The attitude stream still runs: its clock tells how old the position is.
             age_ms = sample.time_boot_ms - self._last_pos_ms
             if age_ms > self.config.safety.stale_periods * self._period_ms:
-                self._begin_stop(out, f"stale state: position {age_ms} ms old", now_s, fault=True)
+                self._begin_stop(
+                    out,
+                    f"stale state: position {age_ms} ms old",
+                    now_s,
+                    fault=True,
+                    link_lost=True,
+                )
                 return
         self._maybe_step(rx_ns, out)
 
@@ -589,6 +675,7 @@ class ServiceCore:
             self._begin_stop(out, f"{traj.name} ended", self._now_s, fault=False)
             return None
         self._hold_ref = at_rest(end.eta)
+        self._traj_offset_s = self._traj_time_s = traj.duration_s
         self._set_mode(out, Mode.HOLDING, f"{traj.name} ended; holding its last point")
         return self._hold_ref
 
@@ -603,6 +690,7 @@ class ServiceCore:
                 f"stale state: position {est.pos_age_ms} ms, attitude {est.att_age_ms} ms old",
                 self._now_s,
                 fault=True,
+                link_lost=True,
             )
             return
         ref = self._reference(t_ms, out)
@@ -673,6 +761,11 @@ class ServiceCore:
             if not self.session.alive and self.session.phase.value != "waiting_heartbeat":
                 why = "autopilot heartbeat lost"
             return mav.MAV_RESULT_TEMPORARILY_REJECTED, why
+        limit_s = self.config.safety.stale_periods * self.config.loop.period_s
+        last = self._last_pos_wall_s
+        if last is None or now_s - last > limit_s:
+            age = "none yet" if last is None else f"last {now_s - last:.1f} s ago"
+            return mav.MAV_RESULT_TEMPORARILY_REJECTED, f"no fresh position ({age})"
         setup = self.config.setup
         if setup.mode_on_start is not None:
             wanted = ARDUSUB_MODES[setup.mode_on_start]
@@ -733,6 +826,7 @@ class ServiceCore:
         traj = self.trajectory
         if traj is None:
             return
+        self._link_return = None
         self._active = traj
         self._t0_ms = None
         self._traj_offset_s = 0.0
@@ -766,10 +860,38 @@ class ServiceCore:
         )
         return mav.MAV_RESULT_ACCEPTED, "tracking"
 
-    def _begin_stop(self, out: CoreOutput, reason: str, now_s: float, *, fault: bool) -> None:
-        """Neutral now, then every period for neutral_hold_s, then release (in `_stopping`)."""
+    def _begin_stop(
+        self, out: CoreOutput, reason: str, now_s: float, *, fault: bool, link_lost: bool = False
+    ) -> None:
+        """Neutral now, then every period for neutral_hold_s, then release (in `_stopping`).
+
+        link_lost: a stale state or a silent autopilot; what was flown is kept for
+        `safety.on_link_return` (`_try_link_return`).
+        """
         if self.mode is Mode.STOPPING:
             return
+        self._link_return = None
+        if (
+            link_lost
+            and self.config.safety.on_link_return != "idle"
+            and self.active
+            and self._active is not None
+            and self._last_ref is not None
+            and not self._shutdown
+        ):
+            held = self._hold_ref if self.mode is Mode.HOLDING else None
+            self._link_return = _LinkReturn(
+                lost_s=now_s,
+                trajectory=self._active,
+                traj_time_s=self._traj_time_s,
+                hold_ref=held if held is not None else at_rest(self._last_ref.eta),
+                was_holding=held is not None,
+            )
+            self._fresh_since_s = None
+            reason += (
+                f"; {self.config.safety.on_link_return} if the link comes back within "
+                f"{self.config.safety.link_return_window_s:g} s"
+            )
         self._fault = fault
         self.stop_reason = reason
         self._start_deadline_s = None
@@ -854,6 +976,7 @@ class ServiceCore:
         elif cmd == CMD_STOP:
             result, text = mav.MAV_RESULT_ACCEPTED, "stopping"
             self._end_recheck(out, mav.MAV_RESULT_FAILED, "cancelled by a stop command")
+            self._cancel_link_return(out, "stop command")
             if self.mode is Mode.IDLE and self._start_deadline_s is None:
                 text = "idle"
             else:
@@ -899,6 +1022,7 @@ class ServiceCore:
         if new is None:
             return
         self.trajectory = new
+        self._cancel_link_return(out, f"trajectory {new.name} uploaded")
         when = "at the next start" if self.active else "on start"
         self._say(
             out,

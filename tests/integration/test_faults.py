@@ -750,10 +750,12 @@ def _thrust_held_after_last_command_s(truth: dict[str, Any]) -> float:
 
 
 @pytest.mark.slow
-def test_one_second_outage(tmp_path: Path) -> None:
+@pytest.mark.parametrize("on_link_return", ["idle", "resume"])
+def test_one_second_outage(tmp_path: Path, on_link_return: str) -> None:
     """Total link loss for 1 s while tracking: neutral within the stale limit plus 3 periods,
-    no crash; afterwards idle with the thrusters released, and tracking resumes on command
-    (the daemon has no setting to resume or hold on its own)."""
+    no crash. Then, as `safety.on_link_return` says: idle with the thrusters released until
+    a start command (`idle`), or tracking again on its own, from the trajectory time where
+    it stopped (`resume`)."""
     with (
         realtime_sitl(tmp_path) as sim,
         relay_process(sim.port, "--signal-outage-s", "1.0") as relay,
@@ -762,7 +764,7 @@ def test_one_second_outage(tmp_path: Path) -> None:
             tmp_path,
             relay.listen[1],
             tracking={"autostart": True},
-            safety={"heartbeat_timeout_s": 3.0},
+            safety={"heartbeat_timeout_s": 3.0, "on_link_return": on_link_return},
         )
         with daemon_process(cfg) as daemon:
             daemon.wait_mode("tracking", timeout_s=60.0)
@@ -771,37 +773,68 @@ def test_one_second_outage(tmp_path: Path) -> None:
             t_outage = time.time()
             stop = daemon.wait_mode("stopping", timeout_s=10.0)
             daemon.wait_mode("idle", timeout_s=10.0)
-            time.sleep(1.5)
             ground = f"udpout:127.0.0.1:{daemon.ground_port}"
-            status = json.loads(run_cli("status", "--connect", ground, "--json").stdout)
-            restart = run_cli("start", "--connect", ground)
-            daemon.wait_for(
+            if on_link_return == "idle":
+                time.sleep(1.5)
+                status = json.loads(run_cli("status", "--connect", ground, "--json").stdout)
+                restart = run_cli("start", "--connect", ground)
+                assert restart.returncode == 0, restart.stderr
+            back = daemon.wait_for(
                 lambda e: (
                     e.get("event") == "mode"
                     and e["msg"].startswith("mode tracking")
                     and e["ts"] > t_outage
                 )
             )
+            if on_link_return == "resume":
+                time.sleep(3.0)
+                status = json.loads(run_cli("status", "--connect", ground, "--json").stdout)
             alive = daemon.proc.poll() is None
         truth = sim.truth()
+    steps = read_csv_columns(tmp_path / "steps.csv")
     to_neutral_s = stop["ts"] - t_outage
     held_s = _thrust_held_after_last_command_s(truth)
-    report(
-        "outage_1s",
-        daemon_to_neutral_s=round(to_neutral_s, 3),
-        limit_s=NEUTRAL_DEADLINE_S,
-        stop_reason=stop["msg"],
-        vehicle_thrust_held_s=round(held_s, 2),
-        mode_after=status["mode"],
-        restart_rc=restart.returncode,
-    )
+    figures: dict[str, Any] = {
+        "daemon_to_neutral_s": round(to_neutral_s, 3),
+        "limit_s": NEUTRAL_DEADLINE_S,
+        "stop_reason": stop["msg"],
+        "vehicle_thrust_held_s": round(held_s, 2),
+        "mode_after": status["mode"],
+    }
     assert alive
     assert "stale state" in stop["msg"]
     assert 0.5 * STALE_PERIODS * PERIOD_S <= to_neutral_s <= NEUTRAL_DEADLINE_S
-    assert status["mode"] == "idle"
-    assert restart.returncode == 0, restart.stderr
     # ArduSub's own limit: RC_OVERRIDE_TIME = 1 s in PASSTHROUGH_PARAMS (+ one 0.1 s command).
     assert held_s <= 1.2
+    if on_link_return == "idle":
+        report("outage_1s", **figures, restart_rc=restart.returncode)
+        assert status["mode"] == "idle"
+        assert "link back" not in back["msg"]
+        return
+    # The steps before the stop and after the return: the trajectory time goes on from
+    # where it stopped, and the error (the vehicle coasted and drifted meanwhile) settles.
+    gap = int(np.argmax(np.diff(steps["time_boot_ms"]) > STALE_PERIODS * 100))
+    lost_at_s, resumed_at_s = steps["traj_time_s"][gap], steps["traj_time_s"][gap + 1]
+    err_mm = np.hypot(steps["err_x_m"][gap + 1 :], steps["err_y_m"][gap + 1 :]) * 1e3
+    settled = np.flatnonzero(err_mm >= 10.0)
+    settle_s = PERIOD_S * (int(settled[-1]) + 1 if settled.size else 0)
+    report(
+        "outage_1s_resume",
+        **figures,
+        link_back_to_tracking_s=round(back["ts"] - (t_outage + 1.0), 2),
+        traj_time_lost_s=round(float(lost_at_s), 2),
+        traj_time_resumed_s=round(float(resumed_at_s), 2),
+        err_at_return_mm=round(float(err_mm[0]), 1),
+        settle_to_10mm_s=round(settle_s, 1),
+        err_last_1s_max_mm=round(float(np.max(err_mm[-10:])), 2),
+    )
+    assert "link back" in back["msg"] and "resuming circle" in back["msg"]
+    assert status["mode"] == "tracking"
+    assert resumed_at_s == pytest.approx(lost_at_s, abs=1e-6)
+    # Fresh state for the stale limit, and the next 1 Hz heartbeat, once the link is back.
+    assert back["ts"] - (t_outage + 1.0) <= 1.0 + STALE_PERIODS * PERIOD_S + 0.5
+    # Seen: 0.5 m off at the return, under 10 mm 2.3 s later.
+    assert len(err_mm) >= 25 and settle_s <= 2.5 and float(np.max(err_mm[-10:])) < 10.0
 
 
 # ---------------------------------------------------------------- fuzzing the daemon's ports

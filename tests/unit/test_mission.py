@@ -98,9 +98,7 @@ class Channel:
             self.push_up(sender.poll())
         self.push_down(receiver.poll())
 
-    def run(
-        self, sender: MissionSender, receiver: MissionReceiver, max_s: float = 60.0
-    ) -> None:
+    def run(self, sender: MissionSender, receiver: MissionReceiver, max_s: float = 60.0) -> None:
         self.push_up(sender.start())
         end = self.clock.now_s + max_s
         while sender.outcome is None and self.clock.now_s < end:
@@ -142,7 +140,10 @@ class Recorder:
 def _receiver(clock: FakeClock, validator: Recorder | None = None,
               **kwargs: object) -> MissionReceiver:  # fmt: skip
     return MissionReceiver(
-        *RECEIVER_IDS, clock, validator or Recorder(), **kwargs  # type: ignore[arg-type]
+        *RECEIVER_IDS,
+        clock,
+        validator or Recorder(),
+        **kwargs,  # type: ignore[arg-type]
     )
 
 
@@ -177,9 +178,10 @@ def test_item_round_trip_through_mavlink_framing(
     # x, y in 0.1 mm steps; time and yaw float32 (relative 2^-24).
     assert abs(got.x_m - x_m) <= 0.5e-4 + 1e-9 and abs(got.y_m - y_m) <= 0.5e-4 + 1e-9
     assert abs(got.time_s - time_s) <= 2.0**-24 * max(time_s, 1e-30)
-    assert abs(math.degrees(got.yaw_rad) - math.degrees(yaw_rad)) <= 2.0**-24 * abs(
-        math.degrees(yaw_rad)
-    ) + 1e-12
+    assert (
+        abs(math.degrees(got.yaw_rad) - math.degrees(yaw_rad))
+        <= 2.0**-24 * abs(math.degrees(yaw_rad)) + 1e-12
+    )
     # Quantisation is idempotent: what a receiver decodes is what the sender checked.
     assert quantized([got]) == (got,)
 

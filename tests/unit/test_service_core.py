@@ -467,6 +467,10 @@ def test_trajectory_end(on_end: str) -> None:
     assert circle is not None
     for s in held:
         np.testing.assert_allclose(s.reference.eta, circle.sample(2.0).eta, atol=1e-12)
+    assert loop.command(CMD_HOLD, 1.0) == (
+        mav.MAV_RESULT_DENIED,
+        ["command 193 refused: circle has ended"],
+    )
 
 
 # ---------------------------------------------------------------- refusals
@@ -765,6 +769,150 @@ def test_disarm_stops() -> None:
     assert loop.stop_text() == "mode stopping: autopilot disarmed"
     loop.run(1.5)
     assert_neutral_then_released(loop)
+
+
+# ---------------------------------------------------------------- the link comes back
+
+
+def outage(loop: Loop, seconds: float, *, heartbeats: bool = True) -> tuple[float, float]:
+    """No state (and, unless `heartbeats`, no heartbeat either) for `seconds`; then both
+    again. The trajectory time of the last step before the loss, and when it came back."""
+    loop.positions = loop.attitudes = False
+    loop.heartbeats = heartbeats
+    lost_at = loop.steps[-1].traj_time_s
+    loop.run(seconds)
+    loop.positions = loop.attitudes = loop.heartbeats = True
+    return lost_at, loop.now_s
+
+
+def returned(loop: Loop, back_s: float) -> list[StepRecord]:
+    """The steps since the link came back."""
+    return [s for s in loop.steps if s.rx_ns > back_s * 1e9]
+
+
+def test_after_a_lost_link_the_default_stays_idle() -> None:
+    loop = paper_loop()
+    loop.tracking(seconds=2.0)
+    _, back_s = outage(loop, 1.0)
+    loop.run(3.0)
+    assert loop.core.mode is Mode.IDLE
+    assert returned(loop, back_s) == []
+    assert all(p == RELEASED for t, p in loop.overrides() if t > back_s)
+
+
+@pytest.mark.parametrize("heartbeats", [True, False], ids=["state lost", "all lost"])
+def test_resume_on_link_return_goes_on_from_where_it_stopped(heartbeats: bool) -> None:
+    """1 s without state, or 4 s without anything (longer than heartbeat_timeout_s: the
+    autopilot's set-up is read again first): tracking goes on along the circle from the
+    trajectory time where it stopped, after fresh state for the stale limit and a heartbeat
+    since (at 1 Hz) that says the autopilot is still armed."""
+    loop = paper_loop(safety={"on_link_return": "resume"})
+    loop.tracking(seconds=2.0)
+    lost_at, back_s = outage(loop, 1.0 if heartbeats else 4.0, heartbeats=heartbeats)
+    assert loop.stop_text().endswith("; resume if the link comes back within 10 s")
+    loop.until(lambda: loop.core.mode is Mode.TRACKING, 5.0, "tracking again")
+    limit_s = loop.core.config.safety.stale_periods * loop.core.config.loop.period_s
+    waited_s = loop.now_s - back_s
+    heartbeat_s = loop.last_heartbeat_s - back_s
+    assert heartbeat_s >= 0.0
+    assert max(limit_s, heartbeat_s) <= waited_s <= max(limit_s, heartbeat_s) + 0.1 + TICK_S
+    if heartbeats:
+        assert waited_s <= 1.0 + 0.1 + TICK_S
+    else:
+        assert not any(t > back_s - 4.0 and "heartbeat lost" in x for t, x in loop.modes())
+        assert "vehicle_heartbeat_back" in [line.event for _, line in loop.logs]
+    assert loop.modes()[-1][1] == (
+        f"mode tracking: link back after {loop.now_s - loop.mode_since(Mode.STOPPING):.1f} s; "
+        f"resuming circle at t = {lost_at:.1f} s"
+    )
+    loop.run(1.0)
+    again = returned(loop, back_s)
+    assert len(again) == 10 and all(s.mode == "tracking" for s in again)
+    assert [s.traj_time_s for s in again] == pytest.approx(
+        [lost_at + 0.1 * k for k in range(10)], abs=1e-9
+    )
+    circle = loop.core.trajectory
+    assert circle is not None
+    for s in again:
+        np.testing.assert_allclose(s.reference.eta, circle.sample(s.traj_time_s).eta, atol=1e-12)
+
+
+def test_hold_on_link_return_holds_where_it_stopped_and_continues_on_command() -> None:
+    loop = paper_loop(safety={"on_link_return": "hold"})
+    loop.tracking(seconds=2.0)
+    stopped_ref = loop.steps[-1].reference
+    lost_at, back_s = outage(loop, 1.0)
+    loop.until(lambda: loop.core.mode is Mode.HOLDING, 5.0, "holding")
+    assert loop.modes()[-1][1].endswith("; holding where it stopped")
+    loop.run(1.0)
+    held = returned(loop, back_s)
+    assert len(held) == 10 and all(s.mode == "holding" for s in held)
+    for s in held:
+        np.testing.assert_array_equal(s.reference.eta, stopped_ref.eta)
+        np.testing.assert_array_equal(s.reference.eta_dot, np.zeros(3))
+    assert loop.command(CMD_HOLD, 1.0) == (
+        mav.MAV_RESULT_ACCEPTED,
+        [f"mode tracking: continue circle at t = {lost_at:.1f} s"],
+    )
+    n = len(loop.steps)
+    loop.run(0.5)
+    assert loop.steps[n].traj_time_s == pytest.approx(lost_at, abs=1e-9)
+
+
+def test_a_lost_hold_is_held_again_whatever_the_setting() -> None:
+    loop = paper_loop(safety={"on_link_return": "resume"})
+    loop.tracking(seconds=2.0)
+    assert loop.command(CMD_HOLD)[0] == mav.MAV_RESULT_ACCEPTED
+    loop.run(0.5)
+    held_ref = loop.steps[-1].reference
+    _, back_s = outage(loop, 1.0)
+    loop.until(lambda: loop.core.mode is Mode.HOLDING, 5.0, "holding")
+    loop.run(0.5)
+    for s in returned(loop, back_s):
+        np.testing.assert_array_equal(s.reference.eta, held_ref.eta)
+
+
+@pytest.mark.parametrize("case", ["window", "stop command", "disarmed", "upload"])
+def test_link_return_is_given_up(case: str) -> None:
+    """Back after link_return_window_s, a stop command or an upload in the outage, or the
+    autopilot disarmed by then: idle, saying why, and no thrust."""
+    loop = paper_loop(safety={"on_link_return": "resume", "link_return_window_s": 2.0})
+    loop.tracking(seconds=2.0)
+    loop.positions = loop.attitudes = False
+    loop.run(1.0)
+    if case == "stop command":
+        assert loop.command(CMD_STOP) == (mav.MAV_RESULT_ACCEPTED, ["staying idle: stop command"])
+    elif case == "disarmed":
+        loop.ardusub.armed = False
+    elif case == "upload":
+        outcome = upload(loop, _points(0.2), "north").outcome
+        assert outcome is not None and outcome.accepted
+    loop.run(2.0 if case == "window" else 0.0)
+    loop.positions = loop.attitudes = True
+    back_s = loop.now_s
+    loop.run(3.0)
+    why = {
+        "window": "the link did not come back within 2 s",
+        "stop command": "stop command",
+        "disarmed": "the autopilot disarmed while the link was lost",
+        "upload": "trajectory north uploaded",
+    }[case]
+    assert f"staying idle: {why}" in status_texts([m for _, m in loop.to_ground])
+    assert loop.core.mode is Mode.IDLE
+    assert returned(loop, back_s) == []
+
+
+def test_start_is_refused_while_the_state_is_stale() -> None:
+    loop = paper_loop()
+    loop.ready()
+    loop.positions = False
+    loop.run(1.0)
+    result, texts = loop.command(CMD_START)
+    assert result == mav.MAV_RESULT_TEMPORARILY_REJECTED
+    assert texts == ["command 300 refused: no fresh position (last 1.0 s ago)"]
+    loop.positions = True
+    loop.run(0.2)
+    assert loop.command(CMD_START) == (mav.MAV_RESULT_ACCEPTED, [ARMING])
 
 
 # ---------------------------------------------------------------- uploads

@@ -108,8 +108,9 @@ def test_sampling_the_paper_circle_reproduces_it() -> None:
 
 
 def test_sampled_ends_start_and_rest() -> None:
-    traj = SampledTrajectory.from_points("e", [5.0, 6.0, 8.0], np.array([[0, 0, 0], [1, 0, 0],
-                                                                         [1, 2, 0.5]], float))
+    traj = SampledTrajectory.from_points(
+        "e", [5.0, 6.0, 8.0], np.array([[0, 0, 0], [1, 0, 0], [1, 2, 0.5]], float)
+    )
     assert traj.duration_s == pytest.approx(3.0)  # shifted to start at 0
     before = traj.sample(-1.0)
     np.testing.assert_allclose(before.eta, [0, 0, 0], atol=1e-12)
@@ -178,8 +179,9 @@ def test_yaml_shapes_take_their_keys(tmp_path: Path) -> None:
     ))  # fmt: skip
     assert isinstance(line, Line)
     assert (line.start_m, line.speed_m_s, line.ramp_s, line.name) == ((1.0, 2.0), 0.1, 3.0, "east")
-    hold = load_trajectory(_write(tmp_path, "h.yaml", "shape: hold\npose: [1, -2, 0.5]\n"
-                                                      "duration_s: 10\n"))
+    hold = load_trajectory(
+        _write(tmp_path, "h.yaml", "shape: hold\npose: [1, -2, 0.5]\nduration_s: 10\n")
+    )
     assert isinstance(hold, Hold)
     assert hold.eta_hold == (1.0, -2.0, 0.5) and hold.duration_s == 10.0
 
@@ -280,14 +282,22 @@ def test_timed_waypoints_pass_through_their_points(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("waypoints", "needle"),
     [
-        ("  - {t_s: 0, x_m: 0, y_m: 0, yaw_rad: 0}\n  - {t_s: 0, x_m: 1, y_m: 0, yaw_rad: 0}\n",
-         ":5: waypoints[1].t_s: time 0 s does not increase (previous 0 s)"),
-        ("  - {t_s: 0, x_m: 0, y_m: 0}\n  - {t_s: 1, x_m: 1, y_m: 0}\n",
-         ":4: waypoints[0]: missing key 'yaw_rad'"),
-        ("  - {t_s: 0, x_m: 0, y_m: 0, yaw_rad: 0, dwell_s: 3}\n  - {t_s: 1, x_m: 1, y_m: 0}\n",
-         ":4: waypoints[0].dwell_s: unknown key"),
-        ("  - {x_m: 0, y_m: 0}\n  - {x_m: 1, y_m: 0}\n",
-         ":4: waypoints[0]: missing key 't_s' (timed waypoints; or give speed_m_s)"),
+        (
+            "  - {t_s: 0, x_m: 0, y_m: 0, yaw_rad: 0}\n  - {t_s: 0, x_m: 1, y_m: 0, yaw_rad: 0}\n",
+            ":5: waypoints[1].t_s: time 0 s does not increase (previous 0 s)",
+        ),
+        (
+            "  - {t_s: 0, x_m: 0, y_m: 0}\n  - {t_s: 1, x_m: 1, y_m: 0}\n",
+            ":4: waypoints[0]: missing key 'yaw_rad'",
+        ),
+        (
+            "  - {t_s: 0, x_m: 0, y_m: 0, yaw_rad: 0, dwell_s: 3}\n  - {t_s: 1, x_m: 1, y_m: 0}\n",
+            ":4: waypoints[0].dwell_s: unknown key",
+        ),
+        (
+            "  - {x_m: 0, y_m: 0}\n  - {x_m: 1, y_m: 0}\n",
+            ":4: waypoints[0]: missing key 't_s' (timed waypoints; or give speed_m_s)",
+        ),
         ("  - {t_s: 0, x_m: 0, y_m: 0, yaw_rad: 0}\n", ":4: waypoints: needs at least 2"),
     ],
 )
@@ -300,8 +310,11 @@ def test_route_waypoint_errors(tmp_path: Path) -> None:
     base = "shape: waypoints\nspeed_m_s: 0.3\nwaypoints:\n"
     msg = _error(_write(tmp_path, "a.yaml", base + "  - {x_m: 0}\n  - {x_m: 1, y_m: 0}\n"))
     assert ":4: waypoints[0]: missing key 'y_m'" in msg
-    msg = _error(_write(tmp_path, "b.yaml", base + "  - {x_m: 0, y_m: 0, dwell_s: -1}\n"
-                                                   "  - {x_m: 1, y_m: 0}\n"))
+    msg = _error(
+        _write(
+            tmp_path, "b.yaml", base + "  - {x_m: 0, y_m: 0, dwell_s: -1}\n  - {x_m: 1, y_m: 0}\n"
+        )
+    )
     assert ":4: waypoints[0].dwell_s: -1 must not be negative" in msg
     msg = _error(_write(tmp_path, "c.yaml", base + "  - {x_m: 0, y_m: 0}\n  - {x_m: 0, y_m: 0}\n"))
     assert "does not move" in msg
@@ -397,7 +410,8 @@ def test_qgc_origin_home(tmp_path: Path) -> None:
     np.testing.assert_allclose(first.eta[0, :2], [0.0, 0.0])
     np.testing.assert_allclose(home.eta[0, :2], [_deg_to_m(1e-4), 0.0], atol=1e-9)
     np.testing.assert_allclose(
-        home.eta[-1, :2], [_deg_to_m(1e-4), _deg_to_m(1e-4) * math.cos(math.radians(10.0))],
+        home.eta[-1, :2],
+        [_deg_to_m(1e-4), _deg_to_m(1e-4) * math.cos(math.radians(10.0))],
         atol=1e-9,
     )
     slow = load_trajectory(path, QgcOptions(route=RouteOptions(speed_m_s=0.1)))
