@@ -196,6 +196,8 @@ def _edit(path: str, value: Any, delete: bool = False) -> dict[str, Any]:
         ("ground.endpoint", "udpin:127.0.0.1:x", "ground.endpoint", "port"),
         ("identity.system_id", 0, "identity.system_id", "1..255"),
         ("safety.heartbeat_timeout_s", 1.0, "safety.heartbeat_timeout_s", "1 Hz"),
+        ("safety.on_link_return", "continue", "safety.on_link_return", "resume"),
+        ("safety.link_return_window_s", -1.0, "safety.link_return_window_s", "> 0"),
         ("setup.rc_override_time_s", 0.0, "setup.rc_override_time_s", "0 disables"),
         ("tracking.trajectory", {"shape": "spiral"}, "tracking.trajectory.shape", "circle"),
         (
