@@ -20,7 +20,6 @@ import argparse
 import json
 import sys
 import tempfile
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -28,7 +27,6 @@ from typing import Any
 import numpy as np
 
 from rov_companion.sim_mavlink import (
-    count_rows,
     daemon_process,
     read_csv_columns,
     sitl_process,
@@ -71,14 +69,10 @@ def run(controller: str, duration_s: float, skip_s: float, folder: Path) -> dict
             },
         }
         config = write_service_config(folder, sitl.port, overrides)
-        with daemon_process(config):
-            steps_path = folder / "steps.csv"
-            expected = round(duration_s / 0.1)
-            deadline = time.monotonic() + 60.0 + duration_s
-            while time.monotonic() < deadline:
-                if steps_path.exists() and count_rows(steps_path) > expected:
-                    break
-                time.sleep(0.2)
+        with daemon_process(config) as daemon:
+            # Set-up, then the whole trajectory: it ends in neutral, release and idle.
+            daemon.wait_mode("tracking", timeout_s=60.0)
+            daemon.wait_mode("idle", timeout_s=duration_s + 30.0)
     cols = {
         k: v.astype(float)
         for k, v in read_csv_columns(folder / "steps.csv").items()

@@ -9,7 +9,8 @@ fuzzed datagrams into the core. With real processes on 127.0.0.1: the SITL in re
 the daemon (loss, delay, duplicated and reordered datagrams, a 1 s outage), and 100 000
 fuzzed datagrams at each of the daemon's ports.
 
-Every case prints one line, ``FAULT <case> <json figures>``, for the summary table.
+Every case prints one line, ``FAULT <case> <json figures>``, for the README's table of
+fault cases (`tests.fault_table`).
 
 The reference is the paper's circle (R = 5 m), flown from its start pose; tracking errors are
 those of the SITL's truth against the reference over trajectory time [10 s, 60 s].
@@ -71,6 +72,7 @@ from rov_companion.trajectory import Circle
 from sitl.config import load_config
 from sitl.link import decode_datagram
 from sitl.vehicle import Simulator
+from tests.fault_table import report
 from tests.integration.test_relay import relay_process
 from tests.integration.test_service_e2e import (
     PASSTHROUGH_PARAMS,
@@ -94,10 +96,6 @@ NEUTRAL_OR_RELEASED = frozenset({PWM_NEUTRAL_US, RC_RELEASE_EXT})
 # loss each way two in a row are lost about once a minute, which the default 3 s would take
 # for a lost autopilot.
 TOLERANT_SAFETY = {"stale_periods": 30, "heartbeat_timeout_s": 5.0}
-
-
-def report(case: str, **figures: Any) -> None:
-    print(f"\nFAULT {case} {json.dumps(figures, default=float)}")
 
 
 # ---------------------------------------------------------------- in process
@@ -322,7 +320,7 @@ def test_bad_values_in_every_state_field_are_rejected_counted_and_neutral(
                 r = _persisting_fault(loop, FieldFault(msg_type, name, label, value))
                 rows.append((f"{msg_type}.{name}={label}", r))
     for case, r in rows:
-        report(f"state_field {case}", **r)
+        report(f"state_field/{case}", **r)
     worst = max(r["to_neutral_s"] for _, r in rows)
     print(
         f"\n{len(rows)} cases; slowest to neutral {worst:.2f} s (limit {NEUTRAL_DEADLINE_S:.1f} s)"
@@ -376,7 +374,7 @@ def test_duplicate_and_out_of_order_state_never_make_a_step(tmp_path: Path) -> N
     rej = faulty.core.estimator.rejections
     times = [s.time_boot_ms for _, s in faulty.steps]
     report(
-        "duplicate_out_of_order_in_process",
+        "duplicate_out_of_order/in_process",
         injected=counts,
         rejected={"duplicate": rej.duplicate, "out_of_order": rej.out_of_order},
         steps=len(times),
@@ -480,7 +478,7 @@ def test_loss_10_percent_each_way_in_process(tmp_path: Path) -> None:
     for name, limit in (("noisy", 2.0), ("clean", 3.0)):
         a, b = rows[(name, 0.0)], rows[(name, 0.1)]
         ratio = b["pos_err_rms_mm"] / a["pos_err_rms_mm"]
-        report(f"loss10_in_process_{name}", lossless=a, lossy=b, rms_ratio=round(ratio, 2))
+        report(f"loss10_in_process/{name}", lossless=a, lossy=b, rms_ratio=round(ratio, 2))
         assert a["ended"] == b["ended"] == "circle ended"
         assert b["missed_ticks"] > 30
         assert ratio <= limit
@@ -501,7 +499,7 @@ def test_delay_50_ms_each_way_in_process(tmp_path: Path) -> None:
             ("delay50", LinkModel(delay_s=0.05, jitter_s=0.02, attitude_lag_s=0.01)),
         )
     }
-    report("delay50_in_process", **rows)
+    report("delay50/in_process", **rows)
     r = rows["delay50"]
     assert r["ended"] == "circle ended"
     assert r["pos_err_rms_mm"] < 200.0
@@ -537,7 +535,7 @@ def test_core_survives_fuzzed_datagrams(tmp_path: Path, stream: str) -> None:
     config = service_config(tmp_path, 9)
     r = fuzz_service_core(config, MavlinkFuzzer(5, stream), 20_000, 60.0)
     report(
-        f"core_fuzz_{stream}",
+        f"core_fuzz/{stream}",
         datagrams=r.datagrams,
         messages=r.messages,
         parse_errors=r.parse_errors,
@@ -678,7 +676,7 @@ def test_udp_loss_10_percent_each_way(flights: dict[str, FlightResult]) -> None:
     """10 % loss each way over real UDP: the circle ends normally, the loss was there."""
     a, b = flights["noisy"], flights["noisy_loss10"]
     ratio = b.metrics["pos_err_rms_m"] / a.metrics["pos_err_rms_m"]
-    report("loss10_udp", lossless=_figures(a), lossy=_figures(b), rms_ratio=round(ratio, 2))
+    report("loss10_udp/noisy", lossless=_figures(a), lossy=_figures(b), rms_ratio=round(ratio, 2))
     assert _ended_normally(a) and _ended_normally(b)
     assert b.relay["up"]["dropped_random"] > 0.05 * b.relay["up"]["received"]
     assert b.relay["down"]["dropped_random"] > 0.05 * b.relay["down"]["received"]
@@ -702,7 +700,7 @@ def test_udp_delay_50_ms_each_way_stays_stable(flights: dict[str, FlightResult])
     the figure (bounded in test_delay_50_ms_each_way_in_process)."""
     r = flights["noisy_delay50"]
     report(
-        "delay50",
+        "delay50/udp",
         **_figures(r),
         lossless_rms_mm=round(flights["noisy"].metrics["pos_err_rms_m"] * 1e3, 2),
     )
@@ -807,7 +805,7 @@ def test_one_second_outage(tmp_path: Path, on_link_return: str) -> None:
     # ArduSub's own limit: RC_OVERRIDE_TIME = 1 s in PASSTHROUGH_PARAMS (+ one 0.1 s command).
     assert held_s <= 1.2
     if on_link_return == "idle":
-        report("outage_1s", **figures, restart_rc=restart.returncode)
+        report("outage_1s/idle", **figures, restart_rc=restart.returncode)
         assert status["mode"] == "idle"
         assert "link back" not in back["msg"]
         return
@@ -819,7 +817,7 @@ def test_one_second_outage(tmp_path: Path, on_link_return: str) -> None:
     settled = np.flatnonzero(err_mm >= 10.0)
     settle_s = PERIOD_S * (int(settled[-1]) + 1 if settled.size else 0)
     report(
-        "outage_1s_resume",
+        "outage_1s/resume",
         **figures,
         link_back_to_tracking_s=round(back["ts"] - (t_outage + 1.0), 2),
         traj_time_lost_s=round(float(lost_at_s), 2),
@@ -1034,7 +1032,7 @@ def test_fuzzed_datagrams_at_each_daemon_port(tmp_path: Path) -> None:
     rejected_counted = s2["values"]["rejects"] - s1["values"]["rejects"]
     stops = [e["msg"] for e in later if e.get("event") == "mode" and "stopping" in e["msg"]]
     report(
-        "fuzz_ports_foreign_ids",
+        "fuzz_ports/foreign_ids",
         sent={b.port_name: b.sent for b in foreign},
         seconds={b.port_name: round(b.seconds, 1) for b in foreign},
         parse_errors_counted=counted[0],
@@ -1047,7 +1045,7 @@ def test_fuzzed_datagrams_at_each_daemon_port(tmp_path: Path) -> None:
         modes=modes_foreign[-3:],
     )
     report(
-        "fuzz_ports_real_ids",
+        "fuzz_ports/real_ids",
         sent={b.port_name: b.sent for b in real},
         parse_errors_counted=counted[1],
         parse_errors_expected=expected[1],

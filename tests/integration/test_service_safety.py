@@ -51,6 +51,7 @@ from rov_companion.sim_mavlink import (
     run_cli,
     sitl_process,
 )
+from tests.fault_table import report
 from tests.integration.test_service_e2e import (
     PASSTHROUGH_PARAMS,
     REPO,
@@ -63,6 +64,7 @@ pytestmark = pytest.mark.integration
 
 PERIOD_MS = 100
 CHANNELS = (11, 12, 13, 14)
+RESTART_WATCH_S = 2.0  # how long a restarted daemon is watched for thrust [s, wall]
 
 
 class FaultRelay:
@@ -411,7 +413,9 @@ def _servo_raw_seen(conn: Any, timeout_s: float) -> list[tuple[float, tuple[int,
 
 def test_sigkill_then_neutral_command(tmp_path: Path) -> None:
     """The passthrough hazard: with RC_OVERRIDE_TIME = -1 a killed daemon's last command
-    stays on the thrusters forever; `rov-companion neutral` (the unit's ExecStopPost) ends it."""
+    stays on the thrusters forever; `rov-companion neutral` (the unit's ExecStopPost) ends it.
+    A daemon started again (as systemd's Restart= would) with `tracking.autostart` off, the
+    default, sets the vehicle up and sends no override."""
     params = (*PASSTHROUGH_PARAMS[:-1], "RC_OVERRIDE_TIME=-1")
     with sitl_process(tmp_path, params=params) as sim:
         cfg, _ = _start(tmp_path, sim.port)
@@ -437,13 +441,33 @@ def test_sigkill_then_neutral_command(tmp_path: Path) -> None:
             result = run_cli("neutral", "--config", str(cfg))
             assert result.returncode == 0, result.stderr
             after = _servo_raw_seen(observer, 1.0)
+            restart_row = len(sim.truth()["time_boot_ms"])
+            again, _ = _start(tmp_path, sim.port, tracking={"autostart": False})
+            with daemon_process(again) as daemon:
+                daemon.wait_for(lambda e: e.get("event") == "vehicle_ready", 30.0, "ready")
+                watched = _servo_raw_seen(observer, RESTART_WATCH_S)
+                restart_events = daemon.events()
+                # (Its own SIGTERM at the end sends neutral, then releases: not counted.)
+                watch_end_row = len(sim.truth()["time_boot_ms"])
         finally:
             observer.close()
         time.sleep(0.2)
         truth = sim.truth()
-    assert after and after[-1][1] == (0, 0, 0, 0)
-    # On the SITL's clock: the held command runs on after the kill, until neutral.
+    after_restart = servo(truth)[restart_row:watch_end_row]
     neutral_ms = _first_neutral_ms(truth, killed_ms)
+    report(
+        "sigkill",
+        held_after_kill_s=round((neutral_ms - killed_ms) / 1000.0, 2),
+        neutral_rc=result.returncode,
+        restart_overrides=int(np.count_nonzero(np.any(after_restart != 0, axis=1))),
+        restart_watched_s=RESTART_WATCH_S,
+        restart_modes=[e["msg"] for e in restart_events if e.get("event") == "mode"],
+    )
+    assert after and after[-1][1] == (0, 0, 0, 0)
+    assert watched and all(outs == (0, 0, 0, 0) for _, outs in watched)
+    assert len(after_restart) >= 10 and np.all(after_restart == 0)
+    assert not [e for e in restart_events if e.get("event") == "mode"]
+    # On the SITL's clock: the held command runs on after the kill, until neutral.
     rows = (truth["time_boot_ms"] > killed_ms + 2 * PERIOD_MS) & (
         truth["time_boot_ms"] < neutral_ms
     )

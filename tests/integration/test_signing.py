@@ -29,6 +29,7 @@ import pytest
 import yaml
 
 from sitl.config import merge, read_yaml
+from tests.fault_table import report
 from tests.integration.conftest import BASE_CONFIG, READY_TIMEOUT_S, TEST_DEFAULTS, SitlProcess
 
 pytestmark = pytest.mark.integration
@@ -246,6 +247,15 @@ def test_unsigned_and_wrongly_signed_commands_and_uploads_are_refused(
         f"{n_steps} tracking steps meanwhile, largest gap {gap_s:.2f} s, "
         f"err_xy {status['values']['err_xy'] * 1e3:.2f} mm"
     )
+    report(
+        "signing/unsigned_or_other_key",
+        tools_refused=len(tries),
+        frames_refused=int(refused),
+        over_s=round(window_s, 1),
+        mode=status["mode"],
+        tracking_steps=n_steps,
+        largest_step_gap_s=round(gap_s, 2),
+    )
     assert status["mode"] == "tracking"
     assert "traj=circle" in status["summary"]
     # Each tool sent at least its first message; none reached the core.
@@ -331,6 +341,13 @@ def test_a_replayed_signed_command_is_refused(daemon: Daemon, relay: RecordingRe
         f"{refused:.0f} refused, mode {status['mode']}, {n_steps} tracking steps since, "
         f"largest gap {gap_s:.2f} s"
     )
+    report(
+        "signing/replay",
+        replayed_datagrams=len(captured),
+        refused=int(refused),
+        mode=status["mode"],
+        largest_step_gap_s=round(gap_s, 2),
+    )
     assert status["mode"] == "tracking"
     assert refused == len(captured)
     holds = [e for e in daemon.events() if e["event"] == "mode" and "hold command" in e["msg"]]
@@ -351,5 +368,6 @@ def test_a_signed_upload_is_accepted_and_waits_for_the_next_start(daemon: Daemon
     loaded = [e["msg"] for e in daemon.events() if e["event"] == "trajectory"]
     assert loaded == ["trajectory line-ne loaded (60 s); used at the next start"]
     status = daemon.status()
+    report("signing/signed_upload", accepted=done.returncode == 0, mode=status["mode"])
     assert status["mode"] == "tracking" and "traj=circle" in status["summary"]
     _tracking_window(daemon.steps()[first_row:])

@@ -41,6 +41,7 @@ from rov_companion.fuzz import (
     trajectory_names_problem,
 )
 from rov_companion.trajectory.validate import InfeasibleTrajectoryError, TrajectoryError
+from tests.fault_table import report
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIGS = REPO / "configs"
@@ -157,18 +158,18 @@ def test_fuzz_files_counts_keeps_failures_and_respects_its_bounds(tmp_path: Path
         raise TrajectoryError(f"{path}:1: rejected")
 
     target = FileTarget("fake", tuple(seeds), flaky, (TrajectoryError,), trajectory_names_problem)
-    report = fuzz_files([target], 40, 3, 60.0, tmp_path, max_case_s=5.0)
-    assert report.cases == 40
-    assert report.stopped_by == "count"
-    assert sum(report.verdicts.values()) == 40
-    assert report.verdicts["crashed"] + report.verdicts["rejected"] == 40
-    assert report.failed == report.verdicts["crashed"] > 0
+    found = fuzz_files([target], 40, 3, 60.0, tmp_path, max_case_s=5.0)
+    assert found.cases == 40
+    assert found.stopped_by == "count"
+    assert sum(found.verdicts.values()) == 40
+    assert found.verdicts["crashed"] + found.verdicts["rejected"] == 40
+    assert found.failed == found.verdicts["crashed"] > 0
     # One signature (KeyError), one case kept, with its input on disk.
-    assert list(report.signatures.values()) == [report.verdicts["crashed"]]
-    assert len(report.failures) == 1
-    assert Path(report.failures[0].kept_at).read_text() != ""
+    assert list(found.signatures.values()) == [found.verdicts["crashed"]]
+    assert len(found.failures) == 1
+    assert Path(found.failures[0].kept_at).read_text() != ""
     again = fuzz_files([target], 40, 3, 60.0, tmp_path / "again", max_case_s=5.0)
-    assert again.verdicts == report.verdicts
+    assert again.verdicts == found.verdicts
 
     ticks = iter(range(1000))
     timed = fuzz_files([target], 1000, 3, 5.0, tmp_path / "timed", clock=lambda: float(next(ticks)))
@@ -368,17 +369,20 @@ def test_fuzz_campaign(tmp_path: Path) -> None:
         cmd, cwd=REPO, capture_output=True, text=True, timeout=180, env=env, check=False
     )
     # LAPACK writes its complaints about non-finite input to stdout: the report is the last line.
-    report = json.loads(proc.stdout.strip().splitlines()[-1])
-    verdicts = report["verdicts"]
-    print(
-        f"\n{report['cases']} fuzzed files in {report['elapsed_s']:.1f} s (slowest case "
-        f"{report['slowest_case_s']:.2f} s): " + ", ".join(f"{v} {verdicts[v]}" for v in VERDICTS)
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    verdicts = result["verdicts"]
+    report(
+        "files_fuzz",
+        cases=result["cases"],
+        verdicts={v: verdicts[v] for v in VERDICTS},
+        elapsed_s=round(result["elapsed_s"], 1),
+        slowest_case_s=round(result["slowest_case_s"], 2),
     )
-    for signature, count in report["signatures"].items():
+    for signature, count in result["signatures"].items():
         print(f"  {count:4d} x {signature}{'' if _known(signature) else '   <- NEW'}")
-    assert report["cases"] >= 200
+    assert result["cases"] >= 200
     assert verdicts["accepted"] > 0
-    assert verdicts["rejected"] > report["cases"] // 2
-    new = [s for s in report["signatures"] if not _known(s)]
+    assert verdicts["rejected"] > result["cases"] // 2
+    new = [s for s in result["signatures"] if not _known(s)]
     assert not new, f"new kinds of failure: {new}; inputs kept in {tmp_path}"
     assert proc.returncode in (0, 1), proc.stderr[-2000:]

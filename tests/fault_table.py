@@ -1,0 +1,362 @@
+"""The README's table of fault cases, made from what the fault tests measure.
+
+Each fault test prints one line per case with `report`: ``FAULT <case> <json figures>``,
+the figures carrying the test that measured them. `python -m tests.fault_table` runs the
+fault tests (about six minutes on two cores), reads those lines and each test's outcome
+(pytest's JUnit XML), and writes the table between the README's ``fault-table`` markers;
+`--print` shows it instead, and `--from-output FILE --junit FILE` renders a saved run.
+
+Cases group by the part of their name before ``/``: a group's figures are summarised in one
+row (ranges of numbers over its cases). The requirement column is the issue's wording for
+the case; the figures column is rendered from the measured figures only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import xml.etree.ElementTree as ET
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[1]
+README = REPO / "README.md"
+BEGIN = "<!-- fault-table begin -->"
+END = "<!-- fault-table end -->"
+FAULT_TESTS = (
+    "tests/integration/test_faults.py",
+    "tests/integration/test_service_safety.py::test_sigkill_then_neutral_command",
+    "tests/integration/test_signing.py",
+    "tests/unit/test_fuzz_files.py::test_fuzz_campaign",
+)
+_LINE = re.compile(r"^FAULT (\S+) (\{.*\})\s*$")
+
+
+def report(case: str, **figures: Any) -> None:
+    """Print the case's FAULT line (see module docstring); `case` has no spaces."""
+    test = os.environ.get("PYTEST_CURRENT_TEST", "").rsplit(" (", 1)[0]
+    print(f"\nFAULT {case} {json.dumps({'test': test, **figures}, default=float)}")
+
+
+@dataclass(frozen=True)
+class Case:
+    name: str
+    figures: dict[str, Any]
+
+    @property
+    def group(self) -> str:
+        return self.name.split("/", 1)[0]
+
+    @property
+    def test(self) -> str:
+        return str(self.figures.get("test", ""))
+
+
+def parse_output(lines: Iterable[str]) -> list[Case]:
+    """The FAULT lines among pytest's output, in order; a later line for a case replaces it."""
+    cases: dict[str, Case] = {}
+    for line in lines:
+        m = _LINE.match(line.strip())
+        if m:
+            cases[m.group(1)] = Case(m.group(1), json.loads(m.group(2)))
+    return list(cases.values())
+
+
+def parse_junit(xml_text: str) -> dict[str, str]:
+    """Test node id -> passed | failed | xfailed | skipped, from pytest's JUnit XML."""
+    outcomes: dict[str, str] = {}
+    for tc in ET.fromstring(xml_text).iter("testcase"):
+        path = tc.get("classname", "").replace(".", "/") + ".py"
+        node = f"{path}::{tc.get('name', '')}"
+        skipped = tc.find("skipped")
+        if tc.find("failure") is not None or tc.find("error") is not None:
+            outcomes[node] = "failed"
+        elif skipped is not None:
+            xfail = (skipped.get("type") or "") == "pytest.xfail"
+            outcomes[node] = "xfailed" if xfail else "skipped"
+        else:
+            outcomes[node] = "passed"
+    return outcomes
+
+
+# ---------------------------------------------------------------- figures into words
+
+
+def _num(x: float) -> str:
+    return f"{x:.3g}" if abs(x) < 1000 else f"{x:,.0f}"
+
+
+def _span(values: Sequence[float], unit: str = "") -> str:
+    lo, hi = min(values), max(values)
+    text = _num(lo) if lo == hi else f"{_num(lo)}-{_num(hi)}"
+    return f"{text} {unit}".rstrip()
+
+
+def _rms(d: Mapping[str, Any]) -> float:
+    return float(d.get("pos_err_rms_mm", 0.0))
+
+
+def _state_fields(cs: Sequence[Case]) -> str:
+    f = [c.figures for c in cs]
+    all_rejected = all(x["rejected"] == x["tampered"] > 0 for x in f)
+    return (
+        f"{len(f)} cases; rejected = injected in {'all' if all_rejected else 'not all'}; "
+        f"neutral after {_span([x['to_neutral_s'] for x in f], 's')} "
+        f"(limit {_num(f[0].get('limit_s', 0.8))} s)"
+    )
+
+
+def _duplicates(cs: Sequence[Case]) -> str:
+    f = cs[0].figures
+    inj, rej = f["injected"], f["rejected"]
+    return (
+        f"injected {inj['duplicate']} duplicate / {inj['out_of_order']} late, rejected "
+        f"{rej['duplicate']} / {rej['out_of_order']}; {f['steps']} steps "
+        f"(clean run {f['clean_steps']})"
+    )
+
+
+def _loss(cs: Sequence[Case]) -> str:
+    parts = []
+    for c in cs:
+        f = c.figures
+        a, b = f["lossless"], f["lossy"]
+        label = c.name.split("/", 1)[1] if "/" in c.name else c.name
+        parts.append(f"{label}: {_num(_rms(a))} -> {_num(_rms(b))} mm ({f['rms_ratio']}x)")
+    return "; ".join(parts)
+
+
+def _delay(cs: Sequence[Case]) -> str:
+    parts = []
+    for c in cs:
+        f = c.figures
+        label = c.name.split("/", 1)[1] if "/" in c.name else c.name
+        if "delay50" in f:
+            rms, base = _rms(f["delay50"]), _rms(f["lossless"])
+        else:
+            rms, base = _rms(f), float(f["lossless_rms_mm"])
+        parts.append(f"{label}: {_num(rms)} mm RMS (no delay {_num(base)} mm)")
+    return "; ".join(parts)
+
+
+def _dup_reorder_udp(cs: Sequence[Case]) -> str:
+    f = cs[0].figures
+    return (
+        f"relay duplicated {f['relay_duplicated']}, held back {f['relay_held']}; rejected "
+        f"{f['rejected_duplicate']} duplicate, {f['rejected_out_of_order']} out of order; "
+        f"{_num(_rms(f))} mm RMS"
+    )
+
+
+def _outage(cs: Sequence[Case]) -> str:
+    parts = []
+    for c in cs:
+        f = c.figures
+        text = f"neutral after {_num(f['daemon_to_neutral_s'])} s (limit {_num(f['limit_s'])} s)"
+        if "link_back_to_tracking_s" in f:
+            text += (
+                f"; resume: tracking {_num(f['link_back_to_tracking_s'])} s after the link came "
+                f"back, from t = {_num(f['traj_time_resumed_s'])} s (stopped at "
+                f"{_num(f['traj_time_lost_s'])} s), {_num(f['err_at_return_mm'])} mm off, "
+                f"under 10 mm after {_num(f['settle_to_10mm_s'])} s"
+            )
+        else:
+            text += f"; idle: mode {f['mode_after']}, start accepted (rc {f['restart_rc']})"
+        parts.append(text)
+    return "; ".join(parts)
+
+
+def _core_fuzz(cs: Sequence[Case]) -> str:
+    f = [c.figures for c in cs]
+    return (
+        f"{sum(x['datagrams'] for x in f):,} datagrams, "
+        f"{sum(x['parse_errors'] for x in f):,} parse errors counted, "
+        f"{sum(x['exceptions'] for x in f)} exceptions"
+    )
+
+
+def _fuzz_ports(cs: Sequence[Case]) -> str:
+    parts = []
+    for c in cs:
+        f = c.figures
+        sent = sum(f["sent"].values())
+        text = (
+            f"{c.name.split('/', 1)[-1]}: {sent:,} sent, parse errors counted "
+            f"{f['parse_errors_counted']:,.0f} of {f['parse_errors_expected']:,} expected, "
+            f"memory +{f['rss_growth_kb']} kB"
+        )
+        if "latency_p99_ms" in f:
+            text += f", steps {_span(f['step_interval_ms'], 'ms')} apart"
+            text += f", latency p99 {_num(f['latency_p99_ms'])} ms"
+        if "heartbeat_max_gap_s" in f:
+            text += f", heartbeat gap <= {_num(f['heartbeat_max_gap_s'])} s"
+        parts.append(text)
+    return "; ".join(parts)
+
+
+def _sigkill(cs: Sequence[Case]) -> str:
+    f = cs[0].figures
+    return (
+        f"last command held {_num(f['held_after_kill_s'])} s until `neutral`; neutral then "
+        f"released; restarted daemon: {f['restart_overrides']} overrides in "
+        f"{_num(f['restart_watched_s'])} s"
+    )
+
+
+def _signing(cs: Sequence[Case]) -> str:
+    parts = []
+    for c in cs:
+        f = c.figures
+        parts.append(f"{c.name.split('/', 1)[-1]}: " + ", ".join(f"{k} {v}" for k, v in _own(f)))
+    return "; ".join(parts)
+
+
+def _files(cs: Sequence[Case]) -> str:
+    f = cs[0].figures
+    verdicts = ", ".join(f"{v} {n}" for v, n in f["verdicts"].items())
+    return f"{f['cases']} mutated files: {verdicts}"
+
+
+def _own(f: Mapping[str, Any]) -> list[tuple[str, Any]]:
+    return [(k, v) for k, v in f.items() if k != "test"]
+
+
+def _generic(cs: Sequence[Case]) -> str:
+    return "; ".join(
+        f"{c.name}: " + ", ".join(f"{k}={json.dumps(v)}" for k, v in _own(c.figures)) for c in cs
+    )
+
+
+@dataclass(frozen=True)
+class Group:
+    title: str
+    requirement: str
+    render: Callable[[Sequence[Case]], str]
+
+
+GROUPS: dict[str, Group] = {
+    "state_field": Group(
+        "bad state values",
+        "NaN, +-inf and absurd values in each state field: rejected, counted, neutral if "
+        "they persist",
+        _state_fields,
+    ),
+    "duplicate_out_of_order": Group(
+        "duplicate / late state (in process)",
+        "no control step on stale data",
+        _duplicates,
+    ),
+    "dup_reorder_udp": Group(
+        "duplicate / reordered state (UDP)", "no control step on stale data", _dup_reorder_udp
+    ),
+    "loss10_in_process": Group(
+        "10 % loss each way (in process)", "position RMS within 2x of lossless", _loss
+    ),
+    "loss10_udp": Group("10 % loss each way (UDP)", "position RMS within 2x of lossless", _loss),
+    "delay50": Group("50 +- 20 ms delay each way", "stable; report the error", _delay),
+    "outage_1s": Group(
+        "1 s total link loss",
+        "neutral within stale limit + 3 periods; resumes or holds as configured; no crash",
+        _outage,
+    ),
+    "core_fuzz": Group(
+        "fuzzed datagrams into the core", "no exception, every rejection counted", _core_fuzz
+    ),
+    "fuzz_ports": Group(
+        "100 000 fuzzed datagrams per port",
+        "daemon stays up, keeps its period, memory bounded, rejections counted",
+        _fuzz_ports,
+    ),
+    "files_fuzz": Group(
+        "fuzzed trajectory and config files",
+        "accepted, or rejected naming the problem; never a traceback",
+        _files,
+    ),
+    "sigkill": Group(
+        "SIGKILL mid-trajectory",
+        "`rov-companion neutral` brings neutral; a restarted daemon does not thrust unless "
+        "configured to",
+        _sigkill,
+    ),
+    "signing": Group(
+        "signing on",
+        "unsigned, wrongly signed and replayed commands and uploads refused",
+        _signing,
+    ),
+}
+
+
+def render_table(cases: Sequence[Case], outcomes: Mapping[str, str]) -> str:
+    """The markdown table: one row per group, in the order first reported."""
+    groups: dict[str, list[Case]] = {}
+    for c in cases:
+        groups.setdefault(c.group, []).append(c)
+    rows = ["| case | required | measured | result |", "|---|---|---|---|"]
+    for name, cs in groups.items():
+        g = GROUPS.get(name, Group(name, "", _generic))
+        results = sorted({outcomes.get(c.test, "not run") for c in cs})
+        rows.append(f"| {g.title} | {g.requirement} | {g.render(cs)} | {', '.join(results)} |")
+    return "\n".join(rows)
+
+
+def replace_section(text: str, table: str, stamp: str) -> str:
+    """`text` with everything between the markers replaced by `stamp` and `table`."""
+    head, sep, rest = text.partition(BEGIN)
+    if not sep or END not in rest:
+        raise ValueError(f"README has no {BEGIN} ... {END} section")
+    tail = rest.split(END, 1)[1]
+    return f"{head}{BEGIN}\n{stamp}\n\n{table}\n{END}{tail}"
+
+
+def _run_tests(junit: Path) -> list[str]:
+    cmd = [sys.executable, "-m", "pytest", "-q", "-s", "-p", "no:cacheprovider"]
+    cmd += [f"--junitxml={junit}", *FAULT_TESTS]
+    print("running:", " ".join(cmd[3:]), file=sys.stderr)
+    done = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, check=False)
+    sys.stderr.write(done.stdout[-2000:])
+    return done.stdout.splitlines()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m tests.fault_table", description=__doc__)
+    ap.add_argument("--print", action="store_true", help="print the table, leave README")
+    ap.add_argument("--from-output", type=Path, help="pytest -s output of a run to render")
+    ap.add_argument("--junit", type=Path, help="that run's --junitxml file")
+    args = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        if args.from_output is not None:
+            if args.junit is None:
+                ap.error("--from-output needs --junit")
+            lines, junit = args.from_output.read_text().splitlines(), args.junit
+        else:
+            junit = Path(tmp) / "junit.xml"
+            lines = _run_tests(junit)
+        outcomes = parse_junit(junit.read_text())
+    cases = parse_output(lines)
+    if not cases:
+        print("error: no FAULT lines in the output", file=sys.stderr)
+        return 1
+    table = render_table(cases, outcomes)
+    if args.print:
+        print(table)
+        return 0
+    when = datetime.now(UTC).strftime("%Y-%m-%d")
+    stamp = (
+        f"Generated by `python -m tests.fault_table` on {when} ({os.cpu_count()} cores); "
+        "the figures are those of that run."
+    )
+    README.write_text(replace_section(README.read_text(), table, stamp))
+    print(f"wrote the table of {len(cases)} cases to {README}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

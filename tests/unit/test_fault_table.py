@@ -1,0 +1,85 @@
+"""The README's fault table generator (`tests.fault_table`) on hand-written input."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from tests.fault_table import BEGIN, END, Case, parse_junit, parse_output, render_table
+from tests.fault_table import replace_section as replace
+
+T = "tests/integration/test_faults.py::test_bad[x]"
+
+
+def line(case: str, **figures: object) -> str:
+    return f"FAULT {case} {json.dumps({'test': T, **figures})}"
+
+
+def test_fault_lines_are_found_among_other_output_and_the_last_one_counts() -> None:
+    out = [
+        "tests/integration/test_faults.py ..",
+        line("outage_1s/idle", a=1),
+        "  FAULT not a case line",
+        "." + line("ignored/glued", a=1),  # a line must start with FAULT
+        line("outage_1s/idle", a=2),
+        line("state_field/ATTITUDE.yaw=nan", to_neutral_s=0.1),
+    ]
+    cases = parse_output(out)
+    assert [c.name for c in cases] == ["outage_1s/idle", "state_field/ATTITUDE.yaw=nan"]
+    assert cases[0].figures == {"test": T, "a": 2}
+    assert cases[1].group == "state_field" and cases[1].test == T
+
+
+def test_junit_outcomes_by_node_id() -> None:
+    xml = """<testsuites><testsuite>
+      <testcase classname="tests.integration.test_faults" name="test_bad[x]"/>
+      <testcase classname="tests.integration.test_faults" name="test_f"><failure/></testcase>
+      <testcase classname="tests.integration.test_faults" name="test_e"><error/></testcase>
+      <testcase classname="tests.unit.test_a" name="test_x">
+        <skipped type="pytest.xfail" message="known"/></testcase>
+      <testcase classname="tests.unit.test_a" name="test_s">
+        <skipped type="pytest.skip" message="no tool"/></testcase>
+    </testsuite></testsuites>"""
+    assert parse_junit(xml) == {
+        T: "passed",
+        "tests/integration/test_faults.py::test_f": "failed",
+        "tests/integration/test_faults.py::test_e": "failed",
+        "tests/unit/test_a.py::test_x": "xfailed",
+        "tests/unit/test_a.py::test_s": "skipped",
+    }
+
+
+def _state(name: str, to_neutral_s: float, rejected: int = 5) -> Case:
+    figures = {"test": T, "to_neutral_s": to_neutral_s, "rejected": rejected, "tampered": 5}
+    return Case(f"state_field/{name}", figures)
+
+
+def test_a_group_is_one_row_with_the_range_of_its_figures() -> None:
+    cases = [_state("a", 0.6), _state("b", 0.02), _state("c", 0.31)]
+    table = render_table(cases, {T: "passed"}).splitlines()
+    assert table[:2] == ["| case | required | measured | result |", "|---|---|---|---|"]
+    assert len(table) == 3
+    cells = [c.strip() for c in table[2].strip("|").split("|")]
+    assert cells[0] == "bad state values"
+    assert cells[2] == "3 cases; rejected = injected in all; neutral after 0.02-0.6 s (limit 0.8 s)"
+    assert cells[3] == "passed"
+
+
+def test_a_case_not_all_rejected_and_a_missing_outcome_show() -> None:
+    table = render_table([_state("a", 0.1), _state("b", 0.1, rejected=4)], {})
+    assert "rejected = injected in not all; neutral after 0.1 s" in table
+    assert table.endswith("| not run |")
+
+
+def test_an_unknown_group_is_rendered_from_its_figures() -> None:
+    table = render_table([Case("new_case", {"test": T, "n": 3, "ok": True})], {T: "failed"})
+    assert table.splitlines()[2] == "| new_case |  | new_case: n=3, ok=true | failed |"
+
+
+def test_the_readme_section_is_replaced_between_its_markers_only() -> None:
+    text = f"# R\nbefore\n{BEGIN}\nold table\n{END}\nafter\n"
+    want = f"# R\nbefore\n{BEGIN}\nstamp\n\n| t |\n{END}\nafter\n"
+    assert replace(text, "| t |", "stamp") == want
+    with pytest.raises(ValueError, match="fault-table"):
+        replace("# R\nno markers\n", "| t |", "stamp")
