@@ -5,12 +5,14 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from rov_companion.config import ServiceConfig
 
 Handler = Callable[[argparse.Namespace], int]
+PAPER_TRAJECTORY = Path(__file__).resolve().parents[1] / "configs/trajectories/paper_circle.yaml"
 
 
 class CliError(Exception):
@@ -149,7 +151,7 @@ def _cmd_status(args: argparse.Namespace) -> int:
     import asyncio
     import json
 
-    from rov_companion.service import read_status, signing_hint
+    from rov_companion.ground import read_status, signing_hint
 
     key = _signing_key(args, "status")
     try:
@@ -212,7 +214,7 @@ def _add_control(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Ha
 def _cmd_control(args: argparse.Namespace) -> int:
     import asyncio
 
-    from rov_companion.service import control_command
+    from rov_companion.ground import control_command
 
     action = "continue" if getattr(args, "resume", False) else args.action
     key = _signing_key(args, action)
@@ -275,8 +277,8 @@ def _cmd_upload(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from rov_companion import upload
+    from rov_companion.ground import tool_signing
     from rov_companion.mavlink.link import parse_endpoint
-    from rov_companion.service import tool_signing
     from rov_companion.trajectory.files import QgcOptions, TrajectoryError, load_trajectory
     from rov_companion.trajectory.sampled import RouteOptions
     from rov_companion.trajectory.validate import FeasibilityLimits
@@ -328,8 +330,6 @@ def _cmd_upload(args: argparse.Namespace) -> int:
 
 
 def _add_sim(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> Handler:
-    from rov_companion.sim_mavlink import PAPER_TRAJECTORY
-
     p = sub.add_parser(
         "sim",
         help="run the paper's scenario and write metrics, logs and plots",

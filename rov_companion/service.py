@@ -21,15 +21,8 @@ state, repeated solver fallbacks, autopilot heartbeat loss and disarming. After 
 lost link (stale state, heartbeat loss) the daemon stays idle, or holds or resumes once the
 link is back, as `safety.on_link_return` says (`_LinkReturn`).
 
-Commands from ground tools, COMMAND_LONG to this component (system / component of `identity`),
-answered with COMMAND_ACK:
-
-    start     MAV_CMD_MISSION_START (300)           track the loaded trajectory from its start
-    hold      MAV_CMD_DO_PAUSE_CONTINUE (193), p1=0  hold at the present reference point
-    continue  MAV_CMD_DO_PAUSE_CONTINUE (193), p1=1  resume the trajectory where it was held
-    stop      MAV_CMD_DO_FLIGHTTERMINATION (185), p1=1  neutral, release (also when broadcast)
-    status    MAV_CMD_REQUEST_MESSAGE (512), p1=253  a STATUSTEXT summary in reply
-
+Commands from ground tools (start, hold, continue, stop, status; see `rov_companion.ground`),
+COMMAND_LONG to this component (system / component of `identity`), answered with COMMAND_ACK.
 Trajectory uploads use the mission protocol to this component (`mavlink.mission`).
 Commands and uploads, on either link, are accepted only from `ground.allowed_system_ids`
 and, with a signing key, only when signed with it (`mavlink.signing`); with a key the daemon
@@ -45,7 +38,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import csv
-import enum
 import gc
 import json
 import math
@@ -70,6 +62,15 @@ from rov_companion.estimator import (
     PositionSample,
     RejectReason,
     StateEstimator,
+)
+from rov_companion.ground import (
+    CMD_HOLD,
+    CMD_START,
+    CMD_STATUS,
+    CMD_STOP,
+    RECHECK_START_S,
+    TELEMETRY_NAMES,
+    Mode,
 )
 from rov_companion.mavlink.link import MavlinkCodec, MavlinkLink, MavMessage, open_link
 from rov_companion.mavlink.mission import MissionReceiver, status_texts
@@ -100,52 +101,12 @@ from rov_companion.trajectory.validate import (
     validate_trajectory,
 )
 
-CMD_START = mav.MAV_CMD_MISSION_START
-CMD_HOLD = mav.MAV_CMD_DO_PAUSE_CONTINUE
-CMD_STOP = mav.MAV_CMD_DO_FLIGHTTERMINATION
-CMD_STATUS = mav.MAV_CMD_REQUEST_MESSAGE
 UINT16_MAX = 65535
 # RC_CHANNELS_OVERRIDE, MAVLink 2 extension channels 9-18: 0 ignores the field, this releases it.
 RC_RELEASE_EXT = UINT16_MAX - 1
 RELEASE_REPEATS = 3
 # At most one STATUSTEXT about refused frames per this many seconds: a flood costs one text.
 REFUSAL_REPORT_S = 5.0
-# How long a start waits for a refused vehicle's parameters to be read again and found
-# right [s]; the reads take one retry period when answered, attempts x retry when not. The
-# start's COMMAND_ACK is MAV_RESULT_IN_PROGRESS until then, and the final one follows.
-RECHECK_START_S = 10.0
-TELEMETRY_NAMES = (
-    "mode",  # service mode (0 idle, 1 tracking, 2 holding, 3 stopping)
-    "ready",  # 1 when the vehicle is set up and has a position estimate
-    "traj_t",  # trajectory time [s]
-    "traj_dur",  # trajectory duration [s]
-    "err_xy",  # horizontal position error [m]
-    "err_x",  # x error [m]
-    "err_y",  # y error [m]
-    "err_yaw",  # yaw error [rad]
-    "dhat_x",  # disturbance estimate, earth frame [m/s^2]
-    "dhat_y",
-    "dhat_yaw",  # [rad/s^2]
-    "solve_ms",  # QP solve time of the last step [ms]
-    "fails",  # consecutive solver fallbacks
-    "fallbacks",  # solver fallbacks since start
-    "state_age",  # age of the position sample at the last step [ms]
-    "hb_age",  # seconds since the autopilot's last heartbeat
-    "rejects",  # state samples rejected since start
-    "rx_errors",  # undecodable bytes on the links since start
-    "refused",  # frames and messages refused by the signing and sender checks since start
-)
-
-
-class Mode(enum.IntEnum):
-    """Service modes; the values are the HEARTBEAT custom_mode of this component."""
-
-    IDLE = 0
-    TRACKING = 1
-    HOLDING = 2
-    STOPPING = 3
-
-
 Destination = Literal["autopilot", "ground", "both"]
 
 
@@ -1437,178 +1398,6 @@ async def send_neutral_async(
 def send_neutral(config: ServiceConfig, *, timeout_s: float = 5.0) -> int:
     """Blocking form of `send_neutral_async` (for the CLI)."""
     return asyncio.run(send_neutral_async(config, timeout_s=timeout_s))
-
-
-# -- ground tools: commands and status --------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class DaemonStatus:
-    """What `rov-companion status` shows."""
-
-    mode: str
-    system_status: int
-    values: dict[str, float]
-    text: str
-
-
-GROUND_TOOL_IDS = (255, mav.MAV_COMP_ID_MISSIONPLANNER)
-CONTROL_COMMANDS: dict[str, tuple[int, float]] = {
-    "start": (CMD_START, 0.0),
-    "hold": (CMD_HOLD, 0.0),
-    "continue": (CMD_HOLD, 1.0),
-    "stop": (CMD_STOP, 1.0),
-}
-
-
-# The link id a ground tool signs with (a stream of its own per tool component).
-TOOL_LINK_ID = 0
-
-
-def tool_signing(key: bytes | None) -> LinkSigning | None:
-    """How a ground tool signs: with a key it signs and believes only signed answers."""
-    return None if key is None else LinkSigning(key, TOOL_LINK_ID, require_signed=True)
-
-
-async def _tool_link(
-    endpoint: str, inbox: asyncio.Queue[MavMessage], signing_key: bytes | None
-) -> MavlinkLink:
-    return await open_link(
-        endpoint,
-        MavlinkCodec(*GROUND_TOOL_IDS, signing=tool_signing(signing_key)),
-        lambda m, t: inbox.put_nowait(m),
-    )
-
-
-def signing_hint(signing_key: bytes | None) -> str:
-    """Why a daemon may be silent to a ground tool, as far as signing goes."""
-    return (
-        "signed: does the daemon have the same key?"
-        if signing_key is not None
-        else "a daemon with a signing key ignores unsigned messages"
-    )
-
-
-async def control_command(
-    endpoint: str,
-    action: str,
-    target: tuple[int, int] = (255, 191),
-    timeout_s: float = 5.0,
-    *,
-    signing_key: bytes | None = None,
-) -> tuple[bool, str]:
-    """Send start / hold / continue / stop to the daemon and wait for its COMMAND_ACK.
-
-    With `signing_key` the command is signed and only signed answers count. After a
-    MAV_RESULT_IN_PROGRESS (a start that reads a refused vehicle's parameters again) the
-    command is not sent again, and the final answer is awaited for RECHECK_START_S more.
-    """
-    command, param1 = CONTROL_COMMANDS[action]
-    inbox: asyncio.Queue[MavMessage] = asyncio.Queue()
-    link = await _tool_link(endpoint, inbox, signing_key)
-    loop = asyncio.get_running_loop()
-    try:
-        end = loop.time() + timeout_s
-        texts: dict[int, str] = {}
-        refusal = ""
-        in_progress = False
-        while loop.time() < end:
-            if not in_progress:
-                link.send(
-                    mav.MAVLink_command_long_message(*target, command, 0, param1, 0, 0, 0, 0, 0, 0)
-                )
-            resend_at = min(end, loop.time() + 0.5)
-            while loop.time() < resend_at:
-                try:
-                    msg = await asyncio.wait_for(inbox.get(), resend_at - loop.time())
-                except TimeoutError:
-                    break
-                if msg.get_type() == "STATUSTEXT":
-                    # Reassemble MAVLink 2 chunks (same id); id 0 is a single-chunk text.
-                    key = int(msg.id)
-                    texts[key] = (texts.get(key, "") if key else "") + str(msg.text)
-                    if "refused:" in texts[key]:
-                        refusal = texts[key].split("refused: ", 1)[1]
-                if msg.get_type() == "COMMAND_ACK" and int(msg.command) == command:
-                    if int(msg.result) == mav.MAV_RESULT_IN_PROGRESS:
-                        if not in_progress:
-                            in_progress = True
-                            end = max(end, loop.time() + RECHECK_START_S + 1.0)
-                        continue
-                    if int(msg.result) == mav.MAV_RESULT_ACCEPTED:
-                        return True, f"{action}: accepted"
-                    # The STATUSTEXT with the reason is sent just before the ACK.
-                    entry = mav.enums["MAV_RESULT"].get(int(msg.result))
-                    name = entry.name if entry is not None else f"result {msg.result}"
-                    return False, f"{action}: {name}" + (f" ({refusal})" if refusal else "")
-        return False, (
-            f"{action}: no answer from the daemon at {endpoint} ({signing_hint(signing_key)})"
-        )
-    finally:
-        await link.close()
-
-
-async def read_status(
-    endpoint: str,
-    target: tuple[int, int] = (255, 191),
-    timeout_s: float = 3.0,
-    *,
-    signing_key: bytes | None = None,
-) -> DaemonStatus | None:
-    """Collect the daemon's HEARTBEAT, NAMED_VALUE_FLOATs and status text; None if silent.
-
-    With `signing_key` the request is signed and only signed messages count.
-    """
-    inbox: asyncio.Queue[MavMessage] = asyncio.Queue()
-    link = await _tool_link(endpoint, inbox, signing_key)
-    loop = asyncio.get_running_loop()
-    heartbeat: MavMessage | None = None
-    values: dict[str, float] = {}
-    text = ""
-    chunks: dict[int, list[str]] = {}
-    try:
-        end = loop.time() + timeout_s
-        next_request = 0.0
-        while loop.time() < end:
-            if not text and loop.time() >= next_request:
-                next_request = loop.time() + 0.5
-                link.send(
-                    mav.MAVLink_command_long_message(
-                        *target, CMD_STATUS, 0, mav.MAVLINK_MSG_ID_STATUSTEXT, 0, 0, 0, 0, 0, 0
-                    )
-                )
-            try:
-                msg = await asyncio.wait_for(inbox.get(), 0.1)
-            except TimeoutError:
-                continue
-            if (msg.get_srcSystem(), msg.get_srcComponent()) != target:
-                continue
-            kind = msg.get_type()
-            if kind == "HEARTBEAT":
-                heartbeat = msg
-            elif kind == "NAMED_VALUE_FLOAT":
-                values[str(msg.name)] = float(msg.value)
-            elif kind == "STATUSTEXT":
-                # MAVLink 2 chunks: same id, chunk_seq 0, 1, ...; a short chunk ends the text.
-                piece = str(msg.text)
-                if msg.id == 0:
-                    if piece.startswith("mode="):
-                        text = piece
-                else:
-                    parts = chunks.setdefault(int(msg.id), [])
-                    if int(msg.chunk_seq) == len(parts):
-                        parts.append(piece)
-                    whole = "".join(parts)
-                    if len(piece) < 50 and whole.startswith("mode="):
-                        text = whole
-            if heartbeat is not None and text and set(TELEMETRY_NAMES) <= set(values):
-                break
-        if heartbeat is None:
-            return None
-        mode = Mode(int(heartbeat.custom_mode)).name.lower() if heartbeat.custom_mode < 4 else "?"
-        return DaemonStatus(mode, int(heartbeat.system_status), values, text)
-    finally:
-        await link.close()
 
 
 def apply_overrides(

@@ -44,7 +44,6 @@ from sitl.truthlog import read_truth_log
 FloatArray = NDArray[np.float64]
 
 REPO_CONFIGS = Path(__file__).resolve().parents[1] / "configs"
-PAPER_TRAJECTORY = REPO_CONFIGS / "trajectories" / "paper_circle.yaml"
 START_TIMEOUT_S = 30.0
 SETUP_TIMEOUT_S = 90.0
 CLI_TIMEOUT_S = 30.0

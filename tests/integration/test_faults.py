@@ -49,12 +49,11 @@ from rov_companion.fuzz import (
     fuzz_service_core,
     send_udp,
 )
+from rov_companion.ground import CMD_START, Mode
 from rov_companion.mavlink.link import MavlinkCodec, MavMessage
 from rov_companion.mavlink.session import GCS_SYSID_PARAMS
 from rov_companion.service import (
-    CMD_START,
     RC_RELEASE_EXT,
-    Mode,
     ServiceCore,
     StepRecord,
     initial_trajectory,

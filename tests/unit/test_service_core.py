@@ -27,6 +27,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from rov_companion.config import ServiceConfig, parse_service_config
 from rov_companion.controllers import Controller, ControlStep, VehicleState
+from rov_companion.ground import CMD_HOLD, CMD_START, CMD_STOP, Mode
 from rov_companion.mavlink.link import MavlinkCodec, MavMessage
 from rov_companion.mavlink.mission import (
     CANCELLED,
@@ -38,13 +39,9 @@ from rov_companion.mavlink.mission import (
 )
 from rov_companion.mavlink.session import SessionOutput
 from rov_companion.service import (
-    CMD_HOLD,
-    CMD_START,
-    CMD_STOP,
     RC_RELEASE_EXT,
     CoreOutput,
     LogLine,
-    Mode,
     ServiceCore,
     StepRecord,
     initial_trajectory,

@@ -21,6 +21,7 @@ import yaml
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from rov_companion.config import ConfigError, ServiceConfig, parse_service_config
+from rov_companion.ground import CMD_STATUS, TELEMETRY_NAMES
 from rov_companion.mavlink.link import MavlinkCodec, MavMessage, open_link
 from rov_companion.mavlink.signing import (
     SIGNING_EPOCH_S,
@@ -36,9 +37,7 @@ from rov_companion.mavlink.signing import (
     signing_timestamp,
 )
 from rov_companion.service import (
-    CMD_STATUS,
     REFUSAL_REPORT_S,
-    TELEMETRY_NAMES,
     CoreOutput,
     ServiceCore,
     link_codecs,
