@@ -2,9 +2,10 @@
 
 Each fault test prints one line per case with `report`: ``FAULT <case> <json figures>``,
 the figures carrying the test that measured them. `python -m tests.fault_table` runs the
-fault tests (about six minutes on two cores), reads those lines and each test's outcome
+fault tests (about five minutes on two cores), reads those lines and each test's outcome
 (pytest's JUnit XML), and writes the table between the README's ``fault-table`` markers;
-`--print` shows it instead, and `--from-output FILE --junit FILE` renders a saved run.
+`--print` shows it instead. The run's output and XML are kept in `out/fault_table/`;
+`--from-output FILE --junit FILE` renders a saved run again.
 
 Cases group by the part of their name before ``/``: a group's figures are summarised in one
 row (ranges of numbers over its cases). The requirement column is the issue's wording for
@@ -19,7 +20,6 @@ import os
 import re
 import subprocess
 import sys
-import tempfile
 import xml.etree.ElementTree as ET
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -29,6 +29,7 @@ from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
 README = REPO / "README.md"
+KEEP = REPO / "out" / "fault_table"
 BEGIN = "<!-- fault-table begin -->"
 END = "<!-- fault-table end -->"
 FAULT_TESTS = (
@@ -205,7 +206,7 @@ def _fuzz_ports(cs: Sequence[Case]) -> str:
 def _sigkill(cs: Sequence[Case]) -> str:
     f = cs[0].figures
     return (
-        f"last command held {_num(f['held_after_kill_s'])} s until `neutral`; neutral then "
+        f"last command held {_num(f['held_after_kill_s'])} s until `neutral` ran; neutral, then "
         f"released; restarted daemon: {f['restart_overrides']} overrides in "
         f"{_num(f['restart_watched_s'])} s"
     )
@@ -258,9 +259,16 @@ GROUPS: dict[str, Group] = {
         "duplicate / reordered state (UDP)", "no control step on stale data", _dup_reorder_udp
     ),
     "loss10_in_process": Group(
-        "10 % loss each way (in process)", "position RMS within 2x of lossless", _loss
+        "10 % loss each way (in process)",
+        "position RMS within 2x of lossless, with sensor noise (noise-free: held to 3x)",
+        _loss,
     ),
-    "loss10_udp": Group("10 % loss each way (UDP)", "position RMS within 2x of lossless", _loss),
+    "loss10_udp": Group(
+        "10 % loss each way (UDP)",
+        "position RMS within 2x of lossless (a non-strict xfail: 7-11x was seen on a loaded "
+        "machine)",
+        _loss,
+    ),
     "delay50": Group("50 +- 20 ms delay each way", "stable; report the error", _delay),
     "outage_1s": Group(
         "1 s total link loss",
@@ -316,13 +324,13 @@ def replace_section(text: str, table: str, stamp: str) -> str:
     return f"{head}{BEGIN}\n{stamp}\n\n{table}\n{END}{tail}"
 
 
-def _run_tests(junit: Path) -> list[str]:
+def _run_tests(output: Path, junit: Path) -> None:
     cmd = [sys.executable, "-m", "pytest", "-q", "-s", "-p", "no:cacheprovider"]
     cmd += [f"--junitxml={junit}", *FAULT_TESTS]
     print("running:", " ".join(cmd[3:]), file=sys.stderr)
     done = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, check=False)
+    output.write_text(done.stdout)
     sys.stderr.write(done.stdout[-2000:])
-    return done.stdout.splitlines()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -331,16 +339,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--from-output", type=Path, help="pytest -s output of a run to render")
     ap.add_argument("--junit", type=Path, help="that run's --junitxml file")
     args = ap.parse_args(argv)
-    with tempfile.TemporaryDirectory() as tmp:
-        if args.from_output is not None:
-            if args.junit is None:
-                ap.error("--from-output needs --junit")
-            lines, junit = args.from_output.read_text().splitlines(), args.junit
-        else:
-            junit = Path(tmp) / "junit.xml"
-            lines = _run_tests(junit)
-        outcomes = parse_junit(junit.read_text())
-    cases = parse_output(lines)
+    if args.from_output is not None:
+        if args.junit is None:
+            ap.error("--from-output needs --junit")
+        output, junit = args.from_output, args.junit
+    else:
+        KEEP.mkdir(parents=True, exist_ok=True)
+        output, junit = KEEP / "pytest.txt", KEEP / "junit.xml"
+        _run_tests(output, junit)
+    outcomes = parse_junit(junit.read_text())
+    cases = parse_output(output.read_text().splitlines())
     if not cases:
         print("error: no FAULT lines in the output", file=sys.stderr)
         return 1
