@@ -285,6 +285,7 @@ class ServiceCore:
         self._started_s: float | None = None
         self._autostart_pending = config.tracking.autostart
         self._link_return: _LinkReturn | None = None
+        self._arm_pending = False
         self._fresh_since_s: float | None = None
         self.rx_errors = 0
         self.senders = SenderPolicy(
@@ -594,8 +595,9 @@ class ServiceCore:
         the grid's next one is less than three quarters of a period away, so a lost sample
         never costs two steps a few milliseconds apart.
 
-        While arming for a start the override is neutral: ArduSub disarms when armed without
-        pilot input for FS_PILOT_TIMEOUT, and overrides count as pilot input. Both go out on
+        While arming for a start the override is neutral, and the arm command follows the
+        first one: ArduSub disarms when armed without pilot input for FS_PILOT_TIMEOUT
+        (counted from boot, armed or not), and overrides count as pilot input. Both go out on
         the vehicle's clock, so a lockstep simulator gets exactly one override per state.
         """
         if self._last_pos_ms is None or self._last_att_ms is None:
@@ -617,8 +619,11 @@ class ServiceCore:
         self._next_tick_ms = nxt
         if self.active:
             self._control_step(newest, rx_ns, out)
-        else:
-            self._send_override(out, neutral_pwm(self.channels))
+            return
+        self._send_override(out, neutral_pwm(self.channels))
+        if self._arm_pending and self._start_deadline_s is not None:
+            self._arm_pending = False
+            self._apply_session(self.session.request_arm(True, self._now_s), out)
 
     def _reference(self, t_ms: int, out: CoreOutput) -> ReferencePoint | None:
         if self.mode is Mode.HOLDING:
@@ -733,7 +738,8 @@ class ServiceCore:
             if self.session.custom_mode != wanted:
                 self._apply_session(self.session.request_mode(wanted, now_s), out)
         if setup.arm_on_start and not self.session.armed:
-            self._apply_session(self.session.request_arm(True, now_s), out)
+            # The arm command goes out after the next neutral override (`_maybe_step`).
+            self._arm_pending = True
             self._start_deadline_s = now_s + self.config.safety.arm_timeout_s
             self._say(out, Severity.INFO, "arming", "arming the autopilot to start")
             return mav.MAV_RESULT_ACCEPTED, "arming"

@@ -314,8 +314,17 @@ def test_start_arms_with_neutral_then_tracks_one_override_per_state() -> None:
     loop.ready()
     mark = len(loop.to_autopilot)
     assert loop.command(CMD_START) == (mav.MAV_RESULT_ACCEPTED, [ARMING])
-    sent = [m for _, m in loop.to_autopilot[mark:] if m.get_type() == "COMMAND_LONG"]
-    assert [(m.command, m.param1) for m in sent] == [(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)]
+    loop.run(0.2)
+    # The arm command right after the first neutral override: ArduSub's pilot-input
+    # failsafe counts from boot, and would disarm at once without pilot input.
+    sent = [
+        m
+        for _, m in loop.to_autopilot[mark:]
+        if m.get_type() in ("COMMAND_LONG", "RC_CHANNELS_OVERRIDE")
+    ]
+    assert [m.get_type() for m in sent[:2]] == ["RC_CHANNELS_OVERRIDE", "COMMAND_LONG"]
+    commands = [m for m in sent if m.get_type() == "COMMAND_LONG"]
+    assert [(m.command, m.param1) for m in commands] == [(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)]
     # ArduSub reports the arming in its next heartbeat (1 Hz): until then one neutral
     # override per state, so that its pilot-input failsafe does not disarm it.
     loop.until(lambda: loop.core.mode is Mode.TRACKING, 1.1, "tracking")
