@@ -684,9 +684,9 @@ def test_udp_loss_10_percent_each_way(flights: dict[str, FlightResult]) -> None:
 @pytest.mark.slow
 @pytest.mark.xfail(
     strict=False,
-    reason="met in process (1.18x) and over UDP (1.07x on a quiet machine; 1.49x and 1.51x "
-    "with one control step per tick); over UDP on a loaded machine the lossy flight was "
-    "seen to degrade 7-11x, not yet shown not to recur",
+    reason="met in process and over UDP on a quiet machine (1.1-1.7x; see the README's "
+    "fault table); over UDP on a heavily loaded machine the lossy flight was seen to "
+    "degrade 7-11x, and the cause is not found",
 )
 def test_udp_loss_10_percent_rms_within_2x(flights: dict[str, FlightResult]) -> None:
     a, b = flights["noisy"], flights["noisy_loss10"]
