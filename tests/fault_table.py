@@ -57,6 +57,11 @@ class Case:
         return self.name.split("/", 1)[0]
 
     @property
+    def label(self) -> str:
+        """The name within its group (the whole name when it has no group part)."""
+        return self.name.split("/", 1)[-1]
+
+    @property
     def test(self) -> str:
         return str(self.figures.get("test", ""))
 
@@ -125,27 +130,26 @@ def _duplicates(cs: Sequence[Case]) -> str:
     )
 
 
-def _loss(cs: Sequence[Case]) -> str:
-    parts = []
-    for c in cs:
-        f = c.figures
-        a, b = f["lossless"], f["lossy"]
-        label = c.name.split("/", 1)[1] if "/" in c.name else c.name
-        parts.append(f"{label}: {_num(_rms(a))} -> {_num(_rms(b))} mm ({f['rms_ratio']}x)")
-    return "; ".join(parts)
+def _each(fmt: Callable[[Mapping[str, Any]], str]) -> Callable[[Sequence[Case]], str]:
+    """A group's cell from one formatter per case: "label: figures; label: figures"."""
+
+    def render(cs: Sequence[Case]) -> str:
+        return "; ".join(f"{c.label}: {fmt(c.figures)}" for c in cs)
+
+    return render
 
 
-def _delay(cs: Sequence[Case]) -> str:
-    parts = []
-    for c in cs:
-        f = c.figures
-        label = c.name.split("/", 1)[1] if "/" in c.name else c.name
-        if "delay50" in f:
-            rms, base = _rms(f["delay50"]), _rms(f["lossless"])
-        else:
-            rms, base = _rms(f), float(f["lossless_rms_mm"])
-        parts.append(f"{label}: {_num(rms)} mm RMS (no delay {_num(base)} mm)")
-    return "; ".join(parts)
+def _loss(f: Mapping[str, Any]) -> str:
+    a, b = f["lossless"], f["lossy"]
+    return f"{_num(_rms(a))} -> {_num(_rms(b))} mm ({f['rms_ratio']}x)"
+
+
+def _delay(f: Mapping[str, Any]) -> str:
+    if "delay50" in f:
+        rms, base = _rms(f["delay50"]), _rms(f["lossless"])
+    else:
+        rms, base = _rms(f), float(f["lossless_rms_mm"])
+    return f"{_num(rms)} mm RMS (no delay {_num(base)} mm)"
 
 
 def _dup_reorder_udp(cs: Sequence[Case]) -> str:
@@ -157,22 +161,16 @@ def _dup_reorder_udp(cs: Sequence[Case]) -> str:
     )
 
 
-def _outage(cs: Sequence[Case]) -> str:
-    parts = []
-    for c in cs:
-        f = c.figures
-        text = f"neutral after {_num(f['daemon_to_neutral_s'])} s (limit {_num(f['limit_s'])} s)"
-        if "link_back_to_tracking_s" in f:
-            text += (
-                f"; resume: tracking {_num(f['link_back_to_tracking_s'])} s after the link came "
-                f"back, from t = {_num(f['traj_time_resumed_s'])} s (stopped at "
-                f"{_num(f['traj_time_lost_s'])} s), {_num(f['err_at_return_mm'])} mm off, "
-                f"under 10 mm after {_num(f['settle_to_10mm_s'])} s"
-            )
-        else:
-            text += f"; idle: mode {f['mode_after']}, start accepted (rc {f['restart_rc']})"
-        parts.append(text)
-    return "; ".join(parts)
+def _outage(f: Mapping[str, Any]) -> str:
+    text = f"neutral after {_num(f['daemon_to_neutral_s'])} s (limit {_num(f['limit_s'])} s)"
+    if "link_back_to_tracking_s" in f:
+        return text + (
+            f", tracking {_num(f['link_back_to_tracking_s'])} s after the link came back, "
+            f"from t = {_num(f['traj_time_resumed_s'])} s (stopped at "
+            f"{_num(f['traj_time_lost_s'])} s), {_num(f['err_at_return_mm'])} mm off, "
+            f"under 10 mm after {_num(f['settle_to_10mm_s'])} s"
+        )
+    return text + f", then mode {f['mode_after']}, start accepted (rc {f['restart_rc']})"
 
 
 def _core_fuzz(cs: Sequence[Case]) -> str:
@@ -184,23 +182,18 @@ def _core_fuzz(cs: Sequence[Case]) -> str:
     )
 
 
-def _fuzz_ports(cs: Sequence[Case]) -> str:
-    parts = []
-    for c in cs:
-        f = c.figures
-        sent = sum(f["sent"].values())
-        text = (
-            f"{c.name.split('/', 1)[-1]}: {sent:,} sent, parse errors counted "
-            f"{f['parse_errors_counted']:,.0f} of {f['parse_errors_expected']:,} expected, "
-            f"memory +{f['rss_growth_kb']} kB"
-        )
-        if "latency_p99_ms" in f:
-            text += f", steps {_span(f['step_interval_ms'], 'ms')} apart"
-            text += f", latency p99 {_num(f['latency_p99_ms'])} ms"
-        if "heartbeat_max_gap_s" in f:
-            text += f", heartbeat gap <= {_num(f['heartbeat_max_gap_s'])} s"
-        parts.append(text)
-    return "; ".join(parts)
+def _fuzz_ports(f: Mapping[str, Any]) -> str:
+    text = (
+        f"{sum(f['sent'].values()):,} sent, parse errors counted "
+        f"{f['parse_errors_counted']:,.0f} of {f['parse_errors_expected']:,} expected, "
+        f"memory +{f['rss_growth_kb']} kB"
+    )
+    if "latency_p99_ms" in f:
+        text += f", steps {_span(f['step_interval_ms'], 'ms')} apart"
+        text += f", latency p99 {_num(f['latency_p99_ms'])} ms"
+    if "heartbeat_max_gap_s" in f:
+        text += f", heartbeat gap <= {_num(f['heartbeat_max_gap_s'])} s"
+    return text
 
 
 def _sigkill(cs: Sequence[Case]) -> str:
@@ -212,12 +205,8 @@ def _sigkill(cs: Sequence[Case]) -> str:
     )
 
 
-def _signing(cs: Sequence[Case]) -> str:
-    parts = []
-    for c in cs:
-        f = c.figures
-        parts.append(f"{c.name.split('/', 1)[-1]}: " + ", ".join(f"{k} {v}" for k, v in _own(f)))
-    return "; ".join(parts)
+def _figures(f: Mapping[str, Any]) -> str:
+    return ", ".join(f"{k} {v}" for k, v in _own(f))
 
 
 def _files(cs: Sequence[Case]) -> str:
@@ -261,19 +250,19 @@ GROUPS: dict[str, Group] = {
     "loss10_in_process": Group(
         "10 % loss each way (in process)",
         "position RMS within 2x of lossless, with sensor noise (noise-free: held to 3x)",
-        _loss,
+        _each(_loss),
     ),
     "loss10_udp": Group(
         "10 % loss each way (UDP)",
         "position RMS within 2x of lossless (a non-strict xfail: 7-11x was seen on a loaded "
         "machine)",
-        _loss,
+        _each(_loss),
     ),
-    "delay50": Group("50 +- 20 ms delay each way", "stable; report the error", _delay),
+    "delay50": Group("50 +- 20 ms delay each way", "stable; report the error", _each(_delay)),
     "outage_1s": Group(
         "1 s total link loss",
         "neutral within stale limit + 3 periods; resumes or holds as configured; no crash",
-        _outage,
+        _each(_outage),
     ),
     "core_fuzz": Group(
         "fuzzed datagrams into the core", "no exception, every rejection counted", _core_fuzz
@@ -281,7 +270,7 @@ GROUPS: dict[str, Group] = {
     "fuzz_ports": Group(
         "100 000 fuzzed datagrams per port",
         "daemon stays up, keeps its period, memory bounded, rejections counted",
-        _fuzz_ports,
+        _each(_fuzz_ports),
     ),
     "files_fuzz": Group(
         "fuzzed trajectory and config files",
@@ -297,7 +286,7 @@ GROUPS: dict[str, Group] = {
     "signing": Group(
         "signing on",
         "unsigned, wrongly signed and replayed commands and uploads refused",
-        _signing,
+        _each(_figures),
     ),
 }
 
