@@ -256,6 +256,8 @@ class ServiceCore:
         self.finished = False
         self.stop_reason = ""
         self._period_ms = round(c.loop.period_s * 1000)
+        # Without a fresh position this long [s], the state is stale.
+        self._stale_limit_s = c.safety.stale_periods * c.loop.period_s
         self._active: Trajectory | None = None
         self._t0_ms: int | None = None
         self._traj_offset_s = 0.0
@@ -461,7 +463,7 @@ class ServiceCore:
             self._last_pos_ms = self._last_att_ms = self._next_tick_ms = None
 
     def _check_wall_staleness(self, now_s: float, out: CoreOutput) -> None:
-        limit_s = self.config.safety.stale_periods * self.config.loop.period_s
+        limit_s = self._stale_limit_s
         last = self._last_pos_wall_s
         since = max(last if last is not None else -math.inf, self._active_since_s)
         if now_s - since > limit_s:
@@ -492,26 +494,17 @@ class ServiceCore:
         if not self.session.armed:
             self._cancel_link_return(out, "the autopilot disarmed while the link was lost")
             return
-        if now_s - since < safety.stale_periods * self.config.loop.period_s:
+        if now_s - since < self._stale_limit_s:
             return
-        self._link_return = None
-        self._active = r.trajectory
-        self._traj_offset_s = self._traj_time_s = r.traj_time_s
-        self._t0_ms = None
         self._hold_ref = r.hold_ref
-        self._fails = 0
-        self._fault = False
-        self._active_since_s = now_s
-        self.controller.reset()
         back = f"link back after {now_s - r.lost_s:.1f} s"
         if r.was_holding or safety.on_link_return == "hold":
-            self._set_mode(out, Mode.HOLDING, f"{back}; holding where it stopped")
-        else:
-            self._set_mode(
-                out,
-                Mode.TRACKING,
-                f"{back}; resuming {r.trajectory.name} at t = {r.traj_time_s:.1f} s",
+            self._engage(
+                out, r.trajectory, r.traj_time_s, Mode.HOLDING, f"{back}; holding where it stopped"
             )
+        else:
+            why = f"{back}; resuming {r.trajectory.name} at t = {r.traj_time_s:.1f} s"
+            self._engage(out, r.trajectory, r.traj_time_s, Mode.TRACKING, why)
 
     def _cancel_link_return(self, out: CoreOutput, why: str) -> None:
         if self._link_return is None:
@@ -534,7 +527,7 @@ class ServiceCore:
         self._last_pos_ms = sample.time_boot_ms
         if self._link_return is not None:
             # Fresh since the loss, without a gap as long as half the stale limit.
-            gap_s = 0.5 * self.config.safety.stale_periods * self.config.loop.period_s
+            gap_s = 0.5 * self._stale_limit_s
             last = self._last_pos_wall_s
             if self._fresh_since_s is None or last is None or now_s - last > gap_s:
                 self._fresh_since_s = now_s
@@ -727,9 +720,8 @@ class ServiceCore:
             if not self.session.alive and self.session.phase.value != "waiting_heartbeat":
                 why = "autopilot heartbeat lost"
             return mav.MAV_RESULT_TEMPORARILY_REJECTED, why
-        limit_s = self.config.safety.stale_periods * self.config.loop.period_s
         last = self._last_pos_wall_s
-        if last is None or now_s - last > limit_s:
+        if last is None or now_s - last > self._stale_limit_s:
             age = "none yet" if last is None else f"last {now_s - last:.1f} s ago"
             return mav.MAV_RESULT_TEMPORARILY_REJECTED, f"no fresh position ({age})"
         setup = self.config.setup
@@ -793,17 +785,24 @@ class ServiceCore:
         traj = self.trajectory
         if traj is None:
             return
+        self._engage(
+            out, traj, 0.0, Mode.TRACKING, f"{why}; following {traj.name} ({traj.duration_s:g} s)"
+        )
+
+    def _engage(
+        self, out: CoreOutput, traj: Trajectory, traj_time_s: float, mode: Mode, why: str
+    ) -> None:
+        """Track (or hold) `traj` from trajectory time `traj_time_s` with a fresh controller."""
         self._link_return = None
         self._active = traj
         self._t0_ms = None
-        self._traj_offset_s = 0.0
-        self._traj_time_s = 0.0
+        self._traj_offset_s = self._traj_time_s = traj_time_s
         # The tick keeps its phase from the arming overrides: one override per state goes on.
         self._fails = 0
         self._fault = False
         self._active_since_s = self._now_s
         self.controller.reset()
-        self._set_mode(out, Mode.TRACKING, f"{why}; following {traj.name} ({traj.duration_s:g} s)")
+        self._set_mode(out, mode, why)
 
     def _hold(self, out: CoreOutput) -> tuple[int, str]:
         if self.mode is Mode.HOLDING:

@@ -810,7 +810,7 @@ def test_one_second_outage(tmp_path: Path, on_link_return: str) -> None:
         return
     # The steps before the stop and after the return: the trajectory time goes on from
     # where it stopped, and the error (the vehicle coasted and drifted meanwhile) settles.
-    gap = int(np.argmax(np.diff(steps["time_boot_ms"]) > STALE_PERIODS * 100))
+    gap = int(np.argmax(np.diff(steps["time_boot_ms"]) > STALE_PERIODS * PERIOD_S * 1e3))
     lost_at_s, resumed_at_s = steps["traj_time_s"][gap], steps["traj_time_s"][gap + 1]
     err_mm = np.hypot(steps["err_x_m"][gap + 1 :], steps["err_y_m"][gap + 1 :]) * 1e3
     settled = np.flatnonzero(err_mm >= 10.0)
