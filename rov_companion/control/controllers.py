@@ -109,12 +109,7 @@ class DobMpcController:
         self, state: VehicleState, reference: ReferencePoint, d_hat: FloatArray
     ) -> FloatArray:
         """B_eta^+ C_eta eta_dot + B_eta^+ M_eta (eta_ddot_ref - D_hat): eq. 11 without F_mpc."""
-        psi = float(state.eta[2])
-        eta_dot = np.asarray(state.eta_dot, dtype=float)
-        m = self.model
-        wrench = m.C_eta(psi, eta_dot) @ eta_dot + m.M_eta(psi) @ (reference.eta_ddot - d_hat)
-        result: FloatArray = m.B_eta_pinv(psi) @ wrench
-        return result
+        return self.model.fbl_forces(float(state.eta[2]), state.eta_dot, reference.eta_ddot - d_hat)
 
     def step(self, state: VehicleState, reference: ReferencePoint) -> ControlStep:
         started = time.perf_counter()
@@ -249,9 +244,7 @@ class PidController:
             - self._Kd * error[3:]
             - self._Ki * self._integral
         )
-        m = self.model
-        wrench = m.M_eta(psi) @ acc + m.C_eta(psi, eta_dot) @ eta_dot
-        forces = np.clip(m.B_eta_pinv(psi) @ wrench, self._f_min, self._f_max)
+        forces = np.clip(self.model.fbl_forces(psi, eta_dot, acc), self._f_min, self._f_max)
         return ControlStep(
             forces_n=forces,
             d_hat=np.zeros(3),

@@ -137,6 +137,28 @@ class HorizontalModel:
         """B_F = M_eta^-1 B_eta (eq. 13)."""
         return rotation_J(yaw_rad) @ self.B_F_body
 
+    def fbl_forces(
+        self, yaw_rad: float, eta_dot: FloatArray, accel_earth: FloatArray
+    ) -> FloatArray:
+        """B_eta^+ (C_eta eta_dot + M_eta a): the thrust that gives the earth-frame acceleration
+        a under the nominal model (eq. 11 with a = eta_ddot_ref - D_hat, F_mpc aside).
+
+        Evaluated in the body frame (it runs every control step): with nu = J^T eta_dot and
+        J^T Jdot nu = r (-v, u, 0), it is B_h^+ (C_hRB(nu) nu + M_hRB (J^T a - r (-v, u, 0))).
+        """
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        vx, vy, r = float(eta_dot[0]), float(eta_dot[1]), float(eta_dot[2])
+        u, v = c * vx + s * vy, -s * vx + c * vy
+        ax, ay = float(accel_earth[0]), float(accel_earth[1])
+        m = self.rigid_body.mass_kg
+        xg, yg = self.rigid_body.cg_body_m
+        a = m * (xg * r + v)
+        b = m * (u - yg * r)
+        accel_body = np.array([c * ax + s * ay + r * v, -s * ax + c * ay - r * u, accel_earth[2]])
+        wrench = np.array([-a * r, b * r, a * u - b * v]) + self.M_hRB @ accel_body
+        result: FloatArray = self.B_h_pinv @ wrench
+        return result
+
     def known_acceleration(
         self, yaw_rad: float, eta_dot: FloatArray, forces_n: FloatArray
     ) -> FloatArray:

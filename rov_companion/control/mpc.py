@@ -12,6 +12,12 @@ Q' = T^T Q T and P' (the Lyapunov solution for Q') depend on psi, affinely in
 (cos 2 psi, sin 2 psi). OSQP is set up once; each step updates l, u and the Hessian values in
 place (fixed sparsity) and warm-starts from the shifted previous plan.
 
+Scaling. The QP is equilibrated once, at set-up, by the modified Ruiz iteration OSQP itself
+runs (`equilibrate`), and handed to OSQP scaled, with OSQP's own scaling off: OSQP scales
+again on every matrix update, which would triple the cost of the per-step Hessian update,
+while the Hessian's rotation with psi leaves its magnitudes, and so the scaling, nearly the
+same. Solutions and duals are unscaled on the way out.
+
 Constraints. Thrust limits are hard (eq. 15). The discs of eq. 14 and 16 are replaced by
 inscribed regular polygons (`polygon_sides` sides, vertices on the circle), and the state and
 terminal sets are softened with exact-penalty slacks: one non-negative slack per constraint
@@ -23,6 +29,7 @@ infeasible.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -37,6 +44,13 @@ FloatArray = NDArray[np.float64]
 
 STATUS_SOLVED = "solved"
 MAX_WEIGHT = 1e6
+# How the QP is solved, not which QP: OSQP's ADMM step size at set-up (then adapted) and the
+# iterations between its convergence checks. On the paper's and the BlueROV2's circles these
+# took OSQP's p99 iterations per step from 125-175 (its defaults, 0.1 and 25) to 35-85, with
+# the same polished solutions. SCALING_ITERATIONS: of `equilibrate` (OSQP's own default).
+OSQP_RHO = 1.0
+OSQP_CHECK_TERMINATION = 5
+SCALING_ITERATIONS = 10
 
 
 class MpcError(Exception):
@@ -135,6 +149,43 @@ def heading_weight_basis(diag: tuple[float, ...]) -> tuple[FloatArray, FloatArra
     return Q0, Qc, Qs
 
 
+MIN_SCALING, MAX_SCALING = 1e-4, 1e4
+
+
+def _limit_norms(norms: FloatArray | float) -> FloatArray:
+    """Norms as scaling divisors: tiny ones (empty rows, columns) count as 1, huge ones clip."""
+    return np.where(norms < MIN_SCALING, 1.0, np.minimum(norms, MAX_SCALING))
+
+
+def equilibrate(
+    P: FloatArray, q: FloatArray, A: FloatArray, iterations: int
+) -> tuple[FloatArray, FloatArray, float]:
+    """Scalings (D, E, c) of min x'Px/2 + q'x s.t. l <= Ax <= u, by modified Ruiz iteration.
+
+    Each iteration divides every column of the KKT matrix [[P, A'], [A, 0]] by the square root
+    of its largest entry (D for the variables, E for the constraints), then scales the cost by
+    c so that P's mean column norm (or q's largest entry, if larger) is 1: the scaled problem
+    is min c (x~'(DPD)x~/2 + (Dq)'x~) s.t. El <= (EAD)x~ <= Eu, with x = D x~, y = E y~ / c.
+    `P` dense and symmetric (both triangles).
+    """
+    n, m = P.shape[0], A.shape[0]
+    D, E, c = np.ones(n), np.ones(m), 1.0
+    Ps, As, qs = P.copy(), A.copy(), q.astype(float).copy()
+    for _ in range(iterations):
+        col = np.maximum(np.max(np.abs(Ps), axis=0), np.max(np.abs(As), axis=0))
+        d = 1.0 / np.sqrt(_limit_norms(col))
+        e = 1.0 / np.sqrt(_limit_norms(np.max(np.abs(As), axis=1)))
+        D, E = D * d, E * e
+        Ps = d[:, None] * Ps * d[None, :]
+        As = e[:, None] * As * d[None, :]
+        qs = d * qs
+        mean_col = float(_limit_norms(np.mean(np.max(np.abs(Ps), axis=0))))
+        q_norm = float(_limit_norms(np.max(np.abs(qs))))
+        gamma = 1.0 / float(_limit_norms(max(mean_col, q_norm)))
+        Ps, qs, c = gamma * Ps, gamma * qs, c * gamma
+    return D, E, c
+
+
 class DisturbanceMpc:
     """The MPC of eq. 21 for one vehicle model; `solve(E0, yaw_rad, lb, ub) -> MpcResult`."""
 
@@ -210,26 +261,37 @@ class DisturbanceMpc:
         H_c = self._hessian(1.0, 0.0) - self._hessian(0.0, 0.0)
         H_s = self._hessian(0.0, 1.0) - self._hessian(0.0, 0.0)
         self._Px_basis = tuple(H[rows_idx, cols] for H in (self._hessian(0.0, 0.0), H_c, H_s))
+        # One equilibration, at psi = 0 (module docstring: Scaling).
+        D, E, c = equilibrate(self._hessian(1.0, 0.0), self._q, A_qp, SCALING_ITERATIONS)
+        self._D, self._E, self._c = D, E, c
+        factor = c * D[rows_idx] * D[cols]
+        self._Px_scaled = tuple(factor * b for b in self._Px_basis)
         P_csc = sp.csc_matrix(
-            (self._Px_basis[0] + self._Px_basis[1], (rows_idx, cols)), shape=(n_x, n_x)
+            (self._Px_scaled[0] + self._Px_scaled[1], (rows_idx, cols)), shape=(n_x, n_x)
         )
-        A_csc = sp.csc_matrix(A_qp)
+        A_csc = sp.csc_matrix(E[:, None] * A_qp * D[None, :])
         lower, upper = self._bounds(
             np.zeros(6), np.full(4, p.thrust_min_n), np.full(4, p.thrust_max_n)
         )
+        # Scaled bounds, rewritten in place each step where they change (stage 1's dynamics
+        # rows and the thrust rows).
+        self._lower, self._upper = E * lower, E * upper
         self._solver = osqp.OSQP()
         self._solver.setup(
             P_csc,
-            self._q,
+            c * D * self._q,
             A_csc,
-            lower,
-            upper,
+            self._lower,
+            self._upper,
             eps_abs=p.osqp_eps_abs,
             eps_rel=p.osqp_eps_rel,
             max_iter=p.osqp_max_iter,
             polishing=p.osqp_polish,
             warm_starting=True,
             adaptive_rho_interval=25,
+            rho=OSQP_RHO,
+            check_termination=OSQP_CHECK_TERMINATION,
+            scaling=0,
             verbose=False,
         )
         self._x_prev: FloatArray | None = None
@@ -311,28 +373,32 @@ class DisturbanceMpc:
         N = self.params.horizon
         self.last_inputs = (np.asarray(E0, dtype=float), float(yaw_rad), lb_n, ub_n)
         E0_body = self._to_heading_frame(np.asarray(E0, dtype=float), yaw_rad)
-        c2, s2 = np.cos(2 * yaw_rad), np.sin(2 * yaw_rad)
-        lower, upper = self._bounds(E0_body, np.asarray(lb_n, float), np.asarray(ub_n, float))
-        b0, bc, bs = self._Px_basis
+        c2, s2 = math.cos(2 * yaw_rad), math.sin(2 * yaw_rad)
+        ne, nu_, E = self._n_e, self._n_u, self._E
+        lower, upper = self._lower, self._upper
+        lower[:6] = upper[:6] = E[:6] * (self.A @ E0_body)
+        thrust_scale = E[ne : ne + nu_].reshape(N, 4)
+        lower[ne : ne + nu_] = (thrust_scale * np.asarray(lb_n, float)).ravel()
+        upper[ne : ne + nu_] = (thrust_scale * np.asarray(ub_n, float)).ravel()
+        b0, bc, bs = self._Px_scaled
         self._solver.update(l=lower, u=upper, Px=b0 + c2 * bc + s2 * bs)
         if self._x_prev is not None and self._y_prev is not None:
             # Shift the previous plan one step (the last stage repeated) as the warm start.
             x0 = self._x_prev.copy()
-            ne, nu_ = self._n_e, self._n_u
             x0[: ne - 6] = self._x_prev[6:ne]
             x0[ne : ne + nu_ - 4] = self._x_prev[ne + 4 : ne + nu_]
-            self._solver.warm_start(x=x0, y=self._y_prev)
+            self._solver.warm_start(x=x0 / self._D, y=self._c * self._y_prev / E)
         started = time.perf_counter()
         res = self._solver.solve(raise_error=False)
         elapsed = time.perf_counter() - started
         status = str(res.info.status)
-        x = np.asarray(res.x, dtype=float)
+        x = self._D * np.asarray(res.x, dtype=float)
         if status == STATUS_SOLVED and np.all(np.isfinite(x)):
-            self._x_prev = x.copy()
-            self._y_prev = np.asarray(res.y, dtype=float).copy()
-            plan = x[self._n_e : self._n_e + self._n_u].reshape(N, 4)
-            slacks = x[self._n_e + self._n_u :]
-            cost = float(res.info.obj_val)
+            self._x_prev = x
+            self._y_prev = E * np.asarray(res.y, dtype=float) / self._c
+            plan = x[ne : ne + nu_].reshape(N, 4)
+            slacks = x[ne + nu_ :]
+            cost = float(res.info.obj_val) / self._c
         else:
             self.reset()
             plan = np.full((N, 4), np.nan)

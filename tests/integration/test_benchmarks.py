@@ -55,11 +55,11 @@ def test_bench_meets_its_targets() -> None:
         runs.append(r)
         assert r["steps"] == 1200
         assert 23 <= r["osqp_iterations_p50"] <= 27
-        assert 160 <= r["osqp_iterations_p99"] <= 190
+        assert 30 <= r["osqp_iterations_p99"] <= 40
         assert r["osqp_solved_fraction"] == 1.0 and r["fallback_steps"] == 0
         assert r["qp_sample_size"] == 60
         assert r["osqp_vs_clarabel_rel_cost_max"] <= 1e-9
-        assert 47 <= r["slsqp_failures"] <= 53
+        assert 36 <= r["slsqp_failures"] <= 42
         if _meets_timing(r):
             break
     assert any(_meets_timing(r) for r in runs), [{k: r[k] for k in TIMING_TARGETS} for r in runs]

@@ -86,3 +86,28 @@ def test_known_acceleration_equals_the_earth_frame_matrices_of_eq_6() -> None:
         np.testing.assert_allclose(
             MODEL.known_acceleration(yaw, eta_dot, forces), expected, rtol=1e-12, atol=1e-12
         )
+
+
+@pytest.mark.parametrize(
+    "rigid_body",
+    [
+        RigidBodyParams(),
+        RigidBodyParams(
+            mass_kg=13.5, inertia_z_kg_m2=0.37, cg_body_m=(0.02, -0.01), added_mass=(6.4, 7.1, 0.2)
+        ),
+    ],
+)
+def test_fbl_forces_equal_the_earth_frame_matrices_of_eq_11(rigid_body: RigidBodyParams) -> None:
+    """The body-frame evaluation against B_eta^+ (C_eta eta_dot + M_eta a), with the centre of
+    gravity off the origin and added mass too."""
+    model = HorizontalModel(rigid_body, ThrusterGeometry())
+    rng = np.random.default_rng(6)
+    for _ in range(50):
+        yaw = float(rng.uniform(-4.0, 4.0))
+        eta_dot = rng.normal(0.0, 1.0, 3)
+        accel = rng.normal(0.0, 0.5, 3)
+        wrench = model.C_eta(yaw, eta_dot) @ eta_dot + model.M_eta(yaw) @ accel
+        expected = model.B_eta_pinv(yaw) @ wrench
+        np.testing.assert_allclose(
+            model.fbl_forces(yaw, eta_dot, accel), expected, rtol=1e-12, atol=1e-12
+        )

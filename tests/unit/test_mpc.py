@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 
 from rov_companion.control.model import HorizontalModel, RigidBodyParams, ThrusterGeometry
-from rov_companion.control.mpc import DisturbanceMpc, MpcError, MpcParams, polygon_normals
+from rov_companion.control.mpc import (
+    DisturbanceMpc,
+    MpcError,
+    MpcParams,
+    equilibrate,
+    polygon_normals,
+)
 from rov_companion.lab.bench import qp_cost, solve_clarabel
 
 MODEL = HorizontalModel(RigidBodyParams(), ThrusterGeometry())
@@ -105,3 +111,39 @@ def test_bad_parameters_are_refused() -> None:
         MpcParams(Q_diag=(1.0, 1.0))
     with pytest.raises(MpcError, match="thrust"):
         MpcParams(thrust_min_n=5.0)
+
+
+def test_equilibration_balances_the_kkt_columns() -> None:
+    """Modified Ruiz: on a badly scaled problem (entries over six decades), the scaled KKT
+    matrix's columns and constraint rows end with inf-norm 1 (within 2 % after 10 iterations),
+    and the cost scaling c is what makes them so with P scaled by c."""
+    rng = np.random.default_rng(3)
+    L = rng.normal(size=(6, 6)) * np.logspace(-2, 2, 6)
+    P = L @ L.T
+    A = rng.normal(size=(9, 6)) * np.logspace(-3, 1, 9)[:, None]
+    q = rng.normal(size=6)
+    D, E, c = equilibrate(P, q, A, 10)
+    P_s = c * D[:, None] * P * D[None, :]
+    A_s = E[:, None] * A * D[None, :]
+    np.testing.assert_allclose(np.max(np.abs(np.vstack([P_s, A_s])), axis=0), 1.0, atol=0.02)
+    np.testing.assert_allclose(np.max(np.abs(A_s), axis=1), 1.0, atol=0.02)
+    assert np.ptp(np.log10(np.abs(A[A != 0]))) > 5.0  # the problem was badly scaled
+    D0, E0, c0 = equilibrate(P, q, A, 0)
+    assert c0 == 1.0 and np.all(D0 == 1.0) and np.all(E0 == 1.0)
+
+
+def test_the_scaled_solve_returns_the_unscaled_plan_and_cost() -> None:
+    """The plan and cost come back in the QP's own units: against Clarabel on the unscaled QP,
+    the plan to 1e-9 N and the cost to 1e-9 relative (OSQP's polished solution)."""
+    mpc = DisturbanceMpc(MODEL, PARAMS)
+    E0 = np.array([0.05, -0.03, 0.02, 0.01, 0.0, -0.01])
+    lb, ub = np.full(4, -40.0), np.full(4, 50.0)
+    result = mpc.solve(E0, 0.7, lb, ub)
+    H, q, A, lower, upper = mpc.qp_matrices(E0, 0.7, lb, ub)
+    x_ref, status, _ = solve_clarabel(H, q, A, lower, upper)
+    assert status == "Solved"
+    n_e = 6 * PARAMS.horizon
+    np.testing.assert_allclose(
+        result.plan_n, x_ref[n_e : n_e + 4 * PARAMS.horizon].reshape(-1, 4), atol=1e-9
+    )
+    assert result.cost == pytest.approx(qp_cost(H, q, x_ref, 0.0), rel=1e-9)
