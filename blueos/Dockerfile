@@ -30,6 +30,7 @@ LABEL permissions='\
     "Binds": ["/usr/blueos/extensions/rov-companion:/config"],\
     "NetworkMode": "host",\
     "Memory": 536870912,\
+    "CapAdd": ["SYS_NICE"],\
     "RestartPolicy": {"Name": "unless-stopped"}\
   }\
 }'

@@ -138,6 +138,7 @@ FIGURES: tuple[Figure, ...] = (
     held("| {121} ms, about {140}x the whole controller step | >= {10}x", BENCH, ">= 10x (timing)"),
     held("| {39} of {60} QPs | {36}-{42} of {60} |", BENCH, "36-42 of 60"),
     held("| the paper's | the paper's | {25} / {35} | printed |", BENCH, "23-27 / 30-40"),
+    held("OSQP iterations (p50 {25}, as the plain step's)", BENCH, "23-27 (compensated)"),
     held("a steady p99 of {5} ms or less", LATENCY, "= the benchmark's target"),
     held("of up to three {20} s runs", LATENCY, "= the test's runs"),
     # The web page
@@ -487,6 +488,13 @@ FIGURES: tuple[Figure, ...] = (
         "<= 1.2",
     ),
     name("(root, mode {0600}: {64} hex digits", "the key file's format"),
+    held(
+        "(SCHED_FIFO {1}-{99}; null in",
+        "tests/unit/test_config.py::test_mistakes_name_their_key",
+        "0 and 100 refused",
+    ),
+    name("{20} in the BlueOS extension's file)", "a setting of blueos/defaults/service.yaml"),
+    name("has no systemd as PID {1})", "a process id"),
     name("endpoint to {127.0.0.1}:{14770}", "an address"),
     held("(RCIN9..RCIN16 = {59}..{66})", SITL_FACTS, "= the SITL's ArduSub functions"),
     name("(MAVLink {2}, as the GCS system id", "a protocol version"),

@@ -1,13 +1,13 @@
 """Benchmark: the daemon's state-to-override latency with its web page open in N browsers.
 
 `python -m tests.web_latency_bench [--browsers 5] [--duration 120] [--lockstep]` runs the SITL
-and the daemon with its page (the BlueOS extension's telemetry rate), opens the page in N
-headless Chromium browsers (each with the token, each following the events), starts the
-paper's circle from the first browser's Start button and flies it to the end. The figures
-are the daemon's `latency_s` (see `rov_companion.lab.latency_bench`: state datagram in ->
-override handed to the socket, taken inside the daemon) over the steady part, and how often
-each page redrew its path plot, as one JSON object. Real time by default (as on a vehicle,
-where the telemetry the pages draw comes at its wall-clock rate).
+and the daemon with its page (the BlueOS extension's telemetry rate and real-time control
+loop), opens the page in N headless Chromium browsers (each with the token, each following
+the events), starts the paper's circle from the first browser's Start button and flies it
+to the end. The figures are the daemon's `latency_s` (see `rov_companion.lab.latency_bench`:
+state datagram in -> override handed to the socket, taken inside the daemon) over the steady
+part, and how often each page redrew its path plot, as one JSON object. Real time by default
+(as on a vehicle, where the telemetry the pages draw comes at its wall-clock rate).
 
 The browsers stand for operators' computers on the surface; here they share the machine's
 cores with the daemon, so they run at the lowest CPU priority (`--browser-nice 19`, the
@@ -43,9 +43,10 @@ def _text(driver: Any, element_id: str) -> str:
 def run(
     browsers: int, duration_s: float, skip_s: float, lockstep: bool, folder: Path, nice: int
 ) -> dict[str, Any]:
-    telemetry_s = yaml.safe_load(BLUEOS_DEFAULTS.read_text())["telemetry"]["period_s"]
+    defaults = yaml.safe_load(BLUEOS_DEFAULTS.read_text())
     overrides = {
-        "telemetry": {"period_s": telemetry_s},
+        "telemetry": {"period_s": defaults["telemetry"]["period_s"]},
+        "loop": {"realtime_priority": defaults["loop"]["realtime_priority"]},
         "tracking": {
             "trajectory": {"shape": "circle", "radius_m": 5.0, "duration": duration_s},
             "on_end": "neutral",
@@ -88,7 +89,8 @@ def run(
         "browser_nice": nice,
         "lockstep": lockstep,
         "load_average_1_5_15": [round(x, 2) for x in load],
-        "telemetry_period_s": telemetry_s,
+        "telemetry_period_s": defaults["telemetry"]["period_s"],
+        "realtime_priority": defaults["loop"]["realtime_priority"],
         "trajectory_s": duration_s,
         "wall_s": round(flown_s, 1),
         "ended": ended.removeprefix("mode stopping: "),

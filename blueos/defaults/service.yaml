@@ -40,6 +40,7 @@ setup:
 loop:
   controller: dobmpc              # dobmpc | mpc (the paper's baseline) | pid
   period_s: 0.1                   # must equal the vehicle's mpc.dt_s
+  realtime_priority: 20           # SCHED_FIFO 1..99 for the control loop; null: the default scheduler
 
 safety:
   stale_periods: 5                # neutral after this many periods without a fresh valid state

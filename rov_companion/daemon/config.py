@@ -155,10 +155,12 @@ class SetupConfig:
 
 @dataclass(frozen=True)
 class LoopConfig:
-    """The control loop: controller name and period [s] on the vehicle's clock."""
+    """The control loop: controller name and period [s] on the vehicle's clock, and the
+    real-time priority (SCHED_FIFO, 1-99) the daemon asks for; None: the default scheduler."""
 
     controller: ControllerName = "dobmpc"
     period_s: float = 0.1
+    realtime_priority: int | None = None
 
 
 @dataclass(frozen=True)

@@ -161,6 +161,9 @@ def check_service(c: ServiceConfig) -> None:
         )
     if c.loop.controller not in CONTROLLER_NAMES:
         raise ConfigError("loop.controller", f"{c.loop.controller!r} is not a controller")
+    rt = c.loop.realtime_priority
+    if rt is not None and (isinstance(rt, bool) or not 1 <= rt <= 99):
+        raise ConfigError("loop.realtime_priority", f"{rt!r} is not in 1..99 (or null)")
     s = c.safety
     if s.stale_periods < 1:
         raise ConfigError("safety.stale_periods", "must be >= 1")

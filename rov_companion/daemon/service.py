@@ -99,6 +99,31 @@ def link_codecs(
     }
 
 
+def realtime_scheduling(priority: int) -> LogLine:
+    """Ask for SCHED_FIFO at `priority` for this process (`loop.realtime_priority`), so that no
+    process of the default scheduler (the web page, other extensions, a browser) delays a
+    control step once its state has arrived. Children started later get the default scheduler
+    (SCHED_RESET_ON_FORK). Refused (no CAP_SYS_NICE, no real-time budget in the cgroup): the
+    daemon runs on at the default priority and says so."""
+    policy = os.SCHED_FIFO | os.SCHED_RESET_ON_FORK
+    try:
+        os.sched_setscheduler(0, policy, os.sched_param(priority))
+    except OSError as exc:
+        return LogLine(
+            "warning",
+            "realtime_refused",
+            f"loop.realtime_priority {priority}: refused ({exc.strerror}); the control loop "
+            "runs at the default priority (needs CAP_SYS_NICE, or systemd's "
+            "CPUSchedulingPolicy=fifo)",
+        )
+    return LogLine(
+        "info",
+        "realtime",
+        f"control loop at SCHED_FIFO priority {priority}",
+        (("priority", priority),),
+    )
+
+
 async def run_service(
     config: ServiceConfig,
     *,
@@ -185,6 +210,8 @@ async def run_service(
 
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, on_signal, sig.name)
+    if config.loop.realtime_priority is not None:
+        log.write(realtime_scheduling(config.loop.realtime_priority))
     log.write(
         LogLine(
             "info",

@@ -57,12 +57,19 @@ def percentiles(values_s: np.ndarray[Any, Any]) -> dict[str, float]:
     }
 
 
-def run(controller: str, duration_s: float, skip_s: float, folder: Path) -> dict[str, Any]:
-    """Fly once and return the figures (see module docstring)."""
+def run(
+    controller: str,
+    duration_s: float,
+    skip_s: float,
+    folder: Path,
+    realtime_priority: int | None = None,
+) -> dict[str, Any]:
+    """Fly once and return the figures (see module docstring); `realtime_priority`: the
+    daemon's `loop.realtime_priority`."""
     with sitl_process(folder, params=_PARAMS, stderr_path=folder / "sitl.log") as sitl:
         overrides = {
             "ground": {"endpoint": None},
-            "loop": {"controller": controller},
+            "loop": {"controller": controller, "realtime_priority": realtime_priority},
             "tracking": {
                 "trajectory": {"shape": "circle", "radius_m": 5.0, "duration": duration_s},
                 "autostart": True,
@@ -83,6 +90,7 @@ def run(controller: str, duration_s: float, skip_s: float, folder: Path) -> dict
     p99_steady = percentiles(cols["latency_s"][steady]).get("p99_ms", float("inf"))
     return {
         "controller": controller,
+        "realtime_priority": realtime_priority,
         "trajectory_s": duration_s,
         "steady_after_s": skip_s,
         "latency_all": percentiles(cols["latency_s"]),
@@ -103,14 +111,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--skip-s", type=float, default=5.0, help="start transient left out (5)")
     p.add_argument("--out", help="folder for the logs (default: a temporary one)")
     p.add_argument("--check", action="store_true", help="exit 1 if the steady p99 misses 5 ms")
+    p.add_argument(
+        "--realtime-priority",
+        type=int,
+        metavar="N",
+        help="the daemon's loop.realtime_priority (SCHED_FIFO 1..99; default: none)",
+    )
     args = p.parse_args(argv)
+    fly = (args.controller, args.duration, args.skip_s)
     if args.out:
         folder = Path(args.out)
         folder.mkdir(parents=True, exist_ok=True)
-        result = run(args.controller, args.duration, args.skip_s, folder)
+        result = run(*fly, folder, args.realtime_priority)
     else:
         with tempfile.TemporaryDirectory() as tmp:
-            result = run(args.controller, args.duration, args.skip_s, Path(tmp))
+            result = run(*fly, Path(tmp), args.realtime_priority)
     print(json.dumps(result))
     return 1 if args.check and not result["meets_target"] else 0
 

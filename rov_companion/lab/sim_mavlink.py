@@ -300,14 +300,19 @@ def daemon_process(
     args: Sequence[str] = (),
     env: Mapping[str, str] | None = None,
     wait: bool = True,
+    wrapper: Sequence[str] = (),
 ) -> Iterator[DaemonProcess]:
     """`rov-companion run --config CONFIG ARGS` once it has started (its links are open; at
     once if not `wait`), stopped when the context ends. Its log is `daemon-<config stem>.log`
-    next to `config`; `env` is added to this process's environment."""
+    next to `config`; `env` is added to this process's environment; `wrapper` is a command
+    that runs it (e.g. setpriv with a capability dropped)."""
     log_path = config.parent / f"daemon-{config.stem}.log"
     with log_path.open("wb") as log:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "rov_companion", "run", "--config", str(config), *args],
+            [
+                *wrapper,
+                *(sys.executable, "-m", "rov_companion", "run", "--config", str(config), *args),
+            ],
             stdout=subprocess.DEVNULL,
             stderr=log,
             env={**os.environ, **(env or {})},

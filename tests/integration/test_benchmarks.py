@@ -56,6 +56,7 @@ def test_bench_meets_its_targets() -> None:
         assert r["steps"] == 1200
         assert 23 <= r["osqp_iterations_p50"] <= 27
         assert 30 <= r["osqp_iterations_p99"] <= 40
+        assert 23 <= r["compensated_osqp_iterations_p50"] <= 27
         assert r["osqp_solved_fraction"] == 1.0 and r["fallback_steps"] == 0
         assert r["qp_sample_size"] == 60
         assert r["osqp_vs_clarabel_rel_cost_max"] <= 1e-9

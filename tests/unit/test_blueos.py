@@ -90,6 +90,10 @@ def test_permissions_bind_the_config_folder_on_the_host_network() -> None:
     source, target = bind.split(":")
     assert source == "/usr/blueos/extensions/rov-companion" and target == "/config"
     assert host["Memory"] >= 256 << 20
+    # The extension's service file asks for a real-time control loop, which needs SYS_NICE.
+    assert host["CapAdd"] == ["SYS_NICE"]
+    defaults = yaml.safe_load((REPO / "blueos/defaults/service.yaml").read_text())
+    assert 1 <= defaults["loop"]["realtime_priority"] <= 99
 
 
 def test_base_image_and_command() -> None:
