@@ -1,7 +1,7 @@
 """`rov-companion bench`: time the controller step on the paper scenario and compare solvers.
 
 Runs DOBMPC on the paper's circle against the truth model and records, per step, the whole
-controller step (observer + FBL + QP) and OSQP's iterations. A sample of the same QPs is then
+controller step (observer + FBL + QP), the QP solve alone and OSQP's iterations. A sample of the same QPs is then
 solved by scipy's SLSQP (the SQP family the paper used) and by Clarabel (an interior-point
 solver) at tight tolerance, and the costs are compared. The step with delay compensation
 (`compensated_step_times`) is timed as well. Prints JSON.
@@ -180,6 +180,7 @@ def run_bench(
     truth = plant.state()
     Q = np.diag(scenario.controller.mpc.Q_diag)
     step_times: list[float] = []
+    solve_times: list[float] = []
     iterations: list[int] = []
     statuses: list[str] = []
     problems: list[
@@ -191,6 +192,7 @@ def run_bench(
             VehicleState(t, truth.eta, truth.eta_dot), scenario.trajectory.sample(t)
         )
         step_times.append(step.step_time_s)
+        solve_times.append(step.solve_time_s)
         iterations.append(step.iterations)
         statuses.append(step.status)
         if reference_solvers and k % sample_every == 0 and controller.mpc.last_inputs is not None:
@@ -211,6 +213,8 @@ def run_bench(
         "step_time_p50_ms": float(np.percentile(st, 50) * 1e3),
         "step_time_p99_ms": float(np.percentile(st, 99) * 1e3),
         "step_time_max_ms": float(np.max(st) * 1e3),
+        "qp_solve_time_p50_ms": float(np.percentile(solve_times, 50) * 1e3),
+        "qp_solve_time_p99_ms": float(np.percentile(solve_times, 99) * 1e3),
         "osqp_iterations_p50": float(np.percentile(iterations, 50)),
         "osqp_iterations_p99": float(np.percentile(iterations, 99)),
         "osqp_solved_fraction": float(np.mean([s == "solved" for s in statuses])),
