@@ -22,6 +22,7 @@ ENVELOPE = CLAIMS + "test_envelope_paragraph"
 NAVIGATION = CLAIMS + "test_latency_paragraph"
 MONTE_CARLO = CLAIMS + "test_monte_carlo_paragraph"
 MISMATCH = CLAIMS + "test_mismatch_paragraph"
+MISMATCH_GUARD = CLAIMS + "test_mismatch_guard_paragraph"
 NAV_SWEEP = CLAIMS + "test_navigation_paragraphs"
 WORLDS = CLAIMS + "test_world_files_facts"
 IDENT = CLAIMS + "test_identification_facts"
@@ -224,10 +225,19 @@ FIGURES: tuple[Figure, ...] = (
         CONFIG,
     ),
     held(
-        "`tests/unit/test_guard.py::test_guard_over_the_mismatch_sweep`, {7} runs, among them a"
-        " {3}x-damping one of the three above): it stops every breaking one within {10} s",
-        "tests/unit/test_guard.py::test_guard_over_the_mismatch_sweep",
-        "7 cases, <= 10 s",
+        "The guard stops all {18} breaking runs, each {3.1} s after the start (the limit-cycle"
+        " symptom, on a thruster force or on D_hat yaw), and stays silent in {86} of the other"
+        " {90}. The {4} of those it stops hold the position ({2.7}-{3.0} mm RMS) but not the"
+        " thrust: {0.5}x mass with no added mass ({5} kg against the model's {10} kg) at {0.3}x"
+        " or {1}x damping and {1}x or {3}x inertia,",
+        MISMATCH_GUARD,
+        "the shipped results' guard columns, rounded as written; the sweep's files",
+    ),
+    held(
+        "where a thruster force flips by {10} N or more from one step to the next on {80}-{100} %"
+        " of the steps of {3} s; the guard stops them {3.1}-{7.3} s after the start.",
+        MISMATCH_GUARD,
+        "= the guard's defaults and reasons; rounded as written",
     ),
     held(
         "with one {100} ms step of measurement delay its error rises from {0.6} mm to {35} mm,"

@@ -4,7 +4,9 @@
 # Y_|v|v = -217, N_|r|r = -1.5) and the paper's 0.05-0.1 m/s current. A real BlueROV2 has a
 # fraction of the paper's 2 kg m^2 of yaw inertia (0.37 kg m^2 + 0.22 kg m^2 added, Table A1):
 # the low end of the inertia axis with the added mass off is where DOBMPC with the paper's
-# model breaks. 4 x 3 x 3 x 3 conditions x 1 seed, DOBMPC only: 108 runs of 60 s.
+# model breaks. 4 x 3 x 3 x 3 conditions x 1 seed, DOBMPC only: 108 runs of 60 s. Each run
+# records where the daemon's loop guard would have stopped it (the run itself goes on); the
+# table has a row per inertia and added mass.
 name: mismatch
 description: where DOBMPC with the paper's model holds and where it breaks
 controllers: [dobmpc]
@@ -24,3 +26,4 @@ axes:
   damping_scale: [0.3, 1.0, 3.0]
 report:
   axis: inertia_scale
+  split: added_mass_scale

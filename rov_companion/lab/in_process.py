@@ -16,6 +16,7 @@ from rov_companion.control.controllers import Controller, VehicleState, make_con
 from rov_companion.control.delay import DelayCompensator
 from rov_companion.control.estimator import AttitudeSample, PositionSample, StateEstimator
 from rov_companion.control.excitation import ExcitationLimits, ExcitationProgramme
+from rov_companion.control.guard import LoopGuard, Verdict
 from rov_companion.control.identify import StepLog
 from rov_companion.control.model import HorizontalModel, ThrusterGeometry
 from rov_companion.control.observer import StaObserver
@@ -129,8 +130,20 @@ class ReportedNavigation:
 
 
 def run_in_process(controller_name: str, scenario: Scenario) -> RunLog:
-    """Controller + truth plant in one process, stepped at `scenario.dt_s`."""
+    """Controller + truth plant in one process, stepped at `scenario.dt_s`.
+
+    The loop guard watches every solved step as the daemon's control step feeds it (forces,
+    D_hat and the controller's error E, `rov_companion.daemon.step`); its first verdict is
+    logged and the run goes on, so that the errors still say how the loop breaks."""
     controller = make_controller(controller_name, scenario.controller)
+    mpc = scenario.controller.mpc
+    guard = LoopGuard(
+        scenario.guard,
+        thrust_min_n=mpc.thrust_min_n,
+        thrust_max_n=mpc.thrust_max_n,
+        period_s=scenario.dt_s,
+    )
+    verdict: tuple[float, Verdict] | None = None
     model = HorizontalModel(scenario.controller.rigid_body, scenario.controller.geometry)
     plant = TruthPlant(scenario.truth, np.array(scenario.eta0), seed=scenario.seed)
     navigation: _Navigation | ReportedNavigation = (
@@ -153,6 +166,9 @@ def run_in_process(controller_name: str, scenario: Scenario) -> RunLog:
         reference = scenario.trajectory.sample(t)
         step = controller.step(navigation.observe(t, truth), reference)
         navigation.applied(t, step.forces_n)
+        if verdict is None and step.ok and scenario.guard.enabled:
+            seen = guard.update(step.forces_n, step.d_hat, step.error)
+            verdict = None if seen is None else (t, seen)
         psi = float(truth.eta[2])
         d_true = plant.eta_ddot(step.forces_n) - model.known_acceleration(
             psi, truth.eta_dot, step.forces_n
@@ -190,6 +206,9 @@ def run_in_process(controller_name: str, scenario: Scenario) -> RunLog:
         step_time_s=np.array(step_time, dtype=float),
         slack_active=np.array(slack, dtype=bool),
         wall_time_s=wall,
+        guard_watched=scenario.guard.enabled,
+        guard_time_s=None if verdict is None else verdict[0],
+        guard_verdict=None if verdict is None else verdict[1],
     )
 
 

@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 from rov_companion.control.controllers import ControllerParams
 from rov_companion.control.delay import CompensationParams
 from rov_companion.control.estimator import EstimatorParams
+from rov_companion.control.guard import GuardConfig, Verdict
 from rov_companion.trajectory.base import Trajectory, wrap_angle_rad
 from rov_companion.trajectory.shapes import Circle
 from sitl.config import ConfigError as SitlConfigError
@@ -55,6 +56,10 @@ class Scenario:
     `navigation` (instead of `latency_steps`): the samples come as the SITL's autopilot reports
     them (`sitl.navigation`: rate, latency, jitter, loss), through the daemon's estimator and,
     as `compensation` says, the daemon's delay compensation (`rov_companion.control.delay`).
+
+    `guard`: the daemon's loop guard (`rov_companion.control.guard`; the default is the
+    shipped service file's section) watched over the run in process, as the daemon feeds it.
+    The run goes on after its verdict; the log says when the daemon would have stopped.
     """
 
     truth: TruthParams = field(default_factory=TruthParams)
@@ -70,6 +75,7 @@ class Scenario:
     latency_steps: int = 0
     navigation: NavigationConfig | None = None
     compensation: CompensationParams = field(default_factory=CompensationParams)
+    guard: GuardConfig = field(default_factory=GuardConfig)
 
     def __post_init__(self) -> None:
         if self.navigation is not None and self.latency_steps:
@@ -98,6 +104,11 @@ class RunLog:
     wall_time_s: float
     # Why the daemon stopped, when it stopped before the trajectory's end (over MAVLink).
     stop_reason: str = ""
+    # The loop guard over a run in process: whether it was watched (off over MAVLink, where
+    # the daemon acts on it itself), and its first verdict with the control time [s] of it.
+    guard_watched: bool = False
+    guard_time_s: float | None = None
+    guard_verdict: Verdict | None = None
 
     def errors(self) -> FloatArray:
         """Truth tracking error [x, y, yaw wrapped] per step."""

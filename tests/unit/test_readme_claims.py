@@ -256,22 +256,23 @@ def test_envelope_section_is_the_sweeps_table(monkeypatch: pytest.MonkeyPatch) -
 
 
 @pytest.mark.parametrize(
-    ("name", "plot"),
+    ("name", "plot_names"),
     [
-        ("mismatch", "error_vs_mass_mismatch"),
-        ("navigation", "error_vs_latency"),
-        ("navigation_parts", "error_vs_latency"),
+        ("mismatch", ("error_vs_mass_mismatch", "error_vs_inertia_scale")),
+        ("navigation", ("error_vs_latency",)),
+        ("navigation_parts", ("error_vs_latency",)),
     ],
 )
 def test_sweep_sections_are_the_sweeps_tables(
-    name: str, plot: str, monkeypatch: pytest.MonkeyPatch
+    name: str, plot_names: tuple[str, ...], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """The mismatch, navigation and navigation_parts sections are `sweep --markdown` of
     their shipped results."""
     monkeypatch.chdir(REPO)
     spec = load_sweep(Path(f"configs/sweeps/{name}.yaml"))
     rows = _rows(name)
-    plots = [Path(f"configs/sweeps/results/{name}") / f"{plot}.png"]
+    plots = [Path(f"configs/sweeps/results/{name}") / f"{p}.png" for p in plot_names]
+    assert all(p.exists() for p in plots)
     section = _section("sweep-" + name.replace("_", "-"))
     assert section.strip() == markdown_table(spec, rows, plots).strip()
 
@@ -409,6 +410,60 @@ def test_mismatch_paragraph() -> None:
     vehicle = yaml.safe_load((REPO / "configs" / "vehicles" / "paper.yaml").read_text())
     assert vehicle["controller"]["rigid_body"]["inertia_z_kg_m2"] == 2.0
     assert TruthParams().N_rdot == -3.3
+
+
+def _alternation_shares(rows: list[Row]) -> list[int]:
+    """The share [%] of steps alternating, from the guard's reason of each run."""
+    shares = []
+    for r in rows:
+        found = re.search(
+            r"alternating step to step on (\d+)% of the steps", str(r["guard_reason"])
+        )
+        assert found, r["guard_reason"]
+        shares.append(int(found.group(1)))
+    return shares
+
+
+def test_mismatch_guard_paragraph() -> None:
+    """The loop guard over the mismatch sweep, from the guard columns of its shipped results:
+    every breaking run stopped at 3.1 s; 4 of the 90 others stopped, which hold the position
+    with a thruster force alternating (0.5x mass, no added mass, 0.3x or 1x damping)."""
+    rows = _rows("mismatch")
+    assert all(r["guard_stopped"] is not None for r in rows), "the guard is not recorded"
+    light = [r for r in rows if float(r["inertia_scale"]) <= 0.3 and r["added_mass_scale"] == 0]
+    assert len(light) == 18 and all(r["guard_stopped"] for r in light)
+    assert {r["guard_stop_s"] for r in light} == {3.1}
+    assert {r["guard_symptom"] for r in light} == {"limit_cycle"}
+    channels = {str(r["guard_reason"]).split(" alternating")[0] for r in light}
+    assert channels <= {"thruster 1 force", "thruster 2 force", "thruster 3 force",
+                        "thruster 4 force", "D_hat yaw"} and "D_hat yaw" in channels  # fmt: skip
+    others = [r for r in rows if r not in light]
+    stopped = [r for r in others if r["guard_stopped"]]
+    assert len(others) == 90 and len(others) - len(stopped) == 86 and len(stopped) == 4
+    assert {float(r["mass_scale"]) for r in stopped} == {0.5}
+    assert {float(r["added_mass_scale"]) for r in stopped} == {0.0}
+    assert {float(r["damping_scale"]) for r in stopped} == {0.3, 1.0}
+    assert {float(r["inertia_scale"]) for r in stopped} == {1.0, 3.0}
+    rms_mm = [float(r["pos_err_rms_m"]) * 1e3 for r in stopped]
+    assert round(min(rms_mm), 1) == 2.7 and round(max(rms_mm), 1) == 3.0
+    assert {r["guard_symptom"] for r in stopped} == {"limit_cycle"}
+    assert all(str(r["guard_reason"]).startswith("thruster") for r in stopped)
+    shares = _alternation_shares(stopped)
+    assert (min(shares), max(shares)) == (80, 100)
+    times = [float(r["guard_stop_s"]) for r in stopped]
+    assert round(min(times), 1) == 3.1 and round(max(times), 1) == 7.3
+    g = GuardConfig()
+    assert (g.alternation_thrust_n, g.alternation_window_s) == (10.0, 3.0)
+    # 5 kg against the model's 10 kg: the truth at 0.5x mass with no added mass, the model
+    # (the paper's vehicle file) with none.
+    settings = load_sweep(REPO / "configs" / "sweeps" / "mismatch.yaml").settings
+    assert settings.world.scaled(mass=0.5, added_mass=0.0).mass_kg == 5.0
+    model = settings.controller.rigid_body
+    assert (
+        model
+        == load_vehicle_config(REPO / "configs" / "vehicles" / "paper.yaml").controller.rigid_body
+    )
+    assert (model.mass_kg, model.added_mass[:2]) == (10.0, (0.0, 0.0))
 
 
 # ---------------------------------------------------------------- the navigation sweeps

@@ -4,6 +4,7 @@ latency options of the in-process loop that sweeps use."""
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import io
 import math
@@ -16,6 +17,7 @@ import pytest
 
 from rov_companion import cli
 from rov_companion.control.controllers import PidController, VehicleState
+from rov_companion.control.guard import GuardConfig, LoopGuard
 from rov_companion.lab.in_process import run_in_process
 from rov_companion.lab.scenario import Scenario
 from rov_companion.lab.sim_metrics import run_metrics
@@ -40,13 +42,16 @@ from rov_companion.lab.sweep.plots import write_plots
 from rov_companion.lab.sweep.report import markdown_table, summarize
 from rov_companion.lab.sweep.results import (
     COLUMNS,
+    GUARD_COLUMNS,
     TIMING_COLUMNS,
+    format_cell,
     read_results,
     task_id,
     write_results,
 )
 from rov_companion.lab.sweep.runs import check_through_sitl, expand, run_one
 from rov_companion.trajectory.shapes import Circle
+from sitl.dynamics import TruthParams
 from sitl.sensors import SensorNoise
 
 REPO = Path(__file__).resolve().parents[2]
@@ -113,6 +118,20 @@ def test_quick_sweep_has_the_runs_its_file_declares() -> None:
             "axes.sensor_noise_scale: at 100, estimator.pos_std_m",
         ),
         ({"report": {"axis": "mass_scale"}}, "report.axis: 'mass_scale' is not a grid axis"),
+        (
+            {
+                "axes": {"current_speed_m_s": [0.0, 0.5], "mass_scale": {"uniform": [0.8, 1.2]}},
+                "report": {"axis": "current_speed_m_s", "split": "mass_scale"},
+            },
+            "report.split: 'mass_scale' is not another grid axis",
+        ),
+        (
+            {
+                "axes": {"current_speed_m_s": [0.0, 0.5]},
+                "report": {"axis": "current_speed_m_s", "split": "current_speed_m_s"},
+            },
+            "report.split: 'current_speed_m_s' is not another grid axis",
+        ),
         ({"trajectories": ["no/such/file.yaml"]}, "trajectories[0]"),
     ],
 )
@@ -263,6 +282,43 @@ def test_a_default_task_is_the_paper_scenario() -> None:
         assert row[key] == m[key], key
     assert row["failed"] is False and row["failure"] == ""
     assert set(row) == set(COLUMNS)
+    assert row["guard_stopped"] is False and row["guard_stop_s"] is None
+    assert row["guard_symptom"] == row["guard_reason"] == ""
+
+
+def test_the_loop_guard_is_recorded_where_the_loop_breaks() -> None:
+    """The paper's model on a truth at 0.1x yaw inertia with no added mass (the mismatch
+    sweep's breaking corner): the guard's verdict within 10 s, and the run goes on to its end
+    (its errors over the whole window). The time is that of a guard fed the run's forces,
+    D_hat and error (the true state, which the controller sees here) step by step."""
+    world = TruthParams(X_uu=-141.0, Y_vv=-217.0, N_rr=-1.5)
+    settings = RunSettings(duration_s=12.0, steady_window_s=(6.0, 12.0), world=world)
+    task = RunTask(
+        "dobmpc", Circle(), 1, settings, inertia_scale=0.1, added_mass_scale=0.0, mass_scale=0.5
+    )
+    row = run_one(task)
+    assert row["guard_stopped"] is True
+    stop_s = float(row["guard_stop_s"])  # type: ignore[arg-type]
+    assert 0.0 < stop_s <= 10.0
+    assert row["guard_symptom"] in ("saturation", "limit_cycle", "growing_error")
+    assert str(row["guard_reason"]).startswith(("thrust", "thruster", "D_hat", "position", "yaw"))
+    log = run_in_process("dobmpc", task.scenario())
+    assert log.time_s[-1] == 12.0 and np.isfinite(row["pos_err_rms_m"])  # type: ignore[arg-type]
+    guard = LoopGuard(GuardConfig(), thrust_min_n=-40.0, thrust_max_n=50.0, period_s=0.1)
+    error = np.zeros(6)
+    first = None
+    for k, t in enumerate(log.time_s):
+        error[:3] = log.errors()[k]
+        if guard.update(log.forces_n[k], log.d_hat[k], error) is not None:
+            first = float(t)
+            break
+    assert first == stop_s == log.guard_time_s
+
+
+def test_no_guard_no_guard_columns() -> None:
+    """A scenario with the guard off leaves the columns as not recorded."""
+    log = run_in_process("pid", Scenario(duration_s=1.0, guard=GuardConfig(enabled=False)))
+    assert not log.guard_watched and log.guard_time_s is None
 
 
 def test_task_scenario_applies_the_axes() -> None:
@@ -338,6 +394,33 @@ def test_a_results_file_with_other_columns_is_refused(tmp_path: Path) -> None:
     path.write_text("run_id,controller\nabc,dobmpc\n")
     with pytest.raises(SweepError, match="columns are not this version's"):
         read_results(path)
+
+
+def test_a_results_file_without_the_guard_columns_reads_them_as_not_recorded(
+    tmp_path: Path,
+) -> None:
+    """Files written before the guard was recorded keep their runs (same ids, no rerun); the
+    guard reads as not recorded, and the table then has no guard columns."""
+    spec = spec_of(**short(current_speed_m_s=[0.0, 0.2]), controllers=["pid"])
+    tasks = expand(spec)
+    path = tmp_path / "results.csv"
+    rows = execute(tasks, path, SerialBackend()).rows
+    assert all(r["guard_stopped"] is False for r in rows)
+    old = [{k: v for k, v in r.items() if k not in GUARD_COLUMNS} for r in rows]
+    with path.open("w", newline="") as f:
+        writer = csv.writer(f)
+        header = [c for c in COLUMNS if c not in GUARD_COLUMNS]
+        writer.writerow(header)
+        for r in old:
+            writer.writerow([format_cell(r[c]) for c in header])
+    again = CountingBackend()
+    outcome = execute(tasks, path, again)
+    assert again.ran == []
+    assert [r["guard_stopped"] for r in outcome.rows] == [None, None]
+    assert {r["guard_symptom"] for r in outcome.rows} == {""}
+    assert "guard" not in markdown_table(spec, outcome.rows, [])
+    # Rewritten with the columns, empty: still not recorded.
+    assert [r["guard_stopped"] for r in read_results(path)] == [None, None]
 
 
 class CountingBackend(SerialBackend):
@@ -476,6 +559,67 @@ def test_markdown_table_and_envelope_line() -> None:
     assert lines[4] == "| 1 | 500.00 | 0 % | 500.00 | 0 % |"
     assert "Every run within 10 mm: DOBMPC up to current_speed_m_s = 0.5, MPC: nowhere." in lines
     assert lines[-1] == "![x](out/x.png)"
+
+
+def guard_row(inertia: float, added: float, pos_rms_m: float, stop_s: float | None) -> Row:
+    row = fake_row("dobmpc", 0.05, pos_rms_m)
+    row.update(
+        run_id=f"{inertia}-{added}-{pos_rms_m}",
+        inertia_scale=inertia,
+        added_mass_scale=added,
+        guard_stopped=stop_s is not None,
+        guard_stop_s=stop_s,
+        guard_symptom="" if stop_s is None else "limit_cycle",
+        guard_reason="" if stop_s is None else "thruster 1 force alternating",
+    )
+    return row
+
+
+def test_markdown_table_with_the_guard_and_a_split_axis() -> None:
+    spec = spec_of(
+        axes={"inertia_scale": [0.1, 1.0], "added_mass_scale": [0.0, 1.0]},
+        controllers=["dobmpc"],
+        report={"axis": "inertia_scale", "split": "added_mass_scale"},
+    )
+    rows = [
+        guard_row(0.1, 0.0, 3.0, 2.0),
+        guard_row(0.1, 0.0, 0.5, 4.0),
+        guard_row(0.1, 1.0, 0.005, None),
+        guard_row(0.1, 1.0, 0.004, None),
+        guard_row(1.0, 0.0, 0.006, None),
+        guard_row(1.0, 0.0, 0.007, 30.0),
+        guard_row(1.0, 1.0, 0.005, None),
+        guard_row(1.0, 1.0, 0.005, None),
+    ]
+    lines = markdown_table(spec, rows, []).splitlines()
+    assert lines[0] == (
+        "| truth inertia / nominal | added mass scale | DOBMPC pos RMS p95 [mm] "
+        "| DOBMPC <= 10 mm | DOBMPC guard stops | DOBMPC guard stop p95 [s] |"
+    )
+    p95 = np.percentile([2.0, 4.0], 95)
+    assert (
+        lines[2] == f"| 0.1 | 0 | {np.percentile([3000, 500], 95):.2f} | 0 % | 2 / 2 | {p95:.1f} |"
+    )
+    assert lines[3] == "| 0.1 | 1 | 4.95 | 100 % | 0 / 2 | - |"
+    assert lines[4] == "| 1 | 0 | 6.95 | 100 % | 1 / 2 | 30.0 |"
+    assert lines[5] == "| 1 | 1 | 5.00 | 100 % | 0 / 2 | - |"
+    assert "2 runs per cell" in lines[7] and "added_mass_scale" not in lines[7]
+    assert "Every run within 10 mm: DOBMPC: nowhere." in lines
+    assert lines[-1].endswith(
+        "DOBMPC: 3 of 8 runs stopped at 2.0-30.0 s, 1 of the 6 within target."
+    )
+
+
+def test_plots_ring_the_guard_stops_and_follow_the_report_axis(tmp_path: Path) -> None:
+    spec = spec_of(
+        axes={"inertia_scale": [0.1, 1.0], "added_mass_scale": [0.0, 1.0]},
+        controllers=["dobmpc"],
+        report={"axis": "inertia_scale", "split": "added_mass_scale"},
+    )
+    rows = [guard_row(0.1, 0.0, 3.0, 2.0), guard_row(1.0, 1.0, 0.005, None)]
+    paths = write_plots(spec, rows, tmp_path)
+    assert [p.name for p in paths] == ["error_vs_inertia_scale.png"]
+    assert paths[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_plots_are_written_for_the_axes_that_vary(tmp_path: Path) -> None:

@@ -27,7 +27,8 @@ Sweep file keys (all optional except `name`):
   ``{grid: [...]}``, ``{linspace: [start, stop, count]}`` (grids), ``{uniform: [low, high]}``,
   ``{choice: [...]}`` (random draws). Axes left out keep the paper's value.
 - ``report``: ``{axis: NAME}``, the grid axis of the markdown table's rows (default:
-  ``current_speed_m_s`` when it is a grid of several values).
+  ``current_speed_m_s`` when it is a grid of several values), and ``split: NAME``, another
+  grid axis whose every value gets its own row within each of those (optional).
 
 With ``--through-sitl`` each run goes over MAVLink instead (`sim_mavlink.fly`: SITL, daemon
 and CLI processes on UDP loopback), the world handed to the SITL as a configuration file and
@@ -338,12 +339,20 @@ def parse_sweep(data: Any, source: str, base_dir: Path) -> SweepSpec:
     speed = next((a for a in axes if a.name == "current_speed_m_s"), None)
     if isinstance(speed, GridAxis) and len(speed.values) > 1:
         report_axis = speed.name
+    report_split = None
     if "report" in top:
-        raw = _mapping(top["report"], "report", ("axis",))
+        raw = _mapping(top["report"], "report", ("axis", "split"))
         report_axis = _text(raw.get("axis"), "report.axis")
         chosen = next((a for a in axes if a.name == report_axis), None)
         if not isinstance(chosen, GridAxis):
             raise SweepError("report.axis", f"{report_axis!r} is not a grid axis of this sweep")
+        if "split" in raw:
+            report_split = _text(raw["split"], "report.split")
+            other = next((a for a in axes if a.name == report_split), None)
+            if not isinstance(other, GridAxis) or report_split == report_axis:
+                raise SweepError(
+                    "report.split", f"{report_split!r} is not another grid axis of this sweep"
+                )
     return SweepSpec(
         name=name,
         description=_text(top.get("description", ""), "description"),
@@ -367,6 +376,7 @@ def parse_sweep(data: Any, source: str, base_dir: Path) -> SweepSpec:
             top.get("target_pos_rms_m", 0.01), "target_pos_rms_m", 0.0, open_low=True
         ),
         report_axis=report_axis,
+        report_split=report_split,
     )
 
 

@@ -265,6 +265,8 @@ class SweepSpec:
     settings: RunSettings
     target_pos_rms_m: float
     report_axis: str | None
+    # A second grid axis splitting each row of the markdown table by its values.
+    report_split: str | None = None
 
     def condition_axes(self) -> tuple[GridAxis, ...]:
         """The grid axes that take several values: what tells conditions apart."""

@@ -30,6 +30,21 @@ def _stats(values: Sequence[float]) -> dict[str, float | None]:
     }
 
 
+def _guard_recorded(rows: Sequence[Row]) -> list[Row]:
+    return [r for r in rows if r["guard_stopped"] is not None]
+
+
+def _guard_stats(rows: Sequence[Row]) -> dict[str, Any]:
+    """The loop guard over the runs that record it: how many it stops, and when [s]."""
+    recorded = _guard_recorded(rows)
+    stops = [num(r, "guard_stop_s") for r in recorded if r["guard_stopped"]]
+    return {
+        "guard_recorded": len(recorded),
+        "guard_stops": len(stops),
+        "guard_stop_s": _stats(stops),
+    }
+
+
 def _group_stats(rows: Sequence[Row], target_m: float) -> dict[str, Any]:
     failed = sum(bool(r["failed"]) for r in rows)
     within = sum((not r["failed"]) and num(r, "pos_err_rms_m") <= target_m for r in rows)
@@ -40,6 +55,7 @@ def _group_stats(rows: Sequence[Row], target_m: float) -> dict[str, Any]:
         "within_target_fraction": within / len(rows),
         "pos_err_rms_m": _stats([num(r, "pos_err_rms_m") for r in rows]),
         "yaw_err_rms_rad": _stats([num(r, "yaw_err_rms_rad") for r in rows]),
+        **_guard_stats(rows),
     }
 
 
@@ -99,19 +115,22 @@ def _deg(value: float | None) -> str:
 
 
 def format_summary(summary: Mapping[str, Any]) -> str:
-    """The summary as a text table, one line per controller and condition."""
+    """The summary as a text table, one line per controller and condition (the guard's stops
+    of the runs that record it, "-" where none do)."""
     lines = [
         f"{'controller':<10} {'trajectory':<14} {'condition':<44} {'runs':>5} "
-        f"{'pos RMS med/p95 [mm]':>22} {'yaw RMS med/p95 [deg]':>23} {'failed':>7}"
+        f"{'pos RMS med/p95 [mm]':>22} {'yaw RMS med/p95 [deg]':>23} {'failed':>7} "
+        f"{'guard stops':>11}"
     ]
     for c in summary["conditions"]:
         label = " ".join(f"{k}={v:g}" for k, v in c["condition"].items()) or "-"
         pos, yaw = c["pos_err_rms_m"], c["yaw_err_rms_rad"]
+        stops = f"{c['guard_stops']}/{c['guard_recorded']}" if c["guard_recorded"] else "-"
         lines.append(
             f"{c['controller']:<10} {c['trajectory']:<14} {label:<44} {c['runs']:>5} "
             f"{_mm(pos['median']) + ' / ' + _mm(pos['p95']):>22} "
             f"{_deg(yaw['median']) + ' / ' + _deg(yaw['p95']):>23} "
-            f"{100 * c['failure_rate']:>6.0f}%"
+            f"{100 * c['failure_rate']:>6.0f}% {stops:>11}"
         )
     rate = summary["runs_per_s"]
     lines.append(
@@ -129,7 +148,7 @@ def format_summary(summary: Mapping[str, Any]) -> str:
 def _describe_other_axes(spec: SweepSpec) -> str:
     parts = []
     for a in spec.axes:
-        if a.name == spec.report_axis:
+        if a.name in (spec.report_axis, spec.report_split):
             continue
         if isinstance(a, GridAxis):
             values = ", ".join(f"{v:g}" for v in a.values)
@@ -143,39 +162,94 @@ def _describe_other_axes(spec: SweepSpec) -> str:
     return "; ".join(parts)
 
 
+def _guard_cells(group: Sequence[Row]) -> list[str]:
+    """Runs the loop guard stops (of those that recorded it) and the p95 of its time [s]."""
+    stats = _guard_stats(group)
+    p95 = stats["guard_stop_s"]["p95"]
+    return [
+        f"{stats['guard_stops']} / {stats['guard_recorded']}",
+        "-" if p95 is None else f"{p95:.1f}",
+    ]
+
+
+def _guard_line(spec: SweepSpec, rows: Sequence[Row]) -> str:
+    """What the loop guard did over the sweep, per controller."""
+    parts = []
+    for c in spec.controllers:
+        recorded = _guard_recorded([r for r in rows if r["controller"] == c])
+        stopped = [r for r in recorded if r["guard_stopped"]]
+        within = [
+            r
+            for r in recorded
+            if not r["failed"] and num(r, "pos_err_rms_m") <= spec.target_pos_rms_m
+        ]
+        text = f"{c.upper()}: {len(stopped)} of {len(recorded)} runs stopped"
+        if stopped:
+            times = [num(r, "guard_stop_s") for r in stopped]
+            text += f" at {min(times):.1f}-{max(times):.1f} s"
+        text += (
+            f", {sum(bool(r['guard_stopped']) for r in within)} of the {len(within)} within target"
+        )
+        parts.append(text)
+    return (
+        "Loop guard (the daemon's, default settings; where it stops, the run goes on so the "
+        "errors show the loop it stops; time from the start): " + "; ".join(parts) + "."
+    )
+
+
 def markdown_table(spec: SweepSpec, rows: Sequence[Row], plots: Sequence[Path]) -> str:
-    """The README table: per value of the report axis, per controller, the p95 of the
-    position RMS and the share of runs within the target."""
-    axis = spec.report_axis
+    """The README table: per value of the report axis (and of the split axis), per controller,
+    the p95 of the position RMS, the share of runs within the target and, when the results
+    record it, the runs the loop guard stops and the p95 of its time."""
+    axis, split = spec.report_axis, spec.report_split
     if axis in NAVIGATION_AXES:
         table = navigation.navigation_table(rows, spec.source)
         return "\n".join([table, *(f"![{p.stem}]({p.as_posix()})" for p in plots)])
+    guard = bool(_guard_recorded(rows))
     target_mm = spec.target_pos_rms_m * 1e3
     header = [AXES[axis].label if axis else "runs"]
+    if split is not None:
+        header.append(AXES[split].label)
     for c in spec.controllers:
         header += [f"{c.upper()} pos RMS p95 [mm]", f"{c.upper()} <= {target_mm:g} mm"]
+        if guard:
+            header += [f"{c.upper()} guard stops", f"{c.upper()} guard stop p95 [s]"]
     values: list[float | None] = [None]
     if axis is not None:
         values = [*sorted({num(r, axis) for r in rows})]
+    splits: list[float | None] = [None]
+    if split is not None:
+        splits = [*sorted({num(r, split) for r in rows})]
     lines = ["| " + " | ".join(header) + " |", "|" + "---:|" * len(header)]
     envelope: dict[str, Any] = {c: None for c in spec.controllers}
     broken = dict.fromkeys(spec.controllers, False)
     for v in values:
-        cells = ["all" if axis is None else f"{v:g}"]
+        at_v = [r for r in rows if axis is None or r[axis] == v]
         for c in spec.controllers:
-            group = [r for r in rows if r["controller"] == c and (axis is None or r[axis] == v)]
-            stats = _group_stats(group, spec.target_pos_rms_m)
-            cells += [
-                _mm(stats["pos_err_rms_m"]["p95"]),
-                f"{100 * stats['within_target_fraction']:.0f} %",
-            ]
+            stats = _group_stats([r for r in at_v if r["controller"] == c], spec.target_pos_rms_m)
             if stats["within_target_fraction"] == 1.0 and not broken[c]:
                 envelope[c] = v
             else:
                 broken[c] = True
-        lines.append("| " + " | ".join(cells) + " |")
+        for w in splits:
+            cells = ["all" if axis is None else f"{v:g}"]
+            if split is not None:
+                cells.append(f"{w:g}")
+            for c in spec.controllers:
+                group = [
+                    r for r in at_v if r["controller"] == c and (split is None or r[split] == w)
+                ]
+                stats = _group_stats(group, spec.target_pos_rms_m)
+                cells += [
+                    _mm(stats["pos_err_rms_m"]["p95"]),
+                    f"{100 * stats['within_target_fraction']:.0f} %",
+                ]
+                if guard:
+                    cells += _guard_cells(group)
+            lines.append("| " + " | ".join(cells) + " |")
     window = spec.settings.steady_window_s
-    n_per_cell = len(rows) // max(len(values) * len(spec.controllers), 1)
+    n_cells = len(values) * len(splits) * len(spec.controllers)
+    n_per_cell = len(rows) // max(n_cells, 1)
     lines += [
         "",
         f"Sweep `{spec.name}` (`{spec.source}`): position RMS of the truth over t in "
@@ -190,5 +264,7 @@ def markdown_table(spec: SweepSpec, rows: Sequence[Row], plots: Sequence[Path]) 
                 f"{c.upper()} up to {axis} = {v:g}" if v is not None else f"{c.upper()}: nowhere"
             )
         lines.append(f"Every run within {target_mm:g} mm: " + ", ".join(reach) + ".")
+    if guard:
+        lines.append(_guard_line(spec, rows))
     lines += [f"![{p.stem}]({p.as_posix()})" for p in plots]
     return "\n".join(lines)

@@ -24,8 +24,9 @@ from rov_companion.lab.sweep.model import (
     SweepError,
 )
 
-# Part of every task's hash: raise it when `run_one` starts computing other figures from the
-# same inputs, so that results files written before are not taken for finished runs.
+# Part of every task's hash: raise it when `run_one` starts computing its figures otherwise from
+# the same inputs, so that results files written before are not taken for finished runs. A
+# column added later leaves it (and the ids) alone: older files read it as not recorded.
 RESULTS_VERSION = 1
 
 
@@ -88,13 +89,29 @@ METRIC_COLUMNS: tuple[str, ...] = (
     "failure",
     "wall_time_s",
 )
-COLUMNS = INPUT_COLUMNS + METRIC_COLUMNS
+# The daemon's loop guard watched over an in-process run (`run_in_process`): whether and
+# when [s after the start] it would have stopped the run, what it saw (symptom, its text).
+# Empty in rows of runs over MAVLink and of files written before the guard was recorded.
+GUARD_COLUMNS: tuple[str, ...] = ("guard_stopped", "guard_stop_s", "guard_symptom", "guard_reason")
+GUARD_NOT_RECORDED: Row = {
+    "guard_stopped": None,
+    "guard_stop_s": None,
+    "guard_symptom": "",
+    "guard_reason": "",
+}
+COLUMNS = INPUT_COLUMNS + METRIC_COLUMNS + GUARD_COLUMNS
 # The only column that depends on the machine rather than on the task.
 TIMING_COLUMNS = ("wall_time_s",)
-_TEXT_COLUMNS = frozenset({"run_id", "controller", "trajectory", "failure"})
+_TEXT_COLUMNS = frozenset(
+    {"run_id", "controller", "trajectory", "failure", "guard_symptom", "guard_reason"}
+)
+_BOOL_COLUMNS = frozenset({"failed", "guard_stopped"})
 _INT_COLUMNS = frozenset(
     {"seed", "latency_steps", "compensation", "solver_failures", "slack_active_steps"}
 )
+
+
+_DEFAULTS: Row = {**NAVIGATION_DEFAULTS, **GUARD_NOT_RECORDED}
 
 
 def format_cell(value: Cell) -> str:
@@ -113,7 +130,7 @@ def _parse_cell(column: str, text: str, where: str) -> Cell:
     if text == "":
         return None
     try:
-        if column == "failed":
+        if column in _BOOL_COLUMNS:
             if text not in ("true", "false"):
                 raise ValueError(text)
             return text == "true"
@@ -125,7 +142,10 @@ def _parse_cell(column: str, text: str, where: str) -> Cell:
 
 
 def read_results(path: Path) -> list[Row]:
-    """The rows of a results file (empty if it does not exist); its columns must be COLUMNS."""
+    """The rows of a results file (empty if it does not exist); its columns must be COLUMNS.
+
+    Files written before the navigation axes or the guard columns are read with those at
+    their defaults (the guard: not recorded)."""
     if not path.exists():
         return []
     with path.open(newline="") as f:
@@ -133,10 +153,9 @@ def read_results(path: Path) -> list[Row]:
         header = next(reader, None)
         if header is None:
             return []
-        # Files written before the navigation axes: those take their defaults.
         columns = tuple(header)
         missing = set(COLUMNS) - set(columns)
-        if set(columns) - set(COLUMNS) or not missing <= set(NAVIGATION_AXES):
+        if set(columns) - set(COLUMNS) or not missing <= {*NAVIGATION_AXES, *GUARD_COLUMNS}:
             raise SweepError(
                 "", f"{path}: its columns are not this version's; write to another --out"
             )
@@ -148,7 +167,7 @@ def read_results(path: Path) -> list[Row]:
             row: Row = {
                 c: _parse_cell(c, t, f"{path}:{line}") for c, t in zip(columns, cells, strict=True)
             }
-            rows.append({c: row[c] if c in row else NAVIGATION_DEFAULTS[c] for c in COLUMNS})
+            rows.append({c: row[c] if c in row else _DEFAULTS[c] for c in COLUMNS})
     return rows
 
 

@@ -30,7 +30,7 @@ from rov_companion.lab.in_process import run_in_process
 from rov_companion.lab.scenario import RunLog, Scenario, SimError
 from rov_companion.lab.sim_metrics import run_metrics
 from rov_companion.lab.sweep.model import GridAxis, RandomAxis, Row, RunTask, SweepError, SweepSpec
-from rov_companion.lab.sweep.results import METRIC_COLUMNS, task_id
+from rov_companion.lab.sweep.results import GUARD_NOT_RECORDED, METRIC_COLUMNS, task_id
 from sitl.sensors import SensorNoise
 
 
@@ -66,7 +66,9 @@ def run_one(task: RunTask) -> Row:
     """Run one task in this process and return its results row (inputs, metrics, failure).
 
     Errors are measured on the truth over the steady window. A run that raises is a failed
-    row (metrics NaN, counts empty, the exception in `failure`), not an exception.
+    row (metrics NaN, counts empty, the exception in `failure`), not an exception. The guard
+    columns say whether and when the daemon's loop guard would have stopped the run (the run
+    itself goes on to its end, `run_in_process`); over MAVLink they stay empty.
     """
     row: Row = {
         "run_id": task_id(task),
@@ -74,6 +76,7 @@ def run_one(task: RunTask) -> Row:
         "trajectory": task.trajectory.name,
         "seed": task.seed,
         **task.axis_values(),
+        **GUARD_NOT_RECORDED,
     }
     started = time.perf_counter()
     try:
@@ -104,6 +107,14 @@ def run_one(task: RunTask) -> Row:
         )
     }
     solver_failures = int(cast(int, m["solver_failures"]))
+    if log.guard_watched:
+        verdict = log.guard_verdict
+        row.update(
+            guard_stopped=verdict is not None,
+            guard_stop_s=log.guard_time_s,
+            guard_symptom="" if verdict is None else verdict.symptom,
+            guard_reason="" if verdict is None else verdict.text,
+        )
     row.update(
         figures,
         solver_failures=solver_failures,
