@@ -225,9 +225,11 @@ FIGURES: tuple[Figure, ...] = (
         CONFIG,
     ),
     held(
-        "The guard stops all {18} breaking runs, each {3.1} s after the start (the limit-cycle"
-        " symptom, on a thruster force or on D_hat yaw), and stays silent in {86} of the other"
-        " {90}. The {4} of those it stops hold the position ({2.7}-{3.0} mm RMS) but not the"
+        "The guard stops all {18} breaking runs, each {3.1} s after the start, the earliest its"
+        " limit-cycle symptom can fire (its {3} s window of reversals full after the first two"
+        " steps' changes; here on a thruster force or on D_hat yaw): those loops oscillate from"
+        " the start. It stays silent in {86} of the other {90}. The {4} of those it stops hold"
+        " the position ({2.7}-{3.0} mm RMS) but not the"
         " thrust: {0.5}x mass with no added mass ({5} kg against the model's {10} kg) at {0.3}x"
         " or {1}x damping and {1}x or {3}x inertia,",
         MISMATCH_GUARD,

@@ -17,7 +17,7 @@ import pytest
 import yaml
 
 from rov_companion.control.estimator import EstimatorParams
-from rov_companion.control.guard import GuardConfig
+from rov_companion.control.guard import GuardConfig, LoopGuard
 from rov_companion.control.mpc import MpcParams
 from rov_companion.control.thrusters import PWM_NEUTRAL_US
 from rov_companion.daemon.config import SafetyConfig, load_thrust_curve
@@ -454,6 +454,15 @@ def test_mismatch_guard_paragraph() -> None:
     assert round(min(times), 1) == 3.1 and round(max(times), 1) == 7.3
     g = GuardConfig()
     assert (g.alternation_thrust_n, g.alternation_window_s) == (10.0, 3.0)
+    # 3.1 s: the earliest verdict, 30 reversals of 0.1 s steps after the first two changes.
+    reversals = round(g.alternation_window_s / 0.1)
+    assert round((reversals + 1) * 0.1, 1) == 3.1
+    quiet = LoopGuard(g, thrust_min_n=-40.0, thrust_max_n=50.0, period_s=0.1)
+    flip = [np.full(4, 30.0), np.full(4, -30.0)]
+    first = next(
+        k for k in range(100) if quiet.update(flip[k % 2], np.zeros(3), np.zeros(6)) is not None
+    )
+    assert round(first * 0.1, 1) == 3.1
     # 5 kg against the model's 10 kg: the truth at 0.5x mass with no added mass, the model
     # (the paper's vehicle file) with none.
     settings = load_sweep(REPO / "configs" / "sweeps" / "mismatch.yaml").settings
