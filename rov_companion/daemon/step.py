@@ -63,7 +63,7 @@ class ControlLoop:
             return
         s.compensator.observe(sample)
         self._last_pos_ms = sample.time_boot_ms
-        self._cadence.position(sample.time_boot_ms)
+        self._cadence.position(sample.time_boot_ms, self._last_att_ms)
         if s.link_return is not None:
             # Fresh since the loss, without a gap as long as half the stale limit.
             gap_s = 0.5 * s.stale_limit_s
@@ -127,11 +127,15 @@ class ControlLoop:
         in the past (a DVL fused late). When positions come once a period the step also waits
         for the period's position; when they come more slowly than the control period
         (`PositionCadence`), it does not, and their age is bridged by the estimator's
-        prediction (`rov_companion.control.delay`). If a sample lags by more than half a period, the
-        step goes ahead with the estimator's prediction. A step that went ahead
-        late (its newest sample well past the tick) moves the next tick on by a period when
-        the grid's next one is less than three quarters of a period away, so a lost sample
-        never costs two steps a few milliseconds apart.
+        prediction (`rov_companion.control.delay`). When the position stream trails the
+        attitude stream by up to a quarter period (the streams' phases are the autopilot's),
+        the step waits for the position of the tick, so it is taken at the position's time.
+        If a sample lags by more than half a period, the step goes ahead with the estimator's
+        prediction (when positions trail, a position that lags, or an attitude a period and a
+        half past the tick: the next position comes just after the next attitude). A step
+        that went ahead late (its newest sample well past the tick) moves the next tick on by
+        a period when the grid's next one is less than three quarters of a period away, so a
+        lost sample never costs two steps a few milliseconds apart.
 
         While arming for a start the override is neutral, and the arm command follows the
         first one: ArduSub disarms when armed without pilot input for FS_PILOT_TIMEOUT
@@ -144,9 +148,14 @@ class ControlLoop:
         newest = max(self._last_pos_ms, self._last_att_ms)
         tick = self._next_tick_ms
         if tick is not None:
+            half = self._period_ms // 2
             attitude_in = self._last_att_ms >= tick - self._period_ms // 4
-            one_late = newest >= tick + self._period_ms // 2
-            if not ((attitude_in and self._cadence.ready()) or one_late):
+            # A position that trails the attitude is the period's last sample: when one is
+            # lost, the next attitude comes just before the next position, and waits for it.
+            late_ms = self._last_pos_ms if self._cadence.trails else newest
+            one_late = late_ms >= tick + half or newest >= tick + self._period_ms + half
+            ready = self._cadence.ready(tick, self._last_att_ms)
+            if not ((attitude_in and ready) or one_late):
                 return
         nxt = (tick if tick is not None else newest) + self._period_ms
         if nxt <= newest:

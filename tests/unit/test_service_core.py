@@ -78,8 +78,10 @@ class Loop:
     `positions`, `attitudes` (streams on or off), `poison` (a field of the next message of
     a type set to NaN), `ticks_per_period` (fewer: the vehicle's clock runs faster than
     real time, as in a lockstep simulation), `attitude_lag_ms` (the attitude stamped that
-    much after the position, at its own phase as on ArduSub) and `lose` (the state messages
-    of these periods that do not arrive, as (type, period number)).
+    much after the position, at its own phase as on ArduSub), `position_lag_ms` (the
+    position stamped that much after the attitude and sent after it: the streams' phases the
+    other way round) and `lose` (the state messages of these periods that do not arrive, as
+    (type, period number)).
     """
 
     def __init__(
@@ -98,6 +100,7 @@ class Loop:
         self.attitudes = True
         self.poison: tuple[str, str] | None = None
         self.attitude_lag_ms = 0
+        self.position_lag_ms = 0
         self.lose: set[tuple[str, int]] = set()
         self.to_autopilot: list[tuple[float, MavMessage]] = []
         self.to_ground: list[tuple[float, MavMessage]] = []
@@ -166,16 +169,27 @@ class Loop:
             self._from_autopilot(a.heartbeat())
         if not a.streaming:
             return
-        # Position first, then attitude, as ArduSub's SITL sends them.
-        if self.positions and ("LOCAL_POSITION_NED", self.periods) not in self.lose:
-            self.last_position_s, self.last_position_ms = self.now_s, a.boot_ms
-            self._from_autopilot(self._state_message(a.position()))
+        # Position first, then attitude, as ArduSub's SITL sends them (unless the position
+        # lags).
+        if not self.position_lag_ms:
+            self._position(a)
         if self.attitudes and ("ATTITUDE", self.periods) not in self.lose:
             attitude = a.attitude()
             if self.attitude_lag_ms:
                 attitude.time_boot_ms += self.attitude_lag_ms
                 attitude = a.frame(attitude)
             self._from_autopilot(self._state_message(attitude))
+        if self.position_lag_ms:
+            self._position(a)
+
+    def _position(self, a: FakeArduSub) -> None:
+        if self.positions and ("LOCAL_POSITION_NED", self.periods) not in self.lose:
+            position = a.position()
+            if self.position_lag_ms:
+                position.time_boot_ms += self.position_lag_ms
+                position = a.frame(position)
+            self.last_position_s, self.last_position_ms = self.now_s, position.time_boot_ms
+            self._from_autopilot(self._state_message(position))
 
     def run(self, seconds: float) -> None:
         for _ in range(round(seconds / TICK_S)):
@@ -373,6 +387,38 @@ def test_one_step_per_period_when_samples_are_lost_and_the_attitude_lags() -> No
     # 30 periods; at most one step missed for each period with a lost sample.
     assert len(times) >= 30 - 6, gaps
     assert gaps.max() <= 3 * PERIOD_MS, gaps
+
+
+@pytest.mark.parametrize("lag_ms", [0, 10, 20])
+def test_a_position_that_trails_the_attitude_is_waited_for(lag_ms: int) -> None:
+    """The position stream 0-20 ms after the attitude's (its stamp too): each step is
+    taken at the position's time, not on the attitude with the previous period's position
+    (almost a period old); with samples of either stream lost, steps stay at least 3/4 of a
+    period apart and only two positions lost in a row make a step on an older one."""
+    loop = paper_loop()
+    loop.position_lag_ms = lag_ms
+    loop.tracking(1.0)
+    mark = len(loop.steps)
+    loop.run(1.0)
+    steady = loop.steps[mark:]
+    assert len(steady) == 10
+    assert all(s.estimate.pos_age_ms == 0 for s in steady)
+    assert np.all(np.diff([s.time_boot_ms for s in steady]) == PERIOD_MS)
+    k = loop.periods + 1
+    pos, att = "LOCAL_POSITION_NED", "ATTITUDE"
+    pattern = [(pos, 0), (pos, 5), (att, 10), (pos, 15), (att, 15), (pos, 20), (pos, 21)]
+    loop.lose = {(kind, k + n) for kind, n in pattern}
+    mark = len(loop.steps)
+    loop.run(3.0)
+    lossy = loop.steps[mark:]
+    gaps = np.diff([s.time_boot_ms for s in lossy])
+    assert loop.core.mode is Mode.TRACKING
+    assert gaps.min() >= 0.75 * PERIOD_MS, gaps
+    assert len(lossy) >= 30 - 6, gaps
+    # A lost position is waited for: the step after it is on the next one. After two lost
+    # in a row the step goes ahead on the attitude a period and a half past the tick.
+    ages = [s.estimate.pos_age_ms for s in lossy]
+    assert sum(a > 0 for a in ages) == 1, ages
 
 
 def test_one_step_every_period_with_position_at_half_the_rate() -> None:
