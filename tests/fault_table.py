@@ -284,9 +284,9 @@ GROUPS: dict[str, Group] = {
     ),
     "loss10_udp": Group(
         "10 % loss each way (UDP)",
-        "position RMS within 5x of lossless, with sensor noise (target 2x: open defect)",
+        "position RMS within 2x of lossless, with sensor noise",
         _each(_loss),
-        (FAULTS + "test_udp_loss_10_percent_rms_within_5x",),
+        (FAULTS + "test_udp_loss_10_percent_rms_within_2x",),
     ),
     "delay50": Group(
         "50 +- 20 ms delay each way",

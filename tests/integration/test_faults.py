@@ -398,12 +398,15 @@ def test_duplicate_and_out_of_order_state_never_make_a_step(tmp_path: Path) -> N
 class LinkModel:
     """In-process link faults: loss each way, delay with uniform jitter each way (order kept),
     and the attitude stream's lag behind the position stream (10 ms on this project's SITL,
-    whose streams run at their own phases; ArduSub's do too)."""
+    whose streams run at their own phases; ArduSub's do too), or the position stream's
+    behind the attitude stream (the phases the other way round, as a lost or retried rate
+    request can leave them)."""
 
     loss: float = 0.0
     delay_s: float = 0.0
     jitter_s: float = 0.0
     attitude_lag_s: float = 0.0
+    position_lag_s: float = 0.0
     seed: int = 1
 
 
@@ -422,7 +425,7 @@ def _fly_in_process(tmp_path: Path, link: LinkModel, *, noise: bool) -> dict[str
     )
     down, up = random.Random(link.seed), random.Random(link.seed + 1)
     last_due = {"down": 0.0, "up": 0.0}
-    lag_ms = round(link.attitude_lag_s * 1000)
+    lags_s = {"ATTITUDE": link.attitude_lag_s, "LOCAL_POSITION_NED": link.position_lag_s}
 
     def delay(direction: str, rng: random.Random) -> float:
         d = link.delay_s + (rng.uniform(-link.jitter_s, link.jitter_s) if link.jitter_s else 0.0)
@@ -433,10 +436,9 @@ def _fly_in_process(tmp_path: Path, link: LinkModel, *, noise: bool) -> dict[str
     def tamper(msg: MavMessage, now_s: float) -> list[MavMessage]:
         if down.random() < link.loss:
             return []
-        extra = 0.0
-        if lag_ms and msg.get_type() == "ATTITUDE":
-            msg.time_boot_ms += lag_ms
-            extra = link.attitude_lag_s
+        extra = lags_s.get(msg.get_type(), 0.0)
+        if extra:
+            msg.time_boot_ms += round(extra * 1000)
         d = delay("down", down) + extra
         if d <= 0.0:
             return [msg]
@@ -488,6 +490,28 @@ def test_loss_10_percent_each_way_in_process(tmp_path: Path) -> None:
         assert a["ended"] == b["ended"] == "circle ended"
         assert b["missed_ticks"] > 30
         assert ratio <= limit
+
+
+def test_loss_10_percent_with_the_position_after_the_attitude_in_process(
+    tmp_path: Path,
+) -> None:
+    """The position stream 10 ms behind the attitude stream, with sensor noise: lossless the
+    RMS is that of the usual phase (6.2 mm; each step on the attitude with the previous
+    period's position, 90 ms old, made 59.5 mm), and 10 % loss each way stays within 2x of
+    it (it made 16.5 mm)."""
+    rows = {
+        loss: _fly_in_process(
+            tmp_path / f"loss{loss}", LinkModel(loss=loss, position_lag_s=0.01), noise=True
+        )
+        for loss in (0.0, 0.1)
+    }
+    a, b = rows[0.0], rows[0.1]
+    ratio = b["pos_err_rms_mm"] / a["pos_err_rms_mm"]
+    print(f"\nposition 10 ms after the attitude: lossless {a}, lossy {b}, ratio {ratio:.2f}")
+    assert a["ended"] == b["ended"] == "circle ended"
+    assert b["missed_ticks"] > 30
+    assert a["pos_err_rms_mm"] <= 8.0
+    assert ratio <= 2.0
 
 
 def test_one_control_step_per_tick_under_loss(tmp_path: Path) -> None:
@@ -722,17 +746,18 @@ def test_udp_loss_10_percent_each_way(flights: dict[str, FlightResult]) -> None:
 
 
 @pytest.mark.slow
-def test_udp_loss_10_percent_rms_within_5x(flights: dict[str, FlightResult]) -> None:
+def test_udp_loss_10_percent_rms_within_2x(flights: dict[str, FlightResult]) -> None:
     """The rule of the fault table's row: with 10 % loss each way over real UDP, the
-    position RMS within 5x of the lossless flight's (both with sensor noise). The target is
-    2x, met in process (1.16x); over UDP, with the four fault flights flown at once, the code
-    before the delay-aware step gave 1.36x, the present code 1.6-3.4x from run to run on a
-    quiet machine (up to 4.1x under load), while the same lossy flight flown alone gives
-    1.4x: a defect of the step's timing under loss, not found yet, which the table's rule
-    states."""
+    position RMS within 2x of the lossless flight's (both with sensor noise), with the four
+    fault flights flown at once. The autopilot sets each state stream's phase when its rate
+    is requested, and a lost or retried request can leave the position 10 ms behind the
+    attitude: the step then waits for the period's position
+    (test_loss_10_percent_with_the_position_after_the_attitude_in_process). Before it did,
+    each step in that phase was taken on the attitude with the previous period's position,
+    90 ms old, and the ratio was 1.6-3.4x from run to run."""
     a, b = flights["noisy"], flights["noisy_loss10"]
     assert _ended_normally(a) and _ended_normally(b)
-    assert b.metrics["pos_err_rms_m"] <= 5.0 * a.metrics["pos_err_rms_m"]
+    assert b.metrics["pos_err_rms_m"] <= 2.0 * a.metrics["pos_err_rms_m"]
 
 
 @pytest.mark.slow
