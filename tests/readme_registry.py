@@ -138,7 +138,17 @@ FIGURES: tuple[Figure, ...] = (
     held("(max of {60} QPs) | {6e-10} | <= {1e-9} |", BENCH, "<= 1e-9, 60 QPs"),
     held("| {121} ms, about {140}x the whole controller step | >= {10}x", BENCH, ">= 10x (timing)"),
     held("| {39} of {60} QPs | {36}-{42} of {60} |", BENCH, "36-42 of 60"),
-    held("| the paper's | the paper's | {25} / {35} | printed |", BENCH, "23-27 / 30-40"),
+    name("the {2}-core machine shared with other work, load average {6}-{9});", "the machine"),
+    held(
+        "| the paper's | the paper's | {25} / {35} | {0.52} / {0.87} | {0.27} | {0.76} / {1.47} |",
+        BENCH,
+        "23-27 / 30-40; p50 <= 2 ms, p99 <= 20 ms (timings)",
+    ),
+    held(
+        "| {25} / {85} | {0.56} / {1.38} | {0.30} | {0.71} / {1.52} |",
+        "tests/integration/test_benchmarks.py::test_bench_on_the_bluerov2_model",
+        "23-27 / 80-90; p50 <= 2 ms, p99 <= 20 ms (timings)",
+    ),
     held("OSQP iterations (p50 {25}, as the plain step's)", BENCH, "23-27 (compensated)"),
     held("a steady p99 of {5} ms or less", LATENCY, "= the benchmark's target"),
     held("of up to three {20} s runs", LATENCY, "= the test's runs"),

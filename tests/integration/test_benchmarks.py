@@ -12,11 +12,14 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 from typing import Any
 
 import pytest
 
 pytestmark = pytest.mark.slow
+
+REPO = Path(__file__).resolve().parents[2]
 
 
 # BLAS on one thread: on a shared machine more threads only contend (SLSQP's solves were
@@ -29,10 +32,11 @@ TIMING_TARGETS = {  # the README's targets for a shared machine [ms]
 }
 
 
-def _bench() -> dict[str, Any]:
+def _bench(*args: str) -> dict[str, Any]:
     run = subprocess.run(
-        [sys.executable, "-m", "rov_companion", "bench"],
+        [sys.executable, "-m", "rov_companion", "bench", *args],
         capture_output=True, text=True, timeout=900, check=False, env={**os.environ, **ONE_THREAD},
+        cwd=REPO,
     )  # fmt: skip
     assert run.returncode == 0, run.stderr
     result: dict[str, Any] = json.loads(run.stdout)
@@ -64,3 +68,25 @@ def test_bench_meets_its_targets() -> None:
         if _meets_timing(r):
             break
     assert any(_meets_timing(r) for r in runs), [{k: r[k] for k in TIMING_TARGETS} for r in runs]
+
+
+def test_bench_on_the_bluerov2_model() -> None:
+    """`bench --world bluerov2 --vehicle bluerov2`: its OSQP iterations (deterministic) and the
+    timing targets on the best of up to three runs."""
+    runs = []
+    for _ in range(3):
+        r = _bench(
+            "--no-reference-solvers",
+            "--world", "configs/worlds/bluerov2.yaml",
+            "--vehicle", "configs/vehicles/bluerov2.yaml",
+        )  # fmt: skip
+        runs.append(r)
+        assert r["world"] == "configs/worlds/bluerov2.yaml"
+        assert 23 <= r["osqp_iterations_p50"] <= 27
+        assert 80 <= r["osqp_iterations_p99"] <= 90
+        assert r["osqp_solved_fraction"] == 1.0 and r["fallback_steps"] == 0
+        if all(r[k] <= v for k, v in TIMING_TARGETS.items()):
+            break
+    assert any(all(r[k] <= v for k, v in TIMING_TARGETS.items()) for r in runs), [
+        {k: r[k] for k in TIMING_TARGETS} for r in runs
+    ]
