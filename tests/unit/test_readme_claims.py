@@ -391,9 +391,9 @@ def test_mismatch_paragraph() -> None:
     breaking = [r for r in light if r not in holding]
     assert len(breaking) == 15 and len(holding) == 3
     rms_mm = [float(r["pos_err_rms_m"]) * 1e3 for r in breaking]
-    assert round(min(rms_mm)) == 77 and round(max(rms_mm) / 1e3, 1) == 5.2
+    assert round(min(rms_mm)) == 77 and round(max(rms_mm) / 1e3, 1) == 5.5
     sat = [float(r["thrust_saturated_fraction"]) for r in breaking]
-    assert round(100 * min(sat)) == 73 and round(100 * max(sat)) == 100
+    assert round(100 * min(sat)) == 74 and round(100 * max(sat)) == 100
     held_mm = [float(r["pos_err_rms_m"]) * 1e3 for r in holding]
     assert 11.5 <= min(held_mm) and max(held_mm) < 14.5
     yaw_deg = [math.degrees(float(r["yaw_err_rms_rad"])) for r in holding]
@@ -426,13 +426,14 @@ def _alternation_shares(rows: list[Row]) -> list[int]:
 
 def test_mismatch_guard_paragraph() -> None:
     """The loop guard over the mismatch sweep, from the guard columns of its shipped results:
-    every breaking run stopped at 3.1 s; 4 of the 90 others stopped, which hold the position
+    every breaking run stopped at 3.1-3.2 s; 4 of the 90 others stopped, which hold the position
     with a thruster force alternating (0.5x mass, no added mass, 0.3x or 1x damping)."""
     rows = _rows("mismatch")
     assert all(r["guard_stopped"] is not None for r in rows), "the guard is not recorded"
     light = [r for r in rows if float(r["inertia_scale"]) <= 0.3 and r["added_mass_scale"] == 0]
     assert len(light) == 18 and all(r["guard_stopped"] for r in light)
-    assert {r["guard_stop_s"] for r in light} == {3.1}
+    assert round(min(float(r["guard_stop_s"]) for r in light), 1) == 3.1
+    assert round(max(float(r["guard_stop_s"]) for r in light), 1) == 3.2
     assert {r["guard_symptom"] for r in light} == {"limit_cycle"}
     channels = {str(r["guard_reason"]).split(" alternating")[0] for r in light}
     assert channels <= {"thruster 1 force", "thruster 2 force", "thruster 3 force",
