@@ -170,9 +170,16 @@ FIGURES: tuple[Figure, ...] = (
     ),
     name("page open in {5} headless Chromium browsers", "the command's option"),
     name("at nice {19} (`--browser-nice`)", "the command's option"),
-    held("({6.1} ms in the Benchmark table above)", BENCH, "p99 <= 20 ms (timing)"),
-    name("Measured for this README on the machine's {2} cores", "the machine"),
-    held("a steady p99 of {5} ms or less. Measured", LATENCY, "= the benchmark's target"),
+    held("a steady p99 of {5} ms or less. The benchmark", LATENCY, "= the benchmark's target"),
+    name("in real time on the machine's {2} cores", "the machine"),
+    name("shared with other work (load average {8}-{10}): with the page open in {5}", "the load"),
+    held(
+        "browsers the steady latency p99 was {2.76} ms (max {4.83} ms; controller step p99"
+        " {1.50} ms), each page redrawing its path plot {239}-{256} times in the {120} s; with no"
+        " browser, {2.47} ms.",
+        "tests/integration/test_web.py::test_web_latency_benchmark_runs_and_reports",
+        "p99 <= 5 ms with one browser; redraws > 0",
+    ),
     # Install on BlueOS
     name("Python {3.11} slim", "a version"),
     name("Raspberry Pi ({32} and {64} bit)", "architectures"),

@@ -302,8 +302,9 @@ def test_page_in_chromium(tmp_path: Path) -> None:
 
 
 def test_web_latency_benchmark_runs_and_reports(tmp_path: Path) -> None:
-    """The benchmark's JSON (its figures are printed; the 5 ms target is judged on a quiet
-    machine with 5 browsers: `python -m tests.web_latency_bench`)."""
+    """The benchmark's JSON with one browser, the daemon's loop at the extension's real-time
+    priority: the 5 ms target of the steady latency p99 is met (with 5 browsers:
+    `python -m tests.web_latency_bench --browsers 5`, printed)."""
     needs_chromium()
     run = subprocess.run(
         [sys.executable, "-m", "tests.web_latency_bench", "--browsers", "1", "--duration", "20",
@@ -318,3 +319,5 @@ def test_web_latency_benchmark_runs_and_reports(tmp_path: Path) -> None:
     steady = result["latency_steady"]
     assert 0.0 < steady["p50_ms"] <= steady["p99_ms"] <= steady["max_ms"]
     assert result["path_plot_draws_per_browser"][0] > 0
+    assert result["realtime_priority"] == 20
+    assert result["meets_target"], steady
