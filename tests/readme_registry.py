@@ -128,7 +128,7 @@ FIGURES: tuple[Figure, ...] = (
     name("(interior point, tolerance {1e-10})", "a setting of rov_companion/lab/bench.py"),
     name("(x86_64, {2} cores,", "the machine"),
     held(
-        "| {0.85} ms / {6.1} ms / {11.6} ms | p50 <= {2} ms, p99 <= {20} ms,"
+        "| {0.56} ms / {0.97} ms / {5.53} ms | p50 <= {2} ms, p99 <= {20} ms,"
         " max <= {100} ms (the period) |",
         BENCH,
         "p50 <= 2 ms, p99 <= 20 ms, max <= 100 ms (timings)",
@@ -136,7 +136,7 @@ FIGURES: tuple[Figure, ...] = (
     held("| {25} / {35} | {23}-{27} / {30}-{40} |", BENCH, "23-27 / 30-40"),
     held("| {100} % of {1200} steps | {100} % |", BENCH, "= 100 %"),
     held("(max of {60} QPs) | {6e-10} | <= {1e-9} |", BENCH, "<= 1e-9, 60 QPs"),
-    held("| {121} ms, about {140}x the whole controller step | >= {10}x", BENCH, ">= 10x (timing)"),
+    held("| {48.9} ms, about {87}x the whole controller step | >= {10}x", BENCH, ">= 10x (timing)"),
     held("| {39} of {60} QPs | {36}-{42} of {60} |", BENCH, "36-42 of 60"),
     name("the {2}-core machine shared with other work, load average {6}-{9});", "the machine"),
     held(
