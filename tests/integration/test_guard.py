@@ -1,11 +1,15 @@
 """The loop guard in the daemon: "control unstable: ..." and neutral when the loop breaks.
 
-The world is configs/worlds/light_yaw.yaml (yaw inertia 0.13 x the paper's, mass 1.6 x, no
-added mass, the BlueROV2's quadratic damping), flown with the paper's vehicle file: DOBMPC then
-saturates and oscillates from one thrust limit to the other. Measured on the vehicle's clock,
-from the first tracking step to the stop. The other side, that the guard stays silent where
-the loop tracks, is held by the in-process fault tests with the guard on (sensor noise, 10 %
-loss each way, 50 ms delay: each must end with "circle ended") and tests/unit/test_guard.py.
+Each test runs in two worlds, both flown with the paper's vehicle file:
+configs/worlds/light_yaw.yaml (yaw inertia 0.13 x the paper's, mass 1.6 x, no added mass, the
+BlueROV2's quadratic damping) and configs/worlds/bluerov2.yaml (von Benzon et al. 2022: in
+the water 19.9 / 20.6 kg and 0.59 kg m^2, against the paper file's 10 kg and 2.0 kg m^2). In
+both DOBMPC saturates and the forces flip from one thrust limit to the other; the stop came
+3.1-3.2 s after the start in each world, in process and over MAVLink. Measured on the
+vehicle's clock, from the first tracking step to the stop. The other side, that the guard
+stays silent where the loop tracks, is held by the in-process fault tests with the guard on
+(sensor noise, 10 % loss each way, 50 ms delay: each must end with "circle ended") and
+tests/unit/test_guard.py.
 """
 
 from __future__ import annotations
@@ -32,12 +36,13 @@ from tests.integration.test_service_safety import (
 pytestmark = pytest.mark.integration
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
-LIGHT_YAW = CONFIGS / "worlds" / "light_yaw.yaml"
+WORLDS = ("light_yaw", "bluerov2")
 LIMIT_S = 10.0
 
 
-def test_guard_stops_the_core_within_10_s_in_process(tmp_path: Path) -> None:
-    loop = ClosedLoop(tmp_path, sitl=read_yaml(LIGHT_YAW))
+@pytest.mark.parametrize("world", WORLDS)
+def test_guard_stops_the_core_within_10_s_in_process(tmp_path: Path, world: str) -> None:
+    loop = ClosedLoop(tmp_path, sitl=read_yaml(CONFIGS / "worlds" / f"{world}.yaml"))
     assert loop.run(15.0, until=loop.mode_is(Mode.TRACKING))
     assert loop.run(30.0, until=loop.mode_is(Mode.STOPPING))
     reason = loop.core.stop_reason
@@ -56,9 +61,11 @@ def test_guard_stops_the_core_within_10_s_in_process(tmp_path: Path) -> None:
     assert after[-1] == (RC_RELEASE_EXT,) * 4
 
 
-def test_guard_stops_the_daemon_over_mavlink_within_10_s(tmp_path: Path) -> None:
+@pytest.mark.parametrize("world", WORLDS)
+def test_guard_stops_the_daemon_over_mavlink_within_10_s(tmp_path: Path, world: str) -> None:
+    world_file = CONFIGS / "worlds" / f"{world}.yaml"
     with sitl_process(
-        tmp_path, params=PASSTHROUGH_PARAMS, extra_args=("--config", str(LIGHT_YAW))
+        tmp_path, params=PASSTHROUGH_PARAMS, extra_args=("--config", str(world_file))
     ) as sim:
         cfg, _ = _start(tmp_path, sim.port)
         with daemon_process(cfg) as daemon:

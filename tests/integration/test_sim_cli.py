@@ -132,14 +132,21 @@ def test_sim_in_process_takes_the_world_and_vehicle_files(tmp_path: Path) -> Non
     assert "none.yaml" in bad.stderr and "Traceback" not in bad.stderr
 
 
-def test_sim_identify_in_process_then_tracks_the_world_light_in_yaw(tmp_path: Path) -> None:
-    """`sim --identify`: the programme flown in process in light_yaw (with its 0.05 m/s
-    current), the fitted file written and then flown: DOBMPC within 5 mm and 0.1 deg over
-    [30 s, 120 s], the MPC baseline at least 5x worse."""
+# The worlds that the paper's file cannot fly (the loop guard stops it: tests/integration/
+# test_guard.py) and that `sim --identify` makes it fly.
+IDENTIFY_WORLDS = ("light_yaw", "bluerov2")
+
+
+@pytest.mark.parametrize("world", IDENTIFY_WORLDS)
+def test_sim_identify_in_process_then_tracks_the_circle(tmp_path: Path, world: str) -> None:
+    """`sim --identify`: the programme flown in process in the world (with its current), the
+    fitted file written and then flown: DOBMPC within 5 mm and 0.1 deg over [30 s, 120 s],
+    the MPC baseline at least 5x worse. Measured when written: light_yaw DOBMPC 1.91 mm and
+    0.030 deg, the MPC baseline 175 mm; bluerov2 1.54 mm and 0.015 deg, 152 mm."""
     out = tmp_path / "out"
     result = run_sim(
         "--in-process", "--identify", "--out", str(out),
-        "--world", str(CONFIGS / "worlds" / "light_yaw.yaml"),
+        "--world", str(CONFIGS / "worlds" / f"{world}.yaml"),
         timeout_s=600.0,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
@@ -148,23 +155,24 @@ def test_sim_identify_in_process_then_tracks_the_world_light_in_yaw(tmp_path: Pa
     assert "identified effective (rigid + added) yaw inertia" in text
     metrics = json.loads((out / "metrics.json").read_text())
     dob, mpc = metrics["dobmpc"], metrics["mpc"]
-    print(f"\nidentified: DOBMPC {dob['pos_err_rms_m'] * 1e3:.2f} mm, MPC "
+    print(f"\n{world}, identified: DOBMPC {dob['pos_err_rms_m'] * 1e3:.2f} mm, "
+          f"{np.degrees(dob['yaw_err_rms_rad']):.4f} deg, MPC "
           f"{mpc['pos_err_rms_m'] * 1e3:.1f} mm")  # fmt: skip
     assert dob["pos_err_rms_m"] <= 5e-3
-    assert dob["yaw_err_rms_rad"] <= 0.1 * 3.141592653589793 / 180
+    assert np.degrees(dob["yaw_err_rms_rad"]) <= 0.1
     assert mpc["pos_err_rms_m"] >= 5 * dob["pos_err_rms_m"]
 
 
-def test_sim_identify_through_the_daemon_then_tracks_the_world_light_in_yaw(
-    tmp_path: Path,
-) -> None:
+@pytest.mark.parametrize("world", IDENTIFY_WORLDS)
+def test_sim_identify_through_the_daemon_then_tracks_the_circle(tmp_path: Path, world: str) -> None:
     """`sim --identify` over MAVLink: the programme flown by a daemon against the lockstep
-    SITL in light_yaw (its 0.05 m/s current in), the file the daemon wrote taken as
-    OUT/identified_vehicle.yaml and flown over MAVLink. Measured when written: DOBMPC
-    1.77-1.82 mm and 0.031 deg over [30 s, 120 s], the MPC baseline 169-173 mm."""
+    SITL in the world (its current in), the file the daemon wrote taken as
+    OUT/identified_vehicle.yaml and flown over MAVLink. Measured when written, over
+    [30 s, 120 s]: light_yaw DOBMPC 1.77-1.82 mm and 0.028-0.031 deg, the MPC baseline 169-173 mm;
+    bluerov2 DOBMPC 1.41-1.44 mm and 0.017-0.018 deg, the MPC baseline 146-149 mm."""
     out = tmp_path / "out"
     result = run_sim(
-        "--identify", "--out", str(out), "--world", str(CONFIGS / "worlds" / "light_yaw.yaml"),
+        "--identify", "--out", str(out), "--world", str(CONFIGS / "worlds" / f"{world}.yaml"),
         timeout_s=900.0,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
@@ -177,7 +185,7 @@ def test_sim_identify_through_the_daemon_then_tracks_the_world_light_in_yaw(
     metrics = json.loads((out / "metrics.json").read_text())
     dob, mpc = metrics["dobmpc"], metrics["mpc"]
     assert dob["mode"] == "sitl+daemon over UDP"
-    print(f"\nidentified by the daemon: DOBMPC {dob['pos_err_rms_m'] * 1e3:.2f} mm, "
+    print(f"\n{world}, identified by the daemon: DOBMPC {dob['pos_err_rms_m'] * 1e3:.2f} mm, "
           f"{np.degrees(dob['yaw_err_rms_rad']):.4f} deg, MPC "
           f"{mpc['pos_err_rms_m'] * 1e3:.1f} mm")  # fmt: skip
     assert dob["pos_err_rms_m"] <= 2.5e-3
