@@ -6,9 +6,9 @@ is flown against a world in still water; the pose is logged every step noise-fre
 other step (5 Hz) with 1 cm of white position noise. Each fitted parameter is compared with
 the truth's: effective mass m - X_udot, m - Y_vdot, I_z - N_rdot, damping -X_u ... -N_rr.
 The known rigid body (mass, CG) is the truth's unless stated. Figures measured when written:
-noise-free every parameter within 0.005 %; with noise the masses and yaw inertia within
-0.6 % (light_yaw world) and 1 % (BlueROV2 world), the damping within 16 % (linear sway, the
-weakest) and 3 %.
+noise-free every parameter within 0.005 % (light_yaw world) and 0.002 % (BlueROV2 world);
+with noise the masses and yaw inertia within 0.6 % and 1 %, the damping within 16 % (linear
+sway, the weakest) and 3 %.
 """
 
 from __future__ import annotations
@@ -89,6 +89,25 @@ def test_noise_free_every_parameter_within_a_hundredth_of_a_percent() -> None:
     assert result.accepted
     assert set(errors) == set(_truth_values(truth))  # all nine identified
     assert max(errors.values()) <= 1e-4  # 4.8e-5 measured; 10 % is the requirement
+    assert result.pos_residual_rms_m <= 1e-4
+
+
+@pytest.mark.slow
+def test_bluerov2_world_noise_free_within_a_hundredth_of_a_percent() -> None:
+    truth = _calm("bluerov2.yaml")
+    result = _fit(truth)
+    errors = _errors(result, truth)
+    zero = {n: result.value(n) for n in ("d_v", "d_r")}
+    print(f"\nBlueROV2, noise-free: {max(errors.values()):.2e} max relative error; {zero}")
+    assert result.accepted
+    assert set(errors) == {"m_x", "m_y", "I_z", "d_u", "d_uu", "d_vv", "d_rr"}
+    assert max(errors.values()) <= 1e-4  # 1.6e-5 measured (d_vv); 10 % is the requirement
+    # Table A1 has no linear sway or yaw damping. Without noise the fit puts them at
+    # 6.4e-4 N s/m and 3.0e-6 N m s/rad, accepted (relative standard deviation 7 %): at the
+    # programme's speed bounds, under 1e-4 of the quadratic term's force.
+    limits = ExcitationLimits()
+    assert zero["d_v"] <= 1e-4 * -truth.Y_vv * limits.max_speed_m_s
+    assert zero["d_r"] <= 1e-4 * -truth.N_rr * limits.max_yaw_rate_rad_s
     assert result.pos_residual_rms_m <= 1e-4
 
 
