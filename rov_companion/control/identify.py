@@ -209,6 +209,36 @@ def _forward_steps(x0: FloatArray, lower: FloatArray, upper: FloatArray) -> Floa
     return h
 
 
+def motionless(
+    log: StepLog, pos_std_m: float, yaw_std_rad: float, still_factor: float = 3.0
+) -> str:
+    """Why `log` cannot identify anything, or "".
+
+    No thrust logged (every force 0 N: the masses are forces over accelerations), or a pose
+    that is noise about one pose: on every axis its standard deviation about its mean is
+    within `still_factor` x both the noise assumed and its own step-to-step scatter
+    (std of the differences / sqrt 2; white noise gives 1 x each, a smooth motion far more
+    spread than scatter, so a clean log of small motions is still fitted)."""
+    pose = log.pose[np.all(np.isfinite(log.pose), axis=1)]
+    pose = np.column_stack([pose[:, :2], np.unwrap(pose[:, 2])])
+    spread = np.std(pose, axis=0)
+    scatter = np.std(np.diff(pose, axis=0), axis=0) / math.sqrt(2.0)
+    assumed = np.array([pos_std_m, pos_std_m, yaw_std_rad])
+    # A pose constant to the last bit has a spread of rounding, not of motion.
+    still = bool(np.all(spread <= still_factor * np.maximum(np.minimum(assumed, scatter), 1e-9)))
+    no_thrust = not np.any(log.forces_n)
+    if not (still or no_thrust):
+        return ""
+    moved = (
+        f"the vehicle did not move (x, y, yaw std {spread[0] * 1e3:.1f} mm, "
+        f"{spread[1] * 1e3:.1f} mm, {spread[2] * 1e3:.1f} mrad: noise about one pose, under "
+        f"{still_factor:g}x the {pos_std_m * 1e3:g} mm, {yaw_std_rad * 1e3:g} mrad assumed)"
+    )
+    thrust = "no thrust logged (all forces 0 N)"
+    why = f"{moved} and no thrust logged" if still and no_thrust else moved if still else thrust
+    return f"{why}: nothing to identify"
+
+
 def fit(
     log: StepLog,
     geometry: ThrusterGeometry,
@@ -220,7 +250,8 @@ def fit(
     max_relative_std: float = 0.1,
 ) -> FitResult:
     """Fit the nine parameters to `log` (see the module docstring); never raises on a poor
-    fit (it refuses parameters), only on a log that cannot be fitted at all."""
+    fit (it refuses parameters), only on a log that cannot be fitted at all (too short, a
+    force not finite, `motionless`)."""
     dt = log.dt_s
     n = len(log.time_s)
     seg_len = max(5, round(segment_s / dt))
@@ -233,6 +264,11 @@ def fit(
     mask = np.all(np.isfinite(meas), axis=2)
     if np.any(mask.sum(axis=1) < 3):
         raise IdentificationError("a segment has fewer than 3 measured poses")
+    if not np.all(np.isfinite(log.forces_n)):
+        raise IdentificationError("a thruster force in the log is not finite")
+    why = motionless(log, pos_std_m, yaw_std_rad)
+    if why:
+        raise IdentificationError(why)
     # Keep each segment's yaw continuous so that a wrap never counts as an error.
     for s in range(n_seg):
         ok = mask[s]
@@ -351,8 +387,9 @@ FIT_MODES = frozenset({"tracking", "holding", "identifying"})
 def read_step_log(path: Path) -> StepLog:
     """The daemon's per-step CSV log (`log.csv_path`): the rows flown by a controller.
 
-    The pose is the daemon's estimate at each step; the forces are the commands of that step.
-    IdentificationError naming the file for a missing column or too few rows.
+    The pose is the daemon's estimate at each step (not finite: not measured there); the
+    forces are the commands of that step. IdentificationError naming the file for a missing
+    column, a time or force not finite, or too few rows.
     """
     try:
         with path.open(newline="") as f:
@@ -369,6 +406,12 @@ def read_step_log(path: Path) -> StepLog:
         data = np.array([[float(r[c]) for c in LOG_COLUMNS] for r in rows], dtype=float)
     except ValueError as exc:
         raise IdentificationError(f"{path}: {exc}") from None
+    bad = np.flatnonzero(~np.all(np.isfinite(data[:, [0, 4, 5, 6, 7]]), axis=1))
+    if bad.size:
+        raise IdentificationError(
+            f"{path}: a time or force not finite on {bad.size} of {len(data)} flown rows, the "
+            f"first at time_boot_ms {rows[bad[0]]['time_boot_ms']}"
+        )
     if len(data) < 20:
         raise IdentificationError(f"{path}: {len(data)} flown steps, too few to fit")
     return regular_log(data[:, 0] * 1e-3, data[:, 4:8], data[:, 1:4])

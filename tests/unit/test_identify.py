@@ -28,6 +28,7 @@ from rov_companion.control.identify import (
     KnownRigidBody,
     StepLog,
     fit,
+    motionless,
     read_step_log,
 )
 from rov_companion.control.model import ThrusterGeometry
@@ -173,6 +174,70 @@ def _write_daemon_log(path: Path, log: StepLog) -> None:
             )
             row.update({f"f{i + 1}_n": log.forces_n[k, i] for i in range(4)})
             w.writerow(row)
+
+
+def _still_log(pose: tuple[float, float, float], forces_n: float, noise: float = 0.0) -> StepLog:
+    """120 s at 10 Hz of a vehicle that stays at `pose`, `noise` x (1 cm, 5 mrad) of white
+    noise on the measured pose, the same force on every thruster."""
+    rng = np.random.default_rng(3)
+    pose_m = np.array(pose) + noise * rng.normal(0.0, [0.01, 0.01, 0.005], (1200, 3))
+    return StepLog(np.arange(1200) * 0.1, np.full((1200, 4), forces_n), pose_m)
+
+
+STILL = "the vehicle did not move (x, y, yaw std "
+DRIFTING = StepLog(  # 5 cm/s in surge, thrusters off
+    np.arange(1200) * 0.1, np.zeros((1200, 4)), np.outer(np.arange(1200) * 0.005, [1, 0, 0])
+)
+
+
+@pytest.mark.parametrize(
+    ("log", "why"),
+    [
+        pytest.param(_still_log((0, 0, 0), 0.0), STILL + "0.0 mm, 0.0 mm, 0.0 mrad", id="zeros"),
+        pytest.param(_still_log((0, 0, 0), 0.0, noise=1.0), STILL + "10.", id="noise"),
+        pytest.param(_still_log((1.5, -2, 3.1), 0.0), STILL + "0.0 mm, 0.0 mm", id="constant"),
+        pytest.param(_still_log((1.5, -2, 3.1), 5.0, noise=0.1), STILL + "1.0 mm", id="pinned"),
+        pytest.param(DRIFTING, "no thrust logged (all forces 0 N)", id="drifting"),
+    ],
+)
+def test_a_log_of_a_vehicle_that_does_not_move_is_refused_in_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], log: StepLog, why: str
+) -> None:
+    """`identify --from-log` on a step log where nothing moves (or nothing pushes): one line
+    saying so, exit 2, no file, no NaN (the fit of such a log has no finite uncertainty)."""
+    steps = tmp_path / "steps.csv"
+    _write_daemon_log(steps, log)
+    out = tmp_path / "v.yaml"
+    assert main(["identify", "--from-log", str(steps), "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    assert why in captured.err and captured.err.rstrip().endswith(": nothing to identify")
+    assert captured.err.count("\n") == 1 and "nan" not in captured.err.lower()
+    assert "Traceback" not in captured.err and not out.exists()
+
+
+def test_small_clean_motion_is_no_motionless_log() -> None:
+    """A 2 mm sine without noise is far more spread than its step-to-step scatter: it goes
+    to the fit, which judges it (`motionless` refuses only noise about one pose)."""
+    t = np.arange(1200) * 0.1
+    pose = np.column_stack([0.002 * np.sin(2 * np.pi * 0.1 * t), 0 * t, 0 * t])
+    assert motionless(StepLog(t, np.ones((1200, 4)), pose), 0.01, 0.005) == ""
+    assert motionless(_still_log((0.0, 0.0, 0.0), 1.0, noise=1.0), 0.01, 0.005) != ""
+
+
+def test_a_force_that_is_not_finite_in_a_step_log_is_an_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log = _still_log((0.0, 0.0, 0.0), 1.0, noise=1.0)
+    log.forces_n[0, 1] = np.nan
+    log.forces_n[500, 2] = np.inf
+    steps = tmp_path / "steps.csv"
+    _write_daemon_log(steps, log)
+    assert main(["identify", "--from-log", str(steps), "--out", str(tmp_path / "v.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert (
+        "a time or force not finite on 2 of 1200 flown rows, the first at time_boot_ms 10000" in err
+    )
+    assert "Traceback" not in err
 
 
 @pytest.mark.slow

@@ -93,9 +93,9 @@ def test_a_programme_that_excites_nothing_is_refused_with_the_reason(tmp_path: P
     out = tmp_path / "vehicle.yaml"
     report = run_fit(_request(run.log(), truth, out))
     assert not report.accepted and not out.exists()
-    assert report.texts[-1].startswith("identify refused: ")
-    assert report.texts[-1].startswith("identify refused: not identified: m_x (relative")
-    assert "I_z (relative" in report.texts[-1] and len(report.texts[-1]) <= 200
+    assert report.texts[-1].startswith("identify refused: the vehicle did not move (")
+    assert report.texts[-1].endswith(" and no thrust logged: nothing to identify")
+    assert len(report.texts[-1]) <= 200
 
 
 def test_identify_section_is_strict() -> None:
