@@ -28,6 +28,10 @@ IDENT = CLAIMS + "test_identification_facts"
 BLUEROV2 = "tests/unit/test_bluerov2_model.py::"
 SIM_CLI = "tests/integration/test_sim_cli.py::"
 GUARD_E2E = "tests/integration/test_guard.py::"
+GUARD_MAV = GUARD_E2E + "test_guard_stops_the_daemon_over_mavlink_within_10_s"
+SIM_IDENTIFY = SIM_CLI + "test_sim_identify_in_process_then_tracks_the_circle"
+SIM_IDENTIFY_MAV = SIM_CLI + "test_sim_identify_through_the_daemon_then_tracks_the_circle"
+IDENTIFY_BOUNDS = "<= 2.5 mm, <= 0.05 deg, MPC >= 5x DOBMPC and >= 120 mm"
 NAV_FLIGHTS = "tests/integration/test_navigation_flights.py::"
 BENCH = "tests/integration/test_benchmarks.py::test_bench_meets_its_targets"
 SITL_BENCH = "tests/integration/test_sitl_protocol.py::test_paper_scenario_of_120_s_runs_within_4_s_in_lockstep"  # noqa: E501
@@ -72,26 +76,44 @@ FIGURES: tuple[Figure, ...] = (
         ">= 0.1 m, saturated >= 50 %",
     ),
     held(
+        '| bluerov2, MAVLink | paper | stopped within {10} s: "control unstable: ..." |',
+        GUARD_MAV + "[bluerov2]",
+        "<= 10 s, the text starts control unstable: and names identify",
+    ),
+    held(
         '| light_yaw, MAVLink | paper | stopped within {10} s: "control unstable: ..." |',
         SIM_CLI + "test_sim_against_another_world_and_vehicle_file",
         "stopped_at_s <= 10 s, message starts control unstable:",
     ),
     held(
+        "| bluerov2, MAVLink | identified with `--identify` (base: paper) | {1.42} (yaw {0.018}"
+        " deg) | {147} |",
+        SIM_IDENTIFY_MAV + "[bluerov2]",
+        IDENTIFY_BOUNDS,
+    ),
+    held(
         "| light_yaw, MAVLink | identified with `--identify` (base: paper) | {1.82} (yaw {0.030}"
         " deg) | {172} |",
-        SIM_CLI + "test_sim_identify_through_the_daemon_then_tracks_the_world_light_in_yaw",
-        "<= 2.5 mm, <= 0.05 deg, MPC >= 5x DOBMPC and >= 120 mm",
+        SIM_IDENTIFY_MAV + "[light_yaw]",
+        IDENTIFY_BOUNDS,
     ),
     held("(seed {1}, {120} s, RMS over [{30} s, {120} s];", SCENARIO, CONFIG),
+    held(
+        "the daemon's loop guard, {3.1}-{3.3} s after the start in both worlds)",
+        GUARD_MAV,
+        "<= 10 s",
+    ),
     held(
         "(<= {3.5} mm; >= {0.1} m and saturated",
         BLUEROV2 + "test_dobmpc_with_the_paper_file_loses_the_bluerov2_world",
         "= the tests' bounds",
     ),
+    held("`tests/integration/test_guard.py` in both worlds (<= {10} s)", GUARD_MAV, "LIMIT_S = 10"),
     held(
-        "`tests/integration/test_guard.py` (<= {10} s).)",
-        GUARD_E2E + "test_guard_stops_the_daemon_over_mavlink_within_10_s",
-        "LIMIT_S = 10",
+        "in both worlds (<= {2.5} mm, <= {0.05} deg, MPC >= {5}x DOBMPC and >= {120} mm; five runs"
+        " in bluerov2: {1.40}-{1.44} mm, {0.017}-{0.018} deg, MPC {145}-{149} mm).)",
+        SIM_IDENTIFY_MAV,
+        "= the test's bounds; the runs within them",
     ),
     # Results
     held("## Results (seed {1})", SCENARIO, "the default seed"),
@@ -262,9 +284,14 @@ FIGURES: tuple[Figure, ...] = (
         "DOBMPC {1.8} mm position RMS and {0.031} deg yaw RMS over [{30} s, {120} s], the MPC"
         " baseline {170} mm (`tests/integration/test_sim_cli.py`; three runs: {1.77}-{1.82} mm,"
         " {169}-{173} mm)",
-        "tests/integration/test_sim_cli.py::"
-        "test_sim_identify_through_the_daemon_then_tracks_the_world_light_in_yaw",
-        "<= 2.5 mm, <= 0.05 deg, MPC >= 5x DOBMPC and >= 120 mm; the window = the scenario's",
+        SIM_IDENTIFY_MAV + "[light_yaw]",
+        IDENTIFY_BOUNDS + "; the window = the scenario's",
+    ),
+    held(
+        "DOBMPC {1.4} mm and {0.017} deg, the MPC baseline {147} mm (the same test; five runs:"
+        " {1.40}-{1.44} mm, {145}-{149} mm)",
+        SIM_IDENTIFY_MAV + "[bluerov2]",
+        IDENTIFY_BOUNDS,
     ),
     # Navigation sweeps
     name("from a DVL ({2}-{15} Hz)", "the sensors' published rates"),
@@ -298,6 +325,12 @@ FIGURES: tuple[Figure, ...] = (
     held("On time at {5} Hz the pairing costs a little ({0.7} -> {1.2} mm", NAV_SWEEP, "to 0.1 mm"),
     # Identification
     name("and the residual; exit {0} only when", "an exit code"),
+    held(
+        "the pose's spread within {3}x both the noise assumed",
+        IDENT,
+        "= motionless(still_factor)",
+    ),
+    name("in one line saying which (exit {2};", "an exit code"),
     name("Fossen's {3}-DOF form", "a model's name"),
     held("damping per axis ({9} parameters)", IDENT, "= identify.PARAMETERS"),
     held("the log is cut into {5} s segments", IDENT, "= fit(segment_s)"),
@@ -336,6 +369,13 @@ FIGURES: tuple[Figure, ...] = (
         "= the test's bounds",
     ),
     held(
+        "| bluerov2 | every step, noise-free | {0.0002} % | {0.002} % (d_u, d_uu, d_vv, d_rr); d_v,"
+        " d_r ({0} in Table A1) at {6.4e-4} N s/m and {3.0e-6} N m s/rad | <= {0.01} %; d_v, d_r"
+        " under {1e-5} of the quadratic term at {0.5} m/s, {1.2} rad/s |",
+        "tests/unit/test_identify.py::test_bluerov2_world_noise_free_within_a_hundredth_of_a_percent",
+        "<= 1e-4 (0.01 %); d_v, d_r <= 1e-5 x the quadratic term at ExcitationLimits' speeds",
+    ),
+    held(
         "| bluerov2 | {5} Hz, {1} cm white noise | {0.91} % | {3.1} % (d_u, d_uu, d_vv, d_rr);"
         " d_v, d_r ({0} in Table A1) refused | <= {4.5} % |",
         "tests/unit/test_identify.py::test_bluerov2_world_with_noise_and_its_zero_damping_terms_refused",
@@ -350,9 +390,11 @@ FIGURES: tuple[Figure, ...] = (
     held("over [{30} s, {120} s] and the MPC", SCENARIO, CONFIG),
     held("against the world's {16} kg, and", WORLDS, CONFIG),
     held(
-        "(held by `tests/integration/test_sim_cli.py`: <= {5} mm, <= {0.1} deg, MPC >= {5}x)",
-        SIM_CLI + "test_sim_identify_in_process_then_tracks_the_world_light_in_yaw",
-        "= the test's bounds",
+        "baseline's: {1.91} mm, {0.030} deg, MPC {175} mm; with `configs/worlds/bluerov2.yaml`"
+        " {1.54} mm, {0.015} deg, MPC {152} mm (held by `tests/integration/test_sim_cli.py` in"
+        " both worlds: <= {2.5} mm, <= {0.05} deg, MPC >= {5}x DOBMPC and >= {120} mm)",
+        SIM_IDENTIFY,
+        IDENTIFY_BOUNDS + " (in process, repeatable to the digit)",
     ),
     # Architecture
     held(
@@ -461,7 +503,7 @@ FIGURES: tuple[Figure, ...] = (
         "fires at t <= 10 s",
     ),
     held(
-        "(`tests/integration/test_guard.py`, limit {10} s).",
+        "(`tests/integration/test_guard.py`, both worlds, limit {10} s).",
         GUARD_E2E + "test_guard_stops_the_daemon_over_mavlink_within_10_s",
         "LIMIT_S = 10",
     ),

@@ -4,6 +4,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -137,57 +138,56 @@ def test_sim_in_process_takes_the_world_and_vehicle_files(tmp_path: Path) -> Non
 IDENTIFY_WORLDS = ("light_yaw", "bluerov2")
 
 
-@pytest.mark.parametrize("world", IDENTIFY_WORLDS)
-def test_sim_identify_in_process_then_tracks_the_circle(tmp_path: Path, world: str) -> None:
-    """`sim --identify`: the programme flown in process in the world (with its current), the
-    fitted file written and then flown: DOBMPC within 5 mm and 0.1 deg over [30 s, 120 s],
-    the MPC baseline at least 5x worse. Measured when written: light_yaw DOBMPC 1.91 mm and
-    0.030 deg, the MPC baseline 175 mm; bluerov2 1.54 mm and 0.015 deg, 152 mm."""
-    out = tmp_path / "out"
+def identify_and_track(
+    out: Path, world: str, *flags: str
+) -> tuple[dict[str, dict[str, Any]], str, str]:
+    """`sim --identify [flags] --world W --out OUT`: it exits 0 having written and flown
+    OUT/identified_vehicle.yaml; its metrics, output and that file's text."""
+    world_file = str(CONFIGS / "worlds" / f"{world}.yaml")
     result = run_sim(
-        "--in-process", "--identify", "--out", str(out),
-        "--world", str(CONFIGS / "worlds" / f"{world}.yaml"),
-        timeout_s=600.0,
-    )  # fmt: skip
+        *flags, "--identify", "--out", str(out), "--world", world_file, timeout_s=900.0
+    )
     assert result.returncode == 0, result.stderr
     assert "I_z" in result.stdout and "identified_vehicle.yaml" in result.stdout
     text = (out / "identified_vehicle.yaml").read_text()
     assert "identified effective (rigid + added) yaw inertia" in text
-    metrics = json.loads((out / "metrics.json").read_text())
+    return json.loads((out / "metrics.json").read_text()), result.stdout, text
+
+
+def assert_tracks(metrics: dict[str, dict[str, Any]], label: str) -> None:
+    """DOBMPC within 2.5 mm and 0.05 deg over [30 s, 120 s] (5 mm and 0.1 deg required), the
+    MPC baseline at least 5x worse and at least 120 mm."""
     dob, mpc = metrics["dobmpc"], metrics["mpc"]
-    print(f"\n{world}, identified: DOBMPC {dob['pos_err_rms_m'] * 1e3:.2f} mm, "
+    print(f"\n{label}: DOBMPC {dob['pos_err_rms_m'] * 1e3:.2f} mm, "
           f"{np.degrees(dob['yaw_err_rms_rad']):.4f} deg, MPC "
           f"{mpc['pos_err_rms_m'] * 1e3:.1f} mm")  # fmt: skip
-    assert dob["pos_err_rms_m"] <= 5e-3
-    assert np.degrees(dob["yaw_err_rms_rad"]) <= 0.1
-    assert mpc["pos_err_rms_m"] >= 5 * dob["pos_err_rms_m"]
+    assert dob["pos_err_rms_m"] <= 2.5e-3
+    assert np.degrees(dob["yaw_err_rms_rad"]) <= 0.05
+    assert mpc["pos_err_rms_m"] >= max(5 * dob["pos_err_rms_m"], 0.12)
+
+
+@pytest.mark.parametrize("world", IDENTIFY_WORLDS)
+def test_sim_identify_in_process_then_tracks_the_circle(tmp_path: Path, world: str) -> None:
+    """`sim --in-process --identify`: the programme flown in process in the world (with its
+    current), the fitted file written and then flown. Measured when written (in process the
+    runs repeat to the digit): light_yaw DOBMPC 1.91 mm and 0.030 deg, the MPC baseline
+    175 mm; bluerov2 1.54 mm and 0.015 deg, 152 mm."""
+    metrics, _, _ = identify_and_track(tmp_path / "out", world, "--in-process")
+    assert metrics["dobmpc"]["mode"] == "in-process"
+    assert_tracks(metrics, f"{world}, identified in process")
 
 
 @pytest.mark.parametrize("world", IDENTIFY_WORLDS)
 def test_sim_identify_through_the_daemon_then_tracks_the_circle(tmp_path: Path, world: str) -> None:
     """`sim --identify` over MAVLink: the programme flown by a daemon against the lockstep
     SITL in the world (its current in), the file the daemon wrote taken as
-    OUT/identified_vehicle.yaml and flown over MAVLink. Measured when written, over
-    [30 s, 120 s]: light_yaw DOBMPC 1.77-1.82 mm and 0.028-0.031 deg, the MPC baseline 169-173 mm;
-    bluerov2 DOBMPC 1.41-1.44 mm and 0.017-0.018 deg, the MPC baseline 146-149 mm."""
+    OUT/identified_vehicle.yaml and flown over MAVLink. Measured when written: light_yaw
+    DOBMPC 1.77-1.82 mm and 0.028-0.031 deg, the MPC baseline 169-173 mm; bluerov2 DOBMPC
+    1.40-1.44 mm and 0.017-0.018 deg, the MPC baseline 145-149 mm."""
     out = tmp_path / "out"
-    result = run_sim(
-        "--identify", "--out", str(out), "--world", str(CONFIGS / "worlds" / f"{world}.yaml"),
-        timeout_s=900.0,
-    )  # fmt: skip
-    assert result.returncode == 0, result.stderr
-    assert "SITL + daemon + identify --connect" in result.stdout
-    assert f"identify accepted: wrote {(out / 'identified_vehicle.yaml').resolve()}" in (
-        result.stdout
-    )
-    text = (out / "identified_vehicle.yaml").read_text()
+    metrics, stdout, text = identify_and_track(out, world)
+    assert "SITL + daemon + identify --connect" in stdout
+    assert f"identify accepted: wrote {(out / 'identified_vehicle.yaml').resolve()}" in stdout
     assert "the daemon's identification programme" in text
-    metrics = json.loads((out / "metrics.json").read_text())
-    dob, mpc = metrics["dobmpc"], metrics["mpc"]
-    assert dob["mode"] == "sitl+daemon over UDP"
-    print(f"\n{world}, identified by the daemon: DOBMPC {dob['pos_err_rms_m'] * 1e3:.2f} mm, "
-          f"{np.degrees(dob['yaw_err_rms_rad']):.4f} deg, MPC "
-          f"{mpc['pos_err_rms_m'] * 1e3:.1f} mm")  # fmt: skip
-    assert dob["pos_err_rms_m"] <= 2.5e-3
-    assert np.degrees(dob["yaw_err_rms_rad"]) <= 0.05
-    assert mpc["pos_err_rms_m"] >= max(5 * dob["pos_err_rms_m"], 0.12)
+    assert metrics["dobmpc"]["mode"] == "sitl+daemon over UDP"
+    assert_tracks(metrics, f"{world}, identified by the daemon")

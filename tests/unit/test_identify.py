@@ -105,10 +105,11 @@ def test_bluerov2_world_noise_free_within_a_hundredth_of_a_percent() -> None:
     assert max(errors.values()) <= 1e-4  # 1.6e-5 measured (d_vv); 10 % is the requirement
     # Table A1 has no linear sway or yaw damping. Without noise the fit puts them at
     # 6.4e-4 N s/m and 3.0e-6 N m s/rad, accepted (relative standard deviation 7 %): at the
-    # programme's speed bounds, under 1e-4 of the quadratic term's force.
+    # programme's speed bounds, under 1e-5 of the quadratic term's force (0.6 and 0.16 of
+    # that bound).
     limits = ExcitationLimits()
-    assert zero["d_v"] <= 1e-4 * -truth.Y_vv * limits.max_speed_m_s
-    assert zero["d_r"] <= 1e-4 * -truth.N_rr * limits.max_yaw_rate_rad_s
+    assert zero["d_v"] <= 1e-5 * -truth.Y_vv * limits.max_speed_m_s
+    assert zero["d_r"] <= 1e-5 * -truth.N_rr * limits.max_yaw_rate_rad_s
     assert result.pos_residual_rms_m <= 1e-4
 
 

@@ -195,9 +195,9 @@ def test_check_and_power_on_facts() -> None:
 
 
 def test_identification_facts() -> None:
-    """Identification: 9 parameters, 5 s segments, 10 % refusal bound; the multisine's four
-    frequencies per axis (0.03-0.6 Hz, none shared) and its bounds: 30 N, 30 N, 1.5 N m,
-    0.5 m/s, 1.2 rad/s, 4 m, <= 120 s."""
+    """Identification: 9 parameters, 5 s segments, 10 % refusal bound, a motionless log within
+    3x the noise; the multisine's four frequencies per axis (0.03-0.6 Hz, none shared) and its
+    bounds: 30 N, 30 N, 1.5 N m, 0.5 m/s, 1.2 rad/s, 4 m, <= 120 s."""
     import inspect
 
     from rov_companion.control import excitation, identify
@@ -205,6 +205,7 @@ def test_identification_facts() -> None:
     assert len(identify.PARAMETERS) == 9
     fit = inspect.signature(identify.fit).parameters
     assert (fit["segment_s"].default, fit["max_relative_std"].default) == (5.0, 0.1)
+    assert inspect.signature(identify.motionless).parameters["still_factor"].default == 3.0
     freqs = [f for axis in excitation.FREQUENCIES_HZ for f in axis]
     assert all(len(axis) == 4 for axis in excitation.FREQUENCIES_HZ)
     assert (min(freqs), max(freqs)) == (0.03, 0.6) and len(set(freqs)) == len(freqs)
