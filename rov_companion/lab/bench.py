@@ -1,10 +1,10 @@
 """`rov-companion bench`: time the controller step on the paper scenario and compare solvers.
 
 Runs DOBMPC on the paper's circle against the truth model and records, per step, the whole
-controller step (observer + FBL + QP), the QP solve alone and OSQP's iterations. A sample of the same QPs is then
-solved by scipy's SLSQP (the SQP family the paper used) and by Clarabel (an interior-point
-solver) at tight tolerance, and the costs are compared. The step with delay compensation
-(`compensated_step_times`) is timed as well. Prints JSON.
+controller step (observer + FBL + QP), the QP solve alone and OSQP's iterations. A sample of
+the same QPs is then solved by scipy's SLSQP (the SQP family the paper used) and by Clarabel
+(an interior-point solver) at tight tolerance, and the costs are compared. The step with delay
+compensation (`compensated_step_times`) is timed as well. Prints JSON.
 
 Clarabel is not a dependency of the base install (`pip install -e '.[bench]'` adds it):
 without it the Clarabel comparison is skipped, SLSQP is compared with OSQP instead, and one

@@ -6,9 +6,9 @@ is flown against a world in still water; the pose is logged every step noise-fre
 other step (5 Hz) with 1 cm of white position noise. Each fitted parameter is compared with
 the truth's: effective mass m - X_udot, m - Y_vdot, I_z - N_rdot, damping -X_u ... -N_rr.
 The known rigid body (mass, CG) is the truth's unless stated. Figures measured when written:
-noise-free every parameter within 0.005 %; with noise the masses and yaw inertia within
-0.6 % (light_yaw world) and 1 % (BlueROV2 world), the damping within 16 % (linear sway, the
-weakest) and 3 %.
+noise-free every parameter within 0.005 % (light_yaw world) and 0.002 % (BlueROV2 world);
+with noise the masses and yaw inertia within 0.6 % and 1 %, the damping within 16 % (linear
+sway, the weakest) and 3 %.
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ from rov_companion.control.identify import (
     KnownRigidBody,
     StepLog,
     fit,
+    motionless,
     read_step_log,
 )
 from rov_companion.control.model import ThrusterGeometry
@@ -93,6 +94,26 @@ def test_noise_free_every_parameter_within_a_hundredth_of_a_percent() -> None:
 
 
 @pytest.mark.slow
+def test_bluerov2_world_noise_free_within_a_hundredth_of_a_percent() -> None:
+    truth = _calm("bluerov2.yaml")
+    result = _fit(truth)
+    errors = _errors(result, truth)
+    zero = {n: result.value(n) for n in ("d_v", "d_r")}
+    print(f"\nBlueROV2, noise-free: {max(errors.values()):.2e} max relative error; {zero}")
+    assert result.accepted
+    assert set(errors) == {"m_x", "m_y", "I_z", "d_u", "d_uu", "d_vv", "d_rr"}
+    assert max(errors.values()) <= 1e-4  # 1.6e-5 measured (d_vv); 10 % is the requirement
+    # Table A1 has no linear sway or yaw damping. Without noise the fit puts them at
+    # 6.4e-4 N s/m and 3.0e-6 N m s/rad, accepted (relative standard deviation 7 %): at the
+    # programme's speed bounds, under 1e-5 of the quadratic term's force (0.6 and 0.16 of
+    # that bound).
+    limits = ExcitationLimits()
+    assert zero["d_v"] <= 1e-5 * -truth.Y_vv * limits.max_speed_m_s
+    assert zero["d_r"] <= 1e-5 * -truth.N_rr * limits.max_yaw_rate_rad_s
+    assert result.pos_residual_rms_m <= 1e-4
+
+
+@pytest.mark.slow
 def test_one_centimetre_noise_at_5_hz_masses_within_1_and_damping_within_20_percent() -> None:
     truth = _calm("light_yaw.yaml")
     result = _fit(truth, pos_std_m=0.01, sample_every=2)
@@ -154,6 +175,70 @@ def _write_daemon_log(path: Path, log: StepLog) -> None:
             )
             row.update({f"f{i + 1}_n": log.forces_n[k, i] for i in range(4)})
             w.writerow(row)
+
+
+def _still_log(pose: tuple[float, float, float], forces_n: float, noise: float = 0.0) -> StepLog:
+    """120 s at 10 Hz of a vehicle that stays at `pose`, `noise` x (1 cm, 5 mrad) of white
+    noise on the measured pose, the same force on every thruster."""
+    rng = np.random.default_rng(3)
+    pose_m = np.array(pose) + noise * rng.normal(0.0, [0.01, 0.01, 0.005], (1200, 3))
+    return StepLog(np.arange(1200) * 0.1, np.full((1200, 4), forces_n), pose_m)
+
+
+STILL = "the vehicle did not move (x, y, yaw std "
+DRIFTING = StepLog(  # 5 cm/s in surge, thrusters off
+    np.arange(1200) * 0.1, np.zeros((1200, 4)), np.outer(np.arange(1200) * 0.005, [1, 0, 0])
+)
+
+
+@pytest.mark.parametrize(
+    ("log", "why"),
+    [
+        pytest.param(_still_log((0, 0, 0), 0.0), STILL + "0.0 mm, 0.0 mm, 0.0 mrad", id="zeros"),
+        pytest.param(_still_log((0, 0, 0), 0.0, noise=1.0), STILL + "10.", id="noise"),
+        pytest.param(_still_log((1.5, -2, 3.1), 0.0), STILL + "0.0 mm, 0.0 mm", id="constant"),
+        pytest.param(_still_log((1.5, -2, 3.1), 5.0, noise=0.1), STILL + "1.0 mm", id="pinned"),
+        pytest.param(DRIFTING, "no thrust logged (all forces 0 N)", id="drifting"),
+    ],
+)
+def test_a_log_of_a_vehicle_that_does_not_move_is_refused_in_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], log: StepLog, why: str
+) -> None:
+    """`identify --from-log` on a step log where nothing moves (or nothing pushes): one line
+    saying so, exit 2, no file, no NaN (the fit of such a log has no finite uncertainty)."""
+    steps = tmp_path / "steps.csv"
+    _write_daemon_log(steps, log)
+    out = tmp_path / "v.yaml"
+    assert main(["identify", "--from-log", str(steps), "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    assert why in captured.err and captured.err.rstrip().endswith(": nothing to identify")
+    assert captured.err.count("\n") == 1 and "nan" not in captured.err.lower()
+    assert "Traceback" not in captured.err and not out.exists()
+
+
+def test_small_clean_motion_is_no_motionless_log() -> None:
+    """A 2 mm sine without noise is far more spread than its step-to-step scatter: it goes
+    to the fit, which judges it (`motionless` refuses only noise about one pose)."""
+    t = np.arange(1200) * 0.1
+    pose = np.column_stack([0.002 * np.sin(2 * np.pi * 0.1 * t), 0 * t, 0 * t])
+    assert motionless(StepLog(t, np.ones((1200, 4)), pose), 0.01, 0.005) == ""
+    assert motionless(_still_log((0.0, 0.0, 0.0), 1.0, noise=1.0), 0.01, 0.005) != ""
+
+
+def test_a_force_that_is_not_finite_in_a_step_log_is_an_error(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log = _still_log((0.0, 0.0, 0.0), 1.0, noise=1.0)
+    log.forces_n[0, 1] = np.nan
+    log.forces_n[500, 2] = np.inf
+    steps = tmp_path / "steps.csv"
+    _write_daemon_log(steps, log)
+    assert main(["identify", "--from-log", str(steps), "--out", str(tmp_path / "v.yaml")]) == 2
+    err = capsys.readouterr().err
+    assert (
+        "a time or force not finite on 2 of 1200 flown rows, the first at time_boot_ms 10000" in err
+    )
+    assert "Traceback" not in err
 
 
 @pytest.mark.slow
