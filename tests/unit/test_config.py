@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import typing
 from pathlib import Path
 from typing import Any
 
@@ -326,3 +327,17 @@ def test_web_page_is_off_by_default_and_on_with_listen_and_token() -> None:
         "127.0.0.1:9200",
         CONFIGS / "web.token",
     )
+
+
+def test_ardusub_mode_numbers_agree_with_pymavlink_and_the_sitl() -> None:
+    """The daemon's and the SITL's ArduSub mode tables are written apart (the SITL imports
+    nothing of the daemon): both against pymavlink's own ArduSub table."""
+    from pymavlink import mavutil
+
+    from rov_companion.daemon.config import ARDUSUB_MODES, ModeName
+    from sitl.autopilot.modes import MODES
+
+    pymavlink_modes = {name: number for number, name in mavutil.mode_mapping_sub.items()}
+    assert ARDUSUB_MODES == pymavlink_modes
+    assert set(typing.get_args(ModeName)) == set(ARDUSUB_MODES)
+    assert {name: MODES[name] for name in pymavlink_modes} == pymavlink_modes
