@@ -192,6 +192,14 @@ def main_sim(args: argparse.Namespace, started_s: float | None = None) -> int:
         else:
             metrics[name] = run_metrics(log, scenario)
             logs.append(log)
+            if log.guard_verdict is not None and log.guard_time_s is not None:
+                # In process the run goes on; the daemon would have stopped here.
+                print(
+                    f"{name}: the loop guard would have stopped the daemon at "
+                    f"t = {log.guard_time_s:.1f} s: {log.guard_verdict.status_text}"
+                )
+                metrics[name]["guard_stop_s"] = log.guard_time_s
+                metrics[name]["guard"] = log.guard_verdict.status_text
         metrics[name]["mode"] = "in-process" if args.in_process else "sitl+daemon over UDP"
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     if logs:

@@ -131,6 +131,23 @@ def test_sim_in_process_takes_the_world_and_vehicle_files(tmp_path: Path) -> Non
     bad = run_sim("--in-process", "--out", str(out), "--world", str(tmp_path / "none.yaml"))
     assert bad.returncode == 2
     assert "none.yaml" in bad.stderr and "Traceback" not in bad.stderr
+    assert "loop guard" not in result.stdout
+    assert "guard_stop_s" not in json.loads((out / "metrics.json").read_text())["dobmpc"]
+
+
+def test_sim_in_process_says_where_the_loop_guard_would_stop_the_daemon(tmp_path: Path) -> None:
+    """In process the run goes on past the guard's verdict (the figures show the broken loop);
+    `sim` says when and why the daemon would have stopped it: light_yaw with the paper's file."""
+    out = tmp_path / "out"
+    result = run_sim(
+        "--in-process", "--out", str(out), "--controllers", "dobmpc", "--duration", "40",
+        "--world", str(CONFIGS / "worlds" / "light_yaw.yaml"),
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert "dobmpc: the loop guard would have stopped the daemon at t = " in result.stdout
+    dob = json.loads((out / "metrics.json").read_text())["dobmpc"]
+    assert 0.0 < dob["guard_stop_s"] <= 10.0
+    assert dob["guard"].startswith("control unstable: ") and "identify" in dob["guard"]
 
 
 # The worlds that the paper's file cannot fly (the loop guard stops it: tests/integration/
