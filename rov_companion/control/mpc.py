@@ -274,8 +274,10 @@ class DisturbanceMpc:
             np.zeros(6), np.full(4, p.thrust_min_n), np.full(4, p.thrust_max_n)
         )
         # Scaled bounds, rewritten in place each step where they change (stage 1's dynamics
-        # rows and the thrust rows).
+        # rows and the thrust rows), and those rows' scalings.
         self._lower, self._upper = E * lower, E * upper
+        self._E_first = E[:6]
+        self._E_thrust = E[n_e : n_e + n_u].reshape(N, nu_)
         self._solver = osqp.OSQP()
         self._solver.setup(
             P_csc,
@@ -374,12 +376,11 @@ class DisturbanceMpc:
         self.last_inputs = (np.asarray(E0, dtype=float), float(yaw_rad), lb_n, ub_n)
         E0_body = self._to_heading_frame(np.asarray(E0, dtype=float), yaw_rad)
         c2, s2 = math.cos(2 * yaw_rad), math.sin(2 * yaw_rad)
-        ne, nu_, E = self._n_e, self._n_u, self._E
+        ne, nu_ = self._n_e, self._n_u
         lower, upper = self._lower, self._upper
-        lower[:6] = upper[:6] = E[:6] * (self.A @ E0_body)
-        thrust_scale = E[ne : ne + nu_].reshape(N, 4)
-        lower[ne : ne + nu_] = (thrust_scale * np.asarray(lb_n, float)).ravel()
-        upper[ne : ne + nu_] = (thrust_scale * np.asarray(ub_n, float)).ravel()
+        lower[:6] = upper[:6] = self._E_first * (self.A @ E0_body)
+        lower[ne : ne + nu_] = (self._E_thrust * np.asarray(lb_n, float)).ravel()
+        upper[ne : ne + nu_] = (self._E_thrust * np.asarray(ub_n, float)).ravel()
         b0, bc, bs = self._Px_scaled
         self._solver.update(l=lower, u=upper, Px=b0 + c2 * bc + s2 * bs)
         if self._x_prev is not None and self._y_prev is not None:
@@ -387,7 +388,7 @@ class DisturbanceMpc:
             x0 = self._x_prev.copy()
             x0[: ne - 6] = self._x_prev[6:ne]
             x0[ne : ne + nu_ - 4] = self._x_prev[ne + 4 : ne + nu_]
-            self._solver.warm_start(x=x0 / self._D, y=self._c * self._y_prev / E)
+            self._solver.warm_start(x=x0 / self._D, y=self._c * self._y_prev / self._E)
         started = time.perf_counter()
         res = self._solver.solve(raise_error=False)
         elapsed = time.perf_counter() - started
@@ -395,7 +396,7 @@ class DisturbanceMpc:
         x = self._D * np.asarray(res.x, dtype=float)
         if status == STATUS_SOLVED and np.all(np.isfinite(x)):
             self._x_prev = x
-            self._y_prev = E * np.asarray(res.y, dtype=float) / self._c
+            self._y_prev = self._E * np.asarray(res.y, dtype=float) / self._c
             plan = x[ne : ne + nu_].reshape(N, 4)
             slacks = x[ne + nu_ :]
             cost = float(res.info.obj_val) / self._c

@@ -16,11 +16,11 @@ from rov_companion.control.controllers import Controller, VehicleState, make_con
 from rov_companion.control.delay import DelayCompensator
 from rov_companion.control.estimator import AttitudeSample, PositionSample, StateEstimator
 from rov_companion.control.excitation import ExcitationLimits, ExcitationProgramme
-from rov_companion.control.guard import LoopGuard, Verdict
+from rov_companion.control.guard import LoopGuard
 from rov_companion.control.identify import StepLog
 from rov_companion.control.model import HorizontalModel, ThrusterGeometry
 from rov_companion.control.observer import StaObserver
-from rov_companion.lab.scenario import FloatArray, RunLog, Scenario
+from rov_companion.lab.scenario import FloatArray, GuardStop, RunLog, Scenario
 from sitl.dynamics import TruthParams, TruthPlant, TruthState
 from sitl.navigation import NavigationConfig, NavigationModel, NavReport
 from sitl.sensors import NavMeasurement, SensorNoise, Sensors
@@ -143,7 +143,7 @@ def run_in_process(controller_name: str, scenario: Scenario) -> RunLog:
         thrust_max_n=mpc.thrust_max_n,
         period_s=scenario.dt_s,
     )
-    verdict: tuple[float, Verdict] | None = None
+    stop: GuardStop | None = None
     model = HorizontalModel(scenario.controller.rigid_body, scenario.controller.geometry)
     plant = TruthPlant(scenario.truth, np.array(scenario.eta0), seed=scenario.seed)
     navigation: _Navigation | ReportedNavigation = (
@@ -166,9 +166,9 @@ def run_in_process(controller_name: str, scenario: Scenario) -> RunLog:
         reference = scenario.trajectory.sample(t)
         step = controller.step(navigation.observe(t, truth), reference)
         navigation.applied(t, step.forces_n)
-        if verdict is None and step.ok and scenario.guard.enabled:
+        if stop is None and step.ok and scenario.guard.enabled:
             seen = guard.update(step.forces_n, step.d_hat, step.error)
-            verdict = None if seen is None else (t, seen)
+            stop = None if seen is None else GuardStop(t, seen)
         psi = float(truth.eta[2])
         d_true = plant.eta_ddot(step.forces_n) - model.known_acceleration(
             psi, truth.eta_dot, step.forces_n
@@ -207,8 +207,7 @@ def run_in_process(controller_name: str, scenario: Scenario) -> RunLog:
         slack_active=np.array(slack, dtype=bool),
         wall_time_s=wall,
         guard_watched=scenario.guard.enabled,
-        guard_time_s=None if verdict is None else verdict[0],
-        guard_verdict=None if verdict is None else verdict[1],
+        guard_stop=stop,
     )
 
 

@@ -85,6 +85,14 @@ class Scenario:
 
 
 @dataclass(frozen=True)
+class GuardStop:
+    """The loop guard's first verdict over a run, at control time `time_s` [s]."""
+
+    time_s: float
+    verdict: Verdict
+
+
+@dataclass(frozen=True)
 class RunLog:
     """Per-step record of a run (rows = control steps), truth and controller side by side."""
 
@@ -105,10 +113,9 @@ class RunLog:
     # Why the daemon stopped, when it stopped before the trajectory's end (over MAVLink).
     stop_reason: str = ""
     # The loop guard over a run in process: whether it was watched (off over MAVLink, where
-    # the daemon acts on it itself), and its first verdict with the control time [s] of it.
+    # the daemon acts on it itself), and its first verdict (None: it saw nothing).
     guard_watched: bool = False
-    guard_time_s: float | None = None
-    guard_verdict: Verdict | None = None
+    guard_stop: GuardStop | None = None
 
     def errors(self) -> FloatArray:
         """Truth tracking error [x, y, yaw wrapped] per step."""

@@ -192,14 +192,15 @@ def main_sim(args: argparse.Namespace, started_s: float | None = None) -> int:
         else:
             metrics[name] = run_metrics(log, scenario)
             logs.append(log)
-            if log.guard_verdict is not None and log.guard_time_s is not None:
+            stop = log.guard_stop
+            if stop is not None:
                 # In process the run goes on; the daemon would have stopped here.
+                text = stop.verdict.status_text
                 print(
                     f"{name}: the loop guard would have stopped the daemon at "
-                    f"t = {log.guard_time_s:.1f} s: {log.guard_verdict.status_text}"
+                    f"t = {stop.time_s:.1f} s: {text}"
                 )
-                metrics[name]["guard_stop_s"] = log.guard_time_s
-                metrics[name]["guard"] = log.guard_verdict.status_text
+                metrics[name].update(guard_stop_s=stop.time_s, guard=text)
         metrics[name]["mode"] = "in-process" if args.in_process else "sitl+daemon over UDP"
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     if logs:

@@ -44,10 +44,12 @@ def _bench(*args: str) -> dict[str, Any]:
     return result
 
 
+def _meets_step_targets(r: dict[str, Any]) -> bool:
+    return all(r[k] <= v for k, v in TIMING_TARGETS.items())
+
+
 def _meets_timing(r: dict[str, Any]) -> bool:
-    return all(r[k] <= v for k, v in TIMING_TARGETS.items()) and (
-        r["slsqp_over_controller_step_p50"] >= 10.0
-    )
+    return _meets_step_targets(r) and r["slsqp_over_controller_step_p50"] >= 10.0
 
 
 def test_bench_meets_its_targets() -> None:
@@ -85,8 +87,8 @@ def test_bench_on_the_bluerov2_model() -> None:
         assert 23 <= r["osqp_iterations_p50"] <= 27
         assert 80 <= r["osqp_iterations_p99"] <= 90
         assert r["osqp_solved_fraction"] == 1.0 and r["fallback_steps"] == 0
-        if all(r[k] <= v for k, v in TIMING_TARGETS.items()):
+        if _meets_step_targets(r):
             break
-    assert any(all(r[k] <= v for k, v in TIMING_TARGETS.items()) for r in runs), [
+    assert any(_meets_step_targets(r) for r in runs), [
         {k: r[k] for k in TIMING_TARGETS} for r in runs
     ]

@@ -312,13 +312,14 @@ def test_the_loop_guard_is_recorded_where_the_loop_breaks() -> None:
         if guard.update(log.forces_n[k], log.d_hat[k], error) is not None:
             first = float(t)
             break
-    assert first == stop_s == log.guard_time_s
+    assert log.guard_stop is not None
+    assert first == stop_s == log.guard_stop.time_s
 
 
 def test_no_guard_no_guard_columns() -> None:
     """A scenario with the guard off leaves the columns as not recorded."""
     log = run_in_process("pid", Scenario(duration_s=1.0, guard=GuardConfig(enabled=False)))
-    assert not log.guard_watched and log.guard_time_s is None
+    assert not log.guard_watched and log.guard_stop is None
 
 
 def test_task_scenario_applies_the_axes() -> None:

@@ -108,12 +108,12 @@ def run_one(task: RunTask) -> Row:
     }
     solver_failures = int(cast(int, m["solver_failures"]))
     if log.guard_watched:
-        verdict = log.guard_verdict
+        stop = log.guard_stop
         row.update(
-            guard_stopped=verdict is not None,
-            guard_stop_s=log.guard_time_s,
-            guard_symptom="" if verdict is None else verdict.symptom,
-            guard_reason="" if verdict is None else verdict.text,
+            guard_stopped=stop is not None,
+            guard_stop_s=None if stop is None else stop.time_s,
+            guard_symptom="" if stop is None else stop.verdict.symptom,
+            guard_reason="" if stop is None else stop.verdict.text,
         )
     row.update(
         figures,
