@@ -61,9 +61,11 @@ CASES = (
 @dataclass(frozen=True)
 class Flight:
     case: Case
-    pos_rms_m: float
+    pos_rms_m: float  # NaN when the daemon stopped the flight before the window
     pos_max_m: float
     step_periods_ms: np.ndarray  # differences of the steps' time_boot_ms
+    stopped: str = ""  # why the daemon stopped it early (its loop guard), "" if it flew on
+    stopped_at_s: float = float("nan")
 
 
 def fly(case: Case, work_dir: Path, seed: int = 1) -> Flight:
@@ -74,18 +76,26 @@ def fly(case: Case, work_dir: Path, seed: int = 1) -> Flight:
     log = sim_mavlink.fly(
         case.controller, PAPER_CIRCLE, trajectory, work_dir, seed, case.sitl_args, overrides
     )
-    m = tracking_metrics(log.time_s, log.eta_true, log.eta_ref, WINDOW_S)
     steps = sim_mavlink.read_csv_columns(work_dir / "steps.csv")
     periods = np.diff(np.asarray(steps["time_boot_ms"], dtype=float))
+    if log.stop_reason:
+        nan = float("nan")
+        return Flight(case, nan, nan, periods, log.stop_reason, float(log.time_s[-1]))
+    m = tracking_metrics(log.time_s, log.eta_true, log.eta_ref, WINDOW_S)
     return Flight(case, m["pos_err_rms_m"], m["pos_err_max_m"], periods)
 
 
 def row(f: Flight) -> str:
     comp = "on" if f.case.compensation == COMPENSATION else "off"
     p = f.step_periods_ms
+    if f.stopped:
+        symptom = f.stopped.removeprefix("control unstable: ").split(" and ")[0].split(" on ")[0]
+        errors = f"stopped at t = {f.stopped_at_s:.1f} s: control unstable ({symptom}) | -"
+    else:
+        errors = f"{f.pos_rms_m * 1e3:.2f} | {f.pos_max_m * 1e3:.1f}"
     return (
-        f"| {f.case.label} | {f.case.controller.upper()} | {comp} | {f.pos_rms_m * 1e3:.2f} | "
-        f"{f.pos_max_m * 1e3:.1f} | {np.median(p):.0f} ({np.min(p):.0f}-{np.max(p):.0f}) |"
+        f"| {f.case.label} | {f.case.controller.upper()} | {comp} | {errors} | "
+        f"{np.median(p):.0f} ({np.min(p):.0f}-{np.max(p):.0f}) |"
     )
 
 

@@ -495,12 +495,12 @@ FIGURES: tuple[Figure, ...] = (
     ),
     held("the paper's circle, truth over [{30} s, {120} s]),", SCENARIO, CONFIG),
     held(
-        "Every flight steps every {100} ms of vehicle time",
+        "The flights step every {100} ms of vehicle time",
         NAV_FLIGHTS + "test_150_ms_late_every_100_ms",
         "median = 100 ms, >= 99 % at 100 ms",
     ),
     held(
-        "differences), {5} Hz and `dvl` included.",
+        "differences), {5} Hz included;",
         NAV_FLIGHTS + "test_150_ms_late_5_hz_noisy_against_the_mpc_baseline",
         "the 5 Hz flights",
     ),

@@ -1,8 +1,8 @@
 """Late, slow and noisy navigation over MAVLink (real SITL and daemon, lockstep, 120 s flights).
 
 Figures measured on the SITL's truth over [30 s, 120 s] (README, "Late position samples"):
-150 ms late every 0.1 s 2.3 mm; 150 ms late at 5 Hz with 1 cm noise DOBMPC 4.9 mm (4.1-4.9 mm
-over runs), the MPC baseline 50 mm. Each flight takes 20-90 s of wall time.
+150 ms late every 0.1 s 1.65 mm; 150 ms late at 5 Hz with 1 cm noise DOBMPC 3.97 mm (4.1-4.9 mm
+over runs of earlier code), the MPC baseline 50 mm. Each flight takes 20-90 s of wall time.
 """
 
 from pathlib import Path
@@ -27,22 +27,24 @@ def _steps_every_100_ms(periods_ms: np.ndarray) -> None:
 
 def test_150_ms_late_every_100_ms(tmp_path: Path) -> None:
     f = fly(_case("150 ms late, 10 Hz", "dobmpc"), tmp_path)
+    assert not f.stopped, f.stopped
     print(f"DOBMPC, 150 ms late, 10 Hz: RMS {f.pos_rms_m * 1e3:.2f} mm")
     assert f.pos_rms_m <= 0.005  # target 5 mm
-    assert f.pos_rms_m <= 0.0035  # the README's 2.3 mm, within 50 %
+    assert f.pos_rms_m <= 0.0025  # the README's 1.65 mm, within 50 %
     _steps_every_100_ms(f.step_periods_ms)
 
 
 def test_150_ms_late_5_hz_noisy_against_the_mpc_baseline(tmp_path: Path) -> None:
     dob = fly(_case("150 ms late, 5 Hz, 1 cm", "dobmpc"), tmp_path / "dobmpc")
     mpc = fly(_case("150 ms late, 5 Hz, 1 cm", "mpc"), tmp_path / "mpc")
+    assert not dob.stopped and not mpc.stopped, (dob.stopped, mpc.stopped)
     print(
         f"150 ms late, 5 Hz, 1 cm: DOBMPC RMS {dob.pos_rms_m * 1e3:.2f} mm, "
         f"MPC {mpc.pos_rms_m * 1e3:.2f} mm ({mpc.pos_rms_m / dob.pos_rms_m:.1f}x)"
     )
     assert dob.pos_rms_m <= 0.015  # target 15 mm
-    assert dob.pos_rms_m <= 0.007  # the README's 4.9 mm, within 45 %
+    assert dob.pos_rms_m <= 0.0058  # the README's 3.97 mm, within 45 %
     assert 0.035 <= mpc.pos_rms_m <= 0.065  # the README's 50 mm, within 30 %
-    assert mpc.pos_rms_m >= 5.0 * dob.pos_rms_m  # target 5x (measured 10x)
+    assert mpc.pos_rms_m >= 5.0 * dob.pos_rms_m  # target 5x (measured 12.5x)
     _steps_every_100_ms(dob.step_periods_ms)
     _steps_every_100_ms(mpc.step_periods_ms)
