@@ -504,6 +504,11 @@ FIGURES: tuple[Figure, ...] = (
         NAV_FLIGHTS + "test_150_ms_late_5_hz_noisy_against_the_mpc_baseline",
         "the 5 Hz flights",
     ),
+    held(
+        "the `dvl` flights skip one tick in {1199}:",
+        NAV_FLIGHTS + "test_dvl_preset_steps_every_100_ms",
+        ">= 99 % at 100 ms",
+    ),
     # Safety model
     held("`RC_OVERRIDE_TIME` ({3} s by default,", SITL_FACTS, "= the SITL's ArduSub default"),
     held(

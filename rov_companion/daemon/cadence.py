@@ -5,10 +5,11 @@ When positions come once per control period (ArduSub's EKF output at the stream 
 step waits for the period's position as well as its attitude: a step on the attitude alone
 after a lost position would run the disturbance observer (eq. 7-9) on the estimator's
 extrapolated velocity, which biases D_hat. When positions come more slowly than the control
-period (a DVL at 2-5 Hz), waiting would slow the loop to the position rate, so the step follows
-the attitude and the estimator bridges the gap. The cadence is the median of the last few
-intervals between the instants the position samples describe (time_boot_ms), so one lost
-sample does not change it.
+period (a DVL at 2-5 Hz) or irregularly (a DVL at about 6 Hz), waiting would slow the loop to
+the position rate or skip ticks, so the step follows the attitude and the estimator bridges the
+gap. The cadence is the median of the last few intervals between the instants the position
+samples describe (time_boot_ms) and the share of them within a quarter period of the period,
+so one lost sample does not change it.
 
 Which position is the period's depends on the phase of the two streams, which the autopilot
 sets when each stream's rate is requested (a lost or retried request moves it). A position
@@ -31,11 +32,16 @@ INTERVALS_KEPT = 8
 INTERVALS_NEEDED = 3
 # A stream whose median interval is above this many control periods is slower than the loop.
 SLOW_FACTOR = 1.5
+# A stream comes once a period when at least this share of its intervals is within a quarter
+# period of the period: one lost sample does not change that, an irregular source (a DVL
+# whose interval wanders by +-50 % about 1.7 periods) is not taken for it when its median
+# dips to 1.5 periods.
+REGULAR_SHARE = 0.75
 
 
 class PositionCadence:
-    """The position stream seen by the control step: arrived this period, slow or not, and
-    whether it trails the attitude stream."""
+    """The position stream seen by the control step: arrived this period, once a period or not
+    (slower, or irregular), and whether it trails the attitude stream."""
 
     def __init__(self, period_ms: int) -> None:
         self._period_ms = period_ms
@@ -63,10 +69,16 @@ class PositionCadence:
 
     @property
     def slow(self) -> bool:
-        """Positions come more slowly than the control period."""
-        if len(self._intervals_ms) < INTERVALS_NEEDED:
+        """Positions do not come once a control period: more slowly (the median interval), or
+        too irregularly to wait for (`REGULAR_SHARE`)."""
+        intervals = self._intervals_ms
+        if len(intervals) < INTERVALS_NEEDED:
             return False
-        return statistics.median(self._intervals_ms) > SLOW_FACTOR * self._period_ms
+        if statistics.median(intervals) > SLOW_FACTOR * self._period_ms:
+            return True
+        quarter = self._period_ms / 4
+        regular = sum(abs(i - self._period_ms) <= quarter for i in intervals)
+        return regular < REGULAR_SHARE * len(intervals)
 
     @property
     def trails(self) -> bool:

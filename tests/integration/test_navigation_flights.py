@@ -48,3 +48,15 @@ def test_150_ms_late_5_hz_noisy_against_the_mpc_baseline(tmp_path: Path) -> None
     assert mpc.pos_rms_m >= 5.0 * dob.pos_rms_m  # target 5x (measured 12.5x)
     _steps_every_100_ms(dob.step_periods_ms)
     _steps_every_100_ms(mpc.step_periods_ms)
+
+
+def test_dvl_preset_steps_every_100_ms(tmp_path: Path) -> None:
+    """The `dvl` preset (an irregular position about every 1/6 s, late): the step follows the
+    attitude, one every 100 ms (the README: one tick skipped in 1199), and DOBMPC tracks
+    (the README's 7.2 mm, within 50 %)."""
+    f = fly(_case("dvl preset, 1 cm", "dobmpc"), tmp_path)
+    assert not f.stopped, f.stopped
+    off = int(np.sum(f.step_periods_ms != 100.0))
+    print(f"DOBMPC, dvl preset: RMS {f.pos_rms_m * 1e3:.2f} mm, {off} steps off 100 ms")
+    _steps_every_100_ms(f.step_periods_ms)
+    assert f.pos_rms_m <= 0.011

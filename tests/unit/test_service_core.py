@@ -1118,3 +1118,27 @@ def test_telemetry_carries_the_last_steps_reference_and_estimate() -> None:
     assert values["err_x"] == pytest.approx(float(last.step.error[0]), abs=0.0)
     # The paper's circle starts at the origin heading north and turns: the reference moves.
     assert values["ref_x"] > 0.0 and values["ref_yaw"] != 0.0
+
+
+def test_an_irregular_position_stream_is_followed_and_a_lossy_regular_one_waited_for() -> None:
+    """PositionCadence: a DVL-like stream (an interval of 83-250 ms, seeded) is never waited
+    for, in any window of its intervals (by the median alone it would be in 26 % of them);
+    a 10 Hz stream with 10 % of its samples lost is waited for in at least 95 % of them."""
+    from rov_companion.daemon.cadence import PositionCadence
+
+    rng = np.random.default_rng(3)
+    dvl, t_ms, slow = PositionCadence(100), 0, []
+    for k in range(600):
+        t_ms += int(rng.uniform(83, 250))
+        dvl.position(t_ms, None)
+        if k >= 8:
+            slow.append(dvl.slow)
+    assert all(slow)
+    rng = np.random.default_rng(4)
+    ekf, slow = PositionCadence(100), []
+    for k in range(2000):
+        if rng.random() >= 0.1:
+            ekf.position(100 * k, None)
+        if k >= 10:
+            slow.append(ekf.slow)
+    assert np.mean(slow) <= 0.05
