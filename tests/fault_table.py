@@ -1,9 +1,10 @@
-"""The README's table of fault cases, made from what the fault tests measure.
+"""The table of fault cases (docs/results/faults.md), made from what the fault tests measure.
 
 Each fault test prints one line per case with `report`: ``FAULT <case> <json figures>``,
 the figures carrying the test that measured them. `python -m tests.fault_table` runs the
 fault tests (about five minutes on two cores), reads those lines and each test's outcome
-(pytest's JUnit XML), and writes the table between the README's ``fault-table`` markers;
+(pytest's JUnit XML), and writes the table between the ``fault-table`` markers of
+docs/results/faults.md;
 `--print` shows it instead. The run's output and XML are kept in `out/fault_table/`;
 `--from-output FILE --junit FILE` renders a saved run again.
 
@@ -31,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
-README = REPO / "README.md"
+PAGE = REPO / "docs" / "results" / "faults.md"
 KEEP = REPO / "out" / "fault_table"
 BEGIN = "<!-- fault-table begin -->"
 END = "<!-- fault-table end -->"
@@ -382,7 +383,7 @@ def replace_section(text: str, table: str, stamp: str) -> str:
     """`text` with everything between the markers replaced by `stamp` and `table`."""
     head, sep, rest = text.partition(BEGIN)
     if not sep or END not in rest:
-        raise ValueError(f"README has no {BEGIN} ... {END} section")
+        raise ValueError(f"{PAGE} has no {BEGIN} ... {END} section")
     tail = rest.split(END, 1)[1]
     return f"{head}{BEGIN}\n{stamp}\n\n{table}\n{END}{tail}"
 
@@ -398,7 +399,7 @@ def _run_tests(output: Path, junit: Path) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tests.fault_table", description=__doc__)
-    ap.add_argument("--print", action="store_true", help="print the table, leave README")
+    ap.add_argument("--print", action="store_true", help="print the table, leave the page")
     ap.add_argument("--from-output", type=Path, help="pytest -s output of a run to render")
     ap.add_argument("--junit", type=Path, help="that run's --junitxml file")
     args = ap.parse_args(argv)
@@ -431,8 +432,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"Rendered by `python -m tests.fault_table --from-output` on {when} from a saved "
             "run; the figures are those of that run."
         )
-    README.write_text(replace_section(README.read_text(), table, stamp))
-    print(f"wrote the table of {len(cases)} cases to {README}", file=sys.stderr)
+    PAGE.write_text(replace_section(PAGE.read_text(), table, stamp))
+    print(f"wrote the table of {len(cases)} cases to {PAGE}", file=sys.stderr)
     return 0
 
 

@@ -1,8 +1,9 @@
 """Flights over MAVLink with late, slow and noisy navigation: SITL + daemon + CLI processes.
 
 The paper's circle (120 s), flown in lockstep by the real SITL and daemon, for the navigation
-cases of the README's table; the error is the SITL's truth over [30 s, 120 s]. Run
-`python -m tests.navigation_flights` for the table (a few minutes: each flight takes 20-40 s);
+cases of the table of docs/results/navigation.md; the error is the SITL's truth over [30 s,
+120 s]. Run `python -m tests.navigation_flights` for the table (a few minutes: each flight
+takes 20-40 s; `--write` also writes it between the page's ``navigation-flights`` markers);
 `tests/integration/test_navigation_flights.py` holds its figures.
 """
 
@@ -20,6 +21,8 @@ from rov_companion.lab.sim_metrics import tracking_metrics
 from rov_companion.trajectory.files import load_trajectory
 
 REPO = Path(__file__).resolve().parents[1]
+PAGE = REPO / "docs" / "results" / "navigation.md"
+BEGIN, END = "<!-- navigation-flights begin -->", "<!-- navigation-flights end -->"
 PAPER_CIRCLE = REPO / "configs" / "trajectories" / "paper_circle.yaml"
 WINDOW_S = (30.0, 120.0)
 NO_COMPENSATION: dict[str, Any] = {"pairing": False, "prediction": False}
@@ -102,12 +105,27 @@ def row(f: Flight) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="out/navigation_flights")
+    parser.add_argument("--write", action="store_true", help=f"write the table into {PAGE}")
     args = parser.parse_args(argv)
-    print("| navigation | controller | compensation | RMS [mm] | max [mm] | step period [ms] |")
-    print("|---|---|---|---|---|---|")
+    lines = [
+        "| navigation | controller | compensation | RMS [mm] | max [mm] | step period [ms] |",
+        "|---|---|---|---|---|---|",
+    ]
+    print(*lines, sep="\n")
     for i, case in enumerate(CASES):
-        print(row(fly(case, Path(args.out) / f"case{i}")), flush=True)
+        lines.append(row(fly(case, Path(args.out) / f"case{i}")))
+        print(lines[-1], flush=True)
+    if args.write:
+        PAGE.write_text(replace_section(PAGE.read_text(), "\n".join(lines)))
     return 0
+
+
+def replace_section(text: str, table: str) -> str:
+    """`text` with the table between the ``navigation-flights`` markers replaced."""
+    head, sep, rest = text.partition(BEGIN)
+    if not sep or END not in rest:
+        raise ValueError(f"{PAGE} has no {BEGIN} ... {END} section")
+    return f"{head}{BEGIN}\n{table}\n{END}{rest.split(END, 1)[1]}"
 
 
 if __name__ == "__main__":

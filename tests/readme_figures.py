@@ -1,6 +1,6 @@
-"""Every number in README.md, and what holds it.
+"""Every number in README.md and the documentation pages (docs/**/*.md), and what holds it.
 
-A number in the README's prose or tables is one of:
+A number in the prose or tables of README.md or of a page under docs/ is one of:
 - held by a test: the test asserts the figure within a band close to it (a measured figure
   claimed as 0.55 mm is held to <= 0.8 mm; a configuration fact is read from the shipped
   configuration and compared exactly); or
@@ -13,10 +13,12 @@ Numbers inside code (fenced blocks and backtick spans), link targets and HTML co
 not figures. The registry `FIGURES` has one line per figure (or per group of figures with one
 holder): the README's text around it, whitespace collapsed, with each figure it registers in
 braces, e.g. ``held("position RMS [mm] | {0.55} |", E2E + "test_x", "<= 0.8 mm")``. The text
-must occur in the README; every number outside code must be in braces in some registered
-text; every holder must name a test that exists. `python -m tests.readme_figures` lists each
-figure with its line, holder and band and exits 1 on a figure without a holder;
-tests/unit/test_readme_figures.py runs the same check in the suite.
+must occur in one of the documents; every number outside code must be in braces in some
+registered text; every holder must name a test that exists; a band given as `Band`s
+(tests/readme_bands.py) must be the bound its test asserts and hold its figure.
+`python -m tests.readme_figures` lists each figure with its file, line, holder and band and
+exits 1 on a figure without a holder; tests/unit/test_readme_figures.py runs the same check in
+the suite.
 """
 
 from __future__ import annotations
@@ -25,20 +27,32 @@ import argparse
 import ast
 import re
 import sys
-from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
+
+from tests.readme_bands import Band, band_problems
 
 REPO = Path(__file__).resolve().parents[1]
 README = REPO / "README.md"
+DOCS = REPO / "docs"
+
+
+def documents(repo: Path = REPO) -> list[Path]:
+    """README.md and every page of the documentation site."""
+    return [repo / "README.md", *sorted((repo / "docs").rglob("*.md"))]
+
+
 NOT_A_FIGURE = "not a figure"
 
 # Generated sections: marker name -> the command that writes it (and the test that checks
 # that it is what the command writes, where there is one).
 GENERATED: dict[str, str] = {
     "fault-table": "python -m tests.fault_table (tests/unit/test_fault_table.py)",
-    "navigation-flights": "python -m tests.navigation_flights "
+    "navigation-flights": "python -m tests.navigation_flights --write "
     "(its figures held by tests/integration/test_navigation_flights.py)",
+    "config-reference": "python -m tests.config_reference "
+    "(tests/unit/test_config_reference.py::test_the_committed_page_is_what_the_command_writes)",
     "sweep-envelope": "rov-companion sweep configs/sweeps/envelope.yaml "
     "--out configs/sweeps/results/envelope --markdown "
     "(tests/unit/test_readme_claims.py::test_envelope_section_is_the_sweeps_table)",
@@ -66,7 +80,7 @@ class Figure:
 
     text: str
     holder: str
-    band: str
+    band: str | tuple[Band | str | None, ...]
 
     @property
     def plain(self) -> str:
@@ -87,7 +101,10 @@ class Figure:
         return out
 
 
-def held(text: str, holder: str, band: str) -> Figure:
+def held(text: str, holder: str, band: str | tuple[Band | str | None, ...]) -> Figure:
+    """`band`: the test's band in words, or one entry per braced figure: a `Band`, checked
+    against the bound the test asserts; a string (the band in words, not checked); None (not
+    a measured figure, e.g. a count the band of another entry names)."""
     return Figure(text, holder, band)
 
 
@@ -171,34 +188,58 @@ def read_readme(raw: str) -> Readme:
 
 @dataclass(frozen=True)
 class Check:
-    holders: dict[int, list[Figure]]  # number's offset -> the figures that register it
-    unheld: list[Number]
-    not_found: list[Figure]  # registered text not in the README
-    bad_braces: list[Figure]  # a braced part that is not one of the README's numbers
+    holders: dict[tuple[str, int], list[Figure]]  # (document, number's offset) -> its figures
+    unheld: list[tuple[str, Number]]
+    not_found: list[Figure]  # registered text in none of the documents
+    bad_braces: list[Figure]  # a braced part that is not one of the documents' numbers
     missing_holders: list[Figure]  # a holder test that does not exist
     unknown_sections: list[str]
+    bad_bands: list[str] = field(default_factory=list)  # a band that is not its test's bound
 
 
-def check(readme: Readme, figures: Sequence[Figure], repo: Path = REPO) -> Check:
-    starts = {n.start: n for n in readme.numbers}
-    holders: dict[int, list[Figure]] = {}
-    not_found, bad = [], []
-    for fig in figures:
-        plain = fig.plain
-        hits = [m.start() for m in re.finditer(re.escape(plain), readme.text)]
-        if not hits:
-            not_found.append(fig)
-        for at in hits:
-            for a, b in fig.spans():
-                n = starts.get(at + a)
-                if n is None or len(n.value) != b - a:
-                    bad.append(fig)
-                    continue
-                holders.setdefault(n.start, []).append(fig)
-    unheld = [n for n in readme.numbers if n.start not in holders]
+Docs = Mapping[str, Readme]
+
+
+def as_docs(docs: Docs | Readme) -> Docs:
+    return {"README.md": docs} if isinstance(docs, Readme) else docs
+
+
+def check(docs: Docs | Readme, figures: Sequence[Figure], repo: Path = REPO) -> Check:
+    docs = as_docs(docs)
+    holders: dict[tuple[str, int], list[Figure]] = {}
+    found: set[Figure] = set()
+    bad: list[Figure] = []
+    for path, readme in docs.items():
+        starts = {n.start: n for n in readme.numbers}
+        for fig in figures:
+            for at in [m.start() for m in re.finditer(re.escape(fig.plain), readme.text)]:
+                found.add(fig)
+                for a, b in fig.spans():
+                    n = starts.get(at + a)
+                    if n is None or len(n.value) != b - a:
+                        bad.append(fig)
+                        continue
+                    holders.setdefault((path, n.start), []).append(fig)
+    unheld = [
+        (path, n)
+        for path, readme in docs.items()
+        for n in readme.numbers
+        if (path, n.start) not in holders
+    ]
+    not_found = [f for f in figures if f not in found]
     missing = [f for f in figures if f.holder != NOT_A_FIGURE and not holder_exists(f.holder, repo)]
-    unknown = [m for m in readme.markers if m not in GENERATED]
-    return Check(holders, unheld, not_found, list(dict.fromkeys(bad)), missing, unknown)
+    unknown = [m for readme in docs.values() for m in readme.markers if m not in GENERATED]
+    bands = [
+        e
+        for f in figures
+        if not isinstance(f.band, str)
+        for e in band_problems(f.text, f.holder, f.band, _braced(f), repo)
+    ]
+    return Check(holders, unheld, not_found, list(dict.fromkeys(bad)), missing, unknown, bands)
+
+
+def _braced(fig: Figure) -> list[str]:
+    return re.findall(r"\{([^{}]*)\}", fig.text)
 
 
 def holder_exists(holder: str, repo: Path = REPO) -> bool:
@@ -215,39 +256,45 @@ def holder_exists(holder: str, repo: Path = REPO) -> bool:
     )
 
 
-def problems(result: Check, readme: Readme) -> list[str]:
+def problems(result: Check, docs: Docs | Readme) -> list[str]:
+    docs = as_docs(docs)
     out = [
-        f"README.md:{n.line}: {n.value} has no holder (...{readme.context(n.start)}...)"
-        for n in result.unheld
+        f"{path}:{n.line}: {n.value} has no holder (...{docs[path].context(n.start)}...)"
+        for path, n in result.unheld
     ]
-    out += [f"registered text not in README.md: {f.text!r}" for f in result.not_found]
-    out += [f"braces not around one of README.md's numbers: {f.text!r}" for f in result.bad_braces]
+    out += [f"registered text in no document: {f.text!r}" for f in result.not_found]
+    out += [f"braces not around a number of the documents: {f.text!r}" for f in result.bad_braces]
     out += [f"holder is no test: {f.holder} (for {f.text!r})" for f in result.missing_holders]
     out += [
         f"generated section without a command in GENERATED: {m}" for m in result.unknown_sections
     ]
+    out += result.bad_bands
     return out
 
 
-def listing(readme: Readme, result: Check) -> Iterable[str]:
-    for n in readme.numbers:
-        for f in result.holders.get(n.start, []):
-            yield f"{n.line:4d}  {n.value:>10}  {f.holder}  [{f.band}]"
-    for marker in readme.markers:
-        yield f"   -  section {marker}: generated by {GENERATED.get(marker, '?')}"
+def listing(docs: Docs, result: Check) -> Iterable[str]:
+    for path, readme in docs.items():
+        for n in readme.numbers:
+            for f in result.holders.get((path, n.start), []):
+                yield f"{path}:{n.line}  {n.value:>10}  {f.holder}  [{f.band}]"
+        for marker in readme.markers:
+            yield f"{path}  section {marker}: generated by {GENERATED.get(marker, '?')}"
+
+
+def read_documents(repo: Path = REPO) -> dict[str, Readme]:
+    return {str(p.relative_to(repo)): read_readme(p.read_text()) for p in documents(repo)}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     from tests.readme_registry import FIGURES
 
     ap = argparse.ArgumentParser(prog="python -m tests.readme_figures", description=__doc__)
-    ap.add_argument("--readme", type=Path, default=README)
-    args = ap.parse_args(argv)
-    readme = read_readme(args.readme.read_text())
-    result = check(readme, FIGURES)
-    for row in listing(readme, result):
+    ap.parse_args(argv)
+    docs = read_documents()
+    result = check(docs, FIGURES)
+    for row in listing(docs, result):
         print(row)
-    errors = problems(result, readme)
+    errors = problems(result, docs)
     for e in errors:
         print(f"error: {e}", file=sys.stderr)
     return 1 if errors else 0

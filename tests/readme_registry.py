@@ -9,6 +9,7 @@ one block per README section.
 
 from __future__ import annotations
 
+from tests.readme_bands import Band
 from tests.readme_figures import Figure, held, name
 
 E2E = "tests/integration/test_service_e2e.py::"
@@ -45,6 +46,10 @@ SITL_FACTS = CLAIMS + "test_sitl_facts"
 IDENTIFY_MODE = "tests/unit/test_identify_mode.py::"
 IDENTIFY_DAEMON = "tests/integration/test_identify_daemon.py::test_identify_connect_fits_light_yaw_within_10_percent"  # noqa: E501
 EQ = "an equation or figure number of the paper"
+MM = 1e3  # a figure in mm of a test's bound in m
+# Checked bands (tests/readme_bands.py) shared by several figures.
+P50_ITERATIONS = Band("23-27", "r['osqp_iterations_p50']")
+QP_SAMPLE = Band("= 60", "r['qp_sample_size']")
 CONFIG = "= the shipped configuration"
 
 FIGURES: tuple[Figure, ...] = (
@@ -119,18 +124,27 @@ FIGURES: tuple[Figure, ...] = (
     # Results
     held("## Results (seed {1})", SCENARIO, "the default seed"),
     held("over t in [{30} s, {120} s] of trajectory time", SCENARIO, CONFIG),
-    held("| position RMS [mm] | {0.55} |", DOB_MAV, "<= 0.8 mm"),
-    held("| position RMS [mm] | 0.55 | {48.9} |", MPC_MAV, "42-56 mm"),
+    held("| position RMS [mm] | {0.55} |", DOB_MAV, (Band("<= 0.8", "m['pos_err_rms_m']", MM),)),
+    held(
+        "| position RMS [mm] | 0.55 | {48.9} |", MPC_MAV, (Band("42-56", "m['pos_err_rms_m']", MM),)
+    ),
     held("| position RMS [mm] | 0.55 | 48.9 | {0.56} | {49.4} | {52.5} |", PAPER, "+-10 %"),
-    held("| position max [mm] | {1.72} |", DOB_MAV, "<= 2.5 mm"),
-    held("| position max [mm] | 1.72 | {63.7} |", MPC_MAV, "55-75 mm"),
+    held("| position max [mm] | {1.72} |", DOB_MAV, (Band("<= 2.5", "m['pos_err_max_m']", MM),)),
+    held(
+        "| position max [mm] | 1.72 | {63.7} |", MPC_MAV, (Band("55-75", "m['pos_err_max_m']", MM),)
+    ),
     held("| position max [mm] | 1.72 | 63.7 | {1.77} | {60.9} | {79.7} |", PAPER, "+-10 %"),
-    held("| yaw RMS [deg] | {0.0033} |", DOB_MAV, "<= 0.005 deg"),
-    held("| yaw RMS [deg] | 0.0033 | {1.29} (steady) |", MPC_MAV, "1.15-1.45 deg, mean > 0.9 RMS"),
+    held("| yaw RMS [deg] | {0.0033} |", DOB_MAV, (Band("<= 0.005", "m['yaw_err_rms_deg']"),)),
+    held(
+        "| yaw RMS [deg] | 0.0033 | {1.29} (steady) |",
+        MPC_MAV,
+        (Band("1.15-1.45", "m['yaw_err_rms_deg']"),),
+    ),
     held("(steady) | {0.0013} | {1.29} (steady) | {0.019} |", PAPER, "+-10 %"),
     held("| solver failures | {0} | {0} |", MPC_MAV, "= 0 (both runs)"),
     held("| solver failures | 0 | 0 | {0} | {0} | - |", PAPER, "= 0"),
     name("As in the paper's Fig. {4}b", EQ),
+    name("the paper's Fig. {4}a-c and {5};", EQ),
     held("keeps a steady yaw error (-{1.29} deg mean)", PAPER, "mean -1.16 to -1.42 deg"),
     held(
         "the T200 curve at {1} us resolution", CLAIMS + "test_pulse_widths_are_whole_us", "= 1 us"
@@ -146,7 +160,7 @@ FIGURES: tuple[Figure, ...] = (
         "<= 2.5 mm, <= 0.005 deg",
     ),
     # Benchmark
-    held("over the {1200} steps of the paper scenario", BENCH, "= 1200"),
+    held("over the {1200} steps of the paper scenario", BENCH, (Band("= 1200", "r['steps']"),)),
     name("(interior point, tolerance {1e-10})", "a setting of rov_companion/lab/bench.py"),
     name("(x86_64, {2} cores,", "the machine"),
     held(
@@ -155,11 +169,23 @@ FIGURES: tuple[Figure, ...] = (
         BENCH,
         "p50 <= 2 ms, p99 <= 20 ms, max <= 100 ms (timings)",
     ),
-    held("| {25} / {35} | {23}-{27} / {30}-{40} |", BENCH, "23-27 / 30-40"),
+    held(
+        "| {25} / {35} | {23}-{27} / {30}-{40} |",
+        BENCH,
+        (P50_ITERATIONS, Band("30-40", "r['osqp_iterations_p99']"), None, None, None, None),
+    ),
     held("| {100} % of {1200} steps | {100} % |", BENCH, "= 100 %"),
-    held("(max of {60} QPs) | {6e-10} | <= {1e-9} |", BENCH, "<= 1e-9, 60 QPs"),
+    held(
+        "(max of {60} QPs) | {6e-10} | <= {1e-9} |",
+        BENCH,
+        (QP_SAMPLE, Band("<= 1e-9", "r['osqp_vs_clarabel_rel_cost_max']"), None),
+    ),
     held("| {48.9} ms, about {87}x the whole controller step | >= {10}x", BENCH, ">= 10x (timing)"),
-    held("| {39} of {60} QPs | {36}-{42} of {60} |", BENCH, "36-42 of 60"),
+    held(
+        "| {39} of {60} QPs | {36}-{42} of {60} |",
+        BENCH,
+        (Band("36-42", "r['slsqp_failures']"), QP_SAMPLE, None, None, None),
+    ),
     name("the {2}-core machine shared with other work, load average {6}-{9});", "the machine"),
     held(
         "| the paper's | the paper's | {25} / {35} | {0.52} / {0.87} | {0.27} | {0.76} / {1.47} |",
@@ -169,7 +195,8 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "| {25} / {85} | {0.56} / {1.38} | {0.30} | {0.71} / {1.52} |",
         "tests/integration/test_benchmarks.py::test_bench_on_the_bluerov2_model",
-        "23-27 / 80-90; p50 <= 2 ms, p99 <= 20 ms (timings)",
+        (P50_ITERATIONS, Band("80-90", "r['osqp_iterations_p99']"))
+        + ("p50 <= 2 ms, p99 <= 20 ms (timings on a shared machine, best of three runs)",) * 5,
     ),
     held("OSQP iterations (p50 {25}, as the plain step's)", BENCH, "23-27 (compensated)"),
     held("a steady p99 of {5} ms or less", LATENCY, "= the benchmark's target"),
@@ -507,7 +534,8 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "the `dvl` flights skip one tick in {1199}:",
         NAV_FLIGHTS + "test_dvl_preset_steps_every_100_ms",
-        ">= 99 % at 100 ms",
+        ">= 99 % at 100 ms: up to 11 of 1199 ticks off, not 1 (the first steps follow the"
+        " arming overrides' phase); not yet one source with the test",
     ),
     # Safety model
     held("`RC_OVERRIDE_TIME` ({3} s by default,", SITL_FACTS, "= the SITL's ArduSub default"),

@@ -65,8 +65,13 @@ class OutputConfig:
     """
 
     servo_output: int
+    """The autopilot's output (SERVO<n>) that drives this thruster; its SERVO<n>_FUNCTION must be
+    RCIN<rc_channel>."""
     rc_channel: int
+    """The RC channel the daemon overrides for this thruster (9-16; SERVO<n>_FUNCTION = 50 +
+    rc_channel)."""
     direction: int = 1
+    """1, or -1 when a positive model force needs a pulse below 1500 us."""
 
     def output(self) -> ThrusterOutput:
         return ThrusterOutput(rc_channel=self.rc_channel, direction=self.direction)
@@ -77,7 +82,10 @@ class ThrustersConfig:
     """The thrust curve (`t200_16v` or a CSV path relative to the vehicle file) and outputs."""
 
     outputs: tuple[OutputConfig, ...]
+    """One entry per model thruster, in the paper's order: its output, RC channel and direction."""
     curve: str = "t200_16v"
+    """The thrust curve: `t200_16v` (the shipped T200 curve at 16 V) or a CSV (pwm_us, thrust_n)
+    relative to the vehicle file."""
 
 
 @dataclass(frozen=True)
@@ -85,7 +93,9 @@ class VehicleConfig:
     """What belongs to the vehicle: the controller's model and tuning, and its thrusters."""
 
     controller: ControllerParams
+    """The controller's model and tuning: rigid body, thruster geometry, observer, MPC and PID."""
     thrusters: ThrustersConfig
+    """The thrust curve and which output and RC channel drive each model thruster."""
 
 
 @dataclass(frozen=True)
@@ -94,7 +104,10 @@ class IdentityConfig:
     only), 191 is MAV_COMP_ID_ONBOARD_COMPUTER."""
 
     system_id: int = 255
+    """This service's MAVLink system id; ArduSub acts on RC overrides from its GCS id
+    (MAV_GCS_SYSID) only."""
     component_id: int = 191
+    """This service's MAVLink component id (191: MAV_COMP_ID_ONBOARD_COMPUTER)."""
 
 
 @dataclass(frozen=True)
@@ -102,8 +115,12 @@ class AutopilotConfig:
     """Where the autopilot is (endpoint string) and who it is."""
 
     endpoint: str
+    """Required: the autopilot link (pymavlink endpoint, e.g. `udpin:127.0.0.1:14770`,
+    `tcp:HOST:PORT`); BlueOS: a mavlink-router UDP client endpoint to it."""
     system_id: int = 1
+    """The autopilot's MAVLink system id."""
     component_id: int = 1
+    """The autopilot's MAVLink component id."""
 
 
 @dataclass(frozen=True)
@@ -113,7 +130,9 @@ class GroundConfig:
     (255: the shipped tools and most ground stations), and with a signing key only signed."""
 
     endpoint: str | None = None
+    """The ground tools' link (`udpin:0.0.0.0:14771` to serve the surface computer); null: none."""
     allowed_system_ids: tuple[int, ...] = (255,)
+    """Commands and uploads are accepted only from these system ids (on either link)."""
 
 
 @dataclass(frozen=True)
@@ -132,9 +151,15 @@ class SigningConfig:
     """
 
     key_file: str | None = None
+    """MAVLink 2 signing key file: 64 hex digits, or a passphrase hashed with SHA-256 as MAVProxy
+    does (mode 600), relative to the service file; null: no signing."""
     link_id: int = 0
+    """The link id the daemon signs with on the autopilot link; the ground link signs as link_id +
+    1, `rov-companion neutral` as link_id + 2."""
     require_ground: bool = True
+    """With a key: refuse every unsigned frame on the ground link, not only commands."""
     require_autopilot: bool = False
+    """With a key: refuse every unsigned frame on the autopilot link (if the autopilot signs)."""
 
 
 @dataclass(frozen=True)
@@ -142,15 +167,28 @@ class SetupConfig:
     """Vehicle set-up on connect (see the session module)."""
 
     set_params: bool = False
+    """Write SERVOn_FUNCTION and RC_OVERRIDE_TIME when they are wrong (off: report what is wrong and
+    refuse to track)."""
     allow_reboot: bool = False
+    """Reboot the autopilot when a re-assigned output needs it (never while armed)."""
     rc_override_time_s: float | None = None
+    """The RC_OVERRIDE_TIME to write when set_params is on; null: leave it [s]."""
     max_rc_override_time_s: float = 1.0
+    """Warn when RC_OVERRIDE_TIME is longer than this: how long a thruster keeps its last command
+    [s]."""
     arm_on_start: bool = True
+    """Arm the autopilot on a start command (off: a start is refused while disarmed)."""
     mode_on_start: ModeName | None = "ALT_HOLD"
+    """The ArduSub mode set on a start (ALT_HOLD keeps the depth with the vertical thrusters); null:
+    leave it."""
     disarm_on_stop: bool = False
+    """Disarm the autopilot after a stop."""
     retry_s: float = 1.0
+    """Time between retries of an unanswered set-up request [s]."""
     attempts: int = 5
+    """How many times a set-up request is sent before the daemon gives up and says so."""
     position_report_s: float = 10.0
+    """While waiting for the autopilot's position, say so this often [s]."""
 
 
 @dataclass(frozen=True)
@@ -159,8 +197,11 @@ class LoopConfig:
     real-time priority (SCHED_FIFO, 1-99) the daemon asks for; None: the default scheduler."""
 
     controller: ControllerName = "dobmpc"
+    """The controller: `dobmpc`, `mpc` (the paper's baseline) or `pid`."""
     period_s: float = 0.1
+    """The control period on the vehicle's clock; must equal the vehicle file's mpc.dt_s [s]."""
     realtime_priority: int | None = None
+    """SCHED_FIFO priority (1-99) the control loop asks for; null: the default scheduler."""
 
 
 @dataclass(frozen=True)
@@ -179,12 +220,20 @@ class SafetyConfig:
     """
 
     stale_periods: int = 5
+    """Neutral after this many control periods without a fresh, valid state."""
     max_solver_failures: int = 3
+    """Neutral after this many consecutive solver fallbacks."""
     heartbeat_timeout_s: float = 3.0
+    """Neutral when the autopilot's heartbeat is silent this long [s]."""
     neutral_hold_s: float = 0.5
+    """Neutral pulses (1500 us) are sent this long before the channels are released [s]."""
     arm_timeout_s: float = 5.0
+    """A start fails when the autopilot is not armed within this long [s]."""
     on_link_return: Literal["idle", "hold", "resume"] = "idle"
+    """After a stop for a lost link, once it is back and the autopilot still armed: `idle`, `hold`
+    the point where tracking stopped, or `resume` along the trajectory."""
     link_return_window_s: float = 10.0
+    """on_link_return acts only when the link comes back within this long of the loss [s]."""
 
 
 TrajectorySpec = Circle | FigureEight | Line | Hold
@@ -200,9 +249,14 @@ class TrackingConfig:
     """
 
     trajectory: TrajectorySpec | None = None
+    """A shape to track before any upload (`shape: circle | figure8 | line | hold` and its
+    parameters); null: none."""
     trajectory_file: str | None = None
+    """A trajectory file to track before any upload, relative to the service file; null: none."""
     autostart: bool = False
+    """Start tracking once the vehicle is ready, without a start command."""
     on_end: Literal["hold", "neutral"] = "hold"
+    """At the trajectory's end: `hold` the last point, or `neutral` and release."""
 
 
 @dataclass(frozen=True)
@@ -210,6 +264,7 @@ class TelemetryConfig:
     """NAMED_VALUE_FLOAT period [s] (tracking errors, D_hat, solver and link health)."""
 
     period_s: float = 1.0
+    """NAMED_VALUE_FLOAT period (errors, D_hat, solver and link health) [s]."""
 
 
 @dataclass(frozen=True)
@@ -223,7 +278,10 @@ class WebConfig:
     """
 
     listen: str | None = None
+    """HOST:PORT the web page serves on (0.0.0.0 reaches the vehicle's network); null: no page."""
     token_file: str | None = None
+    """The access token file commands and uploads must carry (relative to the service file; created
+    with a random token, mode 600); required with listen."""
 
 
 @dataclass(frozen=True)
@@ -237,14 +295,24 @@ class IdentifyConfig:
     """
 
     output: str | None = None
+    """The vehicle file the identification fit writes, relative to the service file; null:
+    `identify` is refused."""
     duration_s: float = 120.0
+    """Length of the excitation programme [s]."""
     amplitude: tuple[float, float, float] = (30.0, 30.0, 1.5)
+    """Peak wrench of the programme: surge, sway [N], yaw [N m]."""
     max_speed_m_s: float = 0.5
+    """Speed bound of the programme [m/s]."""
     max_yaw_rate_rad_s: float = 1.2
+    """Yaw-rate bound of the programme [rad/s]."""
     max_distance_m: float = 4.0
+    """How far from the start the programme may take the vehicle [m]."""
     abort_factor: float = 1.5
+    """A speed or yaw rate this many times its bound stops the programme."""
     pos_std_m: float = 0.01
+    """Position noise the fit assumes [m]."""
     max_relative_std: float = 0.1
+    """The fit is refused when a parameter's relative standard deviation exceeds this."""
 
     def __post_init__(self) -> None:
         self.limits()  # ValueError naming the key
@@ -270,7 +338,10 @@ class LogConfig:
     """Per-step CSV log (path relative to the service file's folder; none: no file), level."""
 
     csv_path: str | None = None
+    """Per-step CSV log (reference, estimate, errors, D_hat, forces, PWM, solver, timings), relative
+    to the service file; null: none."""
     level: Literal["debug", "info", "warning", "error"] = "info"
+    """Log level of the JSON log lines on stderr."""
 
 
 @dataclass(frozen=True)
@@ -278,22 +349,40 @@ class ServiceConfig:
     """The whole daemon's configuration."""
 
     vehicle: VehicleConfig
+    """Required: the vehicle file, relative to the service file (or the vehicle mapping inline)."""
     autopilot: AutopilotConfig
+    """Where the autopilot is and who it is."""
     identity: IdentityConfig = field(default_factory=IdentityConfig)
+    """This service's MAVLink ids."""
     ground: GroundConfig = field(default_factory=GroundConfig)
+    """The ground tools' link and who may command."""
     signing: SigningConfig = field(default_factory=SigningConfig)
+    """MAVLink 2 signing."""
     setup: SetupConfig = field(default_factory=SetupConfig)
+    """Vehicle set-up on connect: parameters, reboot, arming, mode."""
     loop: LoopConfig = field(default_factory=LoopConfig)
+    """The control loop: controller, period, priority."""
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    """Limits that send the thrusters to neutral, and what happens when a lost link returns."""
     guard: GuardConfig = field(default_factory=GuardConfig)
+    """The loop guard: stops a loop that is not tracking (rov_companion/control/guard.py)."""
     identify: IdentifyConfig = field(default_factory=IdentifyConfig)
+    """The identification programme and fit (`rov-companion identify`)."""
     estimator: EstimatorParams = field(default_factory=EstimatorParams)
+    """The state estimator's noise model and acceptance limits."""
     compensation: CompensationParams = field(default_factory=CompensationParams)
+    """Delay compensation for late position samples (pairing, prediction)."""
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    """What to track before any upload, autostart and the end behaviour."""
     telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
+    """NAMED_VALUE_FLOAT telemetry."""
     web: WebConfig = field(default_factory=WebConfig)
+    """The web page beside the daemon."""
     log: LogConfig = field(default_factory=LogConfig)
+    """The per-step CSV log and the log level."""
     base_dir: str = "."
+    """Set by the loader: the service file's folder, against which its paths are read (not written
+    in the file)."""
 
     @property
     def outputs(self) -> tuple[ThrusterOutput, ...]:

@@ -1,5 +1,5 @@
 """The layout's rules, read from the source: module and class sizes, no import cycle, and which
-package may import which (README "Architecture").
+package may import which (docs/how/architecture.md).
 
 Imports are read with `ast` from every module of `rov_companion` and `sitl`, those inside
 functions included (a lazy import is still a dependency); `if TYPE_CHECKING:` blocks are left
@@ -158,9 +158,8 @@ def test_sitl_imports_of_the_package_only_the_thrust_curve() -> None:
 
 
 def _readme_tree() -> set[str]:
-    """The module paths the README's Architecture tree names (two spaces a level)."""
-    text = (REPO / "README.md").read_text()
-    section = text.split("\n## Architecture\n", 1)[1].split("\n## ", 1)[0]
+    """The module paths the Architecture page's tree names (two spaces a level)."""
+    section = (REPO / "docs" / "how" / "architecture.md").read_text()
     block = section.split("```text\n", 1)[1].split("```", 1)[0]
     stack: list[str] = []
     paths: set[str] = set()
@@ -188,7 +187,7 @@ def test_the_readme_tree_is_the_package() -> None:
     assert not listed - present, f"the README names what is not there: {sorted(listed - present)}"
 
 
-# Of the project, what the modules of each package may import directly (README "Architecture").
+# Of the project, what the modules of each package may import directly (docs/how/architecture.md).
 ALLOWED = {
     "rov_companion.control": ("rov_companion.trajectory",),
     "rov_companion.trajectory": ("rov_companion.control.model",),

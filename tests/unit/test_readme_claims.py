@@ -39,12 +39,16 @@ from sitl.dynamics import TruthParams
 
 REPO = Path(__file__).resolve().parents[2]
 README = (REPO / "README.md").read_text()
+# README.md and the documentation pages, where the generated sections now live.
+DOCS = "\n".join(
+    p.read_text() for p in [REPO / "README.md", *sorted((REPO / "docs").rglob("*.md"))]
+)
 RESULTS = REPO / "configs" / "sweeps" / "results"
 
 
 def _section(name: str) -> str:
     begin, end = f"<!-- {name} begin -->\n", f"\n<!-- {name} end -->"
-    return README.split(begin, 1)[1].split(end, 1)[0]
+    return DOCS.split(begin, 1)[1].split(end, 1)[0]
 
 
 # ---------------------------------------------------------------- configuration facts

@@ -1,5 +1,5 @@
-"""Every number in README.md has a holder (tests/readme_registry.py), checked in the suite;
-and the checker itself (tests/readme_figures.py) on hand-written README text."""
+"""Every number in README.md and the docs pages has a holder (tests/readme_registry.py),
+checked in the suite; and the checker itself (tests/readme_figures.py) on hand-written text."""
 
 from __future__ import annotations
 
@@ -9,12 +9,13 @@ import pytest
 
 from tests.readme_figures import (
     NOT_A_FIGURE,
-    README,
     check,
+    documents,
     held,
     holder_exists,
     name,
     problems,
+    read_documents,
     read_readme,
 )
 from tests.readme_registry import FIGURES
@@ -23,8 +24,22 @@ HOLDER = "tests/unit/test_readme_figures.py::test_the_readme_has_a_holder_for_ev
 
 
 def test_the_readme_has_a_holder_for_every_figure() -> None:
-    readme = read_readme(README.read_text())
-    assert problems(check(readme, FIGURES), readme) == []
+    docs = read_documents()
+    assert problems(check(docs, FIGURES), docs) == []
+
+
+def test_the_docs_pages_are_read_and_the_readme_is_short() -> None:
+    paths = [p.name for p in documents()]
+    assert paths[0] == "README.md" and "faults.md" in paths and "configuration.md" in paths
+    readme = documents()[0].read_text()
+    assert len(readme.splitlines()) <= 250
+
+
+def test_a_number_in_a_docs_page_needs_a_holder_too() -> None:
+    docs = {"README.md": read_readme("Holds 3 s."), "docs/x.md": read_readme("And 7 m.")}
+    result = check(docs, [held("Holds {3} s.", HOLDER, "= 3")])
+    assert [(path, n.value) for path, n in result.unheld] == [("docs/x.md", "7")]
+    assert problems(result, docs)[0].startswith("docs/x.md:1: 7 has no holder")
 
 
 def _values(text: str) -> list[str]:
@@ -57,8 +72,10 @@ def test_each_braced_figure_is_held_and_the_others_are_reported() -> None:
     readme = read_readme(text)
     figures = [held("radius {5} m at 0.26", HOLDER, "= config"), name("(eq. {24})", "eq.")]
     result = check(readme, figures)
-    assert [n.value for n in result.unheld] == ["0.26"]
-    assert [f.text for f in result.holders[readme.numbers[0].start]] == [figures[0].text]
+    assert [n.value for _, n in result.unheld] == ["0.26"]
+    assert [f.text for f in result.holders["README.md", readme.numbers[0].start]] == [
+        figures[0].text
+    ]
     assert "README.md:2: 0.26 has no holder" in problems(result, readme)[0]
 
 
@@ -75,7 +92,7 @@ def test_stale_text_braces_off_a_number_and_missing_tests_are_errors() -> None:
     assert [f.text for f in result.not_found] == ["Holds {0.56} mm"]
     assert [f.text for f in result.bad_braces] == ["Holds {0.5}5 mm"]
     assert [f.holder for f in result.missing_holders] == ["tests/unit/test_nothing.py::test_x"]
-    assert [n.value for n in result.unheld] == ["0.55"]
+    assert [n.value for _, n in result.unheld] == ["0.55"]
 
 
 def test_holders_name_tests_that_exist(tmp_path: Path) -> None:

@@ -1,0 +1,171 @@
+"""Bands that are checked: a registered figure's band is read from its test's own assert.
+
+`Band("<= 0.8", "m['pos_err_rms_m']", scale=1e3)` says: the holder test asserts
+``m['pos_err_rms_m'] <= 0.8e-3`` (the subject compared with a number or a module-level
+constant, in the test's function or in a function of the same file it calls), and the figure
+is in millimetres (`scale` = figure unit per the test's unit). The check reads that assert with
+`ast` and fails when
+- no assert of the holder compares that subject with a number (the bound moved or went);
+- the band stated in the registry is not the test's bound (edit one, the other must follow);
+- the figure is outside its band;
+- the band is more than twice as wide as the figure (an upper bound above 2x the figure, a
+  lower bound below half of it) and the registry gives no `reason`.
+"""
+
+from __future__ import annotations
+
+import ast
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+WIDTH_LIMIT = 2.0  # a band more than 2x wider than its figure needs a stated reason
+
+
+@dataclass(frozen=True)
+class Band:
+    """`stated`: "<= X", "< X", ">= X", "> X", "A-B" or "= X" in the figure's unit; `subject`:
+    the asserted expression as written in the test; `scale`: the figure's unit per the test's;
+    `reason`: why a band wider than `WIDTH_LIMIT` x the figure is the right one."""
+
+    stated: str
+    subject: str
+    scale: float = 1.0
+    reason: str = ""
+
+    def limits(self) -> tuple[float | None, float | None]:
+        s = self.stated.strip()
+        if m := re.fullmatch(r"(<=|<|>=|>|=)\s*(-?[\d.e+-]+)", s):
+            v = float(m.group(2))
+            op = m.group(1)
+            return {"<=": (None, v), "<": (None, v), ">=": (v, None), ">": (v, None)}.get(
+                op, (v, v)
+            )
+        if m := re.fullmatch(r"(-?[\d.e+]+)\s*-\s*(-?[\d.e+]+)", s):
+            return float(m.group(1)), float(m.group(2))
+        raise ValueError(f"band not understood: {self.stated!r}")
+
+
+def _norm(expr: str) -> str:
+    return ast.unparse(ast.parse(expr, mode="eval").body)
+
+
+def _constants(tree: ast.Module) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for node in tree.body:
+        target = node.targets[0] if isinstance(node, ast.Assign) else getattr(node, "target", None)
+        value = getattr(node, "value", None)
+        if isinstance(target, ast.Name) and value is not None:
+            try:
+                v = ast.literal_eval(value)
+            except ValueError:
+                continue
+            if isinstance(v, int | float) and not isinstance(v, bool):
+                out[target.id] = float(v)
+    return out
+
+
+def _number(node: ast.expr, consts: dict[str, float]) -> float | None:
+    if isinstance(node, ast.Name):
+        return consts.get(node.id)
+    try:
+        v = ast.literal_eval(node)
+    except ValueError:
+        return None
+    return float(v) if isinstance(v, int | float) and not isinstance(v, bool) else None
+
+
+def _functions(tree: ast.Module, name: str) -> list[ast.FunctionDef | ast.AsyncFunctionDef]:
+    """The holder function and the functions of the same file it calls (one level)."""
+    defs = {n.name: n for n in tree.body if isinstance(n, ast.FunctionDef | ast.AsyncFunctionDef)}
+    if name not in defs:
+        return []
+    called = {
+        c.func.id
+        for c in ast.walk(defs[name])
+        if isinstance(c, ast.Call) and isinstance(c.func, ast.Name) and c.func.id in defs
+    }
+    return [defs[name], *(defs[c] for c in sorted(called) if c != name)]
+
+
+def asserted_bounds(
+    repo: Path, holder: str, subject: str
+) -> list[tuple[float | None, float | None]]:
+    """Every (low, high) the holder's asserts put on `subject`, in the test's unit."""
+    path, _, func = holder.partition("::")
+    tree = ast.parse((repo / path).read_text())
+    consts = _constants(tree)
+    want = _norm(subject)
+    found: list[tuple[float | None, float | None]] = []
+    for fn in _functions(tree, func.split("[", 1)[0]):
+        for node in ast.walk(fn):
+            if not isinstance(node, ast.Assert) or not isinstance(node.test, ast.Compare):
+                continue
+            cmp = node.test
+            items = [cmp.left, *cmp.comparators]
+            for i, op in enumerate(cmp.ops):
+                left, right = items[i], items[i + 1]
+                if ast.unparse(left) == want and (v := _number(right, consts)) is not None:
+                    found.append(_from_op(op, v, subject_left=True))
+                elif ast.unparse(right) == want and (v := _number(left, consts)) is not None:
+                    found.append(_from_op(op, v, subject_left=False))
+    return found
+
+
+def _from_op(op: ast.cmpop, v: float, subject_left: bool) -> tuple[float | None, float | None]:
+    if isinstance(op, ast.Eq):
+        return v, v
+    upper = isinstance(op, ast.Lt | ast.LtE) == subject_left
+    return (None, v) if upper else (v, None)
+
+
+def _close(a: float | None, b: float | None) -> bool:
+    if a is None or b is None:
+        return a is b
+    return math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-15)
+
+
+def band_problems(
+    text: str, holder: str, bands: tuple[Band | str | None, ...], figures: list[str], repo: Path
+) -> list[str]:
+    """What is wrong with the bands of one registered text (empty: each band is its test's)."""
+    where = f"band of {text!r}"
+    if len(bands) != len(figures):
+        return [f"{where}: {len(bands)} bands for {len(figures)} braced figures"]
+    out: list[str] = []
+    for band, figure in zip(bands, figures, strict=True):
+        if not isinstance(band, Band):  # None: not a measured figure; a string: in words
+            continue
+        lo, hi = band.limits()
+        asserted = asserted_bounds(repo, holder, band.subject)
+        # A two-sided band may come from one chained compare or from two asserts.
+        los = {b[0] for b in asserted if b[0] is not None}
+        his = {b[1] for b in asserted if b[1] is not None}
+        scaled_lo = {x * band.scale for x in los}
+        scaled_hi = {x * band.scale for x in his}
+        ok_lo = lo is None or any(_close(lo, x) for x in scaled_lo)
+        ok_hi = hi is None or any(_close(hi, x) for x in scaled_hi)
+        if not asserted:
+            out.append(f"{where}: {holder} asserts nothing on {band.subject!r}")
+            continue
+        if not (ok_lo and ok_hi):
+            bounds = sorted(f"{x:g}" for x in scaled_lo | scaled_hi)
+            out.append(
+                f"{where}: stated {band.stated!r} is not the bound {holder} asserts on"
+                f" {band.subject!r} (x {band.scale:g}: {', '.join(bounds)})"
+            )
+            continue
+        value = float(figure.replace(",", ""))
+        if (lo is not None and value < lo) or (hi is not None and value > hi):
+            out.append(f"{where}: figure {figure} is outside its band {band.stated!r}")
+            continue
+        wide = (hi is not None and hi > WIDTH_LIMIT * abs(value)) or (
+            lo is not None and lo < abs(value) / WIDTH_LIMIT
+        )
+        if wide and not band.reason:
+            out.append(
+                f"{where}: band {band.stated!r} is more than {WIDTH_LIMIT:g}x wider than"
+                f" {figure} and no reason is given"
+            )
+    return out

@@ -1,0 +1,94 @@
+"""Bands that are checked (tests/readme_bands.py): a test of the test. A registered band is
+compared with the bound its holder test asserts; editing either one alone fails the check."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from tests.readme_bands import Band, asserted_bounds, band_problems
+from tests.readme_figures import check, held, problems, read_readme
+from tests.readme_registry import FIGURES
+
+TEST_FILE = """
+LIMIT_S = 10.0
+
+
+def _every_100_ms(periods):
+    assert periods["on_time"] >= 0.99
+
+
+def test_flight():
+    m = fly()
+    assert m["pos_err_rms_m"] <= 0.8e-3
+    assert 42e-3 <= m["mpc_rms_m"] <= 56e-3
+    assert m["stopped_at_s"] < LIMIT_S
+    _every_100_ms(m)
+"""
+HOLDER = "tests/test_x.py::test_flight"
+
+
+@pytest.fixture
+def repo(tmp_path: Path) -> Path:
+    (tmp_path / "tests").mkdir()
+    (tmp_path / "tests" / "test_x.py").write_text(TEST_FILE)
+    return tmp_path
+
+
+def _problems(repo: Path, figure: str, band: Band) -> list[str]:
+    return band_problems(f"x {{{figure}}}", HOLDER, (band,), [figure], repo)
+
+
+def test_the_asserted_bounds_are_read_from_the_test_and_its_helpers(repo: Path) -> None:
+    assert asserted_bounds(repo, HOLDER, "m['pos_err_rms_m']") == [(None, 0.8e-3)]
+    assert asserted_bounds(repo, HOLDER, 'm["mpc_rms_m"]') == [(42e-3, None), (None, 56e-3)]
+    assert asserted_bounds(repo, HOLDER, "m['stopped_at_s']") == [(None, 10.0)]  # a constant
+    assert asserted_bounds(repo, HOLDER, "periods['on_time']") == [(0.99, None)]  # a helper
+
+
+def test_a_band_that_is_the_tests_bound_passes(repo: Path) -> None:
+    assert _problems(repo, "0.55", Band("<= 0.8", "m['pos_err_rms_m']", scale=1e3)) == []
+    assert _problems(repo, "48.9", Band("42-56", "m['mpc_rms_m']", scale=1e3)) == []
+
+
+def test_a_band_edited_to_differ_from_its_tests_bound_fails(repo: Path) -> None:
+    errors = _problems(repo, "0.55", Band("<= 1.0", "m['pos_err_rms_m']", scale=1e3))
+    assert len(errors) == 1 and "is not the bound" in errors[0] and "0.8" in errors[0]
+    # ... and so does the test's bound edited without the band.
+    test = repo / "tests" / "test_x.py"
+    test.write_text(TEST_FILE.replace("<= 0.8e-3", "<= 1.2e-3"))
+    errors = _problems(repo, "0.55", Band("<= 0.8", "m['pos_err_rms_m']", scale=1e3))
+    assert len(errors) == 1 and "is not the bound" in errors[0]
+
+
+def test_a_figure_outside_its_band_fails(repo: Path) -> None:
+    errors = _problems(repo, "0.95", Band("<= 0.8", "m['pos_err_rms_m']", scale=1e3))
+    assert errors and "outside its band" in errors[0]
+
+
+def test_a_band_more_than_twice_the_figure_needs_a_reason(repo: Path) -> None:
+    loose = Band("< 10", "m['stopped_at_s']")
+    errors = _problems(repo, "3.2", loose)
+    assert errors and "more than 2x wider" in errors[0]
+    reasoned = Band("< 10", "m['stopped_at_s']", reason="the guard's windows")
+    assert _problems(repo, "3.2", reasoned) == []
+
+
+def test_a_subject_the_test_does_not_assert_fails(repo: Path) -> None:
+    errors = _problems(repo, "1", Band("<= 1", "m['gone']"))
+    assert errors and "asserts nothing" in errors[0]
+
+
+def test_the_claims_check_reports_a_bad_band(repo: Path) -> None:
+    readme = read_readme("RMS 0.55 mm.")
+    fig = held("RMS {0.55} mm.", HOLDER, (Band("<= 0.9", "m['pos_err_rms_m']", scale=1e3),))
+    result = check(readme, [fig], repo)
+    assert any("is not the bound" in p for p in problems(result, readme))
+
+
+def test_every_checked_band_in_the_registry_has_a_reason_where_it_is_wide() -> None:
+    banded = [f for f in FIGURES if not isinstance(f.band, str)]
+    assert len(banded) >= 10
+    for f in banded:
+        assert f.band, f.text
