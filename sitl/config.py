@@ -46,9 +46,13 @@ class MismatchConfig:
     """Scale factors on the truth model (model mismatch the controller does not know of)."""
 
     mass: float = 1.0
+    """Scale on the truth's mass (the controller is not told)."""
     inertia: float = 1.0
+    """Scale on the truth's yaw inertia."""
     damping: float = 1.0
+    """Scale on the truth's damping, linear and quadratic."""
     added_mass: float = 1.0
+    """Scale on the truth's added mass."""
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -64,12 +68,19 @@ class WorldConfig:
     """
 
     vehicle: TruthParams = field(default_factory=TruthParams)
+    """The truth model: rigid body, hydrodynamics, thrusters and current."""
     mismatch: MismatchConfig = field(default_factory=MismatchConfig)
+    """Scale factors on the truth model."""
     initial_pos_ned_m: tuple[float, float] = (0.2, -0.5)
+    """Start position, north and east [m]."""
     initial_yaw_rad: float = math.pi / 18
+    """Start yaw [rad]."""
     depth_m: float = 2.0
+    """Depth held and reported [m]."""
     roll_rad: float = 0.0
+    """Roll held and reported [rad]."""
     pitch_rad: float = 0.0
+    """Pitch held and reported [rad]."""
 
     def __post_init__(self) -> None:
         v = self.vehicle
@@ -106,8 +117,11 @@ class ThrusterWiring:
     """
 
     output: int
+    """The servo output (1-16) that drives this thruster."""
     paper_thruster: int
+    """The paper's thruster (1-based) it drives."""
     direction: int
+    """1, or -1 when a pulse above 1500 us pushes against the paper's angle."""
 
     def __post_init__(self) -> None:
         if not 1 <= self.output <= NUM_OUTPUTS:
@@ -139,10 +153,15 @@ class ClockConfig:
     """
 
     lockstep: bool = False
+    """Advance one step per override from the GCS id (false: real time)."""
     lockstep_step_s: float = 0.1
+    """Simulated time per lockstep step [s]."""
     lockstep_reply_s: float = 0.5
+    """How late (wall time) a reply may be and still count for its state [s]."""
     realtime_step_s: float = 0.1
+    """Simulator step in real time [s]."""
     speed: float = 1.0
+    """Real time's speed-up factor (and the lockstep fallback's)."""
 
     def __post_init__(self) -> None:
         for name in ("lockstep_step_s", "realtime_step_s"):
@@ -173,8 +192,11 @@ class NetworkConfig:
     and an optional TCP listen address (each connection is one more peer)."""
 
     listen: str = "127.0.0.1:5760"
+    """UDP address the simulator binds (port 0: any free port)."""
     out: tuple[str, ...] = ()
+    """UDP peers sent to from the start (like ArduPilot's SITL to a ground station)."""
     tcp_listen: str | None = None
+    """TCP listen address (each connection is one more peer); null: none."""
 
     def __post_init__(self) -> None:
         for name, text in (
@@ -194,15 +216,26 @@ class SitlConfig:
     """Everything the simulator needs; see the module docstring for the layout."""
 
     seed: int = 0
+    """Seed of the current and the sensor noise."""
     world: WorldConfig = field(default_factory=WorldConfig)
+    """The simulated vehicle, its mismatch and its start."""
     thrusters: tuple[ThrusterWiring, ...] = field(default_factory=_default_wiring)
+    """Which servo output drives which of the paper's thrusters, and its direction."""
     sensors: SensorNoise = field(default_factory=SensorNoise)
+    """Measurement noise on what is reported (never on the truth log)."""
     navigation: NavigationConfig = field(default_factory=NavigationConfig)
+    """When position and attitude are reported and which instant they describe."""
     autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
+    """The emulated autopilot's settings that are not ArduSub parameters."""
     clock: ClockConfig = field(default_factory=ClockConfig)
+    """Real time or lockstep."""
     network: NetworkConfig = field(default_factory=NetworkConfig)
+    """UDP and TCP addresses."""
     signing: SigningConfig = field(default_factory=SigningConfig)
+    """MAVLink 2 signing of the vehicle's link."""
     truth_log: str | None = None
+    """CSV of the true state, current, pulses and thrust per step, relative to this file; null:
+    none."""
 
     def __post_init__(self) -> None:
         n = len(self.world.vehicle.thruster_angles_rad)

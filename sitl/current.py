@@ -19,11 +19,17 @@ class CurrentParams:
     """
 
     speed_min_m_s: float = 0.0
+    """Lowest current speed V_min [m/s]."""
     speed_max_m_s: float = 0.1
+    """Highest current speed V_max [m/s]."""
     speed_initial_m_s: float | None = None
+    """Speed at the start; null: midway between V_min and V_max [m/s]."""
     noise_variance: float = 0.01
+    """Variance of the white rate w driving the speed (the paper's 0.01)."""
     direction_rad: float = np.pi / 4
+    """Direction the current flows towards, NED (the paper gives none) [rad]."""
     hold_s: float = 0.1
+    """Each draw of w is held this long (the paper's sample) [s]."""
 
     def __post_init__(self) -> None:
         if not self.speed_min_m_s <= self.speed_max_m_s:

@@ -28,30 +28,48 @@ class TruthParams:
     """Physical parameters of the simulated vehicle (defaults: the paper's simulation)."""
 
     mass_kg: float = 10.0
+    """Rigid-body mass of the simulated vehicle [kg]."""
     inertia_z_kg_m2: float = 2.0
+    """Rigid-body yaw inertia [kg m^2]."""
     cg_body_m: tuple[float, float] = (0.01, 0.01)
+    """Centre of gravity [x_g, y_g] in the body frame [m]."""
     # Hydrodynamic derivatives (SI, negative by convention): added mass and linear damping.
     X_udot: float = -2.9
+    """Added mass in surge, X_u-dot (negative by convention) [kg]."""
     Y_vdot: float = -3.0
+    """Added mass in sway, Y_v-dot [kg]."""
     N_rdot: float = -3.3
+    """Added inertia in yaw, N_r-dot [kg m^2]."""
     X_u: float = -7.2
+    """Linear surge damping X_u (negative) [N s/m]."""
     Y_v: float = -7.7
+    """Linear sway damping Y_v [N s/m]."""
     N_r: float = -3.0
+    """Linear yaw damping N_r [N m s/rad]."""
     # Quadratic damping X_|u|u etc. (0 in the paper; BlueROV2 about -141, -217, -1.5).
     X_uu: float = 0.0
+    """Quadratic surge damping X_|u|u (0 in the paper; BlueROV2 about -141) [N s^2/m^2]."""
     Y_vv: float = 0.0
+    """Quadratic sway damping Y_|v|v (BlueROV2 about -217) [N s^2/m^2]."""
     N_rr: float = 0.0
+    """Quadratic yaw damping N_|r|r (BlueROV2 about -1.5) [N m s^2/rad^2]."""
     thruster_positions_body_m: tuple[tuple[float, float], ...] = (
         (0.145, 0.1),
         (0.145, -0.1),
         (-0.145, -0.1),
         (-0.145, 0.1),
     )
+    """Each horizontal thruster's position in the body frame, paper numbering [m]."""
     thruster_angles_rad: tuple[float, ...] = (-np.pi / 4, np.pi / 4, 3 * np.pi / 4, -3 * np.pi / 4)
+    """Each thruster's force direction in the body frame [rad]."""
     thruster_efficiency: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
+    """Each thruster's thrust as a share of the curve's (1: as the curve)."""
     thruster_time_constant_s: float = 0.0
+    """First-order lag of each thruster's thrust (0: none) [s]."""
     current: CurrentParams = field(default_factory=CurrentParams)
+    """The water current: a Gauss-Markov magnitude towards a fixed direction."""
     substep_s: float = 0.01
+    """Largest integration (RK4) step within a simulator step [s]."""
 
     def scaled(
         self, mass: float = 1.0, inertia: float = 1.0, damping: float = 1.0, added_mass: float = 1.0

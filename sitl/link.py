@@ -91,7 +91,10 @@ class SigningConfig:
     """
 
     key: str | None = None
+    """Signing key stored at power-on, 64 hex digits; null: none until a SETUP_SIGNING sets one."""
     require: bool = True
+    """With a key: refuse unsigned and wrongly signed frames (false accepts them, as ArduPilot on
+    its channel 0)."""
 
     def __post_init__(self) -> None:
         if self.key is not None and (

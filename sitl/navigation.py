@@ -49,10 +49,16 @@ class StreamTiming:
     """Rate, irregularity, latency, jitter and loss of one reported stream."""
 
     rate_hz: float = 10.0
+    """Reports per second [Hz]."""
     irregularity: float = 0.0
+    """Each interval is scaled by U[1 - a, 1 + a] (0: regular)."""
     latency_s: float = 0.0
+    """How long before it is sent the reported instant is (stamped with that instant's time_boot_ms)
+    [s]."""
     jitter_s: float = 0.0
+    """A uniform extra latency U[0, jitter_s] per report [s]."""
     dropout_probability: float = 0.0
+    """Share of reports lost."""
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -74,8 +80,11 @@ class NavigationConfig:
     autopilot's own stream scheduling: every message describes the present."""
 
     enabled: bool = False
+    """Apply the timing below (false: each message describes the present, at its stream's rate)."""
     position: StreamTiming = StreamTiming()
+    """Timing of LOCAL_POSITION_NED."""
     attitude: StreamTiming = StreamTiming()
+    """Timing of ATTITUDE."""
 
 
 DVL_PRESET: Final = NavigationConfig(

@@ -19,9 +19,13 @@ class SensorNoise:
     """Standard deviations of the white measurement noise (0 = exact)."""
 
     pos_m: float = 0.0
+    """White noise on the reported position (standard deviation; 0: exact) [m]."""
     vel_m_s: float = 0.0
+    """White noise on the reported velocity [m/s]."""
     yaw_rad: float = 0.0
+    """White noise on the reported yaw [rad]."""
     yaw_rate_rad_s: float = 0.0
+    """White noise on the reported yaw rate [rad/s]."""
 
     def __post_init__(self) -> None:
         for f in fields(self):

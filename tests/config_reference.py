@@ -40,8 +40,11 @@ FILES: tuple[tuple[str, type, str], ...] = (
     ("Vehicle file (`configs/vehicles/*.yaml`)", VehicleConfig, "rov_companion/daemon/config.py"),
     ("SITL file (`configs/sitl.yaml`, `configs/worlds/*.yaml`)", SitlConfig, "sitl/config.py"),
 )
-# Keys the loader takes apart from the dataclass field (a path, or an inline mapping).
-SKIP: frozenset[tuple[type, str]] = frozenset({(ServiceConfig, "vehicle")})
+# Keys the loader takes apart from the dataclass field (`vehicle`: a path or an inline
+# mapping, described in the page's text) or sets itself (`base_dir`: the file's folder).
+SKIP: frozenset[tuple[type, str]] = frozenset(
+    {(ServiceConfig, "vehicle"), (ServiceConfig, "base_dir")}
+)
 
 
 @dataclass(frozen=True)
@@ -82,6 +85,10 @@ def _type_name(tp: Any) -> str:
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
     if origin is types.UnionType or origin is typing.Union:
+        shapes = [a for a in args if dataclasses.is_dataclass(a)]
+        if len(shapes) > 1:  # one of several mappings: named by their classes
+            kinds = " / ".join(a.__name__ for a in shapes)
+            return f"mapping ({kinds})" + (" or null" if type(None) in args else "")
         return " or ".join("null" if a is type(None) else _type_name(a) for a in args)
     if origin is typing.Literal:
         return " / ".join(repr(a) for a in args)
@@ -101,9 +108,9 @@ def _nested(tp: Any) -> tuple[type | None, str]:
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
     if origin is types.UnionType or origin is typing.Union:
-        for a in args:
-            if dataclasses.is_dataclass(a) and isinstance(a, type):
-                return a, ""
+        shapes = [a for a in args if dataclasses.is_dataclass(a) and isinstance(a, type)]
+        if len(shapes) == 1:  # several: their keys are on the page that describes them
+            return shapes[0], ""
     if origin is tuple and args and dataclasses.is_dataclass(args[0]):
         return args[0], "[]"
     return None, ""
@@ -152,7 +159,8 @@ def keys(cls: type, prefix: str = "") -> Iterator[Key]:
 
 
 def _cell(text: str) -> str:
-    return text.replace("|", "\\|")
+    """Text for a table cell: `|` escaped, and `[` so that "[a, b] [m]" is no link."""
+    return text.replace("|", "\\|").replace("[", "\\[")
 
 
 def render() -> str:

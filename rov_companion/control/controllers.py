@@ -56,10 +56,14 @@ class PidParams:
     """Computed-torque PID gains per axis (x, y, psi): natural frequency and damping ratio."""
 
     natural_frequency_rad_s: tuple[float, float, float] = (1.0, 1.0, 1.5)
+    """Closed-loop natural frequency per axis x, y, psi [rad/s]."""
     damping_ratio: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    """Closed-loop damping ratio per axis x, y, psi."""
     integral_time_s: tuple[float, float, float] = (5.0, 5.0, 5.0)
+    """Integral time per axis x, y, psi [s]."""
     # Anti-windup: the integral term's acceleration authority [m/s^2, m/s^2, rad/s^2].
     integral_accel_limit: tuple[float, float, float] = (0.5, 0.5, 0.5)
+    """Anti-windup: the integral term's acceleration authority per axis [m/s^2, m/s^2, rad/s^2]."""
 
 
 @dataclass(frozen=True)
@@ -67,10 +71,16 @@ class ControllerParams:
     """Everything a controller is built from."""
 
     rigid_body: RigidBodyParams = field(default_factory=RigidBodyParams)
+    """The known rigid-body part of the model (eq. 3-6): mass, yaw inertia, centre of gravity, added
+    mass."""
     geometry: ThrusterGeometry = field(default_factory=ThrusterGeometry)
+    """The horizontal thrusters' positions and angles in the paper's numbering (Fig. 1)."""
     observer: ObserverParams = field(default_factory=ObserverParams)
+    """The super-twisting disturbance observer (eq. 7-9, Table 1)."""
     mpc: MpcParams = field(default_factory=MpcParams)
+    """The MPC's weights, horizon, constraints and solver settings (eq. 13-21, Table 1)."""
     pid: PidParams = field(default_factory=PidParams)
+    """The computed-torque PID's gains (the `pid` controller only)."""
 
 
 class Controller(Protocol):

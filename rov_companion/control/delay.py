@@ -53,9 +53,15 @@ class CompensationParams:
     """
 
     pairing: bool = False
+    """Run the observer on each position sample's own instant, with the forces in force then (for a
+    late position source)."""
     prediction: bool = False
+    """Predict the state from the newest sample to now plus actuation_latency_s (eq. 6); off for
+    `mpc` and `pid`."""
     actuation_latency_s: float = 0.0
+    """From an override being sent to the thrust it asks for [s]."""
     history_s: float = 3.0
+    """How far back the history of the forces sent reaches [s]."""
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.actuation_latency_s) and 0.0 <= self.actuation_latency_s <= 1.0):

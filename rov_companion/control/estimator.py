@@ -56,17 +56,31 @@ class EstimatorParams:
     """
 
     pos_std_m: float = 0.02
+    """Position measurement noise (standard deviation) [m]."""
     vel_std_m_s: float = 0.05
+    """Velocity measurement noise [m/s]."""
     yaw_std_rad: float = 0.0087
+    """Yaw measurement noise [rad]."""
     yaw_rate_std_rad_s: float = 0.02
+    """Yaw-rate measurement noise [rad/s]."""
     accel_std_m_s2: float = 0.5
+    """White acceleration driving the position model [m/s^2]."""
     yaw_accel_std_rad_s2: float = 0.5
+    """White angular acceleration driving the yaw model [rad/s^2]."""
     max_abs_pos_m: float = 1000.0
+    """A position farther than this from the origin is rejected [m]."""
     max_speed_m_s: float = 5.0
+    """A faster velocity is rejected [m/s]."""
     max_yaw_rate_rad_s: float = 6.0
+    """A faster yaw rate is rejected [rad/s]."""
     max_abs_roll_pitch_rad: float = 1.2
+    """An attitude with a larger roll or pitch is rejected [rad]."""
     max_age_ms: int = 500
+    """The state is valid while both streams have a sample younger than this, on the vehicle's clock
+    [ms]; raise it for a slow or late position source."""
     clock_reset_ms: int = 2000
+    """A time_boot_ms stepping back by more than this is an autopilot reboot: the filter starts
+    again [ms]."""
 
     def __post_init__(self) -> None:
         stds = (

@@ -49,16 +49,29 @@ class GuardConfig:
     """
 
     enabled: bool = True
+    """Watch the loop at all."""
     on_detect: Literal["stop", "warn"] = "stop"
+    """`stop` (neutral, then release, as a fault) or `warn` (a STATUSTEXT, then watch a fresh
+    window)."""
     saturation_window_s: float = 5.0
+    """Window of the saturation symptom [s]."""
     saturation_fraction: float = 0.9
+    """A thruster at a thrust limit on this share of the window's steps..."""
     saturation_error_m: float = 0.1
+    """... while the position error stays above this and is not shrinking [m]."""
     alternation_window_s: float = 3.0
+    """Window of the limit-cycle symptom [s]."""
     alternation_fraction: float = 0.8
+    """A force or D_hat axis reversing its step-to-step change on this share of the window's
+    steps..."""
     alternation_thrust_n: float = 10.0
+    """... each change of a force at least this [N]."""
     alternation_d_hat: float = 2.0
+    """... each change of D_hat at least this [m/s^2 or rad/s^2]."""
     error_limit_m: float = 1.0
+    """A position error beyond this and growing is a symptom [m]."""
     error_limit_rad: float = 0.5
+    """A yaw error beyond this and growing is a symptom [rad]."""
 
     def __post_init__(self) -> None:
         for name in ("saturation_window_s", "alternation_window_s"):

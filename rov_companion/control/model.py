@@ -27,11 +27,16 @@ class RigidBodyParams:
     """
 
     mass_kg: float = 10.0
+    """Rigid-body mass m [kg]."""
     inertia_z_kg_m2: float = 2.0
+    """Rigid-body yaw inertia I_z [kg m^2]."""
     cg_body_m: tuple[float, float] = (0.01, 0.01)
+    """Centre of gravity r_g = [x_g, y_g] in the body frame [m]."""
     added_mass: tuple[float, float, float] = field(
         default=(0.0, 0.0, 0.0), metadata={"in_run_id": "unless_default"}
     )
+    """Added mass known to the controller, surge, sway, yaw [kg, kg, kg m^2], added to M_hRB's
+    diagonal (0 in the paper; set by identification)."""
 
     def __post_init__(self) -> None:
         if any(not a >= 0.0 for a in self.added_mass):
@@ -53,7 +58,9 @@ class ThrusterGeometry:
         (-0.145, -0.1),
         (-0.145, 0.1),
     )
+    """Each horizontal thruster's position [x_i, y_i] in the body frame, paper numbering [m]."""
     angles_rad: tuple[float, ...] = (-np.pi / 4, np.pi / 4, 3 * np.pi / 4, -3 * np.pi / 4)
+    """Each thruster's force direction gamma_i in the body frame [rad]."""
 
     def B_h(self) -> FloatArray:
         """Thrust configuration matrix B_h (3x4): tau_hF = B_h F_h (paper, after eq. 5)."""

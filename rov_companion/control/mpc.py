@@ -62,22 +62,38 @@ class MpcParams:
     """MPC weights, horizon and constraints (paper Table 1 and simulation section)."""
 
     dt_s: float = 0.1
+    """Discretization step of the error model (eq. 13); must equal loop.period_s [s]."""
     horizon: int = 10
+    """Prediction horizon N [steps]."""
     Q_diag: tuple[float, ...] = (20.0, 25.0, 10.0, 20.0, 25.0, 10.0)
+    """State weight Q's diagonal, [e_x, e_y, e_psi, e_vx, e_vy, e_r]."""
     R_diag: tuple[float, ...] = (2.0, 2.0, 2.0, 2.0)
+    """Input weight R's diagonal, one per thruster."""
     c_s_times_dt: float = 1.01  # c_s = 1.01 / dt (Table 1)
+    """The terminal law's c_s times dt (c_s = 1.01 / dt in Table 1)."""
     # [eps_d m, eps_psi rad, eps_v m/s, eps_r rad/s]
     eps: tuple[float, float, float, float] = (0.5, np.pi / 18, 0.5, np.pi / 18)
+    """State set (eq. 14): [eps_d m, eps_psi rad, eps_v m/s, eps_r rad/s], softened."""
     eps_terminal: tuple[float, float, float, float] = (0.01, np.pi / 180, 0.01, np.pi / 180)
+    """Terminal set (eq. 16): [m, rad, m/s, rad/s], softened."""
     thrust_min_n: float = -40.0
+    """Lowest thrust per thruster (eq. 15), hard; within the thrust curve [N]."""
     thrust_max_n: float = 50.0
+    """Highest thrust per thruster (eq. 15), hard; within the thrust curve [N]."""
     polygon_sides: int = 8
+    """Sides of the regular polygons inscribed in the discs of eq. 14 and 16."""
     slack_weight: float = 100.0  # exact-penalty weight per unit of violation
+    """Exact-penalty (linear) weight per unit of a softened set's violation."""
     slack_quadratic_weight: float = 100.0
+    """Quadratic weight of a softened set's violation."""
     osqp_eps_abs: float = 1e-5
+    """OSQP's absolute tolerance."""
     osqp_eps_rel: float = 1e-5
+    """OSQP's relative tolerance."""
     osqp_max_iter: int = 4000
+    """OSQP's iteration limit per step; beyond it the step falls back to the feed-forward."""
     osqp_polish: bool = True
+    """Let OSQP polish its solution."""
 
     def __post_init__(self) -> None:
         if self.dt_s <= 0 or self.horizon < 2:

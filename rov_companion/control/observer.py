@@ -31,9 +31,14 @@ class ObserverParams:
     """Gains K1, K2 (diagonals, per axis x, y, psi) and the discretization (paper Table 1)."""
 
     K1: tuple[float, float, float] = (10.0, 10.0, 8.0)
+    """Super-twisting gain K1 per axis x, y, psi (eq. 8, Table 1)."""
     K2: tuple[float, float, float] = (0.03, 0.02, 0.011)
+    """Super-twisting gain K2 per axis x, y, psi (eq. 9, Table 1)."""
     discretization: Discretization = "implicit"
+    """`implicit` (backward Euler, closed form per axis; the default) or `explicit` (the literal
+    scheme, which chatters at dt = 0.1 s)."""
     max_gap_s: float = 1.0  # a longer gap between updates restarts the observer
+    """A longer gap between updates restarts the observer [s]."""
 
     def __post_init__(self) -> None:
         if len(self.K1) != 3 or len(self.K2) != 3:

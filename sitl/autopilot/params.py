@@ -93,13 +93,22 @@ class AutopilotConfig:
     """
 
     ekf_position_delay_s: float = 40.0
+    """LOCAL_POSITION_NED starts this long after boot, once the EKF has a position (ArduSub: about
+    40 s from cold) [s]."""
     reboot_duration_s: float = 0.8
+    """How long a reboot keeps the autopilot silent [s]."""
     stream_rate_hz: float = 1.0
+    """Default rate of each stream until a rate is requested [Hz]."""
     home_lat_deg: float = 43.2951
+    """Latitude of the local origin (GLOBAL_POSITION_INT) [deg]."""
     home_lon_deg: float = 5.3561
+    """Longitude of the local origin [deg]."""
     home_alt_m: float = 0.0
+    """Altitude of the local origin [m]."""
     battery_voltage_v: float = 16.0
+    """Battery voltage reported in SYS_STATUS [V]."""
     params: Mapping[str, float] = field(default_factory=dict)
+    """ArduSub parameters' values at power-on, by name (e.g. SERVO1_FUNCTION: 59)."""
 
     def __post_init__(self) -> None:
         for name in ("ekf_position_delay_s", "reboot_duration_s"):

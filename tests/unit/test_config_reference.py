@@ -9,16 +9,8 @@ from tests.config_reference import BEGIN, END, FILES, PAGE, field_docs, keys, re
 
 # Owners whose keys have no attribute docstring yet, named so that the list can only shrink:
 # a key of any other dataclass without a description fails, and so does an entry here whose
-# keys are all described (remove it then).
-NOT_YET_DESCRIBED = frozenset(
-    {
-        "TruthParams", "MpcParams", "EstimatorParams", "GuardConfig", "StreamTiming",
-        "SitlConfig", "AutopilotConfig", "WorldConfig", "CurrentParams", "Circle",
-        "ControllerParams", "ClockConfig", "SensorNoise", "RigidBodyParams", "PidParams",
-        "ObserverParams", "MismatchConfig", "CompensationParams", "ThrusterWiring",
-        "NetworkConfig", "NavigationConfig", "ThrusterGeometry", "SigningConfig",
-    }
-)  # fmt: skip
+# keys are all described (remove it then). Empty: every key is described.
+NOT_YET_DESCRIBED: frozenset[str] = frozenset()
 # The daemon's own file is complete: none of its dataclasses may appear above.
 COMPLETE_MODULE = "rov_companion/daemon/config.py"
 
