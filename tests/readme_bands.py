@@ -2,9 +2,11 @@
 
 `Band("<= 0.8", "m['pos_err_rms_m']", scale=1e3)` says: the holder test asserts
 ``m['pos_err_rms_m'] <= 0.8e-3`` (the subject compared with a number or a module-level
-constant, in the test's function or in a function of the same file it calls), and the figure
-is in millimetres (`scale` = figure unit per the test's unit). The check reads that assert with
-`ast` and fails when
+constant, in the test's function or in a function of the same file it calls, transitively),
+and the figure is in millimetres (`scale` = figure unit per the test's unit). A subject that
+is itself a module-level constant the test uses (``TIMING_TARGETS['step_time_p50_ms']``, a
+target the test compares its measurement with) is read as an upper bound. The check reads
+the assert with `ast` and fails when
 - no assert of the holder compares that subject with a number (the bound moved or went);
 - the band stated in the registry is not the test's bound (edit one, the other must follow);
 - the figure is outside its band;
@@ -77,16 +79,47 @@ def _number(node: ast.expr, consts: dict[str, float]) -> float | None:
 
 
 def _functions(tree: ast.Module, name: str) -> list[ast.FunctionDef | ast.AsyncFunctionDef]:
-    """The holder function and the functions of the same file it calls (one level)."""
+    """The holder function and the functions of the same file it calls, transitively."""
     defs = {n.name: n for n in tree.body if isinstance(n, ast.FunctionDef | ast.AsyncFunctionDef)}
     if name not in defs:
         return []
-    called = {
-        c.func.id
-        for c in ast.walk(defs[name])
-        if isinstance(c, ast.Call) and isinstance(c.func, ast.Name) and c.func.id in defs
-    }
-    return [defs[name], *(defs[c] for c in sorted(called) if c != name)]
+    seen, todo = [name], [name]
+    while todo:
+        for c in ast.walk(defs[todo.pop()]):
+            if isinstance(c, ast.Call) and isinstance(c.func, ast.Name):
+                if c.func.id in defs and c.func.id not in seen:
+                    seen.append(c.func.id)
+                    todo.append(c.func.id)
+    return [defs[n] for n in seen]
+
+
+def _constant_bound(
+    tree: ast.Module, subject: str, fns: list[ast.FunctionDef | ast.AsyncFunctionDef]
+) -> float | None:
+    """`NAME` or `NAME['key']`: a module-level constant (a number, or a dict of numbers) that
+    the holder or a function it calls uses; None when there is no such constant."""
+    node = ast.parse(subject, mode="eval").body
+    key: object = None
+    if isinstance(node, ast.Subscript) and isinstance(node.value, ast.Name):
+        name, key = node.value.id, ast.literal_eval(node.slice)
+    elif isinstance(node, ast.Name):
+        name = node.id
+    else:
+        return None
+    used = any(isinstance(n, ast.Name) and n.id == name for f in fns for n in ast.walk(f))
+    for st in tree.body:
+        if isinstance(st, ast.Assign) and any(
+            isinstance(t, ast.Name) and t.id == name for t in st.targets
+        ):
+            try:
+                value = ast.literal_eval(st.value)
+            except ValueError:
+                return None
+            if key is not None:
+                value = value.get(key) if isinstance(value, dict) else None
+            ok = isinstance(value, int | float) and not isinstance(value, bool)
+            return float(value) if ok and used else None
+    return None
 
 
 def asserted_bounds(
@@ -98,7 +131,10 @@ def asserted_bounds(
     consts = _constants(tree)
     want = _norm(subject)
     found: list[tuple[float | None, float | None]] = []
-    for fn in _functions(tree, func.split("[", 1)[0]):
+    fns = _functions(tree, func.split("[", 1)[0])
+    if (limit := _constant_bound(tree, subject, fns)) is not None:
+        found.append((None, limit))  # a target constant: an upper bound the test compares to
+    for fn in fns:
         for node in ast.walk(fn):
             if not isinstance(node, ast.Assert) or not isinstance(node.test, ast.Compare):
                 continue

@@ -50,6 +50,29 @@ MM = 1e3  # a figure in mm of a test's bound in m
 # Checked bands (tests/readme_bands.py) shared by several figures.
 P50_ITERATIONS = Band("23-27", "r['osqp_iterations_p50']")
 QP_SAMPLE = Band("= 60", "r['qp_sample_size']")
+TIMED = (
+    "a target for this shared, loaded 2-core machine, not a band of the figure: the step time"
+    " moves with the load; the test takes the best of up to three runs, the benchmark prints it"
+)
+STEP_P50 = Band("<= 2", "TIMING_TARGETS['step_time_p50_ms']", reason=TIMED)
+STEP_P99 = Band("<= 20", "TIMING_TARGETS['step_time_p99_ms']", reason=TIMED)
+STEP_MAX = Band("<= 100", "TIMING_TARGETS['step_time_max_ms']", reason=TIMED + "; = the period")
+DOB_RMS = Band("<= 0.8", "m['pos_err_rms_m']", MM)
+DOB_MAX = Band("<= 2.5", "m['pos_err_max_m']", MM)
+DOB_YAW = Band("<= 0.005", "m['yaw_err_rms_deg']")
+IDENTIFIED_RMS = Band("<= 2.5", "dob['pos_err_rms_m']", MM)
+IDENTIFIED_YAW = Band(
+    "<= 0.05",
+    "np.degrees(dob['yaw_err_rms_rad'])",
+    reason="the two worlds share one bound (light_yaw 0.030 deg); the requirement is 0.1 deg",
+)
+IDENTIFIED_MPC = "MPC >= 5x DOBMPC and >= 120 mm (a bound on a ratio: not read)"
+GUARD_STOP = Band(
+    "<= 10",
+    "(t_ms[-1] - t_ms[0]) * 1e-3",
+    reason="the requirement (stopped within 10 s), not a band of the figure; 3.1 s is the"
+    " earliest the limit-cycle symptom can fire",
+)
 CONFIG = "= the shipped configuration"
 
 FIGURES: tuple[Figure, ...] = (
@@ -69,7 +92,7 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "| bluerov2, in-process | bluerov2 | {3.15} |",
         BLUEROV2 + "test_dobmpc_with_the_bluerov2_file_tracks_the_bluerov2_world",
-        "<= 3.5 mm",
+        (Band("<= 3.5", "m['pos_err_rms_m']", MM),),
     ),
     held(
         "| bluerov2, MAVLink | bluerov2 | <= {10} |",
@@ -95,19 +118,19 @@ FIGURES: tuple[Figure, ...] = (
         "| bluerov2, MAVLink | identified with `--identify` (base: paper) | {1.42} (yaw {0.018}"
         " deg) | {147} |",
         SIM_IDENTIFY_MAV + "[bluerov2]",
-        IDENTIFY_BOUNDS,
+        (IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC),
     ),
     held(
         "| light_yaw, MAVLink | identified with `--identify` (base: paper) | {1.82} (yaw {0.030}"
         " deg) | {172} |",
         SIM_IDENTIFY_MAV + "[light_yaw]",
-        IDENTIFY_BOUNDS,
+        (IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC),
     ),
     held("(seed {1}, {120} s, RMS over [{30} s, {120} s];", SCENARIO, CONFIG),
     held(
         "the daemon's loop guard, {3.1}-{3.3} s after the start in both worlds)",
         GUARD_MAV,
-        "<= 10 s",
+        (GUARD_STOP, GUARD_STOP),
     ),
     held(
         "(<= {3.5} mm; >= {0.1} m and saturated",
@@ -119,22 +142,26 @@ FIGURES: tuple[Figure, ...] = (
         "in both worlds (<= {2.5} mm, <= {0.05} deg, MPC >= {5}x DOBMPC and >= {120} mm; five runs"
         " in bluerov2: {1.40}-{1.44} mm, {0.017}-{0.018} deg, MPC {145}-{149} mm).)",
         SIM_IDENTIFY_MAV,
-        "= the test's bounds; the runs within them",
+        (
+            *(IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC, IDENTIFIED_MPC),
+            *(IDENTIFIED_RMS, IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_YAW),
+            *(IDENTIFIED_MPC, IDENTIFIED_MPC),
+        ),
     ),
     # Results
     held("## Results (seed {1})", SCENARIO, "the default seed"),
     held("over t in [{30} s, {120} s] of trajectory time", SCENARIO, CONFIG),
-    held("| position RMS [mm] | {0.55} |", DOB_MAV, (Band("<= 0.8", "m['pos_err_rms_m']", MM),)),
+    held("| position RMS [mm] | {0.55} |", DOB_MAV, (DOB_RMS,)),
     held(
         "| position RMS [mm] | 0.55 | {48.9} |", MPC_MAV, (Band("42-56", "m['pos_err_rms_m']", MM),)
     ),
     held("| position RMS [mm] | 0.55 | 48.9 | {0.56} | {49.4} | {52.5} |", PAPER, "+-10 %"),
-    held("| position max [mm] | {1.72} |", DOB_MAV, (Band("<= 2.5", "m['pos_err_max_m']", MM),)),
+    held("| position max [mm] | {1.72} |", DOB_MAV, (DOB_MAX,)),
     held(
         "| position max [mm] | 1.72 | {63.7} |", MPC_MAV, (Band("55-75", "m['pos_err_max_m']", MM),)
     ),
     held("| position max [mm] | 1.72 | 63.7 | {1.77} | {60.9} | {79.7} |", PAPER, "+-10 %"),
-    held("| yaw RMS [deg] | {0.0033} |", DOB_MAV, (Band("<= 0.005", "m['yaw_err_rms_deg']"),)),
+    held("| yaw RMS [deg] | {0.0033} |", DOB_MAV, (DOB_YAW,)),
     held(
         "| yaw RMS [deg] | 0.0033 | {1.29} (steady) |",
         MPC_MAV,
@@ -151,13 +178,15 @@ FIGURES: tuple[Figure, ...] = (
     ),
     held("holds each in-process figure within {10} %", PAPER, "rel 0.1"),
     held(
-        "(DOBMPC: RMS <= {0.8} mm, max <= {2.5} mm, yaw RMS <= {0.005} deg;", DOB_MAV, "the bands"
+        "(DOBMPC: RMS <= {0.8} mm, max <= {2.5} mm, yaw RMS <= {0.005} deg;",
+        DOB_MAV,
+        (DOB_RMS, DOB_MAX, DOB_YAW),
     ),
     held("the baseline within about {15} %", MPC_MAV, "42-56 mm, 55-75 mm, 1.15-1.45 deg"),
     held(
         "DOBMPC's max was {1.61}-{1.72} mm and its yaw RMS {0.0033}-{0.0037} deg",
         DOB_MAV,
-        "<= 2.5 mm, <= 0.005 deg",
+        (DOB_MAX, DOB_MAX, DOB_YAW, DOB_YAW),
     ),
     # Benchmark
     held("over the {1200} steps of the paper scenario", BENCH, (Band("= 1200", "r['steps']"),)),
@@ -167,7 +196,7 @@ FIGURES: tuple[Figure, ...] = (
         "| {0.56} ms / {0.97} ms / {5.53} ms | p50 <= {2} ms, p99 <= {20} ms,"
         " max <= {100} ms (the period) |",
         BENCH,
-        "p50 <= 2 ms, p99 <= 20 ms, max <= 100 ms (timings)",
+        (STEP_P50, STEP_P99, STEP_MAX, None, None, None),
     ),
     held(
         "| {25} / {35} | {23}-{27} / {30}-{40} |",
@@ -190,7 +219,8 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "| the paper's | the paper's | {25} / {35} | {0.52} / {0.87} | {0.27} | {0.76} / {1.47} |",
         BENCH,
-        "23-27 / 30-40; p50 <= 2 ms, p99 <= 20 ms (timings)",
+        (P50_ITERATIONS, Band("30-40", "r['osqp_iterations_p99']"), STEP_P50, STEP_P99)
+        + ("printed: the test checks no QP solve or compensated step time",) * 3,
     ),
     held(
         "| {25} / {85} | {0.56} / {1.38} | {0.30} | {0.71} / {1.52} |",
@@ -227,7 +257,8 @@ FIGURES: tuple[Figure, ...] = (
         " {1.50} ms), each page redrawing its path plot {239}-{256} times in the {120} s; with no"
         " browser, {2.47} ms.",
         "tests/integration/test_web.py::test_web_latency_benchmark_runs_and_reports",
-        "p99 <= 5 ms with one browser; redraws > 0",
+        "printed by the command with 5 browsers, not held: the test runs one browser and checks"
+        " p99 <= 5 ms (meets_target) and redraws > 0",
     ),
     # Install on BlueOS
     name("Python {3.11} slim", "a version"),
@@ -451,7 +482,8 @@ FIGURES: tuple[Figure, ...] = (
         " {1.54} mm, {0.015} deg, MPC {152} mm (held by `tests/integration/test_sim_cli.py` in"
         " both worlds: <= {2.5} mm, <= {0.05} deg, MPC >= {5}x DOBMPC and >= {120} mm)",
         SIM_IDENTIFY,
-        IDENTIFY_BOUNDS + " (in process, repeatable to the digit)",
+        (IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC) * 2
+        + (IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC, IDENTIFIED_MPC),
     ),
     # Architecture
     held(

@@ -92,3 +92,22 @@ def test_every_checked_band_in_the_registry_has_a_reason_where_it_is_wide() -> N
     assert len(banded) >= 10
     for f in banded:
         assert f.band, f.text
+
+
+def test_a_target_constant_the_test_uses_is_an_upper_bound(repo: Path) -> None:
+    test = repo / "tests" / "test_x.py"
+    test.write_text(
+        TEST_FILE
+        + "\nTARGETS = {'p50_ms': 2.0}\n\n\ndef _meets(r):\n"
+        + "    return r['p50'] <= TARGETS['p50_ms']\n"
+        + "\n\ndef test_timed():\n    assert _meets(run())\n"
+    )
+    timed = "tests/test_x.py::test_timed"
+    assert asserted_bounds(repo, timed, "TARGETS['p50_ms']") == [(None, 2.0)]
+    # A constant the holder does not use bounds nothing.
+    assert asserted_bounds(repo, HOLDER, "TARGETS['p50_ms']") == []
+    band = Band("<= 2", "TARGETS['p50_ms']", reason="a target for a loaded machine")
+    assert band_problems("x {0.56}", timed, (band,), ["0.56"], repo) == []
+    errors = band_problems("x {0.56}", timed, (Band("<= 3", "TARGETS['p50_ms']", reason="r"),),
+                           ["0.56"], repo)  # fmt: skip
+    assert errors and "is not the bound" in errors[0]
