@@ -4,8 +4,9 @@
 ``m['pos_err_rms_m'] <= 0.8e-3`` (the subject compared with a number or a module-level
 constant, in the test's function or in a function of the same file it calls, transitively),
 and the figure is in millimetres (`scale` = figure unit per the test's unit). A subject that
-is itself a module-level constant the test uses (``TIMING_TARGETS['step_time_p50_ms']``, a
-target the test compares its measurement with) is read as an upper bound. The check reads
+is itself a literal constant the test uses (``TIMING_TARGETS['step_time_p50_ms']``, a target
+the test compares its measurement with; ``figures['dobmpc'][0]``, the expected value of a
+``pytest.approx``) gives its value as the bound on either side. The check reads
 the assert with `ast` and fails when
 - no assert of the holder compares that subject with a number (the bound moved or went);
 - the band stated in the registry is not the test's bound (edit one, the other must follow);
@@ -69,8 +70,15 @@ def _constants(tree: ast.Module) -> dict[str, float]:
 
 
 def _number(node: ast.expr, consts: dict[str, float]) -> float | None:
+    """A number, a module-level constant, or the expected value of ``pytest.approx(X, ...)``."""
     if isinstance(node, ast.Name):
         return consts.get(node.id)
+    if (
+        isinstance(node, ast.Call)
+        and ast.unparse(node.func) in ("pytest.approx", "approx")
+        and node.args
+    ):
+        return _number(node.args[0], consts)
     try:
         v = ast.literal_eval(node)
     except ValueError:
@@ -96,18 +104,23 @@ def _functions(tree: ast.Module, name: str) -> list[ast.FunctionDef | ast.AsyncF
 def _constant_bound(
     tree: ast.Module, subject: str, fns: list[ast.FunctionDef | ast.AsyncFunctionDef]
 ) -> float | None:
-    """`NAME` or `NAME['key']`: a module-level constant (a number, or a dict of numbers) that
-    the holder or a function it calls uses; None when there is no such constant."""
+    """`NAME`, `NAME['key']` or `NAME['key'][i]`: a literal constant (module-level, or assigned
+    in the holder or a function it calls; a number, or a dict or tuple of them) that the holder
+    uses; None when there is no such constant."""
     node = ast.parse(subject, mode="eval").body
-    key: object = None
-    if isinstance(node, ast.Subscript) and isinstance(node.value, ast.Name):
-        name, key = node.value.id, ast.literal_eval(node.slice)
-    elif isinstance(node, ast.Name):
-        name = node.id
-    else:
+    keys: list[object] = []
+    while isinstance(node, ast.Subscript):
+        try:
+            keys.insert(0, ast.literal_eval(node.slice))
+        except ValueError:
+            return None
+        node = node.value
+    if not isinstance(node, ast.Name):
         return None
+    name = node.id
     used = any(isinstance(n, ast.Name) and n.id == name for f in fns for n in ast.walk(f))
-    for st in tree.body:
+    local = [st for f in fns for st in ast.walk(f) if isinstance(st, ast.Assign)]
+    for st in [*tree.body, *local]:
         if isinstance(st, ast.Assign) and any(
             isinstance(t, ast.Name) and t.id == name for t in st.targets
         ):
@@ -115,8 +128,11 @@ def _constant_bound(
                 value = ast.literal_eval(st.value)
             except ValueError:
                 return None
-            if key is not None:
-                value = value.get(key) if isinstance(value, dict) else None
+            for key in keys:
+                try:
+                    value = value[key]
+                except (KeyError, IndexError, TypeError):
+                    return None
             ok = isinstance(value, int | float) and not isinstance(value, bool)
             return float(value) if ok and used else None
     return None
@@ -132,13 +148,17 @@ def asserted_bounds(
     want = _norm(subject)
     found: list[tuple[float | None, float | None]] = []
     fns = _functions(tree, func.split("[", 1)[0])
-    if (limit := _constant_bound(tree, subject, fns)) is not None:
-        found.append((None, limit))  # a target constant: an upper bound the test compares to
+    if (value := _constant_bound(tree, subject, fns)) is not None:
+        found.append((value, value))  # a constant the test compares with: either side's bound
     for fn in fns:
-        for node in ast.walk(fn):
-            if not isinstance(node, ast.Assert) or not isinstance(node.test, ast.Compare):
-                continue
-            cmp = node.test
+        compares = [
+            part
+            for node in ast.walk(fn)
+            if isinstance(node, ast.Assert)
+            for part in _conjuncts(node.test)
+            if isinstance(part, ast.Compare)
+        ]
+        for cmp in compares:
             items = [cmp.left, *cmp.comparators]
             for i, op in enumerate(cmp.ops):
                 left, right = items[i], items[i + 1]
@@ -147,6 +167,13 @@ def asserted_bounds(
                 elif ast.unparse(right) == want and (v := _number(left, consts)) is not None:
                     found.append(_from_op(op, v, subject_left=False))
     return found
+
+
+def _conjuncts(test: ast.expr) -> list[ast.expr]:
+    """`a and b and c` -> [a, b, c]: each part of an assert's conjunction is asserted."""
+    if isinstance(test, ast.BoolOp) and isinstance(test.op, ast.And):
+        return [p for v in test.values for p in _conjuncts(v)]
+    return [test]
 
 
 def _from_op(op: ast.cmpop, v: float, subject_left: bool) -> tuple[float | None, float | None]:

@@ -57,6 +57,33 @@ TIMED = (
 STEP_P50 = Band("<= 2", "TIMING_TARGETS['step_time_p50_ms']", reason=TIMED)
 STEP_P99 = Band("<= 20", "TIMING_TARGETS['step_time_p99_ms']", reason=TIMED)
 STEP_MAX = Band("<= 100", "TIMING_TARGETS['step_time_max_ms']", reason=TIMED + "; = the period")
+PERCENT = 100.0  # a figure in % of a test's bound as a fraction
+# The in-process figures of seed 1: the expected values test_seed_1_regression_figures holds
+# each within 10 % (the run is deterministic).
+IN_PROCESS_RMS = (("dobmpc", 0.56), ("mpc", 49.4), ("pid", 52.5))
+IN_PROCESS_MAX = (("dobmpc", 1.77), ("mpc", 60.9), ("pid", 79.7))
+IN_PROCESS_YAW = (("dobmpc", 0.0013), ("mpc", 1.29), ("pid", 0.019))
+NOISE_FREE = Band(
+    "<= 0.01",
+    "max(errors.values())",
+    PERCENT,
+    reason="noise-free fits land far inside the test's hundredth of a percent (the requirement"
+    " is 10 %): a bound that says the fit is exact, not a band of the figure",
+)
+NOISY_BLUEROV2 = Band(
+    "<= 4.5",
+    "max(errors.values())",
+    PERCENT,
+    reason="one bound for every parameter: the masses (0.91 %) fit better than the damping",
+)
+UPLOAD = Band(
+    "< 10",
+    "min(elapsed)",
+    reason="a timing on loopback on the shared machine (2.7-8.9 s as its load varied), on the"
+    " best of three uploads",
+)
+SITL_WALL = Band("<= 4", "best['wall_s']")
+SITL_FACTOR = Band(">= 30", "best['real_time_factor']")
 DOB_RMS = Band("<= 0.8", "m['pos_err_rms_m']", MM)
 DOB_MAX = Band("<= 2.5", "m['pos_err_max_m']", MM)
 DOB_YAW = Band("<= 0.005", "m['yaw_err_rms_deg']")
@@ -155,24 +182,40 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "| position RMS [mm] | 0.55 | {48.9} |", MPC_MAV, (Band("42-56", "m['pos_err_rms_m']", MM),)
     ),
-    held("| position RMS [mm] | 0.55 | 48.9 | {0.56} | {49.4} | {52.5} |", PAPER, "+-10 %"),
+    held(
+        "| position RMS [mm] | 0.55 | 48.9 | {0.56} | {49.4} | {52.5} |",
+        PAPER,
+        tuple(Band(f"= {v}", f"figures['{c}'][0]") for c, v in IN_PROCESS_RMS),
+    ),
     held("| position max [mm] | {1.72} |", DOB_MAV, (DOB_MAX,)),
     held(
         "| position max [mm] | 1.72 | {63.7} |", MPC_MAV, (Band("55-75", "m['pos_err_max_m']", MM),)
     ),
-    held("| position max [mm] | 1.72 | 63.7 | {1.77} | {60.9} | {79.7} |", PAPER, "+-10 %"),
+    held(
+        "| position max [mm] | 1.72 | 63.7 | {1.77} | {60.9} | {79.7} |",
+        PAPER,
+        tuple(Band(f"= {v}", f"figures['{c}'][1]") for c, v in IN_PROCESS_MAX),
+    ),
     held("| yaw RMS [deg] | {0.0033} |", DOB_MAV, (DOB_YAW,)),
     held(
         "| yaw RMS [deg] | 0.0033 | {1.29} (steady) |",
         MPC_MAV,
         (Band("1.15-1.45", "m['yaw_err_rms_deg']"),),
     ),
-    held("(steady) | {0.0013} | {1.29} (steady) | {0.019} |", PAPER, "+-10 %"),
+    held(
+        "(steady) | {0.0013} | {1.29} (steady) | {0.019} |",
+        PAPER,
+        tuple(Band(f"= {v}", f"figures['{c}'][2]") for c, v in IN_PROCESS_YAW),
+    ),
     held("| solver failures | {0} | {0} |", MPC_MAV, "= 0 (both runs)"),
     held("| solver failures | 0 | 0 | {0} | {0} | - |", PAPER, "= 0"),
     name("As in the paper's Fig. {4}b", EQ),
     name("the paper's Fig. {4}a-c and {5};", EQ),
-    held("keeps a steady yaw error (-{1.29} deg mean)", PAPER, "mean -1.16 to -1.42 deg"),
+    held(
+        "keeps a steady yaw error (-{1.29} deg mean)",
+        PAPER,
+        (Band("= 1.29", "np.degrees(runs['mpc', 1]['yaw_err_mean_rad'])", scale=-1.0),),
+    ),
     held(
         "the T200 curve at {1} us resolution", CLAIMS + "test_pulse_widths_are_whole_us", "= 1 us"
     ),
@@ -366,20 +409,30 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "within {1.2} % of the truth's, the damping within {5.5} % to {9.1} % from run to run",
         IDENTIFY_DAEMON,
-        "<= 2 %, <= 10 % (the target)",
+        (
+            Band("<= 2", "max((errors[n] for n in ('m_x', 'm_y', 'I_z')))", PERCENT),
+            Band("<= 10", "max(errors.values())", PERCENT),
+            Band("<= 10", "max(errors.values())", PERCENT),
+        ),
     ),
     held(
         "DOBMPC {1.8} mm position RMS and {0.031} deg yaw RMS over [{30} s, {120} s], the MPC"
         " baseline {170} mm (`tests/integration/test_sim_cli.py`; three runs: {1.77}-{1.82} mm,"
         " {169}-{173} mm)",
         SIM_IDENTIFY_MAV + "[light_yaw]",
-        IDENTIFY_BOUNDS + "; the window = the scenario's",
+        (
+            *(IDENTIFIED_RMS, IDENTIFIED_YAW, "= the scenario's window", "= the scenario's window"),
+            *(IDENTIFIED_MPC, IDENTIFIED_RMS, IDENTIFIED_RMS, IDENTIFIED_MPC, IDENTIFIED_MPC),
+        ),
     ),
     held(
         "DOBMPC {1.4} mm and {0.017} deg, the MPC baseline {147} mm (the same test; five runs:"
         " {1.40}-{1.44} mm, {145}-{149} mm)",
         SIM_IDENTIFY_MAV + "[bluerov2]",
-        IDENTIFY_BOUNDS,
+        (
+            *(IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC),
+            *(IDENTIFIED_RMS, IDENTIFIED_RMS, IDENTIFIED_MPC, IDENTIFIED_MPC),
+        ),
     ),
     # Navigation sweeps
     name("from a DVL ({2}-{15} Hz)", "the sensors' published rates"),
@@ -442,32 +495,48 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "| every step, noise-free | {0.005} % | {0.005} % | <= {0.01} % |",
         "tests/unit/test_identify.py::test_noise_free_every_parameter_within_a_hundredth_of_a_percent",
-        "<= 1e-4 (0.01 %)",
+        (NOISE_FREE, NOISE_FREE, NOISE_FREE),
     ),
     held(
         "| light_yaw | {5} Hz, {1} cm white noise | {0.52} % | {16} % (linear sway;",
         "tests/unit/test_identify.py::"
         "test_one_centimetre_noise_at_5_hz_masses_within_1_and_damping_within_20_percent",
-        "masses <= 1 %, damping <= 20 %",
+        (
+            *("= the test's rate", "= the test's noise"),
+            *(
+                Band("<= 1", "max((errors[n] for n in ('m_x', 'm_y', 'I_z')))", PERCENT),
+                Band("<= 20", "max(errors.values())", PERCENT),
+            ),
+        ),
     ),
     held(
         "| <= {1} %, <= {20} % |",
         "tests/unit/test_identify.py::"
         "test_one_centimetre_noise_at_5_hz_masses_within_1_and_damping_within_20_percent",
-        "= the test's bounds",
+        (
+            Band("<= 1", "max((errors[n] for n in ('m_x', 'm_y', 'I_z')))", PERCENT),
+            Band("<= 20", "max(errors.values())", PERCENT),
+        ),
     ),
     held(
         "| bluerov2 | every step, noise-free | {0.0002} % | {0.002} % (d_u, d_uu, d_vv, d_rr); d_v,"
         " d_r ({0} in Table A1) at {6.4e-4} N s/m and {3.0e-6} N m s/rad | <= {0.01} %; d_v, d_r"
         " under {1e-5} of the quadratic term at {0.5} m/s, {1.2} rad/s |",
         "tests/unit/test_identify.py::test_bluerov2_world_noise_free_within_a_hundredth_of_a_percent",
-        "<= 1e-4 (0.01 %); d_v, d_r <= 1e-5 x the quadratic term at ExcitationLimits' speeds",
+        (
+            *(NOISE_FREE, NOISE_FREE, "= Table A1", "d_v, d_r <= 1e-5 x the quadratic term"),
+            *("d_v, d_r <= 1e-5 x the quadratic term", NOISE_FREE, "= the test's factor"),
+            *("= ExcitationLimits", "= ExcitationLimits"),
+        ),
     ),
     held(
         "| bluerov2 | {5} Hz, {1} cm white noise | {0.91} % | {3.1} % (d_u, d_uu, d_vv, d_rr);"
         " d_v, d_r ({0} in Table A1) refused | <= {4.5} % |",
         "tests/unit/test_identify.py::test_bluerov2_world_with_noise_and_its_zero_damping_terms_refused",
-        "<= 4.5 %; d_v, d_r refused",
+        (
+            *("= the test's rate", "= the test's noise", NOISY_BLUEROV2, NOISY_BLUEROV2),
+            *("= Table A1", NOISY_BLUEROV2),
+        ),
     ),
     held(
         "| light_yaw, surge-only programme | {5} Hz, {1} cm |",
@@ -528,7 +597,7 @@ FIGURES: tuple[Figure, ...] = (
         " its load varied (the upload test requires under {10} s",
         "tests/integration/test_upload.py::"
         "test_10000_points_upload_in_a_few_seconds_and_arrive_exactly",
-        "< 10 s, best of 3 (timing)",
+        ("= the test's points", "= the test's points", UPLOAD, UPLOAD, UPLOAD),
     ),
     held("(default {255}). With", DAEMON, CONFIG),
     name("({64} hex digits, or a passphrase hashed with SHA-{256}", "the key format"),
@@ -621,7 +690,7 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "--offline=yes`: exposure {1.2})",
         SAFETY + "test_systemd_unit_verifies_and_is_sandboxed",
-        "<= 1.2",
+        (Band("<= 1.2", "exposure"),),
     ),
     name("(root, mode {0600}: {64} hex digits", "the key file's format"),
     held(
@@ -703,9 +772,9 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "wall time: {2.15} s (real-time factor {56}) on the shared 2-core machine",
         SITL_BENCH,
-        "wall <= 4 s, factor >= 30 (timing)",
+        (SITL_WALL, SITL_FACTOR),
     ),
-    held("is {4} s (a real-time factor of {30})", SITL_BENCH, "= the benchmark's target"),
+    held("is {4} s (a real-time factor of {30})", SITL_BENCH, (SITL_WALL, SITL_FACTOR)),
     held(
         "position at {6} Hz +-{50} % (the A50",
         CLAIMS + "test_navigation_facts",

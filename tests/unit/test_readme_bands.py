@@ -103,7 +103,7 @@ def test_a_target_constant_the_test_uses_is_an_upper_bound(repo: Path) -> None:
         + "\n\ndef test_timed():\n    assert _meets(run())\n"
     )
     timed = "tests/test_x.py::test_timed"
-    assert asserted_bounds(repo, timed, "TARGETS['p50_ms']") == [(None, 2.0)]
+    assert asserted_bounds(repo, timed, "TARGETS['p50_ms']") == [(2.0, 2.0)]
     # A constant the holder does not use bounds nothing.
     assert asserted_bounds(repo, HOLDER, "TARGETS['p50_ms']") == []
     band = Band("<= 2", "TARGETS['p50_ms']", reason="a target for a loaded machine")
@@ -111,3 +111,22 @@ def test_a_target_constant_the_test_uses_is_an_upper_bound(repo: Path) -> None:
     errors = band_problems("x {0.56}", timed, (Band("<= 3", "TARGETS['p50_ms']", reason="r"),),
                            ["0.56"], repo)  # fmt: skip
     assert errors and "is not the bound" in errors[0]
+
+
+def test_an_expected_value_and_an_approx_are_read(repo: Path) -> None:
+    test = repo / "tests" / "test_x.py"
+    test.write_text(
+        "import pytest\n\n\ndef test_regression():\n"
+        "    figures = {'dobmpc': (0.56, 1.77)}\n"
+        "    assert rms() == pytest.approx(figures['dobmpc'][0], rel=0.1)\n"
+        "    assert mean() == pytest.approx(-1.29, rel=0.1)\n"
+        "    assert ok() and wall() <= 4.0\n"
+    )
+    holder = "tests/test_x.py::test_regression"
+    assert asserted_bounds(repo, holder, "figures['dobmpc'][1]") == [(1.77, 1.77)]
+    assert asserted_bounds(repo, holder, "mean()") == [(-1.29, -1.29)]
+    assert asserted_bounds(repo, holder, "wall()") == [(None, 4.0)]  # a part of an `and`
+    ok = Band("= 1.77", "figures['dobmpc'][1]")
+    assert band_problems("x {1.77}", holder, (ok,), ["1.77"], repo) == []
+    stale = Band("= 1.8", "figures['dobmpc'][1]")
+    assert band_problems("x {1.8}", holder, (stale,), ["1.8"], repo)
