@@ -84,6 +84,8 @@ UPLOAD = Band(
 )
 SITL_WALL = Band("<= 4", "best['wall_s']")
 SITL_FACTOR = Band(">= 30", "best['real_time_factor']")
+GUARD_LIMIT = Band("<= 10", "(t_ms[-1] - t_ms[0]) * 1e-3")
+SOLVED = Band("= 100", "r['osqp_solved_fraction']", PERCENT)
 DOB_RMS = Band("<= 0.8", "m['pos_err_rms_m']", MM)
 DOB_MAX = Band("<= 2.5", "m['pos_err_max_m']", MM)
 DOB_YAW = Band("<= 0.005", "m['yaw_err_rms_deg']")
@@ -124,22 +126,22 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "| bluerov2, MAVLink | bluerov2 | <= {10} |",
         SIM_CLI + "test_sim_against_another_world_and_vehicle_file",
-        "<= 10 mm",
+        (Band("<= 10", "metrics['dobmpc']['pos_err_rms_m']", MM),),
     ),
     held(
         "| bluerov2, in-process | paper | >= {100} (thrust saturated on most steps) |",
         BLUEROV2 + "test_dobmpc_with_the_paper_file_loses_the_bluerov2_world",
-        ">= 0.1 m, saturated >= 50 %",
+        (Band(">= 100", "m['pos_err_rms_m']", MM),),
     ),
     held(
         '| bluerov2, MAVLink | paper | stopped within {10} s: "control unstable: ..." |',
         GUARD_MAV + "[bluerov2]",
-        "<= 10 s, the text starts control unstable: and names identify",
+        (GUARD_LIMIT,),
     ),
     held(
         '| light_yaw, MAVLink | paper | stopped within {10} s: "control unstable: ..." |',
         SIM_CLI + "test_sim_against_another_world_and_vehicle_file",
-        "stopped_at_s <= 10 s, message starts control unstable:",
+        (Band("<= 10", "stopped['stopped_at_s']"),),
     ),
     held(
         "| bluerov2, MAVLink | identified with `--identify` (base: paper) | {1.42} (yaw {0.018}"
@@ -164,7 +166,7 @@ FIGURES: tuple[Figure, ...] = (
         BLUEROV2 + "test_dobmpc_with_the_paper_file_loses_the_bluerov2_world",
         "= the tests' bounds",
     ),
-    held("`tests/integration/test_guard.py` in both worlds (<= {10} s)", GUARD_MAV, "LIMIT_S = 10"),
+    held("`tests/integration/test_guard.py` in both worlds (<= {10} s)", GUARD_MAV, (GUARD_LIMIT,)),
     held(
         "in both worlds (<= {2.5} mm, <= {0.05} deg, MPC >= {5}x DOBMPC and >= {120} mm; five runs"
         " in bluerov2: {1.40}-{1.44} mm, {0.017}-{0.018} deg, MPC {145}-{149} mm).)",
@@ -246,7 +248,11 @@ FIGURES: tuple[Figure, ...] = (
         BENCH,
         (P50_ITERATIONS, Band("30-40", "r['osqp_iterations_p99']"), None, None, None, None),
     ),
-    held("| {100} % of {1200} steps | {100} % |", BENCH, "= 100 %"),
+    held(
+        "| {100} % of {1200} steps | {100} % |",
+        BENCH,
+        (SOLVED, Band("= 1200", "r['steps']"), SOLVED),
+    ),
     held(
         "(max of {60} QPs) | {6e-10} | <= {1e-9} |",
         BENCH,
@@ -271,7 +277,11 @@ FIGURES: tuple[Figure, ...] = (
         (P50_ITERATIONS, Band("80-90", "r['osqp_iterations_p99']"))
         + ("p50 <= 2 ms, p99 <= 20 ms (timings on a shared machine, best of three runs)",) * 5,
     ),
-    held("OSQP iterations (p50 {25}, as the plain step's)", BENCH, "23-27 (compensated)"),
+    held(
+        "OSQP iterations (p50 {25}, as the plain step's)",
+        BENCH,
+        (Band("23-27", "r['compensated_osqp_iterations_p50']"),),
+    ),
     held("a steady p99 of {5} ms or less", LATENCY, "= the benchmark's target"),
     held("of up to three {20} s runs", LATENCY, "= the test's runs"),
     # The web page
@@ -288,7 +298,7 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "daemon's mode within {1} s:",
         "tests/integration/test_web.py::test_page_in_chromium",
-        "MODE_SHOWN_WITHIN_S = 1.0",
+        (Band("<= 1", "MODE_SHOWN_WITHIN_S"),),
     ),
     name("page open in {5} headless Chromium browsers", "the command's option"),
     name("at nice {19} (`--browser-nice`)", "the command's option"),
@@ -567,12 +577,12 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "its ripple is below {1e-9} m/s^{2}",
         OBSERVER + "converges_to_a_constant_disturbance",
-        "< 1e-9 m/s^2",
+        (Band("< 1e-9", "np.max(np.abs(late))"), None),
     ),
     held(
         "varying at {0.02} m/s^{3} its error stays below {2e-3} m/s^{2}",
         OBSERVER + "follows_a_slowly_varying_disturbance",
-        "<= 2e-3 m/s^2 at 0.02 m/s^3",
+        ("= the test's disturbance", None, Band("<= 2e-3", "np.max(np.abs(late[:, :2]))"), None),
     ),
     name("J(psi) M_hRB^-{1} B_h", "a formula"),
     name("(cos {2}psi, sin {2}psi)", "a formula"),
@@ -625,7 +635,7 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "The flights step every {100} ms of vehicle time",
         NAV_FLIGHTS + "test_150_ms_late_every_100_ms",
-        "median = 100 ms, >= 99 % at 100 ms",
+        (Band("= 100", "np.median(periods_ms)"),),
     ),
     held(
         "differences), {5} Hz included;",
@@ -669,7 +679,7 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "(`tests/integration/test_guard.py`, both worlds, limit {10} s).",
         GUARD_E2E + "test_guard_stops_the_daemon_over_mavlink_within_10_s",
-        "LIMIT_S = 10",
+        (GUARD_LIMIT,),
     ),
     held(
         "with {10} % loss each way",

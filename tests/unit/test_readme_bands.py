@@ -3,12 +3,13 @@ compared with the bound its holder test asserts; editing either one alone fails 
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import pytest
 
 from tests.readme_bands import Band, asserted_bounds, band_problems
-from tests.readme_figures import check, held, problems, read_readme
+from tests.readme_figures import check, held, problems, read_documents, read_readme
 from tests.readme_registry import FIGURES
 
 TEST_FILE = """
@@ -87,13 +88,6 @@ def test_the_claims_check_reports_a_bad_band(repo: Path) -> None:
     assert any("is not the bound" in p for p in problems(result, readme))
 
 
-def test_every_checked_band_in_the_registry_has_a_reason_where_it_is_wide() -> None:
-    banded = [f for f in FIGURES if not isinstance(f.band, str)]
-    assert len(banded) >= 10
-    for f in banded:
-        assert f.band, f.text
-
-
 def test_a_target_constant_the_test_uses_is_an_upper_bound(repo: Path) -> None:
     test = repo / "tests" / "test_x.py"
     test.write_text(
@@ -130,3 +124,32 @@ def test_an_expected_value_and_an_approx_are_read(repo: Path) -> None:
     assert band_problems("x {1.77}", holder, (ok,), ["1.77"], repo) == []
     stale = Band("= 1.8", "figures['dobmpc'][1]")
     assert band_problems("x {1.8}", holder, (stale,), ["1.8"], repo)
+
+
+def _scaled(band: Band, factor: float) -> Band:
+    lo, hi = band.limits()
+    if lo is not None and hi is not None and lo != hi:
+        return dataclasses.replace(band, stated=f"{lo * factor:g}-{hi * factor:g}")
+    op = band.stated.split()[0]
+    v = hi if hi is not None else lo
+    assert v is not None
+    return dataclasses.replace(band, stated=f"{op} {v * factor:g}")
+
+
+def test_every_checked_band_of_the_registry_fails_when_edited_alone() -> None:
+    """The test of the test on the real registry: each Band, its stated bound scaled by 1.5
+    while its test stays as it is, is reported (and unedited, none is)."""
+    docs = read_documents()
+    edited = 0
+    for fig in FIGURES:
+        if isinstance(fig.band, str):
+            continue
+        assert check(docs, [fig]).bad_bands == [], fig.text
+        for j, band in enumerate(fig.band):
+            if not isinstance(band, Band):
+                continue
+            bands = (*fig.band[:j], _scaled(band, 1.5), *fig.band[j + 1 :])
+            result = check(docs, [dataclasses.replace(fig, band=bands)])
+            assert result.bad_bands, f"{band.stated} scaled in {fig.text!r} was not seen"
+            edited += 1
+    assert edited >= 90
