@@ -159,6 +159,7 @@ def asserted_bounds(
             if isinstance(part, ast.Compare)
         ]
         for cmp in compares:
+            found += _tuple_equal(cmp, want)
             items = [cmp.left, *cmp.comparators]
             for i, op in enumerate(cmp.ops):
                 left, right = items[i], items[i + 1]
@@ -167,6 +168,24 @@ def asserted_bounds(
                 elif ast.unparse(right) == want and (v := _number(left, consts)) is not None:
                     found.append(_from_op(op, v, subject_left=False))
     return found
+
+
+def _tuple_equal(cmp: ast.Compare, want: str) -> list[tuple[float | None, float | None]]:
+    """``(a, b) == (1.0, 2.0)`` or ``x == (1.0, 2.0)``: each element equals its number."""
+    if len(cmp.ops) != 1 or not isinstance(cmp.ops[0], ast.Eq):
+        return []
+    left, right = cmp.left, cmp.comparators[0]
+    if not isinstance(right, ast.Tuple):
+        return []
+    if isinstance(left, ast.Tuple):
+        subjects = [ast.unparse(a) for a in left.elts]
+    else:  # `x == (30.0, 120.0)`: x[0] and x[1]
+        subjects = [f"{ast.unparse(left)}[{i}]" for i in range(len(right.elts))]
+    out: list[tuple[float | None, float | None]] = []
+    for a, b in zip(subjects, right.elts, strict=False):
+        if a == want and (v := _number(b, {})) is not None:
+            out.append((v, v))
+    return out
 
 
 def _conjuncts(test: ast.expr) -> list[ast.expr]:

@@ -86,6 +86,16 @@ SITL_WALL = Band("<= 4", "best['wall_s']")
 SITL_FACTOR = Band(">= 30", "best['real_time_factor']")
 GUARD_LIMIT = Band("<= 10", "(t_ms[-1] - t_ms[0]) * 1e-3")
 SOLVED = Band("= 100", "r['osqp_solved_fraction']", PERCENT)
+# Facts of the shipped configuration, each read from its test's equality.
+RADIUS = Band("= 5", "s.trajectory.radius_m")
+DT = Band("= 0.1", "s.controller.mpc.dt_s")
+HORIZON = Band("= 10", "s.controller.mpc.horizon")
+CURRENT_MIN = Band("= 0", "current.speed_min_m_s")
+CURRENT_MAX = Band("= 0.1", "current.speed_max_m_s")
+DURATION = Band("= 120", "s.duration_s")
+SEED = Band("= 1", "s.seed")
+WINDOW = (Band("= 30", "s.steady_window_s[0]"), Band("= 120", "s.steady_window_s[1]"))
+NEUTRAL = Band("= 1500", "PWM_NEUTRAL_US")
 DOB_RMS = Band("<= 0.8", "m['pos_err_rms_m']", MM)
 DOB_MAX = Band("<= 2.5", "m['pos_err_max_m']", MM)
 DOB_YAW = Band("<= 0.005", "m['yaw_err_rms_deg']")
@@ -106,8 +116,16 @@ CONFIG = "= the shipped configuration"
 
 FIGURES: tuple[Figure, ...] = (
     # Quick start
-    held("circle of radius {5} m, start [{0.2} m, -{0.5} m, {10} deg]", SCENARIO, CONFIG),
-    held("dt = {0.1} s, N = {10}, currents {0}..{0.1} m/s, {120} s)", SCENARIO, CONFIG),
+    held(
+        "circle of radius {5} m, start [{0.2} m, -{0.5} m, {10} deg]",
+        SCENARIO,
+        (RADIUS, *(("= Scenario().eta0, approx",) * 3)),
+    ),
+    held(
+        "dt = {0.1} s, N = {10}, currents {0}..{0.1} m/s, {120} s)",
+        SCENARIO,
+        (DT, HORIZON, CURRENT_MIN, CURRENT_MAX, DURATION),
+    ),
     held("or flies for more than {60} s.", CLAIMS + "test_ci_runs_the_quick_start", "= .ci/run"),
     name("von Benzon et al. {2022}, Table A1", "a publication year"),
     held(
@@ -155,7 +173,7 @@ FIGURES: tuple[Figure, ...] = (
         SIM_IDENTIFY_MAV + "[light_yaw]",
         (IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC),
     ),
-    held("(seed {1}, {120} s, RMS over [{30} s, {120} s];", SCENARIO, CONFIG),
+    held("(seed {1}, {120} s, RMS over [{30} s, {120} s];", SCENARIO, (SEED, DURATION, *WINDOW)),
     held(
         "the daemon's loop guard, {3.1}-{3.3} s after the start in both worlds)",
         GUARD_MAV,
@@ -179,7 +197,7 @@ FIGURES: tuple[Figure, ...] = (
     ),
     # Results
     held("## Results (seed {1})", SCENARIO, "the default seed"),
-    held("over t in [{30} s, {120} s] of trajectory time", SCENARIO, CONFIG),
+    held("over t in [{30} s, {120} s] of trajectory time", SCENARIO, WINDOW),
     held("| position RMS [mm] | {0.55} |", DOB_MAV, (DOB_RMS,)),
     held(
         "| position RMS [mm] | 0.55 | {48.9} |", MPC_MAV, (Band("42-56", "m['pos_err_rms_m']", MM),)
@@ -554,7 +572,7 @@ FIGURES: tuple[Figure, ...] = (
         "refusal at 5 Hz, 1 cm",
     ),
     held("in the world's {0}-{0.1} m/s current", WORLDS, CONFIG),
-    held("over [{30} s, {120} s] and the MPC", SCENARIO, CONFIG),
+    held("over [{30} s, {120} s] and the MPC", SCENARIO, WINDOW),
     held("against the world's {16} kg, and", WORLDS, CONFIG),
     held(
         "baseline's: {1.91} mm, {0.030} deg, MPC {175} mm; with `configs/worlds/bluerov2.yaml`"
@@ -572,7 +590,7 @@ FIGURES: tuple[Figure, ...] = (
     ),
     # The controller, as implemented
     name("step of eq. {7}-{8} at", EQ),
-    held("at dt = {0.1} s chatters", SCENARIO, CONFIG),
+    held("at dt = {0.1} s chatters", SCENARIO, (DT,)),
     name("(band |xi| ~ (K1 dt/{2})^{2}, D_hat ripple of several m/s^{2})", "a formula"),
     held(
         "its ripple is below {1e-9} m/s^{2}",
@@ -587,20 +605,54 @@ FIGURES: tuple[Figure, ...] = (
     name("J(psi) M_hRB^-{1} B_h", "a formula"),
     name("(cos {2}psi, sin {2}psi)", "a formula"),
     name("thrust limits (eq. {15},", EQ),
-    held("[-{40}, {50}] N per thruster", CONTROLLER, CONFIG),
+    held(
+        "[-{40}, {50}] N per thruster",
+        CONTROLLER,
+        (
+            Band("= 40", "mpc.thrust_min_n", scale=-1.0),
+            Band("= 50", "mpc.thrust_max_n"),
+        ),
+    ),
     name("The discs of eq. {14} and {16} are", EQ),
     held("at most {7.6} % smaller in radius", CONTROLLER, "1 - cos(pi/8)"),
     name("over stages {1}..N-{1}", "a formula"),
-    held("penalised by {100} s + {100} s^{2}:", CONTROLLER, "= MpcParams"),
-    held("the {1} cm terminal set", CONTROLLER, CONFIG),
+    held(
+        "penalised by {100} s + {100} s^{2}:",
+        CONTROLLER,
+        (
+            Band("= 100", "MpcParams.slack_weight"),
+            Band("= 100", "MpcParams.slack_quadratic_weight"),
+            None,
+        ),
+    ),
+    held("the {1} cm terminal set", CONTROLLER, (Band("= 1", "mpc.eps_terminal[0]", scale=100.0),)),
     name("the feed-forward of eq. {11} alone (F_mpc = {0})", EQ),
-    held("the default is {45} deg", CONTROLLER, "= CurrentParams"),
-    held("(variance {0.01}) is held over {0.1} s", CONTROLLER, "= CurrentParams"),
+    held(
+        "the default is {45} deg",
+        CONTROLLER,
+        (Band("= 45", "math.degrees(current.direction_rad)"),),
+    ),
+    held(
+        "(variance {0.01}) is held over {0.1} s",
+        CONTROLLER,
+        (Band("= 0.01", "current.noise_variance"), Band("= 0.1", "current.hold_s")),
+    ),
     # The daemon
-    held("(system {1}, component {1})", DAEMON, CONFIG),
+    held(
+        "(system {1}, component {1})",
+        DAEMON,
+        (Band("= 1", "cfg.autopilot.system_id"), Band("= 1", "cfg.autopilot.component_id")),
+    ),
     held("{0} idle (no overrides), {1} tracking, {2} holding", DAEMON, "= Mode"),
-    held("{3} stopping (neutral {1500} us", DAEMON, "= Mode, PWM_NEUTRAL_US"),
-    held("default {255}/{191})", DAEMON, CONFIG),
+    held("{3} stopping (neutral {1500} us", DAEMON, ("= Mode", NEUTRAL)),
+    held(
+        "default {255}/{191})",
+        DAEMON,
+        (
+            Band("= 255", "service['identity']['system_id']"),
+            Band("= 191", "service['identity']['component_id']"),
+        ),
+    ),
     name("QGC WPL {110}", "a file format's name"),
     held(
         "{10} {000} points upload in {2.7}-{8.9} s on loopback on the shared 2-core machine, as"
@@ -613,7 +665,7 @@ FIGURES: tuple[Figure, ...] = (
     name("({64} hex digits, or a passphrase hashed with SHA-{256}", "the key format"),
     name("mode {600}), the daemon", "a file mode"),
     name("(MAVLink {2}) and accepts", "a protocol version"),
-    held("at most once per {5} s,", DAEMON, "= REFUSAL_REPORT_S"),
+    held("at most once per {5} s,", DAEMON, (Band("= 5", "REFUSAL_REPORT_S"),)),
     # Late position samples
     name("and come at {2}-{15} Hz; the daemon", "the sensors' published rates"),
     name("the STA observer (eq. {7}-{9}) runs on", EQ),
@@ -631,7 +683,7 @@ FIGURES: tuple[Figure, ...] = (
         CLAIMS + "test_navigation_facts",
         CONFIG,
     ),
-    held("the paper's circle, truth over [{30} s, {120} s]),", SCENARIO, CONFIG),
+    held("the paper's circle, truth over [{30} s, {120} s]),", SCENARIO, WINDOW),
     held(
         "The flights step every {100} ms of vehicle time",
         NAV_FLIGHTS + "test_150_ms_late_every_100_ms",
@@ -649,14 +701,22 @@ FIGURES: tuple[Figure, ...] = (
         " arming overrides' phase); not yet one source with the test",
     ),
     # Safety model
-    held("`RC_OVERRIDE_TIME` ({3} s by default,", SITL_FACTS, "= the SITL's ArduSub default"),
+    held(
+        "`RC_OVERRIDE_TIME` ({3} s by default,",
+        SITL_FACTS,
+        (Band("= 3", "defaults['RC_OVERRIDE_TIME']"),),
+    ),
     held(
         "forever at -{1})",
         AUTOPILOT + "test_override_time_minus_one_holds_forever_and_zero_disables",
         "held for 600 s",
     ),
-    held("ends in neutral ({1500} us for", DAEMON, "= PWM_NEUTRAL_US"),
-    held("`safety.link_return_window_s` ({10} s)", DAEMON, CONFIG),
+    held("ends in neutral ({1500} us for", DAEMON, (NEUTRAL,)),
+    held(
+        "`safety.link_return_window_s` ({10} s)",
+        DAEMON,
+        (Band("= 10", "cfg.safety.link_return_window_s"),),
+    ),
     name("keep it at {1} s or less.", "advice"),
     name("real processes on {127.0.0.1} through", "an address"),
     name("on the shared {2}-core machine: when it is heavily loaded", "the machine"),
@@ -711,9 +771,17 @@ FIGURES: tuple[Figure, ...] = (
     name("{20} in the BlueOS extension's file)", "a setting of blueos/defaults/service.yaml"),
     name("has no systemd as PID {1})", "a process id"),
     name("endpoint to {127.0.0.1}:{14770}", "an address"),
-    held("(RCIN9..RCIN16 = {59}..{66})", SITL_FACTS, "= the SITL's ArduSub functions"),
+    held(
+        "(RCIN9..RCIN16 = {59}..{66})",
+        SITL_FACTS,
+        (Band("= 59", "rcin[8]"), Band("= 66", "rcin[15]")),
+    ),
     name("(MAVLink {2}, as the GCS system id", "a protocol version"),
-    held("`MAV_GCS_SYSID`, default {255}).", SITL_FACTS, "= the SITL's ArduSub default"),
+    held(
+        "`MAV_GCS_SYSID`, default {255}).",
+        SITL_FACTS,
+        (Band("= 255", "defaults['MAV_GCS_SYSID']"),),
+    ),
     name("Channels {1}-{6} are ArduSub's pilot axes and {9}/{10} usually", "ArduSub's channels"),
     held("uses channels {11}-{14}", DAEMON, CONFIG),
     name("to {1} s or less. The paper's", "advice"),
@@ -771,11 +839,19 @@ FIGURES: tuple[Figure, ...] = (
         "rebooted 1 s after boot",
     ),
     # The SITL
-    held("system {1}/{1}, HEARTBEAT", SITL_FACTS, "= sitl.autopilot"),
+    held(
+        "system {1}/{1}, HEARTBEAT",
+        SITL_FACTS,
+        (Band("= 1", "SYSTEM_ID"), Band("= 1", "COMPONENT_ID")),
+    ),
     name("channels {9}-{18} only in MAVLink {2},", "ArduSub's rule"),
     name("as seen on ArduSub {4.7}", "a version"),
     name("and MAVLink {2} signing", "a protocol version"),
-    held("(`clock.lockstep_step_s`, {0.1} s)", SITL_FACTS, CONFIG),
+    held(
+        "(`clock.lockstep_step_s`, {0.1} s)",
+        SITL_FACTS,
+        (Band("= 0.1", "load_sitl_config(None).clock.lockstep_step_s"),),
+    ),
     held(
         "runs the paper's {120} s scenario with a {10} Hz companion", SITL_BENCH, "= 120 s, 10 Hz"
     ),

@@ -115,25 +115,33 @@ def test_an_expected_value_and_an_approx_are_read(repo: Path) -> None:
         "    assert rms() == pytest.approx(figures['dobmpc'][0], rel=0.1)\n"
         "    assert mean() == pytest.approx(-1.29, rel=0.1)\n"
         "    assert ok() and wall() <= 4.0\n"
+        "    assert (blue['mass_kg'], blue['inertia_z_kg_m2']) == (13.5, 0.37)\n"
+        "    assert s.window == (30.0, 120.0)\n"
     )
     holder = "tests/test_x.py::test_regression"
     assert asserted_bounds(repo, holder, "figures['dobmpc'][1]") == [(1.77, 1.77)]
     assert asserted_bounds(repo, holder, "mean()") == [(-1.29, -1.29)]
     assert asserted_bounds(repo, holder, "wall()") == [(None, 4.0)]  # a part of an `and`
+    assert asserted_bounds(repo, holder, "blue['inertia_z_kg_m2']") == [(0.37, 0.37)]
+    assert asserted_bounds(repo, holder, "s.window[1]") == [(120.0, 120.0)]
     ok = Band("= 1.77", "figures['dobmpc'][1]")
     assert band_problems("x {1.77}", holder, (ok,), ["1.77"], repo) == []
     stale = Band("= 1.8", "figures['dobmpc'][1]")
     assert band_problems("x {1.8}", holder, (stale,), ["1.8"], repo)
 
 
+def _edited(v: float, factor: float) -> float:
+    return v * factor if v else 1.0  # 0 scaled stays 0
+
+
 def _scaled(band: Band, factor: float) -> Band:
     lo, hi = band.limits()
     if lo is not None and hi is not None and lo != hi:
-        return dataclasses.replace(band, stated=f"{lo * factor:g}-{hi * factor:g}")
+        return dataclasses.replace(band, stated=f"{_edited(lo, factor):g}-{_edited(hi, factor):g}")
     op = band.stated.split()[0]
     v = hi if hi is not None else lo
     assert v is not None
-    return dataclasses.replace(band, stated=f"{op} {v * factor:g}")
+    return dataclasses.replace(band, stated=f"{op} {_edited(v, factor):g}")
 
 
 def test_every_checked_band_of_the_registry_fails_when_edited_alone() -> None:
