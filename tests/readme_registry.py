@@ -133,7 +133,17 @@ FIGURES: tuple[Figure, ...] = (
         " linear surge damping {13.7} N s/m, quadratic damping {141} / {217} N s^{2}/m^{2} /"
         " {1.5} N m s^{2};",
         WORLDS,
-        CONFIG,
+        (
+            *(Band("= 13.5", "blue['mass_kg']"), Band("= 0.37", "blue['inertia_z_kg_m2']"), None),
+            *(
+                Band("= 6.36", "blue['X_udot']", scale=-1.0),
+                Band("= 7.12", "blue['Y_vdot']", scale=-1.0),
+            ),
+            *(Band("= 0.222", "blue['N_rdot']", scale=-1.0), None),
+            *(Band("= 13.7", "blue['X_u']", scale=-1.0), Band("= 141", "blue['X_uu']", scale=-1.0)),
+            *(Band("= 217", "blue['Y_vv']", scale=-1.0), None, None),
+            *(Band("= 1.5", "blue['N_rr']", scale=-1.0), None),
+        ),
     ),
     held("with {0.13}x yaw inertia, {1.6}x mass, no added mass", WORLDS, CONFIG),
     held(
@@ -501,20 +511,32 @@ FIGURES: tuple[Figure, ...] = (
     ),
     name("in one line saying which (exit {2};", "an exit code"),
     name("Fossen's {3}-DOF form", "a model's name"),
-    held("damping per axis ({9} parameters)", IDENT, "= identify.PARAMETERS"),
-    held("the log is cut into {5} s segments", IDENT, "= fit(segment_s)"),
+    held("damping per axis ({9} parameters)", IDENT, (Band("= 9", "len(identify.PARAMETERS)"),)),
+    held("the log is cut into {5} s segments", IDENT, (Band("= 5", "fit['segment_s'].default"),)),
     name("Uncertainty: s^{2} (J^T J)^-{1} at the solution", "a formula"),
-    held("deviation exceeds {10} % (`--max-relative-std`)", IDENT, "= fit(max_relative_std)"),
+    held(
+        "deviation exceeds {10} % (`--max-relative-std`)",
+        IDENT,
+        (Band("= 10", "fit['max_relative_std'].default", PERCENT),),
+    ),
     name("`rigid_body.added_mass` [kg, kg, kg m^{2}]", "a unit"),
     name("= [m_x - m, m_y - m, {0}] and", "a formula"),
-    held("four frequencies each ({0.03}-{0.6} Hz)", IDENT, "= FREQUENCIES_HZ"),
+    held(
+        "four frequencies each ({0.03}-{0.6} Hz)",
+        IDENT,
+        (Band("= 0.03", "min(freqs)"), Band("= 0.6", "max(freqs)")),
+    ),
     held(
         "peak wrench {30} N, {30} N, {1.5} N m; speed {0.5} m/s and yaw rate {1.2} rad/s",
         IDENT,
-        "= ExcitationLimits",
+        (
+            *(Band("= 30", "lim.amplitude[0]"), Band("= 30", "lim.amplitude[1]")),
+            *(Band("= 1.5", "lim.amplitude[2]"), Band("= 0.5", "lim.max_speed_m_s")),
+            Band("= 1.2", "lim.max_yaw_rate_rad_s"),
+        ),
     ),
-    held("exciting); {4} m from the start", IDENT, "= ExcitationLimits"),
-    held("duration <= {120} s. `rov", IDENT, "= ExcitationLimits"),
+    held("exciting); {4} m from the start", IDENT, (Band("= 4", "lim.max_distance_m"),)),
+    held("duration <= {120} s. `rov", IDENT, (Band("= 120", "lim.duration_s"),)),
     held(
         "(`tests/unit/test_identify.py`, {120} s programme,",
         "tests/unit/test_identify.py::test_noise_free_every_parameter_within_a_hundredth_of_a_percent",
@@ -681,7 +703,11 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "(defaults {500} ms and {5} periods; for the `dvl` preset {1000} ms).",
         CLAIMS + "test_navigation_facts",
-        CONFIG,
+        (
+            Band("= 500", "EstimatorParams().max_age_ms"),
+            Band("= 5", "SafetyConfig().stale_periods"),
+            "= SLOW_POSITION",
+        ),
     ),
     held("the paper's circle, truth over [{30} s, {120} s]),", SCENARIO, WINDOW),
     held(
@@ -727,7 +753,16 @@ FIGURES: tuple[Figure, ...] = (
         " {80} % of the steps of {3} s, each change at least {10} N ({2} m/s^{2} for D_hat); or a"
         " position (yaw) error beyond {1} m ({0.5} rad)",
         CLAIMS + "test_guard_facts",
-        "= GuardConfig",
+        (
+            *(Band("= 90", "g.saturation_fraction", PERCENT), Band("= 5", "g.saturation_window_s")),
+            *(
+                Band("= 0.1", "g.saturation_error_m"),
+                Band("= 80", "g.alternation_fraction", PERCENT),
+            ),
+            *(Band("= 3", "g.alternation_window_s"), Band("= 10", "g.alternation_thrust_n")),
+            *(Band("= 2", "g.alternation_d_hat"), None),
+            *(Band("= 1", "g.error_limit_m"), Band("= 0.5", "g.error_limit_rad")),
+        ),
     ),
     held("(yaw inertia {0.13}x, mass {1.6}x, no added mass,", WORLDS, CONFIG),
     held(
@@ -796,20 +831,22 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "[--json]` listens to the autopilot for {3} s",
         CLAIMS + "test_check_and_power_on_facts",
-        "= observe(listen_s)",
+        (Band("= 3", "inspect.signature(check_probe.observe).parameters['listen_s'].default"),),
     ),
     held(
         "it sends as system {254}, not the GCS id)",
         CLAIMS + "test_check_and_power_on_facts",
-        "= CHECK_IDS",
+        (Band("= 254", "check_probe.CHECK_IDS[0]"),),
     ),
     held(
-        "code: {0} all OK, {1} warnings only", CLAIMS + "test_check_and_power_on_facts", "= EXIT_*"
+        "code: {0} all OK, {1} warnings only",
+        CLAIMS + "test_check_and_power_on_facts",
+        (Band("= 0", "check.EXIT_OK"), Band("= 1", "check.EXIT_WARN")),
     ),
     held(
         "`RC_OVERRIDE_TIME`), {3} at least one FAIL",
         CLAIMS + "test_check_and_power_on_facts",
-        "= EXIT_FAIL",
+        (Band("= 3", "check.EXIT_FAIL"),),
     ),
     held(
         "go nowhere), {2} it could not run.",
@@ -819,18 +856,21 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "and warns of `RC_OVERRIDE_TIME` {3} s and the {1} Hz rates;",
         CLAIMS + "test_check_and_power_on_facts",
-        "= the SITL's defaults",
+        (
+            Band("= 3", "{p.name: p.default for p in PARAMS}['RC_OVERRIDE_TIME']"),
+            Band("= 1", "AutopilotConfig().stream_rate_hz"),
+        ),
     ),
     name("`time_boot_ms` from {0}). The daemon", "a clock's origin"),
     held(
         "gone on for {0.5} s without the old one;",
         CLAIMS + "test_check_and_power_on_facts",
-        "= BootClockConfig.confirm_s",
+        (Band("= 0.5", "BootClockConfig().confirm_s"),),
     ),
     held(
         "is asked for again after {5} s.",
         CLAIMS + "test_check_and_power_on_facts",
-        "= SessionConfig.reboot_retry_s",
+        (Band("= 5", "SessionConfig.__dataclass_fields__['reboot_retry_s'].default"),),
     ),
     held(
         "an autopilot rebooted {1} s after its boot",
@@ -864,7 +904,7 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "position at {6} Hz +-{50} % (the A50",
         CLAIMS + "test_navigation_facts",
-        "= DVL_PRESET",
+        (Band("= 6", "pos.rate_hz"), Band("= 50", "pos.irregularity", PERCENT)),
     ),
     name(
         "updates at {5}-{6} Hz at {1.5}-{14} m altitude, {4}-{15} Hz over its range",
@@ -873,7 +913,7 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "range mode), {150} ms + U[{0}, {50} ms] late",
         CLAIMS + "test_navigation_facts",
-        "= DVL_PRESET",
+        (Band("= 150", "pos.latency_s", MM), None, Band("= 50", "pos.jitter_s", MM)),
     ),
     name(
         "example report is sent {189} ms after its `time_of_validity`; TCP adds about {4} ms, at"
@@ -883,7 +923,7 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "{2} % of reports lost; attitude {10} Hz on time",
         CLAIMS + "test_navigation_facts",
-        "= DVL_PRESET",
+        (Band("= 2", "pos.dropout_probability", PERCENT), Band("= 10", "att.rate_hz")),
     ),
     name("scaled by U[{1} - a, {1} + a])", "a formula"),
     # Development
