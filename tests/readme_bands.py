@@ -18,6 +18,7 @@ the assert with `ast` and fails when
 from __future__ import annotations
 
 import ast
+import functools
 import math
 import re
 from dataclasses import dataclass
@@ -48,6 +49,12 @@ class Band:
         if m := re.fullmatch(r"(-?[\d.e+]+)\s*-\s*(-?[\d.e+]+)", s):
             return float(m.group(1)), float(m.group(2))
         raise ValueError(f"band not understood: {self.stated!r}")
+
+
+@functools.lru_cache(maxsize=64)
+def parse_source(source: str) -> ast.Module:
+    """A test file's tree (cached by its text: the registry names the same files often)."""
+    return ast.parse(source)
 
 
 def _norm(expr: str) -> str:
@@ -143,7 +150,7 @@ def asserted_bounds(
 ) -> list[tuple[float | None, float | None]]:
     """Every (low, high) the holder's asserts put on `subject`, in the test's unit."""
     path, _, func = holder.partition("::")
-    tree = ast.parse((repo / path).read_text())
+    tree = parse_source((repo / path).read_text())
     consts = _constants(tree)
     want = _norm(subject)
     found: list[tuple[float | None, float | None]] = []

@@ -31,7 +31,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tests.readme_bands import Band, band_problems
+from tests.readme_bands import Band, band_problems, parse_source
 
 REPO = Path(__file__).resolve().parents[1]
 README = REPO / "README.md"
@@ -249,7 +249,7 @@ def holder_exists(holder: str, repo: Path = REPO) -> bool:
     if not func or not file.is_file():
         return False
     func = func.split("[", 1)[0]
-    tree = ast.parse(file.read_text())
+    tree = parse_source(file.read_text())
     return any(
         isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef) and node.name == func
         for node in ast.walk(tree)
