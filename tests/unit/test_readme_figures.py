@@ -108,3 +108,19 @@ def test_holders_name_tests_that_exist(tmp_path: Path) -> None:
 def test_registered_text_uses_single_spaces() -> None:
     with pytest.raises(ValueError, match="single spaces"):
         held("two  spaces {1}", HOLDER, "= 1").spans()
+
+
+def test_the_generators_write_into_the_pages_that_hold_their_sections() -> None:
+    """fault_table and navigation_flights --write replace only their page's section."""
+    from tests import fault_table, navigation_flights
+
+    page = navigation_flights.PAGE.read_text()
+    table = page.split(navigation_flights.BEGIN)[1].split(navigation_flights.END)[0].strip()
+    assert navigation_flights.replace_section(page, table) == page
+    assert "| new |" in navigation_flights.replace_section(page, "| new |")
+    with pytest.raises(ValueError, match="navigation-flights"):
+        navigation_flights.replace_section("no markers", "| new |")
+    assert fault_table.BEGIN in fault_table.PAGE.read_text()
+    assert {"fault-table", "navigation-flights"} <= set(read_readme(
+        fault_table.PAGE.read_text() + navigation_flights.PAGE.read_text()
+    ).markers)  # fmt: skip
