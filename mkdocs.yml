@@ -25,8 +25,12 @@ plugins:
             members_order: source
             docstring_style: sphinx
 validation:
+  omitted_files: warn   # a page under docs/ that the nav leaves out fails the strict build
   links:
+    not_found: warn
     anchors: warn
+    absolute_links: warn
+    unrecognized_links: warn
 nav:
   - Home: index.md
   - Operator guide:
