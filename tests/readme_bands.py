@@ -178,13 +178,14 @@ def asserted_bounds(
 
 
 def _tuple_equal(cmp: ast.Compare, want: str) -> list[tuple[float | None, float | None]]:
-    """``(a, b) == (1.0, 2.0)`` or ``x == (1.0, 2.0)``: each element equals its number."""
+    """``(a, b) == (1.0, 2.0)`` or ``x == (1.0, 2.0)`` (or lists): each element equals its
+    number, ``x[0] == 1.0`` and ``x[1] == 2.0``."""
     if len(cmp.ops) != 1 or not isinstance(cmp.ops[0], ast.Eq):
         return []
     left, right = cmp.left, cmp.comparators[0]
-    if not isinstance(right, ast.Tuple):
+    if not isinstance(right, ast.Tuple | ast.List):
         return []
-    if isinstance(left, ast.Tuple):
+    if isinstance(left, ast.Tuple | ast.List):
         subjects = [ast.unparse(a) for a in left.elts]
     else:  # `x == (30.0, 120.0)`: x[0] and x[1]
         subjects = [f"{ast.unparse(left)}[{i}]" for i in range(len(right.elts))]

@@ -96,6 +96,18 @@ DURATION = Band("= 120", "s.duration_s")
 SEED = Band("= 1", "s.seed")
 WINDOW = (Band("= 30", "s.steady_window_s[0]"), Band("= 120", "s.steady_window_s[1]"))
 NEUTRAL = Band("= 1500", "PWM_NEUTRAL_US")
+MODES = tuple(
+    Band(
+        f"= {i}", f"[m.value for m in (Mode.IDLE, Mode.TRACKING, Mode.HOLDING, Mode.STOPPING)][{i}]"
+    )
+    for i in range(4)
+)
+RC_CHANNEL = tuple(
+    Band(f"= {c}", f"[o.rc_channel for o in outputs][{i}]") for i, c in enumerate((11, 12, 14, 13))
+)
+MOTOR = tuple(
+    Band(f"= {m}", f"[o.servo_output for o in outputs][{i}]") for i, m in enumerate((1, 2, 4, 3))
+)
 DOB_RMS = Band("<= 0.8", "m['pos_err_rms_m']", MM)
 DOB_MAX = Band("<= 2.5", "m['pos_err_max_m']", MM)
 DOB_YAW = Band("<= 0.005", "m['yaw_err_rms_deg']")
@@ -665,8 +677,8 @@ FIGURES: tuple[Figure, ...] = (
         DAEMON,
         (Band("= 1", "cfg.autopilot.system_id"), Band("= 1", "cfg.autopilot.component_id")),
     ),
-    held("{0} idle (no overrides), {1} tracking, {2} holding", DAEMON, "= Mode"),
-    held("{3} stopping (neutral {1500} us", DAEMON, ("= Mode", NEUTRAL)),
+    held("{0} idle (no overrides), {1} tracking, {2} holding", DAEMON, MODES[:3]),
+    held("{3} stopping (neutral {1500} us", DAEMON, (MODES[3], NEUTRAL)),
     held(
         "default {255}/{191})",
         DAEMON,
@@ -683,7 +695,11 @@ FIGURES: tuple[Figure, ...] = (
         "test_10000_points_upload_in_a_few_seconds_and_arrive_exactly",
         ("= the test's points", "= the test's points", UPLOAD, UPLOAD, UPLOAD),
     ),
-    held("(default {255}). With", DAEMON, CONFIG),
+    held(
+        "(default {255}). With",
+        DAEMON,
+        (Band("= 255", "service['ground']['allowed_system_ids'][0]"),),
+    ),
     name("({64} hex digits, or a passphrase hashed with SHA-{256}", "the key format"),
     name("mode {600}), the daemon", "a file mode"),
     name("(MAVLink {2}) and accepts", "a protocol version"),
@@ -818,12 +834,12 @@ FIGURES: tuple[Figure, ...] = (
         (Band("= 255", "defaults['MAV_GCS_SYSID']"),),
     ),
     name("Channels {1}-{6} are ArduSub's pilot axes and {9}/{10} usually", "ArduSub's channels"),
-    held("uses channels {11}-{14}", DAEMON, CONFIG),
+    held("uses channels {11}-{14}", DAEMON, (RC_CHANNEL[0], RC_CHANNEL[2])),
     name("to {1} s or less. The paper's", "advice"),
     held(
         "paper thruster {1} -> motor {1}, {2} -> {2}, {3} -> {4}, {4} -> {3}, all reversed",
         DAEMON,
-        CONFIG,
+        (None, MOTOR[0], None, MOTOR[1], None, MOTOR[2], None, MOTOR[3]),
     ),
     name("also drives channels {9}-{11} on ArduSub", "ArduSub's channels"),
     name("on loopback on the shared {2}-core machine, as its load varied", "the machine"),

@@ -117,6 +117,7 @@ def test_an_expected_value_and_an_approx_are_read(repo: Path) -> None:
         "    assert ok() and wall() <= 4.0\n"
         "    assert (blue['mass_kg'], blue['inertia_z_kg_m2']) == (13.5, 0.37)\n"
         "    assert s.window == (30.0, 120.0)\n"
+        "    assert [o.rc for o in outputs] == [11, 12, 14, 13]\n"
     )
     holder = "tests/test_x.py::test_regression"
     assert asserted_bounds(repo, holder, "figures['dobmpc'][1]") == [(1.77, 1.77)]
@@ -124,6 +125,7 @@ def test_an_expected_value_and_an_approx_are_read(repo: Path) -> None:
     assert asserted_bounds(repo, holder, "wall()") == [(None, 4.0)]  # a part of an `and`
     assert asserted_bounds(repo, holder, "blue['inertia_z_kg_m2']") == [(0.37, 0.37)]
     assert asserted_bounds(repo, holder, "s.window[1]") == [(120.0, 120.0)]
+    assert asserted_bounds(repo, holder, "[o.rc for o in outputs][2]") == [(14.0, 14.0)]
     ok = Band("= 1.77", "figures['dobmpc'][1]")
     assert band_problems("x {1.77}", holder, (ok,), ["1.77"], repo) == []
     stale = Band("= 1.8", "figures['dobmpc'][1]")
