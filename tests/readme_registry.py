@@ -9,6 +9,7 @@ one block per README section.
 
 from __future__ import annotations
 
+from tests.readme_bands import Band
 from tests.readme_figures import Figure, held, name
 
 E2E = "tests/integration/test_service_e2e.py::"
@@ -45,12 +46,98 @@ SITL_FACTS = CLAIMS + "test_sitl_facts"
 IDENTIFY_MODE = "tests/unit/test_identify_mode.py::"
 IDENTIFY_DAEMON = "tests/integration/test_identify_daemon.py::test_identify_connect_fits_light_yaw_within_10_percent"  # noqa: E501
 EQ = "an equation or figure number of the paper"
+MM = 1e3  # a figure in mm of a test's bound in m
+# Checked bands (tests/readme_bands.py) shared by several figures.
+P50_ITERATIONS = Band("23-27", "r['osqp_iterations_p50']")
+QP_SAMPLE = Band("= 60", "r['qp_sample_size']")
+TIMED = (
+    "a target for this shared, loaded 2-core machine, not a band of the figure: the step time"
+    " moves with the load; the test takes the best of up to three runs, the benchmark prints it"
+)
+STEP_P50 = Band("<= 2", "TIMING_TARGETS['step_time_p50_ms']", reason=TIMED)
+STEP_P99 = Band("<= 20", "TIMING_TARGETS['step_time_p99_ms']", reason=TIMED)
+STEP_MAX = Band("<= 100", "TIMING_TARGETS['step_time_max_ms']", reason=TIMED + "; = the period")
+PERCENT = 100.0  # a figure in % of a test's bound as a fraction
+# The in-process figures of seed 1: the expected values test_seed_1_regression_figures holds
+# each within 10 % (the run is deterministic).
+IN_PROCESS_RMS = (("dobmpc", 0.56), ("mpc", 49.4), ("pid", 52.5))
+IN_PROCESS_MAX = (("dobmpc", 1.77), ("mpc", 60.9), ("pid", 79.7))
+IN_PROCESS_YAW = (("dobmpc", 0.0013), ("mpc", 1.29), ("pid", 0.019))
+NOISE_FREE = Band(
+    "<= 0.01",
+    "max(errors.values())",
+    PERCENT,
+    reason="noise-free fits land far inside the test's hundredth of a percent (the requirement"
+    " is 10 %): a bound that says the fit is exact, not a band of the figure",
+)
+NOISY_BLUEROV2 = Band(
+    "<= 4.5",
+    "max(errors.values())",
+    PERCENT,
+    reason="one bound for every parameter: the masses (0.91 %) fit better than the damping",
+)
+UPLOAD = Band(
+    "< 10",
+    "min(elapsed)",
+    reason="a timing on loopback on the shared machine (2.7-8.9 s as its load varied), on the"
+    " best of three uploads",
+)
+SITL_WALL = Band("<= 4", "best['wall_s']")
+SITL_FACTOR = Band(">= 30", "best['real_time_factor']")
+GUARD_LIMIT = Band("<= 10", "(t_ms[-1] - t_ms[0]) * 1e-3")
+SOLVED = Band("= 100", "r['osqp_solved_fraction']", PERCENT)
+# Facts of the shipped configuration, each read from its test's equality.
+RADIUS = Band("= 5", "s.trajectory.radius_m")
+DT = Band("= 0.1", "s.controller.mpc.dt_s")
+HORIZON = Band("= 10", "s.controller.mpc.horizon")
+CURRENT_MIN = Band("= 0", "current.speed_min_m_s")
+CURRENT_MAX = Band("= 0.1", "current.speed_max_m_s")
+DURATION = Band("= 120", "s.duration_s")
+SEED = Band("= 1", "s.seed")
+WINDOW = (Band("= 30", "s.steady_window_s[0]"), Band("= 120", "s.steady_window_s[1]"))
+NEUTRAL = Band("= 1500", "PWM_NEUTRAL_US")
+MODES = tuple(
+    Band(
+        f"= {i}", f"[m.value for m in (Mode.IDLE, Mode.TRACKING, Mode.HOLDING, Mode.STOPPING)][{i}]"
+    )
+    for i in range(4)
+)
+RC_CHANNEL = tuple(
+    Band(f"= {c}", f"[o.rc_channel for o in outputs][{i}]") for i, c in enumerate((11, 12, 14, 13))
+)
+MOTOR = tuple(
+    Band(f"= {m}", f"[o.servo_output for o in outputs][{i}]") for i, m in enumerate((1, 2, 4, 3))
+)
+DOB_RMS = Band("<= 0.8", "m['pos_err_rms_m']", MM)
+DOB_MAX = Band("<= 2.5", "m['pos_err_max_m']", MM)
+DOB_YAW = Band("<= 0.005", "m['yaw_err_rms_deg']")
+IDENTIFIED_RMS = Band("<= 2.5", "dob['pos_err_rms_m']", MM)
+IDENTIFIED_YAW = Band(
+    "<= 0.05",
+    "np.degrees(dob['yaw_err_rms_rad'])",
+    reason="the two worlds share one bound (light_yaw 0.030 deg); the requirement is 0.1 deg",
+)
+IDENTIFIED_MPC = "MPC >= 5x DOBMPC and >= 120 mm (a bound on a ratio: not read)"
+GUARD_STOP = Band(
+    "<= 10",
+    "(t_ms[-1] - t_ms[0]) * 1e-3",
+    reason="the requirement (stopped within 10 s), not a band of the figure; 3.1 s is the"
+    " earliest the limit-cycle symptom can fire",
+)
 CONFIG = "= the shipped configuration"
 
 FIGURES: tuple[Figure, ...] = (
     # Quick start
-    held("circle of radius {5} m, start [{0.2} m, -{0.5} m, {10} deg]", SCENARIO, CONFIG),
-    held("dt = {0.1} s, N = {10}, currents {0}..{0.1} m/s, {120} s)", SCENARIO, CONFIG),
+    held(
+        "circle of radius {5} m, start [{0.2} m, -{0.5} m, {10} deg]",
+        SCENARIO,
+        (RADIUS, *(("= Scenario().eta0, approx",) * 3)),
+    ),
+    held(
+        "dt = {0.1} s, N = {10}, currents {0}..{0.1} m/s, {120} s)",
+        SCENARIO,
+        (DT, HORIZON, CURRENT_MIN, CURRENT_MAX, DURATION),
+    ),
     held("or flies for more than {60} s.", CLAIMS + "test_ci_runs_the_quick_start", "= .ci/run"),
     name("von Benzon et al. {2022}, Table A1", "a publication year"),
     held(
@@ -58,120 +145,183 @@ FIGURES: tuple[Figure, ...] = (
         " linear surge damping {13.7} N s/m, quadratic damping {141} / {217} N s^{2}/m^{2} /"
         " {1.5} N m s^{2};",
         WORLDS,
-        CONFIG,
+        (
+            *(Band("= 13.5", "blue['mass_kg']"), Band("= 0.37", "blue['inertia_z_kg_m2']"), None),
+            *(
+                Band("= 6.36", "blue['X_udot']", scale=-1.0),
+                Band("= 7.12", "blue['Y_vdot']", scale=-1.0),
+            ),
+            *(Band("= 0.222", "blue['N_rdot']", scale=-1.0), None),
+            *(Band("= 13.7", "blue['X_u']", scale=-1.0), Band("= 141", "blue['X_uu']", scale=-1.0)),
+            *(Band("= 217", "blue['Y_vv']", scale=-1.0), None, None),
+            *(Band("= 1.5", "blue['N_rr']", scale=-1.0), None),
+        ),
     ),
     held("with {0.13}x yaw inertia, {1.6}x mass, no added mass", WORLDS, CONFIG),
     held(
         "| bluerov2, in-process | bluerov2 | {3.15} |",
         BLUEROV2 + "test_dobmpc_with_the_bluerov2_file_tracks_the_bluerov2_world",
-        "<= 3.5 mm",
+        (Band("<= 3.5", "m['pos_err_rms_m']", MM),),
     ),
     held(
         "| bluerov2, MAVLink | bluerov2 | <= {10} |",
         SIM_CLI + "test_sim_against_another_world_and_vehicle_file",
-        "<= 10 mm",
+        (Band("<= 10", "metrics['dobmpc']['pos_err_rms_m']", MM),),
     ),
     held(
         "| bluerov2, in-process | paper | >= {100} (thrust saturated on most steps) |",
         BLUEROV2 + "test_dobmpc_with_the_paper_file_loses_the_bluerov2_world",
-        ">= 0.1 m, saturated >= 50 %",
+        (Band(">= 100", "m['pos_err_rms_m']", MM),),
     ),
     held(
         '| bluerov2, MAVLink | paper | stopped within {10} s: "control unstable: ..." |',
         GUARD_MAV + "[bluerov2]",
-        "<= 10 s, the text starts control unstable: and names identify",
+        (GUARD_LIMIT,),
     ),
     held(
         '| light_yaw, MAVLink | paper | stopped within {10} s: "control unstable: ..." |',
         SIM_CLI + "test_sim_against_another_world_and_vehicle_file",
-        "stopped_at_s <= 10 s, message starts control unstable:",
+        (Band("<= 10", "stopped['stopped_at_s']"),),
     ),
     held(
         "| bluerov2, MAVLink | identified with `--identify` (base: paper) | {1.42} (yaw {0.018}"
         " deg) | {147} |",
         SIM_IDENTIFY_MAV + "[bluerov2]",
-        IDENTIFY_BOUNDS,
+        (IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC),
     ),
     held(
         "| light_yaw, MAVLink | identified with `--identify` (base: paper) | {1.82} (yaw {0.030}"
         " deg) | {172} |",
         SIM_IDENTIFY_MAV + "[light_yaw]",
-        IDENTIFY_BOUNDS,
+        (IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC),
     ),
-    held("(seed {1}, {120} s, RMS over [{30} s, {120} s];", SCENARIO, CONFIG),
+    held("(seed {1}, {120} s, RMS over [{30} s, {120} s];", SCENARIO, (SEED, DURATION, *WINDOW)),
     held(
         "the daemon's loop guard, {3.1}-{3.3} s after the start in both worlds)",
         GUARD_MAV,
-        "<= 10 s",
+        (GUARD_STOP, GUARD_STOP),
     ),
     held(
         "(<= {3.5} mm; >= {0.1} m and saturated",
         BLUEROV2 + "test_dobmpc_with_the_paper_file_loses_the_bluerov2_world",
         "= the tests' bounds",
     ),
-    held("`tests/integration/test_guard.py` in both worlds (<= {10} s)", GUARD_MAV, "LIMIT_S = 10"),
+    held("`tests/integration/test_guard.py` in both worlds (<= {10} s)", GUARD_MAV, (GUARD_LIMIT,)),
     held(
         "in both worlds (<= {2.5} mm, <= {0.05} deg, MPC >= {5}x DOBMPC and >= {120} mm; five runs"
         " in bluerov2: {1.40}-{1.44} mm, {0.017}-{0.018} deg, MPC {145}-{149} mm).)",
         SIM_IDENTIFY_MAV,
-        "= the test's bounds; the runs within them",
+        (
+            *(IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC, IDENTIFIED_MPC),
+            *(IDENTIFIED_RMS, IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_YAW),
+            *(IDENTIFIED_MPC, IDENTIFIED_MPC),
+        ),
     ),
     # Results
     held("## Results (seed {1})", SCENARIO, "the default seed"),
-    held("over t in [{30} s, {120} s] of trajectory time", SCENARIO, CONFIG),
-    held("| position RMS [mm] | {0.55} |", DOB_MAV, "<= 0.8 mm"),
-    held("| position RMS [mm] | 0.55 | {48.9} |", MPC_MAV, "42-56 mm"),
-    held("| position RMS [mm] | 0.55 | 48.9 | {0.56} | {49.4} | {52.5} |", PAPER, "+-10 %"),
-    held("| position max [mm] | {1.72} |", DOB_MAV, "<= 2.5 mm"),
-    held("| position max [mm] | 1.72 | {63.7} |", MPC_MAV, "55-75 mm"),
-    held("| position max [mm] | 1.72 | 63.7 | {1.77} | {60.9} | {79.7} |", PAPER, "+-10 %"),
-    held("| yaw RMS [deg] | {0.0033} |", DOB_MAV, "<= 0.005 deg"),
-    held("| yaw RMS [deg] | 0.0033 | {1.29} (steady) |", MPC_MAV, "1.15-1.45 deg, mean > 0.9 RMS"),
-    held("(steady) | {0.0013} | {1.29} (steady) | {0.019} |", PAPER, "+-10 %"),
+    held("over t in [{30} s, {120} s] of trajectory time", SCENARIO, WINDOW),
+    held("| position RMS [mm] | {0.55} |", DOB_MAV, (DOB_RMS,)),
+    held(
+        "| position RMS [mm] | 0.55 | {48.9} |", MPC_MAV, (Band("42-56", "m['pos_err_rms_m']", MM),)
+    ),
+    held(
+        "| position RMS [mm] | 0.55 | 48.9 | {0.56} | {49.4} | {52.5} |",
+        PAPER,
+        tuple(Band(f"= {v}", f"figures['{c}'][0]") for c, v in IN_PROCESS_RMS),
+    ),
+    held("| position max [mm] | {1.72} |", DOB_MAV, (DOB_MAX,)),
+    held(
+        "| position max [mm] | 1.72 | {63.7} |", MPC_MAV, (Band("55-75", "m['pos_err_max_m']", MM),)
+    ),
+    held(
+        "| position max [mm] | 1.72 | 63.7 | {1.77} | {60.9} | {79.7} |",
+        PAPER,
+        tuple(Band(f"= {v}", f"figures['{c}'][1]") for c, v in IN_PROCESS_MAX),
+    ),
+    held("| yaw RMS [deg] | {0.0033} |", DOB_MAV, (DOB_YAW,)),
+    held(
+        "| yaw RMS [deg] | 0.0033 | {1.29} (steady) |",
+        MPC_MAV,
+        (Band("1.15-1.45", "m['yaw_err_rms_deg']"),),
+    ),
+    held(
+        "(steady) | {0.0013} | {1.29} (steady) | {0.019} |",
+        PAPER,
+        tuple(Band(f"= {v}", f"figures['{c}'][2]") for c, v in IN_PROCESS_YAW),
+    ),
     held("| solver failures | {0} | {0} |", MPC_MAV, "= 0 (both runs)"),
     held("| solver failures | 0 | 0 | {0} | {0} | - |", PAPER, "= 0"),
     name("As in the paper's Fig. {4}b", EQ),
-    held("keeps a steady yaw error (-{1.29} deg mean)", PAPER, "mean -1.16 to -1.42 deg"),
+    name("the paper's Fig. {4}a-c and {5};", EQ),
+    held(
+        "keeps a steady yaw error (-{1.29} deg mean)",
+        PAPER,
+        (Band("= 1.29", "np.degrees(runs['mpc', 1]['yaw_err_mean_rad'])", scale=-1.0),),
+    ),
     held(
         "the T200 curve at {1} us resolution", CLAIMS + "test_pulse_widths_are_whole_us", "= 1 us"
     ),
     held("holds each in-process figure within {10} %", PAPER, "rel 0.1"),
     held(
-        "(DOBMPC: RMS <= {0.8} mm, max <= {2.5} mm, yaw RMS <= {0.005} deg;", DOB_MAV, "the bands"
+        "(DOBMPC: RMS <= {0.8} mm, max <= {2.5} mm, yaw RMS <= {0.005} deg;",
+        DOB_MAV,
+        (DOB_RMS, DOB_MAX, DOB_YAW),
     ),
     held("the baseline within about {15} %", MPC_MAV, "42-56 mm, 55-75 mm, 1.15-1.45 deg"),
     held(
         "DOBMPC's max was {1.61}-{1.72} mm and its yaw RMS {0.0033}-{0.0037} deg",
         DOB_MAV,
-        "<= 2.5 mm, <= 0.005 deg",
+        (DOB_MAX, DOB_MAX, DOB_YAW, DOB_YAW),
     ),
     # Benchmark
-    held("over the {1200} steps of the paper scenario", BENCH, "= 1200"),
+    held("over the {1200} steps of the paper scenario", BENCH, (Band("= 1200", "r['steps']"),)),
     name("(interior point, tolerance {1e-10})", "a setting of rov_companion/lab/bench.py"),
     name("(x86_64, {2} cores,", "the machine"),
     held(
         "| {0.56} ms / {0.97} ms / {5.53} ms | p50 <= {2} ms, p99 <= {20} ms,"
         " max <= {100} ms (the period) |",
         BENCH,
-        "p50 <= 2 ms, p99 <= 20 ms, max <= 100 ms (timings)",
+        (STEP_P50, STEP_P99, STEP_MAX, None, None, None),
     ),
-    held("| {25} / {35} | {23}-{27} / {30}-{40} |", BENCH, "23-27 / 30-40"),
-    held("| {100} % of {1200} steps | {100} % |", BENCH, "= 100 %"),
-    held("(max of {60} QPs) | {6e-10} | <= {1e-9} |", BENCH, "<= 1e-9, 60 QPs"),
+    held(
+        "| {25} / {35} | {23}-{27} / {30}-{40} |",
+        BENCH,
+        (P50_ITERATIONS, Band("30-40", "r['osqp_iterations_p99']"), None, None, None, None),
+    ),
+    held(
+        "| {100} % of {1200} steps | {100} % |",
+        BENCH,
+        (SOLVED, Band("= 1200", "r['steps']"), SOLVED),
+    ),
+    held(
+        "(max of {60} QPs) | {6e-10} | <= {1e-9} |",
+        BENCH,
+        (QP_SAMPLE, Band("<= 1e-9", "r['osqp_vs_clarabel_rel_cost_max']"), None),
+    ),
     held("| {48.9} ms, about {87}x the whole controller step | >= {10}x", BENCH, ">= 10x (timing)"),
-    held("| {39} of {60} QPs | {36}-{42} of {60} |", BENCH, "36-42 of 60"),
+    held(
+        "| {39} of {60} QPs | {36}-{42} of {60} |",
+        BENCH,
+        (Band("36-42", "r['slsqp_failures']"), QP_SAMPLE, None, None, None),
+    ),
     name("the {2}-core machine shared with other work, load average {6}-{9});", "the machine"),
     held(
         "| the paper's | the paper's | {25} / {35} | {0.52} / {0.87} | {0.27} | {0.76} / {1.47} |",
         BENCH,
-        "23-27 / 30-40; p50 <= 2 ms, p99 <= 20 ms (timings)",
+        (P50_ITERATIONS, Band("30-40", "r['osqp_iterations_p99']"), STEP_P50, STEP_P99)
+        + ("printed: the test checks no QP solve or compensated step time",) * 3,
     ),
     held(
         "| {25} / {85} | {0.56} / {1.38} | {0.30} | {0.71} / {1.52} |",
         "tests/integration/test_benchmarks.py::test_bench_on_the_bluerov2_model",
-        "23-27 / 80-90; p50 <= 2 ms, p99 <= 20 ms (timings)",
+        (P50_ITERATIONS, Band("80-90", "r['osqp_iterations_p99']"))
+        + ("p50 <= 2 ms, p99 <= 20 ms (timings on a shared machine, best of three runs)",) * 5,
     ),
-    held("OSQP iterations (p50 {25}, as the plain step's)", BENCH, "23-27 (compensated)"),
+    held(
+        "OSQP iterations (p50 {25}, as the plain step's)",
+        BENCH,
+        (Band("23-27", "r['compensated_osqp_iterations_p50']"),),
+    ),
     held("a steady p99 of {5} ms or less", LATENCY, "= the benchmark's target"),
     held("of up to three {20} s runs", LATENCY, "= the test's runs"),
     # The web page
@@ -188,7 +338,7 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "daemon's mode within {1} s:",
         "tests/integration/test_web.py::test_page_in_chromium",
-        "MODE_SHOWN_WITHIN_S = 1.0",
+        (Band("<= 1", "MODE_SHOWN_WITHIN_S"),),
     ),
     name("page open in {5} headless Chromium browsers", "the command's option"),
     name("at nice {19} (`--browser-nice`)", "the command's option"),
@@ -200,7 +350,8 @@ FIGURES: tuple[Figure, ...] = (
         " {1.50} ms), each page redrawing its path plot {239}-{256} times in the {120} s; with no"
         " browser, {2.47} ms.",
         "tests/integration/test_web.py::test_web_latency_benchmark_runs_and_reports",
-        "p99 <= 5 ms with one browser; redraws > 0",
+        "printed by the command with 5 browsers, not held: the test runs one browser and checks"
+        " p99 <= 5 ms (meets_target) and redraws > 0",
     ),
     # Install on BlueOS
     name("Python {3.11} slim", "a version"),
@@ -308,20 +459,30 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "within {1.2} % of the truth's, the damping within {5.5} % to {9.1} % from run to run",
         IDENTIFY_DAEMON,
-        "<= 2 %, <= 10 % (the target)",
+        (
+            Band("<= 2", "max((errors[n] for n in ('m_x', 'm_y', 'I_z')))", PERCENT),
+            Band("<= 10", "max(errors.values())", PERCENT),
+            Band("<= 10", "max(errors.values())", PERCENT),
+        ),
     ),
     held(
         "DOBMPC {1.8} mm position RMS and {0.031} deg yaw RMS over [{30} s, {120} s], the MPC"
         " baseline {170} mm (`tests/integration/test_sim_cli.py`; three runs: {1.77}-{1.82} mm,"
         " {169}-{173} mm)",
         SIM_IDENTIFY_MAV + "[light_yaw]",
-        IDENTIFY_BOUNDS + "; the window = the scenario's",
+        (
+            *(IDENTIFIED_RMS, IDENTIFIED_YAW, "= the scenario's window", "= the scenario's window"),
+            *(IDENTIFIED_MPC, IDENTIFIED_RMS, IDENTIFIED_RMS, IDENTIFIED_MPC, IDENTIFIED_MPC),
+        ),
     ),
     held(
         "DOBMPC {1.4} mm and {0.017} deg, the MPC baseline {147} mm (the same test; five runs:"
         " {1.40}-{1.44} mm, {145}-{149} mm)",
         SIM_IDENTIFY_MAV + "[bluerov2]",
-        IDENTIFY_BOUNDS,
+        (
+            *(IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC),
+            *(IDENTIFIED_RMS, IDENTIFIED_RMS, IDENTIFIED_MPC, IDENTIFIED_MPC),
+        ),
     ),
     # Navigation sweeps
     name("from a DVL ({2}-{15} Hz)", "the sensors' published rates"),
@@ -362,20 +523,32 @@ FIGURES: tuple[Figure, ...] = (
     ),
     name("in one line saying which (exit {2};", "an exit code"),
     name("Fossen's {3}-DOF form", "a model's name"),
-    held("damping per axis ({9} parameters)", IDENT, "= identify.PARAMETERS"),
-    held("the log is cut into {5} s segments", IDENT, "= fit(segment_s)"),
+    held("damping per axis ({9} parameters)", IDENT, (Band("= 9", "len(identify.PARAMETERS)"),)),
+    held("the log is cut into {5} s segments", IDENT, (Band("= 5", "fit['segment_s'].default"),)),
     name("Uncertainty: s^{2} (J^T J)^-{1} at the solution", "a formula"),
-    held("deviation exceeds {10} % (`--max-relative-std`)", IDENT, "= fit(max_relative_std)"),
+    held(
+        "deviation exceeds {10} % (`--max-relative-std`)",
+        IDENT,
+        (Band("= 10", "fit['max_relative_std'].default", PERCENT),),
+    ),
     name("`rigid_body.added_mass` [kg, kg, kg m^{2}]", "a unit"),
     name("= [m_x - m, m_y - m, {0}] and", "a formula"),
-    held("four frequencies each ({0.03}-{0.6} Hz)", IDENT, "= FREQUENCIES_HZ"),
+    held(
+        "four frequencies each ({0.03}-{0.6} Hz)",
+        IDENT,
+        (Band("= 0.03", "min(freqs)"), Band("= 0.6", "max(freqs)")),
+    ),
     held(
         "peak wrench {30} N, {30} N, {1.5} N m; speed {0.5} m/s and yaw rate {1.2} rad/s",
         IDENT,
-        "= ExcitationLimits",
+        (
+            *(Band("= 30", "lim.amplitude[0]"), Band("= 30", "lim.amplitude[1]")),
+            *(Band("= 1.5", "lim.amplitude[2]"), Band("= 0.5", "lim.max_speed_m_s")),
+            Band("= 1.2", "lim.max_yaw_rate_rad_s"),
+        ),
     ),
-    held("exciting); {4} m from the start", IDENT, "= ExcitationLimits"),
-    held("duration <= {120} s. `rov", IDENT, "= ExcitationLimits"),
+    held("exciting); {4} m from the start", IDENT, (Band("= 4", "lim.max_distance_m"),)),
+    held("duration <= {120} s. `rov", IDENT, (Band("= 120", "lim.duration_s"),)),
     held(
         "(`tests/unit/test_identify.py`, {120} s programme,",
         "tests/unit/test_identify.py::test_noise_free_every_parameter_within_a_hundredth_of_a_percent",
@@ -384,32 +557,48 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "| every step, noise-free | {0.005} % | {0.005} % | <= {0.01} % |",
         "tests/unit/test_identify.py::test_noise_free_every_parameter_within_a_hundredth_of_a_percent",
-        "<= 1e-4 (0.01 %)",
+        (NOISE_FREE, NOISE_FREE, NOISE_FREE),
     ),
     held(
         "| light_yaw | {5} Hz, {1} cm white noise | {0.52} % | {16} % (linear sway;",
         "tests/unit/test_identify.py::"
         "test_one_centimetre_noise_at_5_hz_masses_within_1_and_damping_within_20_percent",
-        "masses <= 1 %, damping <= 20 %",
+        (
+            *("= the test's rate", "= the test's noise"),
+            *(
+                Band("<= 1", "max((errors[n] for n in ('m_x', 'm_y', 'I_z')))", PERCENT),
+                Band("<= 20", "max(errors.values())", PERCENT),
+            ),
+        ),
     ),
     held(
         "| <= {1} %, <= {20} % |",
         "tests/unit/test_identify.py::"
         "test_one_centimetre_noise_at_5_hz_masses_within_1_and_damping_within_20_percent",
-        "= the test's bounds",
+        (
+            Band("<= 1", "max((errors[n] for n in ('m_x', 'm_y', 'I_z')))", PERCENT),
+            Band("<= 20", "max(errors.values())", PERCENT),
+        ),
     ),
     held(
         "| bluerov2 | every step, noise-free | {0.0002} % | {0.002} % (d_u, d_uu, d_vv, d_rr); d_v,"
         " d_r ({0} in Table A1) at {6.4e-4} N s/m and {3.0e-6} N m s/rad | <= {0.01} %; d_v, d_r"
         " under {1e-5} of the quadratic term at {0.5} m/s, {1.2} rad/s |",
         "tests/unit/test_identify.py::test_bluerov2_world_noise_free_within_a_hundredth_of_a_percent",
-        "<= 1e-4 (0.01 %); d_v, d_r <= 1e-5 x the quadratic term at ExcitationLimits' speeds",
+        (
+            *(NOISE_FREE, NOISE_FREE, "= Table A1", "d_v, d_r <= 1e-5 x the quadratic term"),
+            *("d_v, d_r <= 1e-5 x the quadratic term", NOISE_FREE, "= the test's factor"),
+            *("= ExcitationLimits", "= ExcitationLimits"),
+        ),
     ),
     held(
         "| bluerov2 | {5} Hz, {1} cm white noise | {0.91} % | {3.1} % (d_u, d_uu, d_vv, d_rr);"
         " d_v, d_r ({0} in Table A1) refused | <= {4.5} % |",
         "tests/unit/test_identify.py::test_bluerov2_world_with_noise_and_its_zero_damping_terms_refused",
-        "<= 4.5 %; d_v, d_r refused",
+        (
+            *("= the test's rate", "= the test's noise", NOISY_BLUEROV2, NOISY_BLUEROV2),
+            *("= Table A1", NOISY_BLUEROV2),
+        ),
     ),
     held(
         "| light_yaw, surge-only programme | {5} Hz, {1} cm |",
@@ -417,14 +606,15 @@ FIGURES: tuple[Figure, ...] = (
         "refusal at 5 Hz, 1 cm",
     ),
     held("in the world's {0}-{0.1} m/s current", WORLDS, CONFIG),
-    held("over [{30} s, {120} s] and the MPC", SCENARIO, CONFIG),
+    held("over [{30} s, {120} s] and the MPC", SCENARIO, WINDOW),
     held("against the world's {16} kg, and", WORLDS, CONFIG),
     held(
         "baseline's: {1.91} mm, {0.030} deg, MPC {175} mm; with `configs/worlds/bluerov2.yaml`"
         " {1.54} mm, {0.015} deg, MPC {152} mm (held by `tests/integration/test_sim_cli.py` in"
         " both worlds: <= {2.5} mm, <= {0.05} deg, MPC >= {5}x DOBMPC and >= {120} mm)",
         SIM_IDENTIFY,
-        IDENTIFY_BOUNDS + " (in process, repeatable to the digit)",
+        (IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC) * 2
+        + (IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC, IDENTIFIED_MPC),
     ),
     # Architecture
     held(
@@ -434,48 +624,86 @@ FIGURES: tuple[Figure, ...] = (
     ),
     # The controller, as implemented
     name("step of eq. {7}-{8} at", EQ),
-    held("at dt = {0.1} s chatters", SCENARIO, CONFIG),
+    held("at dt = {0.1} s chatters", SCENARIO, (DT,)),
     name("(band |xi| ~ (K1 dt/{2})^{2}, D_hat ripple of several m/s^{2})", "a formula"),
     held(
         "its ripple is below {1e-9} m/s^{2}",
         OBSERVER + "converges_to_a_constant_disturbance",
-        "< 1e-9 m/s^2",
+        (Band("< 1e-9", "np.max(np.abs(late))"), None),
     ),
     held(
         "varying at {0.02} m/s^{3} its error stays below {2e-3} m/s^{2}",
         OBSERVER + "follows_a_slowly_varying_disturbance",
-        "<= 2e-3 m/s^2 at 0.02 m/s^3",
+        ("= the test's disturbance", None, Band("<= 2e-3", "np.max(np.abs(late[:, :2]))"), None),
     ),
     name("J(psi) M_hRB^-{1} B_h", "a formula"),
     name("(cos {2}psi, sin {2}psi)", "a formula"),
     name("thrust limits (eq. {15},", EQ),
-    held("[-{40}, {50}] N per thruster", CONTROLLER, CONFIG),
+    held(
+        "[-{40}, {50}] N per thruster",
+        CONTROLLER,
+        (
+            Band("= 40", "mpc.thrust_min_n", scale=-1.0),
+            Band("= 50", "mpc.thrust_max_n"),
+        ),
+    ),
     name("The discs of eq. {14} and {16} are", EQ),
     held("at most {7.6} % smaller in radius", CONTROLLER, "1 - cos(pi/8)"),
     name("over stages {1}..N-{1}", "a formula"),
-    held("penalised by {100} s + {100} s^{2}:", CONTROLLER, "= MpcParams"),
-    held("the {1} cm terminal set", CONTROLLER, CONFIG),
+    held(
+        "penalised by {100} s + {100} s^{2}:",
+        CONTROLLER,
+        (
+            Band("= 100", "MpcParams.slack_weight"),
+            Band("= 100", "MpcParams.slack_quadratic_weight"),
+            None,
+        ),
+    ),
+    held("the {1} cm terminal set", CONTROLLER, (Band("= 1", "mpc.eps_terminal[0]", scale=100.0),)),
     name("the feed-forward of eq. {11} alone (F_mpc = {0})", EQ),
-    held("the default is {45} deg", CONTROLLER, "= CurrentParams"),
-    held("(variance {0.01}) is held over {0.1} s", CONTROLLER, "= CurrentParams"),
+    held(
+        "the default is {45} deg",
+        CONTROLLER,
+        (Band("= 45", "math.degrees(current.direction_rad)"),),
+    ),
+    held(
+        "(variance {0.01}) is held over {0.1} s",
+        CONTROLLER,
+        (Band("= 0.01", "current.noise_variance"), Band("= 0.1", "current.hold_s")),
+    ),
     # The daemon
-    held("(system {1}, component {1})", DAEMON, CONFIG),
-    held("{0} idle (no overrides), {1} tracking, {2} holding", DAEMON, "= Mode"),
-    held("{3} stopping (neutral {1500} us", DAEMON, "= Mode, PWM_NEUTRAL_US"),
-    held("default {255}/{191})", DAEMON, CONFIG),
+    held(
+        "(system {1}, component {1})",
+        DAEMON,
+        (Band("= 1", "cfg.autopilot.system_id"), Band("= 1", "cfg.autopilot.component_id")),
+    ),
+    held("{0} idle (no overrides), {1} tracking, {2} holding", DAEMON, MODES[:3]),
+    held("{3} stopping (neutral {1500} us", DAEMON, (MODES[3], NEUTRAL)),
+    held(
+        "default {255}/{191})",
+        DAEMON,
+        (
+            Band("= 255", "service['identity']['system_id']"),
+            Band("= 191", "service['identity']['component_id']"),
+        ),
+    ),
     name("QGC WPL {110}", "a file format's name"),
     held(
         "{10} {000} points upload in {2.7}-{8.9} s on loopback on the shared 2-core machine, as"
         " its load varied (the upload test requires under {10} s",
         "tests/integration/test_upload.py::"
         "test_10000_points_upload_in_a_few_seconds_and_arrive_exactly",
-        "< 10 s, best of 3 (timing)",
+        ("= the test's points", "= the test's points", UPLOAD, UPLOAD, UPLOAD),
     ),
-    held("(default {255}). With", DAEMON, CONFIG),
+    held(
+        "(default {255}). With",
+        DAEMON,
+        (Band("= 255", "service['ground']['allowed_system_ids'][0]"),),
+    ),
     name("({64} hex digits, or a passphrase hashed with SHA-{256}", "the key format"),
     name("mode {600}), the daemon", "a file mode"),
     name("(MAVLink {2}) and accepts", "a protocol version"),
-    held("at most once per {5} s,", DAEMON, "= REFUSAL_REPORT_S"),
+    held("at most once per {5} s,", DAEMON, (Band("= 5", "REFUSAL_REPORT_S"),)),
     # Late position samples
     name("and come at {2}-{15} Hz; the daemon", "the sensors' published rates"),
     name("the STA observer (eq. {7}-{9}) runs on", EQ),
@@ -491,13 +719,17 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "(defaults {500} ms and {5} periods; for the `dvl` preset {1000} ms).",
         CLAIMS + "test_navigation_facts",
-        CONFIG,
+        (
+            Band("= 500", "EstimatorParams().max_age_ms"),
+            Band("= 5", "SafetyConfig().stale_periods"),
+            "= SLOW_POSITION",
+        ),
     ),
-    held("the paper's circle, truth over [{30} s, {120} s]),", SCENARIO, CONFIG),
+    held("the paper's circle, truth over [{30} s, {120} s]),", SCENARIO, WINDOW),
     held(
         "The flights step every {100} ms of vehicle time",
         NAV_FLIGHTS + "test_150_ms_late_every_100_ms",
-        "median = 100 ms, >= 99 % at 100 ms",
+        (Band("= 100", "np.median(periods_ms)"),),
     ),
     held(
         "differences), {5} Hz included;",
@@ -507,17 +739,26 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "the `dvl` flights skip one tick in {1199}:",
         NAV_FLIGHTS + "test_dvl_preset_steps_every_100_ms",
-        ">= 99 % at 100 ms",
+        ">= 99 % at 100 ms: up to 11 of 1199 ticks off, not 1 (the first steps follow the"
+        " arming overrides' phase); not yet one source with the test",
     ),
     # Safety model
-    held("`RC_OVERRIDE_TIME` ({3} s by default,", SITL_FACTS, "= the SITL's ArduSub default"),
+    held(
+        "`RC_OVERRIDE_TIME` ({3} s by default,",
+        SITL_FACTS,
+        (Band("= 3", "defaults['RC_OVERRIDE_TIME']"),),
+    ),
     held(
         "forever at -{1})",
         AUTOPILOT + "test_override_time_minus_one_holds_forever_and_zero_disables",
         "held for 600 s",
     ),
-    held("ends in neutral ({1500} us for", DAEMON, "= PWM_NEUTRAL_US"),
-    held("`safety.link_return_window_s` ({10} s)", DAEMON, CONFIG),
+    held("ends in neutral ({1500} us for", DAEMON, (NEUTRAL,)),
+    held(
+        "`safety.link_return_window_s` ({10} s)",
+        DAEMON,
+        (Band("= 10", "cfg.safety.link_return_window_s"),),
+    ),
     name("keep it at {1} s or less.", "advice"),
     name("real processes on {127.0.0.1} through", "an address"),
     name("on the shared {2}-core machine: when it is heavily loaded", "the machine"),
@@ -528,7 +769,16 @@ FIGURES: tuple[Figure, ...] = (
         " {80} % of the steps of {3} s, each change at least {10} N ({2} m/s^{2} for D_hat); or a"
         " position (yaw) error beyond {1} m ({0.5} rad)",
         CLAIMS + "test_guard_facts",
-        "= GuardConfig",
+        (
+            *(Band("= 90", "g.saturation_fraction", PERCENT), Band("= 5", "g.saturation_window_s")),
+            *(
+                Band("= 0.1", "g.saturation_error_m"),
+                Band("= 80", "g.alternation_fraction", PERCENT),
+            ),
+            *(Band("= 3", "g.alternation_window_s"), Band("= 10", "g.alternation_thrust_n")),
+            *(Band("= 2", "g.alternation_d_hat"), None),
+            *(Band("= 1", "g.error_limit_m"), Band("= 0.5", "g.error_limit_rad")),
+        ),
     ),
     held("(yaw inertia {0.13}x, mass {1.6}x, no added mass,", WORLDS, CONFIG),
     held(
@@ -540,7 +790,7 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "(`tests/integration/test_guard.py`, both worlds, limit {10} s).",
         GUARD_E2E + "test_guard_stops_the_daemon_over_mavlink_within_10_s",
-        "LIMIT_S = 10",
+        (GUARD_LIMIT,),
     ),
     held(
         "with {10} % loss each way",
@@ -561,7 +811,7 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "--offline=yes`: exposure {1.2})",
         SAFETY + "test_systemd_unit_verifies_and_is_sandboxed",
-        "<= 1.2",
+        (Band("<= 1.2", "exposure"),),
     ),
     name("(root, mode {0600}: {64} hex digits", "the key file's format"),
     held(
@@ -572,16 +822,24 @@ FIGURES: tuple[Figure, ...] = (
     name("{20} in the BlueOS extension's file)", "a setting of blueos/defaults/service.yaml"),
     name("has no systemd as PID {1})", "a process id"),
     name("endpoint to {127.0.0.1}:{14770}", "an address"),
-    held("(RCIN9..RCIN16 = {59}..{66})", SITL_FACTS, "= the SITL's ArduSub functions"),
+    held(
+        "(RCIN9..RCIN16 = {59}..{66})",
+        SITL_FACTS,
+        (Band("= 59", "rcin[8]"), Band("= 66", "rcin[15]")),
+    ),
     name("(MAVLink {2}, as the GCS system id", "a protocol version"),
-    held("`MAV_GCS_SYSID`, default {255}).", SITL_FACTS, "= the SITL's ArduSub default"),
+    held(
+        "`MAV_GCS_SYSID`, default {255}).",
+        SITL_FACTS,
+        (Band("= 255", "defaults['MAV_GCS_SYSID']"),),
+    ),
     name("Channels {1}-{6} are ArduSub's pilot axes and {9}/{10} usually", "ArduSub's channels"),
-    held("uses channels {11}-{14}", DAEMON, CONFIG),
+    held("uses channels {11}-{14}", DAEMON, (RC_CHANNEL[0], RC_CHANNEL[2])),
     name("to {1} s or less. The paper's", "advice"),
     held(
         "paper thruster {1} -> motor {1}, {2} -> {2}, {3} -> {4}, {4} -> {3}, all reversed",
         DAEMON,
-        CONFIG,
+        (None, MOTOR[0], None, MOTOR[1], None, MOTOR[2], None, MOTOR[3]),
     ),
     name("also drives channels {9}-{11} on ArduSub", "ArduSub's channels"),
     name("on loopback on the shared {2}-core machine, as its load varied", "the machine"),
@@ -589,20 +847,22 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "[--json]` listens to the autopilot for {3} s",
         CLAIMS + "test_check_and_power_on_facts",
-        "= observe(listen_s)",
+        (Band("= 3", "inspect.signature(check_probe.observe).parameters['listen_s'].default"),),
     ),
     held(
         "it sends as system {254}, not the GCS id)",
         CLAIMS + "test_check_and_power_on_facts",
-        "= CHECK_IDS",
+        (Band("= 254", "check_probe.CHECK_IDS[0]"),),
     ),
     held(
-        "code: {0} all OK, {1} warnings only", CLAIMS + "test_check_and_power_on_facts", "= EXIT_*"
+        "code: {0} all OK, {1} warnings only",
+        CLAIMS + "test_check_and_power_on_facts",
+        (Band("= 0", "check.EXIT_OK"), Band("= 1", "check.EXIT_WARN")),
     ),
     held(
         "`RC_OVERRIDE_TIME`), {3} at least one FAIL",
         CLAIMS + "test_check_and_power_on_facts",
-        "= EXIT_FAIL",
+        (Band("= 3", "check.EXIT_FAIL"),),
     ),
     held(
         "go nowhere), {2} it could not run.",
@@ -612,18 +872,21 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "and warns of `RC_OVERRIDE_TIME` {3} s and the {1} Hz rates;",
         CLAIMS + "test_check_and_power_on_facts",
-        "= the SITL's defaults",
+        (
+            Band("= 3", "{p.name: p.default for p in PARAMS}['RC_OVERRIDE_TIME']"),
+            Band("= 1", "AutopilotConfig().stream_rate_hz"),
+        ),
     ),
     name("`time_boot_ms` from {0}). The daemon", "a clock's origin"),
     held(
         "gone on for {0.5} s without the old one;",
         CLAIMS + "test_check_and_power_on_facts",
-        "= BootClockConfig.confirm_s",
+        (Band("= 0.5", "BootClockConfig().confirm_s"),),
     ),
     held(
         "is asked for again after {5} s.",
         CLAIMS + "test_check_and_power_on_facts",
-        "= SessionConfig.reboot_retry_s",
+        (Band("= 5", "SessionConfig.__dataclass_fields__['reboot_retry_s'].default"),),
     ),
     held(
         "an autopilot rebooted {1} s after its boot",
@@ -632,24 +895,32 @@ FIGURES: tuple[Figure, ...] = (
         "rebooted 1 s after boot",
     ),
     # The SITL
-    held("system {1}/{1}, HEARTBEAT", SITL_FACTS, "= sitl.autopilot"),
+    held(
+        "system {1}/{1}, HEARTBEAT",
+        SITL_FACTS,
+        (Band("= 1", "SYSTEM_ID"), Band("= 1", "COMPONENT_ID")),
+    ),
     name("channels {9}-{18} only in MAVLink {2},", "ArduSub's rule"),
     name("as seen on ArduSub {4.7}", "a version"),
     name("and MAVLink {2} signing", "a protocol version"),
-    held("(`clock.lockstep_step_s`, {0.1} s)", SITL_FACTS, CONFIG),
+    held(
+        "(`clock.lockstep_step_s`, {0.1} s)",
+        SITL_FACTS,
+        (Band("= 0.1", "load_sitl_config(None).clock.lockstep_step_s"),),
+    ),
     held(
         "runs the paper's {120} s scenario with a {10} Hz companion", SITL_BENCH, "= 120 s, 10 Hz"
     ),
     held(
         "wall time: {2.15} s (real-time factor {56}) on the shared 2-core machine",
         SITL_BENCH,
-        "wall <= 4 s, factor >= 30 (timing)",
+        (SITL_WALL, SITL_FACTOR),
     ),
-    held("is {4} s (a real-time factor of {30})", SITL_BENCH, "= the benchmark's target"),
+    held("is {4} s (a real-time factor of {30})", SITL_BENCH, (SITL_WALL, SITL_FACTOR)),
     held(
         "position at {6} Hz +-{50} % (the A50",
         CLAIMS + "test_navigation_facts",
-        "= DVL_PRESET",
+        (Band("= 6", "pos.rate_hz"), Band("= 50", "pos.irregularity", PERCENT)),
     ),
     name(
         "updates at {5}-{6} Hz at {1.5}-{14} m altitude, {4}-{15} Hz over its range",
@@ -658,7 +929,7 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "range mode), {150} ms + U[{0}, {50} ms] late",
         CLAIMS + "test_navigation_facts",
-        "= DVL_PRESET",
+        (Band("= 150", "pos.latency_s", MM), None, Band("= 50", "pos.jitter_s", MM)),
     ),
     name(
         "example report is sent {189} ms after its `time_of_validity`; TCP adds about {4} ms, at"
@@ -668,7 +939,7 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "{2} % of reports lost; attitude {10} Hz on time",
         CLAIMS + "test_navigation_facts",
-        "= DVL_PRESET",
+        (Band("= 2", "pos.dropout_probability", PERCENT), Band("= 10", "att.rate_hz")),
     ),
     name("scaled by U[{1} - a, {1} + a])", "a formula"),
     # Development
