@@ -5,7 +5,8 @@ Unknown keys, wrong types and out-of-range values are errors that name the key p
 what is left out keeps the default written here (ArduSub's and the paper's values).
 
     seed: 0
-    world:            truth model (sitl.dynamics.TruthParams under `vehicle`) and start
+    world:            truth model (sitl.dynamics.TruthParams under `vehicle`), the thrusters
+                      (sitl.dynamics.ThrusterModelConfig under `thruster_model`) and start
     thrusters:        which servo output drives which of the paper's thrusters, and the sign
     sensors:          noise standard deviations on what is reported (never on the truth log)
     navigation:       rate, latency, jitter, loss of ATTITUDE / LOCAL_POSITION_NED
@@ -28,10 +29,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from sitl.autopilot.params import NUM_OUTPUTS, AutopilotConfig
-from sitl.dynamics import TruthParams
+from sitl.dynamics import ThrusterModelConfig, TruthParams
 from sitl.link import SigningConfig
 from sitl.navigation import PRESETS, NavigationConfig
 from sitl.sensors import SensorNoise
@@ -65,6 +67,9 @@ class WorldConfig:
 
     vehicle: TruthParams = field(default_factory=TruthParams)
     mismatch: MismatchConfig = field(default_factory=MismatchConfig)
+    thruster_model: ThrusterModelConfig | None = None
+    """Pulse -> force of the thrusters; null: the T200 at 16 V (sitl/data/t200_16v.csv), the
+    curve the controller assumes too, and in process the commanded forces act unquantised."""
     initial_pos_ned_m: tuple[float, float] = (0.2, -0.5)
     initial_yaw_rad: float = math.pi / 18
     depth_m: float = 2.0
@@ -87,8 +92,28 @@ class WorldConfig:
             )
         if any(not 0.0 <= e <= 1.5 for e in v.thruster_efficiency):
             raise ValueError("vehicle.thruster_efficiency: each must be in [0, 1.5]")
+        tm = self.thruster_model
+        if tm is not None and len(tm.reverse_ratio) != n:
+            raise ValueError(f"thruster_model.reverse_ratio: expected {n} values, one a thruster")
+        self._check_hydrodynamics(v)
         if not 0.0 <= self.depth_m <= 300.0:
             raise ValueError("depth_m: must be in [0, 300] m")
+
+    @staticmethod
+    def _check_hydrodynamics(v: TruthParams) -> None:
+        if not np.all(np.linalg.eigvalsh(v.added_mass_matrix()) >= 0.0):
+            raise ValueError(
+                "vehicle.Y_rdot: the added mass must be positive semi-definite "
+                "(Y_rdot^2 <= Y_vdot N_rdot, and X_udot, Y_vdot, N_rdot <= 0)"
+            )
+        if any(not 0.0 <= c <= 5.0 for c in v.drag_coefficients):
+            raise ValueError("vehicle.drag_coefficients: each must be in [0, 5]")
+        if any(not 0.0 <= a <= 10.0 for a in v.drag_areas_m2):
+            raise ValueError("vehicle.drag_areas_m2: each must be in [0, 10] m^2")
+        if not 900.0 <= v.water_density_kg_m3 <= 1100.0:
+            raise ValueError("vehicle.water_density_kg_m3: must be in [900, 1100] kg/m^3")
+        if not abs(v.centre_of_pressure_x_m) <= 2.0:
+            raise ValueError("vehicle.centre_of_pressure_x_m: must be within 2 m of the origin")
 
     def truth_params(self) -> TruthParams:
         """The truth model with the mismatch scaling applied."""
@@ -303,6 +328,16 @@ def _expand_preset(data: Mapping[str, Any]) -> Mapping[str, Any]:
     return {**data, "navigation": merge(dataclasses.asdict(PRESETS[name]), rest)}
 
 
+def _curve_beside(data: dict[str, Any], folder: Path) -> dict[str, Any]:
+    """A file's relative `world.thruster_model.curve` CSV path, taken from the file's folder."""
+    world = data.get("world")
+    model = world.get("thruster_model") if isinstance(world, Mapping) else None
+    curve = model.get("curve") if isinstance(model, Mapping) else None
+    if not isinstance(curve, str) or not curve.endswith(".csv") or Path(curve).is_absolute():
+        return data
+    return merge(data, {"world": {"thruster_model": {"curve": str(folder / curve)}}})
+
+
 def build_config(data: Mapping[str, Any]) -> SitlConfig:
     """A `SitlConfig` from a parsed YAML mapping (strict)."""
     config = _build(SitlConfig, _expand_preset(data), "")
@@ -362,6 +397,8 @@ def load_config(
     truth_log = data.get("truth_log")
     if path is not None and isinstance(truth_log, str) and not Path(truth_log).is_absolute():
         data["truth_log"] = str(Path(path).parent / truth_log)
+    if path is not None:
+        data = _curve_beside(data, Path(path).parent)
     for override in overrides:
         data = merge(data, override)
     return build_config(data)

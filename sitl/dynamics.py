@@ -8,19 +8,40 @@ Newton-Euler equations independently of the controller's nominal model:
     eta_dot = J(psi) nu,   nu_r = nu - J(psi)^T v_c
 
 with v_c the earth-frame current. It is integrated with fixed-step RK4.
+
+The thrusters (`ThrusterModel`) turn each servo pulse into a force along the thruster's axis
+through the world's own thrust-vs-PWM data (`sitl/data/<name>.csv`, monotone cubic
+interpolation), an ESC dead band around neutral and a per-thruster factor on reverse thrust;
+efficiency and the first-order lag act in the plant, so they hold for forces given directly
+too. The controller has a T200 curve of its own; nothing here imports it, so a world may have
+thrusters the controller does not know.
+
+Beyond the paper's form (diagonal added mass, linear and quadratic damping per axis), a world
+may have hydrodynamics of another form: M_A with the sway-yaw term Y_rdot = N_vdot (and C_A to
+match, Fossen 2011 eq. 6.51 in 3 DOF), linear sway-yaw coupling Y_r, N_v, and bluff-body drag
+1/2 rho C_d A |nu_r| on the body's projected areas, whose sway part acts at a centre of pressure
+off the body origin (a yaw moment from sway).
 """
 
 from __future__ import annotations
 
+import csv
 import math
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.interpolate import PchipInterpolator
 
 from sitl.current import CurrentParams, GaussMarkovCurrent
 
 FloatArray = NDArray[np.float64]
+
+
+# A field added after sweep results were shipped: it enters a run's id only when it is not
+# at its default, so the shipped results keep their ids (rov_companion.lab.sweep.results).
+_NEW = {"in_run_id": "unless_default"}
 
 
 @dataclass(frozen=True)
@@ -52,6 +73,20 @@ class TruthParams:
     thruster_time_constant_s: float = 0.0
     current: CurrentParams = field(default_factory=CurrentParams)
     substep_s: float = 0.01
+    Y_rdot: float = field(default=0.0, metadata=_NEW)
+    """Sway-yaw added mass Y_rdot = N_vdot, the off-diagonal term of M_A [kg m]."""
+    Y_r: float = field(default=0.0, metadata=_NEW)
+    """Linear sway force from yaw rate, the coupling term of D [N s/rad]."""
+    N_v: float = field(default=0.0, metadata=_NEW)
+    """Linear yaw moment from sway speed, the coupling term of D [N s]."""
+    drag_coefficients: tuple[float, float] = field(default=(0.0, 0.0), metadata=_NEW)
+    """Bluff-body drag coefficients C_d in surge and sway, of 1/2 rho C_d A |nu_r| nu_r [-]."""
+    drag_areas_m2: tuple[float, float] = field(default=(0.0, 0.0), metadata=_NEW)
+    """Projected areas A facing surge (front) and sway (side) [m^2]."""
+    centre_of_pressure_x_m: float = field(default=0.0, metadata=_NEW)
+    """Where the sway drag acts, ahead of the body origin: the yaw moment x_cp Y_drag [m]."""
+    water_density_kg_m3: float = field(default=1000.0, metadata=_NEW)
+    """Water density rho of the drag [kg/m^3]."""
 
     def scaled(
         self, mass: float = 1.0, inertia: float = 1.0, damping: float = 1.0, added_mass: float = 1.0
@@ -67,9 +102,26 @@ class TruthParams:
             X_uu=self.X_uu * damping,
             Y_vv=self.Y_vv * damping,
             N_rr=self.N_rr * damping,
+            Y_r=self.Y_r * damping,
+            N_v=self.N_v * damping,
+            drag_coefficients=(
+                self.drag_coefficients[0] * damping,
+                self.drag_coefficients[1] * damping,
+            ),
             X_udot=self.X_udot * added_mass,
             Y_vdot=self.Y_vdot * added_mass,
             N_rdot=self.N_rdot * added_mass,
+            Y_rdot=self.Y_rdot * added_mass,
+        )
+
+    def added_mass_matrix(self) -> FloatArray:
+        """M_A in the horizontal plane, symmetric with the sway-yaw term [kg, kg m, kg m^2]."""
+        return -np.array(
+            [
+                [self.X_udot, 0.0, 0.0],
+                [0.0, self.Y_vdot, self.Y_rdot],
+                [0.0, self.Y_rdot, self.N_rdot],
+            ]
         )
 
 
@@ -105,7 +157,7 @@ class TruthPlant:
         xg, yg = p.cg_body_m
         m = p.mass_kg
         M_RB = np.array([[m, 0.0, -m * yg], [0.0, m, m * xg], [-m * yg, m * xg, p.inertia_z_kg_m2]])
-        self._M_A = np.diag([-p.X_udot, -p.Y_vdot, -p.N_rdot])
+        self._M_A = p.added_mass_matrix()
         self._M_inv = np.linalg.inv(M_RB + self._M_A)
         cols = [
             [np.cos(g), np.sin(g), x * np.sin(g) - y * np.cos(g)]
@@ -115,7 +167,10 @@ class TruthPlant:
         # The derivative runs 40 times per 0.1 s step: plain floats beat small numpy arrays.
         self._B_rows = [list(map(float, row)) for row in self._B]
         self._M_inv_rows = [list(map(float, row)) for row in self._M_inv]
-        self._M_A_diag = (-p.X_udot, -p.Y_vdot)
+        self._M_A_current = (-p.X_udot, -p.Y_vdot, -p.Y_rdot)
+        half_rho = 0.5 * p.water_density_kg_m3
+        (cd_x, cd_y), (area_x, area_y) = p.drag_coefficients, p.drag_areas_m2
+        self._drag = (half_rho * cd_x * area_x, half_rho * cd_y * area_y)
         self.current = GaussMarkovCurrent(p.current, np.random.default_rng(seed))
         self._direction = tuple(map(float, self.current.direction_earth))
         self._time_s = 0.0
@@ -147,17 +202,22 @@ class TruthPlant:
         ur, vr, rr = u - uc, v - vc, r
         # Rigid-body Coriolis/centripetal terms from Newton-Euler with the CG at (xg, yg).
         c_rb = (m * (-v * r - xg * r * r), m * (u * r - yg * r * r), m * (xg * u * r + yg * v * r))
-        c_a = (
-            p.Y_vdot * vr * rr,
-            -p.X_udot * ur * rr,
-            -p.Y_vdot * vr * ur + p.X_udot * ur * vr,
-        )
+        # C_A(nu_r) nu_r with M_A's sway-yaw term (Fossen 2011 eq. 6.51, 3 DOF).
+        sway_yaw = p.Y_vdot * vr + p.Y_rdot * rr
+        c_a = (sway_yaw * rr, -p.X_udot * ur * rr, -sway_yaw * ur + p.X_udot * ur * vr)
+        # Bluff-body drag grows with the speed through the water, not with each axis' own.
+        speed = math.sqrt(ur * ur + vr * vr)
+        drag_x, drag_y = self._drag[0] * speed * ur, self._drag[1] * speed * vr
         damping = (
-            -(p.X_u + p.X_uu * abs(ur)) * ur,
-            -(p.Y_v + p.Y_vv * abs(vr)) * vr,
-            -(p.N_r + p.N_rr * abs(rr)) * rr,
+            -(p.X_u + p.X_uu * abs(ur)) * ur + drag_x,
+            -(p.Y_v + p.Y_vv * abs(vr)) * vr - p.Y_r * rr + drag_y,
+            -(p.N_r + p.N_rr * abs(rr)) * rr - p.N_v * vr + p.centre_of_pressure_x_m * drag_y,
         )
-        added = (self._M_A_diag[0] * uc_dot, self._M_A_diag[1] * vc_dot, 0.0)
+        added = (
+            self._M_A_current[0] * uc_dot,
+            self._M_A_current[1] * vc_dot,
+            self._M_A_current[2] * vc_dot,
+        )
         force = [
             sum(b * f for b, f in zip(self._B_rows[i], thrust, strict=True))
             - c_rb[i]
@@ -237,3 +297,81 @@ class TruthPlant:
             current_earth_m_s=self.current.velocity_earth_m_s(),
             thrust_applied_n=self._thrust.copy(),
         )
+
+DATA_DIR = Path(__file__).resolve().parent / "data"
+PWM_NEUTRAL_US = 1500.0
+DEFAULT_CURVE = "t200_16v"
+
+
+def curve_path(curve: str) -> Path:
+    """The CSV file of `curve`: a shipped name (a file of `sitl/data/`) or a path to a `.csv`."""
+    if curve.endswith(".csv"):
+        return Path(curve)
+    return DATA_DIR / f"{curve}.csv"
+
+
+def read_curve(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The (pwm_us, thrust_n) points of a curve file ('#' lines are comments); ValueError."""
+    try:
+        lines = [r for r in path.read_text().splitlines() if r.strip() and not r.startswith("#")]
+    except OSError as exc:
+        raise ValueError(f"cannot read {path}: {exc.strerror}") from None
+    try:
+        rows = [(float(r["pwm_us"]), float(r["thrust_n"])) for r in csv.DictReader(lines)]
+    except (KeyError, TypeError, ValueError):
+        raise ValueError(f"{path}: expected columns pwm_us and thrust_n with numbers") from None
+    if len(rows) < 3:
+        raise ValueError(f"{path}: a curve needs at least three points")
+    pwm, thrust = np.array(rows).T
+    if np.any(np.diff(pwm) <= 0.0) or np.any(np.diff(thrust) < 0.0):
+        raise ValueError(f"{path}: PWM must increase and thrust must not decrease")
+    if not pwm[0] < PWM_NEUTRAL_US < pwm[-1]:
+        raise ValueError(f"{path}: the curve must span the neutral {PWM_NEUTRAL_US:g} us")
+    return pwm, thrust
+
+
+# ---------------------------------------------------------------------- thrusters
+@dataclass(frozen=True)
+class ThrusterModelConfig:
+    """The world's thrusters between pulse and force (SITL file `world.thruster_model`)."""
+
+    curve: str = DEFAULT_CURVE
+    """Thrust-vs-PWM data: a name in sitl/data/ (t200_16v, t200_12v_scaled, quadratic_40n) or a
+    path to a CSV file with columns pwm_us, thrust_n (relative to the SITL file's folder)."""
+    dead_band_us: float = 0.0
+    """Half-width of the ESC's dead band: a pulse within it of 1500 us gives no thrust [us]."""
+    reverse_ratio: tuple[float, ...] = (1.0, 1.0, 1.0, 1.0)
+    """Per thruster (the paper's order), the factor on the curve's reverse thrust [-]."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.dead_band_us <= 200.0:
+            raise ValueError("dead_band_us: must be in [0, 200] us")
+        if any(not 0.0 < r <= 1.5 for r in self.reverse_ratio):
+            raise ValueError("reverse_ratio: each must be in (0, 1.5]")
+        try:
+            read_curve(curve_path(self.curve))
+        except ValueError as exc:
+            raise ValueError(f"curve: {exc}") from None
+
+
+class ThrusterModel:
+    """`thrust_n(index, pwm_us)`: the force [N] of thruster `index` (0-based, the paper's order)
+    along its own axis for a pulse [us]; beyond the data the end values hold."""
+
+    def __init__(self, config: ThrusterModelConfig) -> None:
+        pwm, thrust = read_curve(curve_path(config.curve))
+        # Tabulated at 1 us once: a step asks for a few pulses, each an integer.
+        self._grid_us = np.arange(np.ceil(pwm[0]), np.floor(pwm[-1]) + 1.0)
+        self._table_n = PchipInterpolator(pwm, thrust)(self._grid_us)
+        self._dead_band_us = config.dead_band_us
+        self._reverse = config.reverse_ratio
+
+    @property
+    def n_thrusters(self) -> int:
+        return len(self._reverse)
+
+    def thrust_n(self, index: int, pwm_us: float) -> float:
+        if abs(pwm_us - PWM_NEUTRAL_US) <= self._dead_band_us:
+            return 0.0
+        force = float(np.interp(pwm_us, self._grid_us, self._table_n))
+        return force * self._reverse[index] if force < 0.0 else force

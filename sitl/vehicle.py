@@ -1,9 +1,10 @@
 """The simulated vehicle without I/O: autopilot emulation, thrusters, truth plant, sensors.
 
-The ArduSub emulation decides the servo outputs, the T200 curve turns the pulses on the wired
-outputs into thruster forces, the truth plant moves, the sensors report, and each step is
-written to the truth log. It runs on simulated time only; the shell (`sitl.server`) hands it
-decoded messages and decides when it steps.
+The ArduSub emulation decides the servo outputs, the world's thrusters
+(`sitl.dynamics.ThrusterModel`) turn the pulses on the wired outputs into thruster forces, the
+truth plant moves, the sensors report, and each step is written to the truth log. It runs on
+simulated time only; the shell (`sitl.server`) hands it decoded messages and decides when it
+steps.
 """
 
 from __future__ import annotations
@@ -14,10 +15,9 @@ import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20.ardupilotmega import MAVLink_message as Message
 
-from rov_companion.control.thrusters import ThrustCurve
 from sitl.autopilot.core import ArduSubAutopilot
 from sitl.config import SitlConfig
-from sitl.dynamics import TruthPlant, TruthState
+from sitl.dynamics import ThrusterModel, ThrusterModelConfig, TruthPlant, TruthState
 from sitl.navigation import NavigationModel
 from sitl.sensors import Sensors
 from sitl.truthlog import TruthLogWriter, TruthRow
@@ -46,9 +46,12 @@ class Simulator:
             roll_rad=world.roll_rad,
             pitch_rad=world.pitch_rad,
         )
-        self._curve = ThrustCurve.t200_16v()
-        self._wiring = config.thrusters
         self._n_thrusters = len(world.vehicle.thruster_angles_rad)
+        self._thrusters = ThrusterModel(
+            world.thruster_model
+            or ThrusterModelConfig(reverse_ratio=(1.0,) * self._n_thrusters)
+        )
+        self._wiring = config.thrusters
         self._log = truth_log
         self._time_us = 0
         self._navigation = (
@@ -98,7 +101,8 @@ class Simulator:
         for w in self._wiring:
             pwm = outputs_us[w.output - 1]
             if pwm > 0:
-                thrust[w.paper_thruster - 1] = w.direction * float(self._curve.thrust_n(pwm))
+                i = w.paper_thruster - 1
+                thrust[i] = w.direction * self._thrusters.thrust_n(i, pwm)
         return thrust
 
     def step(self, dt_s: float) -> list[Message]:

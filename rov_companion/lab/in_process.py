@@ -20,8 +20,9 @@ from rov_companion.control.guard import LoopGuard
 from rov_companion.control.identify import StepLog
 from rov_companion.control.model import HorizontalModel, ThrusterGeometry
 from rov_companion.control.observer import StaObserver
+from rov_companion.control.thrusters import ThrustCurve
 from rov_companion.lab.scenario import FloatArray, GuardStop, RunLog, Scenario
-from sitl.dynamics import TruthParams, TruthPlant, TruthState
+from sitl.dynamics import ThrusterModel, ThrusterModelConfig, TruthParams, TruthPlant, TruthState
 from sitl.navigation import NavigationConfig, NavigationModel, NavReport
 from sitl.sensors import NavMeasurement, SensorNoise, Sensors
 
@@ -129,6 +130,25 @@ class ReportedNavigation:
         self._compensator.applied(round(time_s * 1e3), forces_n)
 
 
+class WorldActuators:
+    """Commanded forces -> the forces the world's thrusters make [N], per thruster.
+
+    None: the forces act as commanded. Otherwise each goes to the pulse the controller's own
+    T200 curve gives for it (as the daemon sends it, rounded to 1 us) and the world's thrusters
+    turn the pulse into force."""
+
+    def __init__(self, model: ThrusterModelConfig | None) -> None:
+        self._model = None if model is None else ThrusterModel(model)
+        self._curve = ThrustCurve.t200_16v()
+
+    def forces_n(self, commanded_n: FloatArray) -> FloatArray:
+        if self._model is None:
+            return commanded_n
+        pwm = self._curve.pwm_us(commanded_n)
+        model = self._model
+        return np.array([model.thrust_n(i, float(p)) for i, p in enumerate(pwm)])
+
+
 def run_in_process(controller_name: str, scenario: Scenario) -> RunLog:
     """Controller + truth plant in one process, stepped at `scenario.dt_s`.
 
@@ -146,6 +166,7 @@ def run_in_process(controller_name: str, scenario: Scenario) -> RunLog:
     stop: GuardStop | None = None
     model = HorizontalModel(scenario.controller.rigid_body, scenario.controller.geometry)
     plant = TruthPlant(scenario.truth, np.array(scenario.eta0), seed=scenario.seed)
+    actuators = WorldActuators(scenario.thrusters)
     navigation: _Navigation | ReportedNavigation = (
         _Navigation(scenario)
         if scenario.navigation is None
@@ -170,7 +191,8 @@ def run_in_process(controller_name: str, scenario: Scenario) -> RunLog:
             seen = guard.update(step.forces_n, step.d_hat, step.error)
             stop = None if seen is None else GuardStop(t, seen)
         psi = float(truth.eta[2])
-        d_true = plant.eta_ddot(step.forces_n) - model.known_acceleration(
+        applied_n = actuators.forces_n(step.forces_n)
+        d_true = plant.eta_ddot(applied_n) - model.known_acceleration(
             psi, truth.eta_dot, step.forces_n
         )
         for key, value in (
@@ -189,7 +211,7 @@ def run_in_process(controller_name: str, scenario: Scenario) -> RunLog:
         step_time.append(step.step_time_s)
         slack.append(step.slack_active)
         if k < n:
-            truth = plant.step(step.forces_n, scenario.dt_s)
+            truth = plant.step(applied_n, scenario.dt_s)
     wall = time.perf_counter() - started
     return RunLog(
         controller=controller_name,

@@ -21,7 +21,7 @@ from rov_companion.trajectory.base import Trajectory, wrap_angle_rad
 from rov_companion.trajectory.shapes import Circle
 from sitl.config import ConfigError as SitlConfigError
 from sitl.config import WorldConfig, load_config
-from sitl.dynamics import TruthParams
+from sitl.dynamics import ThrusterModelConfig, TruthParams
 from sitl.navigation import NavigationConfig
 from sitl.sensors import SensorNoise
 
@@ -57,6 +57,10 @@ class Scenario:
     them (`sitl.navigation`: rate, latency, jitter, loss), through the daemon's estimator and,
     as `compensation` says, the daemon's delay compensation (`rov_companion.control.delay`).
 
+    `thrusters` (a world's `thruster_model`): the forces go through the controller's T200 curve
+    to pulses [us], as the daemon sends them, and the world's thrusters make forces of those;
+    None (the default): the commanded forces act as they are.
+
     `guard`: the daemon's loop guard (`rov_companion.control.guard`; the default is the
     shipped service file's section) watched over the run in process, as the daemon feeds it.
     The run goes on after its verdict; the log says when the daemon would have stopped.
@@ -76,6 +80,7 @@ class Scenario:
     navigation: NavigationConfig | None = None
     compensation: CompensationParams = field(default_factory=CompensationParams)
     guard: GuardConfig = field(default_factory=GuardConfig)
+    thrusters: ThrusterModelConfig | None = None
 
     def __post_init__(self) -> None:
         if self.navigation is not None and self.latency_steps:

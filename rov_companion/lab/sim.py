@@ -76,6 +76,7 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
         seed=int(args.seed),
         steady_window_s=(min(STEADY_WINDOW_S[0], duration / 4), duration),
         sensor_noise=noise,
+        thrusters=world.thruster_model,
     )
 
 

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from rov_companion.control.thrusters import ThrustCurve
 from sitl.config import SitlConfig, WorldConfig
 from sitl.current import CurrentParams
 from sitl.dynamics import TruthParams, TruthPlant
@@ -195,11 +194,10 @@ def simulator(**autopilot_params: float) -> Simulator:
 
 def test_output_pulses_become_paper_thruster_forces_through_the_wiring() -> None:
     sim = simulator()
-    curve = ThrustCurve.t200_16v()
-    f_1700 = float(curve.thrust_n(1700))
     thrust = sim.thrust_from_outputs((1700, 1500, 1300, 0, *([0] * 12)))
     # Output 1 -> thruster 1, output 3 -> thruster 4, all reversed; no pulse gives no force.
-    assert thrust == pytest.approx([-f_1700, 0.0, 0.0, -float(curve.thrust_n(1300))])
+    # 17.85 N at 1700 us and -14.12 N at 1300 us: points of Blue Robotics' T200 16 V data.
+    assert thrust == pytest.approx([-17.85, 0.0, 0.0, 14.12], abs=1e-9)
     assert sim.thrust_from_outputs((0,) * 16) == pytest.approx(np.zeros(4))
 
 

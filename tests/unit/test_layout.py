@@ -107,7 +107,7 @@ def _in(module: str, *packages: str) -> bool:
 def test_the_graph_sees_the_known_edges() -> None:
     # The reader itself: a plain, a from-package and a lazy (in-function) import are all found.
     assert "rov_companion.control.model" in GRAPH["rov_companion.control.mpc"]
-    assert "rov_companion.control.thrusters" in GRAPH["sitl.vehicle"]
+    assert "sitl.dynamics" in GRAPH["sitl.vehicle"]
     # `from rov_companion.lab import sim` inside `_cmd_sim`: a module named by a from-import.
     assert "rov_companion.lab.sim" in GRAPH["rov_companion.cli.lab"]
 
@@ -149,11 +149,11 @@ def test_the_daemon_reaches_no_lab_tool() -> None:
             assert not bad, f"{module} reaches {sorted(bad)}"
 
 
-def test_sitl_imports_of_the_package_only_the_thrust_curve() -> None:
-    allowed = {"rov_companion", "rov_companion.control", "rov_companion.control.thrusters"}
+def test_the_sitl_reaches_nothing_of_the_package() -> None:
+    # The truth and the controller stay apart: the SITL's thrusters have their own data.
     for module in SOURCES:
         if _in(module, "sitl"):
-            bad = {m for m in _reachable(module) if _in(m, "rov_companion")} - allowed
+            bad = {m for m in _reachable(module) if _in(m, "rov_companion")}
             assert not bad, f"{module} reaches {sorted(bad)}"
 
 
@@ -216,7 +216,7 @@ ALLOWED = {
         "rov_companion.ground",
         "sitl",
     ),
-    "sitl": ("rov_companion.control.thrusters",),
+    "sitl": (),
 }
 
 
