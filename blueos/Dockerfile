@@ -21,7 +21,7 @@ RUN pip install --no-cache-dir '/app[web]' && rm -rf /root/.cache
 # Defaults put into the persisted /config folder on the first start (blueos/start.sh).
 COPY blueos/start.sh /app/blueos/start.sh
 COPY blueos/defaults/service.yaml /app/blueos/defaults/
-COPY configs/vehicles/paper.yaml /app/blueos/defaults/vehicle.yaml
+COPY configs/vehicles/bluerov2.yaml /app/blueos/defaults/vehicle.yaml
 
 LABEL version="0.1.0"
 LABEL permissions='\

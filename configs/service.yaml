@@ -1,7 +1,7 @@
 # The companion daemon (`rov-companion run --config configs/service.yaml`).
 # Paths are relative to this file. Every key is optional unless marked required.
 
-vehicle: vehicles/paper.yaml      # required: the vehicle file (or the vehicle mapping inline)
+vehicle: vehicles/bluerov2.yaml   # required: the vehicle file (or the vehicle mapping inline)
 
 identity:                         # who this service is on the MAVLink network
   system_id: 255                  # ArduSub acts on RC overrides from its GCS id (MAV_GCS_SYSID) only

@@ -298,6 +298,8 @@ class TruthPlant:
             thrust_applied_n=self._thrust.copy(),
         )
 
+
+# ---------------------------------------------------------------------- thrusters
 DATA_DIR = Path(__file__).resolve().parent / "data"
 PWM_NEUTRAL_US = 1500.0
 DEFAULT_CURVE = "t200_16v"
@@ -330,7 +332,6 @@ def read_curve(path: Path) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     return pwm, thrust
 
 
-# ---------------------------------------------------------------------- thrusters
 @dataclass(frozen=True)
 class ThrusterModelConfig:
     """The world's thrusters between pulse and force (SITL file `world.thruster_model`)."""

@@ -48,8 +48,7 @@ class Simulator:
         )
         self._n_thrusters = len(world.vehicle.thruster_angles_rad)
         self._thrusters = ThrusterModel(
-            world.thruster_model
-            or ThrusterModelConfig(reverse_ratio=(1.0,) * self._n_thrusters)
+            world.thruster_model or ThrusterModelConfig(reverse_ratio=(1.0,) * self._n_thrusters)
         )
         self._wiring = config.thrusters
         self._log = truth_log

@@ -1,7 +1,7 @@
 """Strict configuration: YAML -> frozen dataclasses for the whole service.
 
-Two files by default (`configs/service.yaml` names `configs/vehicles/paper.yaml`): the vehicle file
-holds what belongs to the vehicle (the controller's model, gains and weights, the thrust curve
+Two files by default (`configs/service.yaml` names `configs/vehicles/bluerov2.yaml`): the vehicle
+file holds what belongs to the vehicle (the controller's model, gains and weights, the thrust curve
 and which RC channel drives which thruster); the service file holds links, ids, set-up,
 safety limits, estimator, trajectory, telemetry and logging. The service file's `vehicle` key
 is a path relative to it, or the vehicle mapping inline.
@@ -294,6 +294,18 @@ class ServiceConfig:
     web: WebConfig = field(default_factory=WebConfig)
     log: LogConfig = field(default_factory=LogConfig)
     base_dir: str = "."
+    vehicle_file: str = ""
+    """The vehicle file the service file names (set from it; "" for a vehicle given inline)."""
+    vehicle_identified: str = ""
+    """Where and when that file was identified ("from steps.csv on 2026-12-22 14:00 UTC", as
+    its `rov-companion identify` header says); "" for a file not written by an identification."""
+
+    def vehicle_description(self) -> str:
+        """Which vehicle file the service flies and whether it was identified (said at start)."""
+        name = Path(self.vehicle_file).name if self.vehicle_file else "inline in the service file"
+        if self.vehicle_identified:
+            return f"vehicle {name}: identified {self.vehicle_identified}"
+        return f"vehicle {name}: not identified on this vehicle (its model as published/weighed)"
 
     @property
     def outputs(self) -> tuple[ThrusterOutput, ...]:

@@ -248,6 +248,19 @@ def load_vehicle_config(path: Path | str) -> VehicleConfig:
     return vehicle
 
 
+# The first line `rov-companion identify` writes into a vehicle file (daemon.identified_file).
+IDENTIFIED_HEADER = "# Vehicle file identified "
+IDENTIFIED_BY = " by `rov-companion identify`."
+
+
+def identified_note(text: str) -> str:
+    """The "from SOURCE on STAMP" of an identified vehicle file's header; "" for any other file."""
+    first = text.split("\n", 1)[0]
+    if not (first.startswith(IDENTIFIED_HEADER) and first.endswith(IDENTIFIED_BY)):
+        return ""
+    return first[len(IDENTIFIED_HEADER) : -len(IDENTIFIED_BY)]
+
+
 def parse_service_config(data: Any, base_dir: Path) -> ServiceConfig:
     """Build and check a ServiceConfig from parsed YAML (paths relative to `base_dir`)."""
     if not isinstance(data, Mapping):
@@ -255,6 +268,7 @@ def parse_service_config(data: Any, base_dir: Path) -> ServiceConfig:
     raw = dict(data)
     vehicle_data = raw.get("vehicle")
     vehicle_dir = base_dir
+    vehicle_file = identified = ""
     if isinstance(vehicle_data, str):
         vp = Path(vehicle_data)
         vp = vp if vp.is_absolute() else base_dir / vp
@@ -263,6 +277,8 @@ def parse_service_config(data: Any, base_dir: Path) -> ServiceConfig:
             vehicle_data = read_yaml(vp)
         except ConfigError as exc:
             raise ConfigError("vehicle", str(exc)) from exc
+        vehicle_file = str(vp)
+        identified = identified_note(vp.read_text(errors="replace"))
     if vehicle_data is None:
         raise ConfigError("vehicle", "missing required key")
     vehicle = load_dataclass(VehicleConfig, vehicle_data, "vehicle")
@@ -280,8 +296,9 @@ def parse_service_config(data: Any, base_dir: Path) -> ServiceConfig:
     if isinstance(tracking, Mapping):
         trajectory = _load_trajectory(tracking.get("trajectory"), "tracking.trajectory")
         raw["tracking"] = {k: v for k, v in tracking.items() if k != "trajectory"}
-    if "base_dir" in raw:
-        raise ConfigError("base_dir", "unknown key (set from the file's location)")
+    for key in ("base_dir", "vehicle_file", "vehicle_identified"):
+        if key in raw:
+            raise ConfigError(key, "unknown key (set from the files themselves)")
     # Load the rest with a placeholder vehicle, then put the checked pieces in.
     placeholder: dict[str, Any] = {"controller": {}, "thrusters": {"outputs": []}}
     raw["vehicle"] = placeholder
@@ -291,6 +308,8 @@ def parse_service_config(data: Any, base_dir: Path) -> ServiceConfig:
         vehicle=vehicle,
         tracking=dataclasses.replace(config.tracking, trajectory=trajectory),
         base_dir=str(base_dir),
+        vehicle_file=vehicle_file,
+        vehicle_identified=identified,
     )
     check_service(config)
     return config

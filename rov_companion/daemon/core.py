@@ -254,6 +254,10 @@ class ServiceCore:
     def _on_session_event(self, e: SessionEvent, out: CoreOutput) -> None:
         s = self._s
         s.say(out, e.severity, f"vehicle_{e.kind.value}", e.text)
+        if e.kind is EventKind.LOCKED:
+            # Said once an autopilot hears it: what the controller's model is, and its origin.
+            c = s.config
+            s.say(out, Severity.INFO, "vehicle_file", c.vehicle_description(), path=c.vehicle_file)
         now_s = s.now_s
         if e.kind is EventKind.ARMED and s.start_deadline_s is not None:
             s.start_deadline_s = None

@@ -32,7 +32,7 @@ from rov_companion.control.identify import (
     fit,
     read_step_log,
 )
-from rov_companion.daemon.config_files import load_vehicle_config
+from rov_companion.daemon.config_files import IDENTIFIED_BY, IDENTIFIED_HEADER, load_vehicle_config
 from rov_companion.daemon.strict_yaml import ConfigError
 
 
@@ -71,7 +71,7 @@ def vehicle_text(
     std = {n: result.estimates[n].std for n in PARAMETERS}
     stamp = datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")
     head = [
-        f"# Vehicle file identified from {source} on {stamp} by `rov-companion identify`.",
+        f"{IDENTIFIED_HEADER}from {source} on {stamp}{IDENTIFIED_BY}",
         f"# Base file: {base} (everything not marked identified comes from it).",
         "# Added mass enters the controller's M (rov_companion.control.model.rigid_body_mass): the",
         "# FBL of eq. 11 cancels the inertia the vehicle has in the water, the observer",

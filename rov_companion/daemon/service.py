@@ -222,6 +222,8 @@ async def run_service(
             + ((("ground_port", links["ground"].local_port),) if "ground" in links else ()),
         )
     )
+    path = config.vehicle_file
+    log.write(LogLine("info", "vehicle_file", config.vehicle_description(), (("path", path),)))
     # Everything built so far (pymavlink's dialect, the QP, the config) lives as long as the
     # daemon: out of the collector's way, a full collection no longer walks it in mid-step.
     gc.freeze()

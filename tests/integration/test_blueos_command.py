@@ -69,7 +69,7 @@ def container(tmp_path: Path) -> Iterator[Container]:
     defaults = tmp_path / "defaults"
     defaults.mkdir()
     shutil.copy(REPO_ROOT / "blueos/defaults/service.yaml", defaults)
-    shutil.copy(REPO_ROOT / "configs/vehicles/paper.yaml", defaults / "vehicle.yaml")
+    shutil.copy(REPO_ROOT / "configs/vehicles/bluerov2.yaml", defaults / "vehicle.yaml")
     config_dir = tmp_path / "config"
     config_dir.mkdir()
     autopilot_port, ground_port = free_udp_port(), free_udp_port()
@@ -120,7 +120,7 @@ def test_container_command_starts_the_service_and_stops_on_sigterm(tmp_path: Pat
         # First start: the missing default copied, the operator's file kept; token, logs.
         assert (c.config_dir / "service.yaml").read_text() == c.shipped
         vehicle = (c.config_dir / "vehicle.yaml").read_text()
-        assert vehicle == (REPO_ROOT / "configs/vehicles/paper.yaml").read_text()
+        assert vehicle == (REPO_ROOT / "configs/vehicles/bluerov2.yaml").read_text()
         assert stat.S_IMODE((c.config_dir / "web.token").stat().st_mode) == 0o600
         assert (c.config_dir / "logs/steps.csv").exists()
         # docker stop: SIGTERM to the command (PID 1 in the container).

@@ -111,11 +111,15 @@ def test_base_image_and_command() -> None:
         w == "COPY" and "blueos/defaults/service.yaml" in r and "/app/blueos/defaults/" in r
         for w, r in instructions
     )
+    # The vehicle file a BlueROV2 gets by default is the BlueROV2's, not the paper's.
+    assert ("COPY", "configs/vehicles/bluerov2.yaml /app/blueos/defaults/vehicle.yaml") in [
+        (w, r.strip()) for w, r in instructions
+    ]
 
 
 def test_default_config_serves_the_page_and_persists_in_config() -> None:
     data = yaml.safe_load((REPO / "blueos/defaults/service.yaml").read_text())
-    data["vehicle"] = str(REPO / "configs/vehicles/paper.yaml")
+    data["vehicle"] = str(REPO / "configs/vehicles/bluerov2.yaml")
     config = parse_service_config(data, Path("/config"))
     assert config.web.listen == "0.0.0.0:9200"
     assert config.resolve(config.web.token_file or "") == Path("/config/web.token")

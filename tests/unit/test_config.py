@@ -39,8 +39,17 @@ def _parse(data: dict[str, Any]) -> ServiceConfig:
     return parse_service_config(data, CONFIGS)
 
 
-def test_shipped_files_hold_the_paper_values() -> None:
+def test_the_shipped_service_file_flies_the_bluerov2_file() -> None:
     c = load_service_config(CONFIGS / "service.yaml")
+    assert c.vehicle == load_vehicle_config(CONFIGS / "vehicles" / "bluerov2.yaml")
+    assert c.vehicle.controller.rigid_body.mass_kg == 13.5  # von Benzon et al. 2022, Table A1
+
+
+def test_shipped_files_hold_the_paper_values() -> None:
+    # The service file with the paper's vehicle file in place of the BlueROV2's.
+    data = yaml.safe_load((CONFIGS / "service.yaml").read_text())
+    data["vehicle"] = "vehicles/paper.yaml"
+    c = parse_service_config(data, CONFIGS)
     cp = c.vehicle.controller
     assert cp.rigid_body.mass_kg == 10.0 and cp.rigid_body.inertia_z_kg_m2 == 2.0
     assert cp.rigid_body.cg_body_m == (0.01, 0.01)

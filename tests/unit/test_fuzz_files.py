@@ -260,8 +260,10 @@ def test_figure8_with_a_vanishing_rate(tmp_path: Path) -> None:
 
 @pytest.fixture
 def config_dir(tmp_path: Path) -> Path:
+    # The defects below were found mutating the paper's vehicle file: the copy flies it.
     target = tmp_path / "configs"
     shutil.copytree(CONFIGS, target)
+    _edit(target / "service.yaml", lambda d: d.update(vehicle="vehicles/paper.yaml"))
     return target
 
 

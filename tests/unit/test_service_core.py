@@ -64,6 +64,7 @@ def service_config(vehicle: dict[str, Any] | None = None, **sections: Any) -> Se
     tests, tests/unit/test_guard.py and tests/integration/test_guard.py)."""
     data = yaml.safe_load((CONFIGS / "service.yaml").read_text())
     data["guard"]["enabled"] = False
+    data["vehicle"] = "vehicles/paper.yaml"  # the shipped service file names the BlueROV2's
     if vehicle is not None:
         data["vehicle"] = merge(
             yaml.safe_load((CONFIGS / "vehicles" / "paper.yaml").read_text()), vehicle
@@ -1142,3 +1143,4 @@ def test_an_irregular_position_stream_is_followed_and_a_lossy_regular_one_waited
         if k >= 10:
             slow.append(ekf.slow)
     assert np.mean(slow) <= 0.05
+

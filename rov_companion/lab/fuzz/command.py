@@ -59,7 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--config-dir",
         type=Path,
         default=Path("configs"),
-        help="folder with service.yaml and vehicles/paper.yaml (configs)",
+        help="folder with service.yaml and vehicles/bluerov2.yaml (configs)",
     )
     f.add_argument("--workdir", type=Path, help="where cases are written (default: a temp dir)")
     f.add_argument("--max-case-s", type=float, default=10.0, help="per case (10)")

@@ -208,7 +208,7 @@ def trajectory_target(seeds: Sequence[Path]) -> FileTarget:
 
 
 def config_target(
-    config_dir: Path, files: Sequence[str] = ("service.yaml", "vehicles/paper.yaml")
+    config_dir: Path, files: Sequence[str] = ("service.yaml", "vehicles/bluerov2.yaml")
 ) -> FileTarget:
     """Mutate `files` inside a copy of `config_dir`, then load its service.yaml."""
     return FileTarget(
