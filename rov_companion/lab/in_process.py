@@ -242,13 +242,16 @@ def identification_log(
     pos_std_m: float = 0.0,
     sample_every: int = 1,
     dt_s: float = 0.1,
+    thrusters: ThrusterModelConfig | None = None,
 ) -> StepLog:
     """The identification programme flown in process against `truth` from the origin.
 
     The pose is sampled every `sample_every` control steps (2: 5 Hz at dt 0.1 s) with white
-    position noise of `pos_std_m`; the forces are the programme's, every step."""
+    position noise of `pos_std_m`; the forces are the programme's, every step (what the daemon
+    logs), and the world's `thrusters` make of them what they make (`WorldActuators`)."""
     eta0 = np.zeros(3)
     plant = TruthPlant(truth, eta0, seed=seed)
+    actuators = WorldActuators(thrusters)
     programme = ExcitationProgramme(limits or ExcitationLimits(), geometry, eta0)
     rng = np.random.default_rng([seed, 2])
     times, forces, poses = [], [], []
@@ -264,5 +267,5 @@ def identification_log(
         times.append(k * dt_s)
         forces.append(f)
         poses.append(pose)
-        state = plant.step(f, dt_s)
+        state = plant.step(actuators.forces_n(f), dt_s)
     return StepLog(np.array(times), np.array(forces), np.array(poses))

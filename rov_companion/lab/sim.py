@@ -92,7 +92,11 @@ def _identify(args: argparse.Namespace, scenario: Scenario, out_dir: Path) -> Pa
     noise = scenario.sensor_noise.pos_m if scenario.sensor_noise is not None else 0.0
     print("identification programme (in process) ...", flush=True)
     log = identification_log(
-        scenario.truth, scenario.controller.geometry, seed=scenario.seed, pos_std_m=noise
+        scenario.truth,
+        scenario.controller.geometry,
+        seed=scenario.seed,
+        pos_std_m=noise,
+        thrusters=scenario.thrusters,
     )
     try:
         result = fit(log, scenario.controller.geometry, known, pos_std_m=max(noise, 0.01))

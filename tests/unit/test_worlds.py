@@ -233,3 +233,36 @@ def test_each_foreign_world_loads_and_differs_from_the_controllers_image(name: s
         assert thrusters_differ and hydro_differs
         assert v.thruster_time_constant_s > 0.0 and len(set(v.thruster_efficiency)) > 1
         assert world.thruster_model is not None and world.thruster_model.dead_band_us > 0.0
+
+
+# ---------------------------------------------------------------------- outside the fitted form
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["bluerov2", *FOREIGN_WORLDS])
+def test_the_foreign_worlds_are_outside_what_the_present_fit_can_represent(name: str) -> None:
+    """The identification programme flown in process (still water, the world's thrusters),
+    fitted with the BlueROV2 file's rigid body as known. On `bluerov2` (hydrodynamics of the
+    fitted form, the controller's thrust curve) the fit is exact; on each foreign world it is
+    not: measured m_x 28.8 / 49.1 / 90.3 / 195.5 kg against the truth's 19.86 kg, position
+    residual 3.9 / 17.2 / 138.5 / 120.4 mm (t200_12v, sim_thrusters, bluff_body, foreign),
+    and the present fit accepts every one of them (what issue 25's identification must fix)."""
+    from rov_companion.control.identify import KnownRigidBody, fit
+    from rov_companion.lab.in_process import identification_log
+    from rov_companion.lab.scenario import load_vehicle
+
+    vehicle = load_vehicle(REPO / "configs" / "vehicles" / "bluerov2.yaml")
+    world = load_config(WORLDS / f"{name}.yaml").world
+    truth = dataclasses.replace(world.truth_params(), current=STILL_WATER)
+    log = identification_log(truth, vehicle.geometry, seed=1, thrusters=world.thruster_model)
+    rb = vehicle.rigid_body
+    with np.errstate(all="ignore"):  # the optimiser's trial points overflow on these worlds
+        result = fit(
+            log, vehicle.geometry, KnownRigidBody(rb.mass_kg, rb.cg_body_m), pos_std_m=0.01
+        )
+    m_x_truth = truth.mass_kg - truth.X_udot
+    error = result.value("m_x") / m_x_truth - 1.0
+    print(f"\n{name}: m_x {result.value('m_x'):.2f} kg (truth {m_x_truth:.2f}), residual "
+          f"{result.pos_residual_rms_m * 1e3:.2f} mm, accepted {result.accepted}")  # fmt: skip
+    if name == "bluerov2":
+        assert abs(error) < 1e-3 and result.pos_residual_rms_m < 1e-4
+    else:
+        assert error > 0.3 or result.pos_residual_rms_m > 3e-3
