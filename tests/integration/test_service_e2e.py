@@ -165,6 +165,10 @@ def test_set_up_reboots_waits_arms_and_tracks(dobmpc_run: dict[str, Any]) -> Non
     assert "autopilot rebooted" in joined
     assert "waiting for LOCAL_POSITION_NED" in joined
     assert "autopilot armed" in joined
+    # Which vehicle file it flies: at start and once the autopilot is found (a STATUSTEXT too).
+    said = [e for e in dobmpc_run["events"] if e.get("event") == "vehicle_file"]
+    assert len(said) == 2 and all(e["path"].endswith("vehicles/paper.yaml") for e in said)
+    assert said[0]["msg"].startswith("vehicle paper.yaml: not identified on this vehicle")
     assert any(t.startswith("mode tracking") for t in texts)
     assert any("circle ended" in t for t in texts)
     truth = dobmpc_run["truth"]
