@@ -45,6 +45,18 @@ AUTOPILOT = "tests/unit/test_autopilot.py::"
 SITL_FACTS = CLAIMS + "test_sitl_facts"
 IDENTIFY_MODE = "tests/unit/test_identify_mode.py::"
 IDENTIFY_DAEMON = "tests/integration/test_identify_daemon.py::test_identify_connect_fits_light_yaw_within_10_percent"  # noqa: E501
+FOREIGN = "tests/integration/test_foreign_worlds.py::"
+FOREIGN_MAV = FOREIGN + "test_the_bluerov2_file_uncommissioned_on_foreign_over_mavlink"
+FOREIGN_IN_PROCESS = (
+    FOREIGN + "test_the_bluerov2_file_uncommissioned_on_each_foreign_world_in_process"
+)
+WORLD_TESTS = "tests/unit/test_worlds.py::"
+FOREIGN_FIT = WORLD_TESTS + "test_the_foreign_worlds_are_outside_what_the_present_fit_can_represent"
+FOREIGN_FIT_BAND = (
+    "the test's assert on each foreign world: m_x more than 30 % off the truth or a position"
+    " residual above 3 mm (an `or`: not read); the figure is printed by the test"
+)
+T200_SHEET = "a T200 data sheet's name (its supply voltage)"
 EQ = "an equation or figure number of the paper"
 MM = 1e3  # a figure in mm of a test's bound in m
 # Checked bands (tests/readme_bands.py) shared by several figures.
@@ -58,6 +70,12 @@ STEP_P50 = Band("<= 2", "TIMING_TARGETS['step_time_p50_ms']", reason=TIMED)
 STEP_P99 = Band("<= 20", "TIMING_TARGETS['step_time_p99_ms']", reason=TIMED)
 STEP_MAX = Band("<= 100", "TIMING_TARGETS['step_time_max_ms']", reason=TIMED + "; = the period")
 PERCENT = 100.0  # a figure in % of a test's bound as a fraction
+FOREIGN_RMS = Band("2.7-5.1", "dob['pos_err_rms_m']", MM)
+FOREIGN_YAW = Band("0.08-0.16", "np.degrees(dob['yaw_err_rms_rad'])")
+FOREIGN_MPC = Band("260-390", "mpc['pos_err_rms_m']", MM)
+EXACT_FIT = Band(
+    "< 0.1", "result.pos_residual_rms_m", MM, reason="the test's bound for an exact fit"
+)
 # The in-process figures of seed 1: the expected values test_seed_1_regression_figures holds
 # each within 10 % (the run is deterministic).
 IN_PROCESS_RMS = (("dobmpc", 0.56), ("mpc", 49.4), ("pid", 52.5))
@@ -196,6 +214,48 @@ FIGURES: tuple[Figure, ...] = (
         (IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC),
     ),
     held("(seed {1}, {120} s, RMS over [{30} s, {120} s];", SCENARIO, (SEED, DURATION, *WINDOW)),
+    # Foreign worlds (results/paper.md)
+    held(
+        "Truth over [{30} s, {120} s] of the paper's circle, seed {1}:",
+        SCENARIO,
+        (*WINDOW, SEED),
+    ),
+    held(
+        "| foreign, MAVLink | {3.89} (max {15.5}) | {0.118} | {324} |",
+        FOREIGN_MAV,
+        (
+            FOREIGN_RMS,
+            "printed by the test, not held",
+            FOREIGN_YAW,
+            FOREIGN_MPC,
+        ),
+    ),
+    *(
+        held(
+            f"| {world}, in-process | {{{rms}}} | {{{yaw}}} | {{{mpc}}} |",
+            f"{FOREIGN_IN_PROCESS}[{world}]",
+            (
+                Band(f"= {rms}", f"IN_PROCESS['{world}'][0]", MM),
+                Band(f"= {yaw}", f"IN_PROCESS['{world}'][1]"),
+                Band(f"= {mpc}", f"IN_PROCESS['{world}'][2]", MM),
+            ),
+        )
+        for world, rms, yaw, mpc in (
+            ("t200_12v", "4.80", "0.024", "385"),
+            ("sim_thrusters", "7.10", "0.041", "596"),
+            ("bluff_body", "2.21", "0.042", "205"),
+            ("foreign", "4.04", "0.095", "329"),
+        )
+    ),
+    held(
+        "over MAVLink DOBMPC {2.7}-{5.1} mm and {0.08}-{0.16} deg, MPC {260}-{390} mm (the max is"
+        " printed, not held); in process each figure within {10} %",
+        FOREIGN_MAV,
+        (
+            *(FOREIGN_RMS, FOREIGN_RMS, FOREIGN_YAW, FOREIGN_YAW, FOREIGN_MPC, FOREIGN_MPC),
+            "rel 0.1 (test_the_bluerov2_file_uncommissioned_on_each_foreign_world_in_process)",
+        ),
+    ),
     held(
         "the daemon's loop guard, {3.1}-{3.3} s after the start in both worlds)",
         GUARD_MAV,
@@ -222,25 +282,25 @@ FIGURES: tuple[Figure, ...] = (
     held("over t in [{30} s, {120} s] of trajectory time", SCENARIO, WINDOW),
     held("| position RMS [mm] | {0.55} |", DOB_MAV, (DOB_RMS,)),
     held(
-        "| position RMS [mm] | 0.55 | {48.9} |", MPC_MAV, (Band("42-56", "m['pos_err_rms_m']", MM),)
+        "| position RMS [mm] | 0.55 | {48.6} |", MPC_MAV, (Band("42-56", "m['pos_err_rms_m']", MM),)
     ),
     held(
-        "| position RMS [mm] | 0.55 | 48.9 | {0.56} | {49.4} | {52.5} |",
+        "| position RMS [mm] | 0.55 | 48.6 | {0.56} | {49.4} | {52.5} |",
         PAPER,
         tuple(Band(f"= {v}", f"figures['{c}'][0]") for c, v in IN_PROCESS_RMS),
     ),
-    held("| position max [mm] | {1.72} |", DOB_MAV, (DOB_MAX,)),
+    held("| position max [mm] | {1.68} |", DOB_MAV, (DOB_MAX,)),
     held(
-        "| position max [mm] | 1.72 | {63.7} |", MPC_MAV, (Band("55-75", "m['pos_err_max_m']", MM),)
+        "| position max [mm] | 1.68 | {64.5} |", MPC_MAV, (Band("55-75", "m['pos_err_max_m']", MM),)
     ),
     held(
-        "| position max [mm] | 1.72 | 63.7 | {1.77} | {60.9} | {79.7} |",
+        "| position max [mm] | 1.68 | 64.5 | {1.77} | {60.9} | {79.7} |",
         PAPER,
         tuple(Band(f"= {v}", f"figures['{c}'][1]") for c, v in IN_PROCESS_MAX),
     ),
-    held("| yaw RMS [deg] | {0.0033} |", DOB_MAV, (DOB_YAW,)),
+    held("| yaw RMS [deg] | {0.0037} |", DOB_MAV, (DOB_YAW,)),
     held(
-        "| yaw RMS [deg] | 0.0033 | {1.29} (steady) |",
+        "| yaw RMS [deg] | 0.0037 | {1.29} (steady) |",
         MPC_MAV,
         (Band("1.15-1.45", "m['yaw_err_rms_deg']"),),
     ),
@@ -482,6 +542,44 @@ FIGURES: tuple[Figure, ...] = (
         (
             *(IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC),
             *(IDENTIFIED_RMS, IDENTIFIED_RMS, IDENTIFIED_MPC, IDENTIFIED_MPC),
+        ),
+    ),
+    # Identification: the foreign worlds
+    held(
+        "| fitted m_x [kg] (truth {19.86}) |",
+        FOREIGN_FIT,
+        "= mass_kg - X_udot of configs/worlds/bluerov2.yaml (13.5 + 6.36 kg), as the test computes",
+    ),
+    held(
+        "| bluerov2 (the fitted form) | {19.86} | {0.00} | accepted |",
+        FOREIGN_FIT + "[bluerov2]",
+        (
+            "m_x within 0.1 % of the truth (abs(error) < 1e-3)",
+            EXACT_FIT,
+        ),
+    ),
+    *(
+        held(
+            f"| {world} | {{{m_x}}} | {{{residual}}} | accepted |",
+            FOREIGN_FIT + f"[{world}]",
+            FOREIGN_FIT_BAND,
+        )
+        for world, m_x, residual in (
+            ("t200_12v", "28.85", "3.91"),
+            ("sim_thrusters", "49.12", "17.22"),
+            ("bluff_body", "90.34", "138.54"),
+            ("foreign", "195.52", "120.41"),
+        )
+    ),
+    held(
+        "(m_x within {0.1} %, residual under {0.1} mm) and each foreign row off the truth (m_x more"
+        " than {30} % off or a residual above {3} mm)",
+        FOREIGN_FIT,
+        (
+            Band("< 0.1", "abs(error)", PERCENT),
+            EXACT_FIT,
+            "= the test's bound (an `or`: not read)",
+            "= the test's bound (an `or`: not read)",
         ),
     ),
     # Navigation sweeps
@@ -942,6 +1040,29 @@ FIGURES: tuple[Figure, ...] = (
         (Band("= 2", "pos.dropout_probability", PERCENT), Band("= 10", "att.rate_hz")),
     ),
     name("scaled by U[{1} - a, {1} + a])", "a formula"),
+    # The SITL's own thrusters, hydrodynamics of another form, worlds
+    name("Blue Robotics T200 data at {16} V", T200_SHEET),
+    held(
+        "the controller's curve between {1200} and {1800} us, within {0.17} N of it",
+        WORLD_TESTS + "test_the_default_thrusters_are_the_controllers_curve_away_from_its_ends",
+        (
+            "= the test's interval, where it asserts a difference under 1e-9 N",
+            "= the test's interval, where it asserts a difference under 1e-9 N",
+            Band("< 0.2", "np.max(np.abs(diff))"),
+        ),
+    ),
+    name("scales the {16} V points to the {12} V sheet's extremes", T200_SHEET),
+    held(
+        "extremes ({36.4} N forward, {28.6} N reverse)",
+        WORLD_TESTS + "test_the_12v_curve_has_the_12v_sheets_extremes_and_dead_band",
+        (
+            Band("= 36.4", "model.thrust_n(0, 1900)"),
+            Band("= 28.6", "model.thrust_n(0, 1100)", scale=-1.0),
+        ),
+    ),
+    name("(Fossen {2011}, eq. {6.51})", "a publication year and its equation number"),
+    name("bluff-body drag {1}/{2} rho C_d A", "a formula"),
+    name("on a battery sagged to {12} V", T200_SHEET),
     # Development
     name("(a measured figure of {0.55} mm to <= {0.8} mm, not to <= {10} mm;", "an example"),
 )
