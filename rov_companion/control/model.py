@@ -72,7 +72,8 @@ def rotation_J(yaw_rad: float) -> FloatArray:
 def rotation_J_dot(yaw_rad: float, yaw_rate_rad_s: float) -> FloatArray:
     """Time derivative of J_h(psi) for psi_dot = r."""
     c, s = np.cos(yaw_rad), np.sin(yaw_rad)
-    return yaw_rate_rad_s * np.array([[-s, -c, 0.0], [c, -s, 0.0], [0.0, 0.0, 0.0]])
+    result: FloatArray = yaw_rate_rad_s * np.array([[-s, -c, 0.0], [c, -s, 0.0], [0.0, 0.0, 0.0]])
+    return result
 
 
 def rigid_body_mass(p: RigidBodyParams) -> FloatArray:
@@ -81,7 +82,8 @@ def rigid_body_mass(p: RigidBodyParams) -> FloatArray:
     m, iz = p.mass_kg, p.inertia_z_kg_m2
     xg, yg = p.cg_body_m
     M = np.array([[m, 0.0, -m * yg], [0.0, m, m * xg], [-m * yg, m * xg, iz]])
-    return M + np.diag(p.added_mass)
+    result: FloatArray = M + np.diag(p.added_mass)
+    return result
 
 
 def rigid_body_coriolis(p: RigidBodyParams, nu: FloatArray) -> FloatArray:

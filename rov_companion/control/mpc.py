@@ -32,12 +32,14 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 import osqp
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from rov_companion.control.dense_qp import CondensedQp, CondensedQpError, prediction_matrices
 from rov_companion.control.model import HorizontalModel, rotation_J
 
 FloatArray = NDArray[np.float64]
@@ -51,6 +53,9 @@ MAX_WEIGHT = 1e6
 OSQP_RHO = 1.0
 OSQP_CHECK_TERMINATION = 5
 SCALING_ITERATIONS = 10
+# DAQP's iteration limit: it needs 1-10 active-set changes per step on the benchmarked QPs.
+DAQP_MAX_ITER = 1000
+SOLVERS = ("daqp", "osqp")
 
 
 class MpcError(Exception):
@@ -78,8 +83,16 @@ class MpcParams:
     osqp_eps_rel: float = 1e-5
     osqp_max_iter: int = 4000
     osqp_polish: bool = True
+    # Left out of the sweep's run ids at its default, so that the ids of results shipped
+    # before it existed stay the same (both solvers give the same plan to ~1e-6 N).
+    solver: Literal["daqp", "osqp"] = field(
+        default="daqp", metadata={"in_run_id": "unless_default"}
+    )
+    """The QP solver: "daqp" (condensed form, dual active set) or "osqp" (sparse form, ADMM)."""
 
     def __post_init__(self) -> None:
+        if self.solver not in SOLVERS:
+            raise MpcError(f"mpc: solver {self.solver!r} is not one of {', '.join(SOLVERS)}")
         if self.dt_s <= 0 or self.horizon < 2:
             raise MpcError("mpc: dt_s must be > 0 and horizon >= 2")
         if len(self.Q_diag) != 6 or min(self.Q_diag) <= 0:
@@ -261,15 +274,39 @@ class DisturbanceMpc:
         H_c = self._hessian(1.0, 0.0) - self._hessian(0.0, 0.0)
         H_s = self._hessian(0.0, 1.0) - self._hessian(0.0, 0.0)
         self._Px_basis = tuple(H[rows_idx, cols] for H in (self._hessian(0.0, 0.0), H_c, H_s))
+        self._x_prev: FloatArray | None = None
+        self._y_prev: FloatArray | None = None
+        self._dense: CondensedQp | None = None
+        if p.solver == "daqp":
+            Phi, Gamma = prediction_matrices(self.A, self.B_body, N)
+            H_basis = (self._hessian(0.0, 0.0), H_c, H_s)
+            try:
+                self._dense = CondensedQp(
+                    Phi, Gamma, H_basis, self._q, state_rows, self._state_bound, n_s, DAQP_MAX_ITER
+                )
+            except CondensedQpError as exc:
+                raise MpcError(f"mpc: {exc}") from exc
+        else:
+            self._setup_osqp()
+        # Inputs of the latest solve, so benchmarks can pose the same QP to other solvers.
+        self.last_inputs: tuple[FloatArray, float, FloatArray, FloatArray] | None = None
+
+    def _setup_osqp(self) -> None:
+        """OSQP on the sparse QP, equilibrated here once (module docstring: Scaling)."""
+        p = self.params
+        n_e, n_u = self._n_e, self._n_u
+        n_x = n_e + n_u + self._n_s
+        N, nu_ = p.horizon, 4
         # One equilibration, at psi = 0 (module docstring: Scaling).
-        D, E, c = equilibrate(self._hessian(1.0, 0.0), self._q, A_qp, SCALING_ITERATIONS)
+        D, E, c = equilibrate(self._hessian(1.0, 0.0), self._q, self.A_qp, SCALING_ITERATIONS)
         self._D, self._E, self._c = D, E, c
-        factor = c * D[rows_idx] * D[cols]
+        factor = c * D[self._P_rows] * D[self._P_cols]
         self._Px_scaled = tuple(factor * b for b in self._Px_basis)
         P_csc = sp.csc_matrix(
-            (self._Px_scaled[0] + self._Px_scaled[1], (rows_idx, cols)), shape=(n_x, n_x)
+            (self._Px_scaled[0] + self._Px_scaled[1], (self._P_rows, self._P_cols)),
+            shape=(n_x, n_x),
         )
-        A_csc = sp.csc_matrix(E[:, None] * A_qp * D[None, :])
+        A_csc = sp.csc_matrix(E[:, None] * self.A_qp * D[None, :])
         lower, upper = self._bounds(
             np.zeros(6), np.full(4, p.thrust_min_n), np.full(4, p.thrust_max_n)
         )
@@ -296,10 +333,6 @@ class DisturbanceMpc:
             scaling=0,
             verbose=False,
         )
-        self._x_prev: FloatArray | None = None
-        self._y_prev: FloatArray | None = None
-        # Inputs of the latest solve, so benchmarks can pose the same QP to other solvers.
-        self.last_inputs: tuple[FloatArray, float, FloatArray, FloatArray] | None = None
 
     def _hessian(self, c2: float, s2: float) -> FloatArray:
         """H of x'Hx/2: 2 blkdiag(Q', .., Q', P', R, .., R, w_q I); (c2, s2) = (cos, sin) 2 psi."""
@@ -362,8 +395,11 @@ class DisturbanceMpc:
         return result
 
     def reset(self) -> None:
+        """Forget the warm start (OSQP's previous plan, DAQP's active set)."""
         self._x_prev = None
         self._y_prev = None
+        if self._dense is not None:
+            self._dense.reset()
 
     def solve(
         self, E0: FloatArray, yaw_rad: float, lb_n: FloatArray, ub_n: FloatArray
@@ -371,16 +407,46 @@ class DisturbanceMpc:
         """Solve eq. 21 from the earth-frame error E0 = [e; e_v] at heading `yaw_rad`.
 
         `lb_n`, `ub_n` are the bounds of F_mpc per thruster (eq. 15), held over the horizon.
+        A failed solve is a result whose status is not "solved" and whose plan is NaN.
         """
         N = self.params.horizon
-        self.last_inputs = (np.asarray(E0, dtype=float), float(yaw_rad), lb_n, ub_n)
+        lb = np.asarray(lb_n, dtype=float)
+        ub = np.asarray(ub_n, dtype=float)
+        self.last_inputs = (np.asarray(E0, dtype=float), float(yaw_rad), lb, ub)
         E0_body = self._to_heading_frame(np.asarray(E0, dtype=float), yaw_rad)
         c2, s2 = math.cos(2 * yaw_rad), math.sin(2 * yaw_rad)
+        if self._dense is not None:
+            sol = self._dense.solve(E0_body, c2, s2, lb, ub)
+            plan = sol.z[: self._n_u].reshape(N, 4)
+            slacks = sol.z[self._n_u :]
+            status, iterations, elapsed, cost = (
+                sol.status, sol.iterations, sol.solve_time_s, sol.cost
+            )  # fmt: skip
+        else:
+            plan, slacks, status, iterations, elapsed, cost = self._solve_osqp(
+                E0_body, c2, s2, lb, ub
+            )
+        return MpcResult(
+            f_mpc_n=plan[0].copy(),
+            plan_n=plan,
+            status=status,
+            iterations=iterations,
+            solve_time_s=elapsed,
+            slack_active=bool(np.nanmax(np.abs(slacks), initial=0.0) > 1e-6),
+            slacks=slacks,
+            cost=cost,
+        )
+
+    def _solve_osqp(
+        self, E0_body: FloatArray, c2: float, s2: float, lb_n: FloatArray, ub_n: FloatArray
+    ) -> tuple[FloatArray, FloatArray, str, int, float, float]:
+        """OSQP on the sparse QP: (plan, slacks, status, iterations, seconds, cost)."""
+        N = self.params.horizon
         ne, nu_ = self._n_e, self._n_u
         lower, upper = self._lower, self._upper
         lower[:6] = upper[:6] = self._E_first * (self.A @ E0_body)
-        lower[ne : ne + nu_] = (self._E_thrust * np.asarray(lb_n, float)).ravel()
-        upper[ne : ne + nu_] = (self._E_thrust * np.asarray(ub_n, float)).ravel()
+        lower[ne : ne + nu_] = (self._E_thrust * lb_n).ravel()
+        upper[ne : ne + nu_] = (self._E_thrust * ub_n).ravel()
         b0, bc, bs = self._Px_scaled
         self._solver.update(l=lower, u=upper, Px=b0 + c2 * bc + s2 * bs)
         if self._x_prev is not None and self._y_prev is not None:
@@ -405,13 +471,4 @@ class DisturbanceMpc:
             plan = np.full((N, 4), np.nan)
             slacks = np.full(self._n_s, np.nan)
             cost = float("nan")
-        return MpcResult(
-            f_mpc_n=plan[0].copy(),
-            plan_n=plan,
-            status=status,
-            iterations=int(res.info.iter),
-            solve_time_s=elapsed,
-            slack_active=bool(np.nanmax(np.abs(slacks), initial=0.0) > 1e-6),
-            slacks=slacks,
-            cost=cost,
-        )
+        return plan, slacks, status, int(res.info.iter), elapsed, cost

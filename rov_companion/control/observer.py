@@ -121,4 +121,5 @@ class StaObserver:
         self._xi = xi
         self._time_s = time_s
         self.d_hat = d_hat
-        return d_hat.copy()
+        result: FloatArray = d_hat.copy()
+        return result

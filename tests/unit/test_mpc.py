@@ -1,5 +1,7 @@
 """MPC (eq. 13-21): terminal law, Lyapunov terminal cost, and the QP against a second solver."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -73,9 +75,14 @@ def random_instances(count: int, seed: int):
         yield E0, yaw, PARAMS.thrust_min_n - ff, PARAMS.thrust_max_n - ff
 
 
-def test_osqp_matches_clarabel_on_random_instances() -> None:
-    """Relative difference of the full cost J (eq. 20 + slack penalty) <= 1e-3."""
-    mpc = DisturbanceMpc(MODEL, PARAMS)
+@pytest.mark.parametrize("solver", ["daqp", "osqp"])
+def test_each_solver_matches_clarabel_on_random_instances(solver: str) -> None:
+    """Relative difference of the full cost J (eq. 20 + slack penalty) <= 1e-3 (OSQP's
+    tolerance; DAQP is exact to ~1e-12), and the first input: DAQP within 1e-6 N of Clarabel at
+    1e-10, OSQP (eps 1e-5, polished) within 1e-4 N."""
+    mpc = DisturbanceMpc(MODEL, replace(PARAMS, solver=solver))
+    n_e = 6 * PARAMS.horizon
+    worst_input = 0.0
     Q = np.diag(PARAMS.Q_diag)
     worst = 0.0
     for E0, yaw, lb, ub in random_instances(40, seed=7):
@@ -89,8 +96,11 @@ def test_osqp_matches_clarabel_on_random_instances() -> None:
         f_ref = qp_cost(H, q, x_ref, const)
         f_osqp = result.cost + const
         worst = max(worst, abs(f_osqp - f_ref) / abs(f_ref))
+        worst_input = max(worst_input, float(np.max(np.abs(result.f_mpc_n - x_ref[n_e : n_e + 4]))))
         assert np.all(result.plan_n >= lb - 1e-6) and np.all(result.plan_n <= ub + 1e-6)
     assert worst <= 1e-3
+    assert worst_input <= (1e-6 if solver == "daqp" else 1e-4)
+    print(f"\n{solver}: cost {worst:.2e} relative, first input {worst_input:.2e} N from Clarabel")
 
 
 def test_slack_reports_an_infeasible_start() -> None:
@@ -111,6 +121,8 @@ def test_bad_parameters_are_refused() -> None:
         MpcParams(Q_diag=(1.0, 1.0))
     with pytest.raises(MpcError, match="thrust"):
         MpcParams(thrust_min_n=5.0)
+    with pytest.raises(MpcError, match="solver"):
+        MpcParams(solver="qpoases")  # type: ignore[arg-type]
 
 
 def test_equilibration_balances_the_kkt_columns() -> None:
@@ -132,10 +144,12 @@ def test_equilibration_balances_the_kkt_columns() -> None:
     assert c0 == 1.0 and np.all(D0 == 1.0) and np.all(E0 == 1.0)
 
 
-def test_the_scaled_solve_returns_the_unscaled_plan_and_cost() -> None:
-    """The plan and cost come back in the QP's own units: against Clarabel on the unscaled QP,
-    the plan to 1e-9 N and the cost to 1e-9 relative (OSQP's polished solution)."""
-    mpc = DisturbanceMpc(MODEL, PARAMS)
+@pytest.mark.parametrize("solver", ["daqp", "osqp"])
+def test_the_solve_returns_the_plan_and_cost_of_the_sparse_qp(solver: str) -> None:
+    """The plan and cost come back in the sparse QP's own units (OSQP: unscaled; DAQP: the
+    condensed QP's cost plus its eliminated constant): against Clarabel on the sparse QP, the
+    plan to 1e-9 N and the cost to 1e-9 relative."""
+    mpc = DisturbanceMpc(MODEL, replace(PARAMS, solver=solver))
     E0 = np.array([0.05, -0.03, 0.02, 0.01, 0.0, -0.01])
     lb, ub = np.full(4, -40.0), np.full(4, 50.0)
     result = mpc.solve(E0, 0.7, lb, ub)
