@@ -88,9 +88,15 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
 
 def add_bench(sub: Subparsers) -> Handler:
-    p = sub.add_parser("bench", help="time the controller step on the paper scenario (JSON)")
+    p = sub.add_parser("bench", help="time the controller step and its QP per solver (JSON)")
     p.add_argument("--steps", type=int, default=1200, help="control steps to time")
     p.add_argument("--no-reference-solvers", action="store_true", help="skip SLSQP / Clarabel")
+    p.add_argument(
+        "--from-log",
+        metavar="STEPS.csv",
+        help="replay a recorded flight's step log (the daemon's CSV) through the controller; "
+        "--vehicle: the vehicle file it was flown with",
+    )
     add_world_vehicle(p)
     return _cmd_bench
 

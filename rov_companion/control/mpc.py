@@ -55,7 +55,8 @@ OSQP_CHECK_TERMINATION = 5
 SCALING_ITERATIONS = 10
 # DAQP's iteration limit: it needs 1-10 active-set changes per step on the benchmarked QPs.
 DAQP_MAX_ITER = 1000
-SOLVERS = ("daqp", "osqp")
+SolverName = Literal["daqp", "osqp"]
+SOLVERS: tuple[SolverName, ...] = ("daqp", "osqp")
 
 
 class MpcError(Exception):
@@ -85,9 +86,7 @@ class MpcParams:
     osqp_polish: bool = True
     # Left out of the sweep's run ids at its default, so that the ids of results shipped
     # before it existed stay the same (both solvers give the same plan to ~1e-6 N).
-    solver: Literal["daqp", "osqp"] = field(
-        default="daqp", metadata={"in_run_id": "unless_default"}
-    )
+    solver: SolverName = field(default="daqp", metadata={"in_run_id": "unless_default"})
     """The QP solver: "daqp" (condensed form, dual active set) or "osqp" (sparse form, ADMM)."""
 
     def __post_init__(self) -> None:
@@ -288,8 +287,10 @@ class DisturbanceMpc:
                 raise MpcError(f"mpc: {exc}") from exc
         else:
             self._setup_osqp()
-        # Inputs of the latest solve, so benchmarks can pose the same QP to other solvers.
+        # Inputs and result of the latest solve, so benchmarks can pose the same QP to other
+        # solvers and compare the answers.
         self.last_inputs: tuple[FloatArray, float, FloatArray, FloatArray] | None = None
+        self.last_result: MpcResult | None = None
 
     def _setup_osqp(self) -> None:
         """OSQP on the sparse QP, equilibrated here once (module docstring: Scaling)."""
@@ -409,11 +410,16 @@ class DisturbanceMpc:
         `lb_n`, `ub_n` are the bounds of F_mpc per thruster (eq. 15), held over the horizon.
         A failed solve is a result whose status is not "solved" and whose plan is NaN.
         """
-        N = self.params.horizon
         lb = np.asarray(lb_n, dtype=float)
         ub = np.asarray(ub_n, dtype=float)
-        self.last_inputs = (np.asarray(E0, dtype=float), float(yaw_rad), lb, ub)
-        E0_body = self._to_heading_frame(np.asarray(E0, dtype=float), yaw_rad)
+        E0 = np.asarray(E0, dtype=float)
+        self.last_inputs = (E0, float(yaw_rad), lb, ub)
+        self.last_result = self._solve(E0, yaw_rad, lb, ub)
+        return self.last_result
+
+    def _solve(self, E0: FloatArray, yaw_rad: float, lb: FloatArray, ub: FloatArray) -> MpcResult:
+        N = self.params.horizon
+        E0_body = self._to_heading_frame(E0, yaw_rad)
         c2, s2 = math.cos(2 * yaw_rad), math.sin(2 * yaw_rad)
         if self._dense is not None:
             sol = self._dense.solve(E0_body, c2, s2, lb, ub)

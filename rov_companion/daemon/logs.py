@@ -46,6 +46,11 @@ CSV_COLUMNS = (
     "pwm1_us", "pwm2_us", "pwm3_us", "pwm4_us",
     "status", "ok", "iterations", "solve_time_s", "step_time_s", "slack_active",
     "pos_age_ms", "latency_s",
+    # What a replay of the controller needs besides the above (`rov-companion bench --from-log`):
+    # the velocity error and the reference's rate and acceleration.
+    "err_vx_m_s", "err_vy_m_s", "err_yaw_rate_rad_s",
+    "ref_vx_m_s", "ref_vy_m_s", "ref_yaw_rate_rad_s",
+    "ref_ax_m_s2", "ref_ay_m_s2", "ref_yaw_acc_rad_s2",
 )  # fmt: skip
 
 
@@ -72,6 +77,9 @@ class CsvStepLog:
                 *r.pwm_us,
                 s.status, int(s.ok), s.iterations, f"{s.solve_time_s:.6f}",
                 f"{s.step_time_s:.6f}", int(s.slack_active), e.pos_age_ms, f"{latency_s:.6f}",
+                *(f"{v:.6f}" for v in s.error[3:6]),
+                *(f"{v:.6f}" for v in r.reference.eta_dot),
+                *(f"{v:.6f}" for v in r.reference.eta_ddot),
             ]
         )  # fmt: skip
         # Row by row, after the override went out: a crash loses nothing of what was flown.

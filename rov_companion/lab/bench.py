@@ -1,14 +1,18 @@
-"""`rov-companion bench`: time the controller step on the paper scenario and compare solvers.
+"""`rov-companion bench`: the controller step and its QP, solver by solver, on three scenarios.
 
-Runs DOBMPC on the paper's circle against the truth model and records, per step, the whole
-controller step (observer + FBL + QP), the QP solve alone and OSQP's iterations. A sample of
-the same QPs is then solved by scipy's SLSQP (the SQP family the paper used) and by Clarabel
-(an interior-point solver) at tight tolerance, and the costs are compared. The step with delay
-compensation (`compensated_step_times`) is timed as well. Prints JSON.
+Scenarios: the paper's circle (the paper's world and vehicle), the BlueROV2's (its world and
+vehicle file), and a recorded flight (`--from-log STEPS.csv`, the daemon's step log; one is
+shipped, FLIGHT). The closed-loop scenarios are flown once against the truth model; then the
+same states (and, for a flight, the logged disturbance estimates) are replayed through one
+controller per solver (SOLVERS: DAQP on the condensed QP, OSQP on the sparse one), each timed
+step by step: the whole controller step (observer + FBL + QP), the QP solve, the iterations.
+A sample of each solver's QPs is solved again by Clarabel (interior point, tolerance 1e-10) on
+the sparse QP, and the first inputs compared. On the paper's circle scipy's SLSQP (the SQP
+family the paper used) is compared too, and the step with delay compensation
+(`compensated_step_times`) is timed. Prints JSON.
 
 Clarabel is not a dependency of the base install (`pip install -e '.[bench]'` adds it):
-without it the Clarabel comparison is skipped, SLSQP is compared with OSQP instead, and one
-line on stderr says what to install.
+without it the Clarabel comparisons are skipped and one line on stderr says what to install.
 """
 
 from __future__ import annotations
@@ -16,9 +20,11 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import json
+import os
 import platform
 import sys
 import time
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -28,8 +34,11 @@ from rov_companion.control.controllers import ControllerParams, DobMpcController
 from rov_companion.control.delay import CompensationParams, DelayCompensator
 from rov_companion.control.estimator import StateEstimator
 from rov_companion.control.model import HorizontalModel
+from rov_companion.control.mpc import SOLVERS, SolverName
 from rov_companion.lab.in_process import report_sample
 from rov_companion.lab.scenario import Scenario, SimError, load_vehicle, load_world
+from rov_companion.lab.sim_mavlink import read_csv_columns
+from rov_companion.trajectory.base import ReferencePoint
 from sitl.dynamics import TruthPlant
 from sitl.navigation import NavigationConfig, NavigationModel, StreamTiming
 from sitl.sensors import SensorNoise, Sensors
@@ -105,7 +114,7 @@ def qp_cost(H: FloatArray, q: FloatArray, x: FloatArray, constant: float) -> flo
 
 
 CLARABEL_MISSING = (
-    "bench: clarabel is not installed, so the OSQP vs Clarabel comparison is skipped "
+    "bench: clarabel is not installed, so the comparisons with Clarabel are skipped "
     "(pip install clarabel, or pip install -e '.[bench]')"
 )
 
@@ -156,6 +165,166 @@ def compensated_step_times(steps: int) -> tuple[FloatArray, NDArray[np.int64]]:
     return np.array(times), np.array(iterations, dtype=np.int64)
 
 
+REPO = Path(__file__).resolve().parents[2]
+# The shipped recorded flight and the vehicle file it was flown with: the daemon's step log of
+# `rov-companion sim --world configs/worlds/bluerov2.yaml --vehicle configs/vehicles/bluerov2.yaml
+# --controllers dobmpc --out OUT` (OUT/dobmpc/steps.csv), over MAVLink against the SITL.
+FLIGHT = (REPO / "configs/bench/bluerov2_flight_steps.csv", REPO / "configs/vehicles/bluerov2.yaml")
+BLUEROV2 = (
+    str(REPO / "configs/worlds/bluerov2.yaml"),
+    str(REPO / "configs/vehicles/bluerov2.yaml"),
+)
+# Step-log rows whose step is a controller's (not identification, not a stop).
+CONTROL_MODES = ("tracking", "holding")
+
+
+@dataclass(frozen=True)
+class Replay:
+    """A scenario's controller inputs, step by step: states (with D_hat where recorded) and
+    references, and the controller parameters they are fed to."""
+
+    name: str
+    world: str
+    vehicle: str
+    params: ControllerParams
+    states: list[VehicleState]
+    references: list[ReferencePoint]
+
+
+def closed_loop(name: str, steps: int, world: str | None, vehicle: str | None) -> Replay:
+    """Fly DOBMPC (the default solver) against `world`'s truth model on the paper's circle and
+    keep the states it was given."""
+    w = load_world(world)
+    params = load_vehicle(Path(vehicle)) if vehicle is not None else ControllerParams()
+    scenario = Scenario(
+        truth=w.truth_params(),
+        controller=params,
+        eta0=(*w.initial_pos_ned_m, w.initial_yaw_rad),
+        duration_s=steps * 0.1,
+    )
+    controller = DobMpcController(params, use_observer=True)
+    plant = TruthPlant(scenario.truth, np.array(scenario.eta0), seed=scenario.seed)
+    truth = plant.state()
+    states, references = [], []
+    for k in range(steps):
+        t = k * scenario.dt_s
+        state = VehicleState(t, truth.eta.copy(), truth.eta_dot.copy())
+        ref = scenario.trajectory.sample(t)
+        states.append(state)
+        references.append(ref)
+        truth = plant.step(controller.step(state, ref).forces_n, scenario.dt_s)
+    return Replay(
+        name, world or "the paper's", vehicle or "the paper's", params, states, references
+    )
+
+
+def logged_flight(path: Path, vehicle: Path | None) -> Replay:
+    """A recorded flight's controller inputs from the daemon's step log (daemon/logs.py): the
+    state the controller was given is the reference plus the logged error E (so a delay-
+    compensated state is replayed as it was), with the logged D_hat; rows of a control mode."""
+    try:
+        cols = read_csv_columns(path)
+    except OSError as exc:
+        raise SimError(f"--from-log {path}: {exc}") from None
+    needed = ("mode", "time_boot_ms", "err_vx_m_s", "ref_ax_m_s2", "dhat_x_m_s2")
+    missing = [c for c in needed if c not in cols]
+    if missing:
+        raise SimError(f"--from-log {path}: not a step log with replay columns (no {missing})")
+    rows = np.flatnonzero(np.isin(cols["mode"], CONTROL_MODES))
+    if len(rows) == 0:
+        raise SimError(f"--from-log {path}: no row in a control mode ({', '.join(CONTROL_MODES)})")
+
+    def block(*names: str) -> FloatArray:
+        return np.column_stack([cols[n][rows].astype(float) for n in names])
+
+    ref_eta = block("ref_x_m", "ref_y_m", "ref_yaw_rad")
+    ref_rate = block("ref_vx_m_s", "ref_vy_m_s", "ref_yaw_rate_rad_s")
+    ref_acc = block("ref_ax_m_s2", "ref_ay_m_s2", "ref_yaw_acc_rad_s2")
+    err = block(
+        "err_x_m", "err_y_m", "err_yaw_rad", "err_vx_m_s", "err_vy_m_s", "err_yaw_rate_rad_s"
+    )
+    d_hat = block("dhat_x_m_s2", "dhat_y_m_s2", "dhat_yaw_rad_s2")
+    t_s = cols["time_boot_ms"][rows].astype(float) * 1e-3
+    if not all(np.all(np.isfinite(a)) for a in (ref_eta, ref_rate, ref_acc, err, d_hat, t_s)):
+        raise SimError(f"--from-log {path}: non-finite values in the replayed columns")
+    states = [
+        VehicleState(t_s[k], ref_eta[k] + err[k, :3], ref_rate[k] + err[k, 3:], d_hat[k])
+        for k in range(len(rows))
+    ]
+    references = [ReferencePoint(ref_eta[k], ref_rate[k], ref_acc[k]) for k in range(len(rows))]
+    params = load_vehicle(vehicle) if vehicle is not None else ControllerParams()
+    return Replay(
+        "recorded flight", str(path), str(vehicle or "the paper's"), params, states, references
+    )
+
+
+def _percentiles(prefix: str, values: object, scale: float = 1.0) -> dict[str, float]:
+    a = np.asarray(values, dtype=float) * scale
+    return {
+        f"{prefix}_p50": float(np.percentile(a, 50)),
+        f"{prefix}_p99": float(np.percentile(a, 99)),
+        f"{prefix}_max": float(np.max(a)),
+    }
+
+
+def replay_solver(
+    replay: Replay, solver: SolverName, sample_every: int, clarabel: bool
+) -> dict[str, object]:
+    """The replay through a fresh controller on `solver`: step and solve times, iterations,
+    fallbacks, and (with Clarabel) its sampled QPs' first inputs against Clarabel's."""
+    params = replace(replay.params, mpc=replace(replay.params.mpc, solver=solver))
+    controller = DobMpcController(params, use_observer=True)
+    step_s, solve_s, iterations, fallbacks, samples = [], [], [], 0, []
+    for k, (state, ref) in enumerate(zip(replay.states, replay.references, strict=True)):
+        step = controller.step(state, ref)
+        step_s.append(step.step_time_s)
+        solve_s.append(step.solve_time_s)
+        iterations.append(step.iterations)
+        fallbacks += not step.ok
+        result, inputs = controller.mpc.last_result, controller.mpc.last_inputs
+        if clarabel and k % sample_every == 0 and result is not None and result.ok and inputs:
+            samples.append((inputs, result.f_mpc_n.copy()))
+    out: dict[str, object] = {
+        **_percentiles("step_time_ms", step_s, 1e3),
+        **_percentiles("qp_solve_time_ms", solve_s, 1e3),
+        **_percentiles("iterations", iterations),
+        "fallback_steps": fallbacks,
+    }
+    if clarabel and samples:
+        out.update(_against_clarabel(controller, samples))
+    return out
+
+
+def _against_clarabel(
+    controller: DobMpcController,
+    samples: list[tuple[tuple[FloatArray, float, FloatArray, FloatArray], FloatArray]],
+) -> dict[str, object]:
+    n_e = 6 * controller.params.mpc.horizon
+    gaps, times, failed = [], [], 0
+    for (E0, yaw, lb, ub), f_mpc in samples:
+        x, status, seconds = solve_clarabel(*controller.mpc.qp_matrices(E0, yaw, lb, ub))
+        failed += status != "Solved"
+        gaps.append(float(np.max(np.abs(f_mpc - x[n_e : n_e + 4]))))
+        times.append(seconds)
+    return {
+        "qp_sample_size": len(samples),
+        "first_input_vs_clarabel_max_n": float(np.max(gaps)),
+        "clarabel_solve_time_ms_p50": float(np.percentile(times, 50) * 1e3),
+        "clarabel_failures": failed,
+    }
+
+
+def bench_replay(replay: Replay, sample_every: int, clarabel: bool) -> dict[str, object]:
+    """One scenario, every solver side by side."""
+    return {
+        "scenario": replay.name,
+        "world": replay.world,
+        "vehicle": replay.vehicle,
+        "steps": len(replay.states),
+        "solvers": {s: replay_solver(replay, s, sample_every, clarabel) for s in SOLVERS},
+    }
+
+
 def run_bench(
     steps: int,
     reference_solvers: bool,
@@ -164,112 +333,70 @@ def run_bench(
     clarabel: bool = True,
     world: str | None = None,
     vehicle: str | None = None,
+    from_log: str | None = None,
 ) -> dict[str, object]:
-    """The benchmark's figures on the paper's circle; `clarabel`: compare with Clarabel (else
-    SLSQP against OSQP); `world` (a SITL file: the truth) and `vehicle` (the controller's
-    model) default to the paper's."""
-    w = load_world(world)
-    scenario = Scenario(
-        truth=w.truth_params(),
-        controller=load_vehicle(Path(vehicle)) if vehicle is not None else ControllerParams(),
-        eta0=(*w.initial_pos_ned_m, w.initial_yaw_rad),
-        duration_s=steps * 0.1,
-    )
-    controller = DobMpcController(scenario.controller, use_observer=True)
-    plant = TruthPlant(scenario.truth, np.array(scenario.eta0), seed=scenario.seed)
-    truth = plant.state()
-    Q = np.diag(scenario.controller.mpc.Q_diag)
-    step_times: list[float] = []
-    solve_times: list[float] = []
-    iterations: list[int] = []
-    statuses: list[str] = []
-    problems: list[
-        tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, float, FloatArray]
-    ] = []
-    for k in range(steps):
-        t = k * scenario.dt_s
-        step = controller.step(
-            VehicleState(t, truth.eta, truth.eta_dot), scenario.trajectory.sample(t)
-        )
-        step_times.append(step.step_time_s)
-        solve_times.append(step.solve_time_s)
-        iterations.append(step.iterations)
-        statuses.append(step.status)
-        if reference_solvers and k % sample_every == 0 and controller.mpc.last_inputs is not None:
-            E0, yaw, lb, ub = controller.mpc.last_inputs
-            H, q, A, lower, upper = controller.mpc.qp_matrices(E0, yaw, lb, ub)
-            osqp_x = controller.mpc._x_prev
-            if osqp_x is not None and step.ok:
-                problems.append((H, q, A, lower, upper, float(E0 @ Q @ E0), osqp_x.copy()))
-        truth = plant.step(step.forces_n, scenario.dt_s)
-    st = np.array(step_times)
+    """The benchmark's figures. With neither `world`/`vehicle` nor `from_log`: the three
+    scenarios (paper, BlueROV2, the shipped flight) and, on the paper's, SLSQP and the
+    compensated step; with `world`/`vehicle`: that closed loop; with `from_log`: that flight
+    (with `vehicle` as its controller's file)."""
+    clarabel = clarabel and reference_solvers
+    if from_log is not None:
+        replays = [logged_flight(Path(from_log), Path(vehicle) if vehicle else None)]
+    elif world is not None or vehicle is not None:
+        replays = [closed_loop("paper circle", steps, world, vehicle)]
+    else:
+        replays = [
+            closed_loop("paper's model, paper circle", steps, None, None),
+            closed_loop("BlueROV2 model, paper circle", steps, *BLUEROV2),
+            logged_flight(*FLIGHT),
+        ]
     report: dict[str, object] = {
-        "scenario": "paper circle, DOBMPC, dt 0.1 s, N 10",
-        "world": world or "the paper's",
-        "vehicle": vehicle or "the paper's",
         "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
+        "cores": os.cpu_count(),
+        "load_average_1min": round(os.getloadavg()[0], 2),
         "python": platform.python_version(),
-        "steps": steps,
-        "step_time_p50_ms": float(np.percentile(st, 50) * 1e3),
-        "step_time_p99_ms": float(np.percentile(st, 99) * 1e3),
-        "step_time_max_ms": float(np.max(st) * 1e3),
-        "qp_solve_time_p50_ms": float(np.percentile(solve_times, 50) * 1e3),
-        "qp_solve_time_p99_ms": float(np.percentile(solve_times, 99) * 1e3),
-        "osqp_iterations_p50": float(np.percentile(iterations, 50)),
-        "osqp_iterations_p99": float(np.percentile(iterations, 99)),
-        "osqp_solved_fraction": float(np.mean([s == "solved" for s in statuses])),
-        "fallback_steps": int(sum(s.startswith("fallback") for s in statuses)),
+        "dt_s": 0.1,
+        "horizon": 10,
+        "scenarios": [bench_replay(r, sample_every, clarabel) for r in replays],
     }
-    ct, c_iterations = compensated_step_times(steps)
-    report.update(
-        compensated_scenario="position 150 ms late every 0.1 s, pairing + prediction",
-        compensated_step_time_p50_ms=float(np.percentile(ct, 50) * 1e3),
-        compensated_step_time_p99_ms=float(np.percentile(ct, 99) * 1e3),
-        compensated_step_time_max_ms=float(np.max(ct) * 1e3),
-        compensated_osqp_iterations_p50=float(np.percentile(c_iterations, 50)),
-    )
-    if reference_solvers and problems:
-        report.update(_compare_solvers(problems, st, clarabel))
+    if from_log is None and world is None and vehicle is None:
+        ct, c_iterations = compensated_step_times(steps)
+        report["compensated"] = {
+            "scenario": "paper circle, position 150 ms late every 0.1 s, pairing + prediction",
+            **_percentiles("step_time_ms", ct, 1e3),
+            **_percentiles("iterations", c_iterations),
+        }
+        if reference_solvers:
+            report["slsqp"] = _slsqp(replays[0], sample_every, clarabel)
     return report
 
 
-def _compare_solvers(
-    problems: list[
-        tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, float, FloatArray]
-    ],
-    step_times_s: FloatArray,
-    clarabel: bool,
-) -> dict[str, object]:
-    """SLSQP (and Clarabel) on the sampled QPs, costs relative to Clarabel's (else OSQP's)."""
-    rel_clarabel, rel_slsqp, t_clarabel, t_slsqp, slsqp_failed = [], [], [], [], 0
-    for H, q, A, lower, upper, const, x_osqp in problems:
-        f_osqp = qp_cost(H, q, x_osqp, const)
-        f_ref = f_osqp
+def _slsqp(replay: Replay, sample_every: int, clarabel: bool) -> dict[str, object]:
+    """SLSQP on a sample of the paper's QPs: its cost against Clarabel's (else DAQP's)."""
+    controller = DobMpcController(replay.params, use_observer=True)
+    Q = np.diag(replay.params.mpc.Q_diag)
+    rel, times, failed, step_s = [], [], 0, []
+    for k, (state, ref) in enumerate(zip(replay.states, replay.references, strict=True)):
+        step_s.append(controller.step(state, ref).step_time_s)
+        result, inputs = controller.mpc.last_result, controller.mpc.last_inputs
+        if k % sample_every or result is None or not result.ok or inputs is None:
+            continue
+        H, q, A, lower, upper = controller.mpc.qp_matrices(*inputs)
+        const = float(inputs[0] @ Q @ inputs[0])
+        f_ref = result.cost + const
         if clarabel:
-            xc, _, tc = solve_clarabel(H, q, A, lower, upper)
-            f_ref = qp_cost(H, q, xc, const)
-            rel_clarabel.append(abs(f_osqp - f_ref) / max(abs(f_ref), 1e-12))
-            t_clarabel.append(tc)
-        xs, status, ts = solve_slsqp(H, q, A, lower, upper)
-        rel_slsqp.append(abs(qp_cost(H, q, xs, const) - f_ref) / max(abs(f_ref), 1e-12))
-        slsqp_failed += status != "solved"
-        t_slsqp.append(ts)
-    reference = "clarabel" if clarabel else "osqp"
-    out: dict[str, object] = {
-        "qp_sample_size": len(problems),
-        f"slsqp_vs_{reference}_rel_cost_max": float(np.max(rel_slsqp)),
-        "slsqp_failures": int(slsqp_failed),
-        "slsqp_solve_p50_ms": float(np.percentile(t_slsqp, 50) * 1e3),
-        "slsqp_over_controller_step_p50": float(
-            np.percentile(t_slsqp, 50) / np.percentile(step_times_s, 50)
-        ),
+            f_ref = qp_cost(H, q, solve_clarabel(H, q, A, lower, upper)[0], const)
+        xs, status, seconds = solve_slsqp(H, q, A, lower, upper)
+        rel.append(abs(qp_cost(H, q, xs, const) - f_ref) / max(abs(f_ref), 1e-12))
+        failed += status != "solved"
+        times.append(seconds)
+    return {
+        "qp_sample_size": len(times),
+        f"rel_cost_vs_{'clarabel' if clarabel else 'daqp'}_max": float(np.max(rel)),
+        "failures": failed,
+        "solve_time_ms_p50": float(np.percentile(times, 50) * 1e3),
+        "over_controller_step_p50": float(np.percentile(times, 50) / np.percentile(step_s, 50)),
     }
-    if clarabel:
-        out["osqp_vs_clarabel_rel_cost_max"] = float(np.max(rel_clarabel))
-        out["clarabel_solve_p50_ms"] = float(np.percentile(t_clarabel, 50) * 1e3)
-    else:
-        out["clarabel"] = "not installed: comparison skipped"
-    return out
 
 
 def main_bench(args: argparse.Namespace) -> int:
@@ -280,7 +407,7 @@ def main_bench(args: argparse.Namespace) -> int:
     try:
         report = run_bench(
             int(args.steps), reference_solvers, clarabel=clarabel,
-            world=args.world, vehicle=args.vehicle,
+            world=args.world, vehicle=args.vehicle, from_log=args.from_log,
         )  # fmt: skip
     except SimError as exc:
         print(f"rov-companion: error: bench: {exc}", file=sys.stderr)
