@@ -116,8 +116,7 @@ class DobMpcController:
         psi = float(state.eta[2])
         eta_dot = np.asarray(state.eta_dot, dtype=float)
         error = tracking_error(state, reference)
-        finite = bool(np.all(np.isfinite(state.eta)) and np.all(np.isfinite(eta_dot)))
-        if not finite:
+        if not (np.isfinite(state.eta).all() and np.isfinite(eta_dot).all()):
             return self._fallback(started, np.zeros(4), np.zeros(3), error, "nonfinite_state")
         d_hat = np.zeros(3)
         if self.observer is not None:
@@ -138,7 +137,8 @@ class DobMpcController:
                 result.solve_time_s,
                 state,
             )
-        forces = np.clip(ff + result.f_mpc_n, self._f_min, self._f_max)
+        # np.clip's dispatch costs more than the two ufuncs it stands for.
+        forces = np.minimum(np.maximum(ff + result.f_mpc_n, self._f_min), self._f_max)
         self._record(state, forces)
         return ControlStep(
             forces_n=forces,

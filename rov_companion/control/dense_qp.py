@@ -108,9 +108,11 @@ class CondensedQp:
         T[n_e:, :] = np.eye(n_z)
         t = np.zeros((n_e + n_z, Phi.shape[1]))
         t[:n_e] = Phi
-        self.H_basis = tuple(np.ascontiguousarray(T.T @ H @ T) for H in H_basis)
-        self.K_basis = tuple(T.T @ H @ t for H in H_basis)
-        self.c_basis = tuple(0.5 * t.T @ H @ t for H in H_basis)
+        # Each part stacked so that the combination at (1, c2, s2) is one product per step.
+        self._H_stack = np.column_stack([(T.T @ H @ T).ravel() for H in H_basis])
+        self._K_stack = np.vstack([T.T @ H @ t for H in H_basis])
+        self._C_stack = np.column_stack([(0.5 * t.T @ H @ t).ravel() for H in H_basis])
+        self.n_z = n_z
         for c2, s2 in ((1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0)):
             try:
                 np.linalg.cholesky(self.hessian(c2, s2))
@@ -122,10 +124,18 @@ class CondensedQp:
         self.h = np.asarray(h, dtype=float)
         self.n_u, self.n_s = n_u, n_s
         n_rows = S.shape[0]
+        self._rows_m = np.zeros(n_rows)
+        # z's bounds and rows as one set of rows C z <= b, for the check of a solution.
+        self._C_check = np.vstack([self.G, np.eye(n_z), -np.eye(n_z)])
         # Bounds as DAQP takes them: the simple bounds of z first, then the rows. Only the
         # forces' bounds and the rows' upper bounds change per step.
         self._upper = np.concatenate([np.zeros(n_u), np.full(n_s, DAQP_INF), np.zeros(n_rows)])
         self._lower = np.concatenate([np.zeros(n_u + n_s), np.full(n_rows, -DAQP_INF)])
+        N = n_u // 4
+        self._upper_u, self._lower_u = (
+            self._upper[:n_u].reshape(N, 4),
+            self._lower[:n_u].reshape(N, 4),
+        )
         self._cold = np.zeros(n_z + n_rows, dtype=np.int32)
         self._warm = False
         # One DAQP workspace, set up here and updated in place each step; DAQP keeps the
@@ -143,43 +153,36 @@ class CondensedQp:
 
     def hessian(self, c2: float, s2: float) -> FloatArray:
         """H_d at (cos 2 psi, sin 2 psi) = (c2, s2)."""
-        H0, Hc, Hs = self.H_basis
-        H: FloatArray = H0 + c2 * Hc + s2 * Hs
+        H: FloatArray = (self._H_stack @ np.array([1.0, c2, s2])).reshape(self.n_z, self.n_z)
         return H
 
     def gradient(self, E0_body: FloatArray, c2: float, s2: float) -> FloatArray:
         """f_d = T' H t E'_0 + T' q at (c2, s2)."""
-        K0, Kc, Ks = self.K_basis
-        f: FloatArray = K0 @ E0_body + c2 * (Kc @ E0_body) + s2 * (Ks @ E0_body) + self.f_const
+        parts = (self._K_stack @ E0_body).reshape(3, self.n_z)
+        f: FloatArray = np.array([1.0, c2, s2]) @ parts + self.f_const
         return f
 
     def constant(self, E0_body: FloatArray, c2: float, s2: float) -> float:
         """t' H t / 2 at E'_0: the cost of the eliminated prediction's free response."""
-        C0, Cc, Cs = self.c_basis
-        return float(E0_body @ (C0 + c2 * Cc + s2 * Cs) @ E0_body)
+        C = (self._C_stack @ np.array([1.0, c2, s2])).reshape(len(E0_body), len(E0_body))
+        return float(E0_body @ C @ E0_body)
 
     def bounds(
         self, E0_body: FloatArray, lb_n: FloatArray, ub_n: FloatArray
     ) -> tuple[FloatArray, FloatArray]:
         """DAQP's (upper, lower): the forces' box per stage, s >= 0, the rows' h - M E'_0."""
-        N = self.n_u // len(lb_n)
-        n_z = self.n_u + self.n_s
-        self._upper[: self.n_u] = np.tile(ub_n, N)
-        self._lower[: self.n_u] = np.tile(lb_n, N)
-        self._upper[n_z:] = self.h - self.M @ E0_body
+        self._upper_u[:] = ub_n
+        self._lower_u[:] = lb_n
+        np.matmul(self.M, E0_body, out=self._rows_m)
+        np.subtract(self.h, self._rows_m, out=self._upper[self.n_z :])
         return self._upper, self._lower
 
     def feasible(self, z: FloatArray, upper: FloatArray, lower: FloatArray) -> bool:
         """Whether z is finite and meets its bounds and rows within FEASIBILITY_TOL."""
-        if not np.all(np.isfinite(z)):
-            return False
-        n_z = len(z)
-        rows = self.G @ z
-        return bool(
-            np.all(z <= upper[:n_z] + FEASIBILITY_TOL)
-            and np.all(z >= lower[:n_z] - FEASIBILITY_TOL)
-            and np.all(rows <= upper[n_z:] + FEASIBILITY_TOL)
-        )
+        n_z = self.n_z
+        b = np.concatenate([upper[n_z:], upper[:n_z], -lower[:n_z]])
+        # NaN in z makes the maximum NaN, and the comparison False.
+        return bool((self._C_check @ z - b).max() <= FEASIBILITY_TOL)
 
     def reset(self) -> None:
         """Forget the active set: the next solve starts cold."""
@@ -193,10 +196,10 @@ class CondensedQp:
         H = self.hessian(c2, s2)
         f = self.gradient(E0_body, c2, s2)
         upper, lower = self.bounds(E0_body, lb_n, ub_n)
-        if not np.all(lb_n <= ub_n):
+        if (lb_n > ub_n).any():
             # DAQP takes crossed simple bounds for one of them and reports success.
             self.reset()
-            nan = np.full(self.n_u + self.n_s, np.nan)
+            nan = np.full(self.n_z, np.nan)
             return DenseSolution(nan, DAQP_FLAG_NAMES[DAQP_INFEASIBLE], 0, 0.0, float("nan"))
         started = time.perf_counter()
         self._model.update(H=H, f=f, bupper=upper, blower=lower)
@@ -217,6 +220,6 @@ class CondensedQp:
         else:
             self.reset()
             status = DAQP_FLAG_NAMES.get(int(flag), f"daqp_exitflag_{int(flag)}")
-            z = np.full(self.n_u + self.n_s, np.nan)
+            z = np.full(self.n_z, np.nan)
             cost = float("nan")
         return DenseSolution(z, status, iterations, elapsed, cost)

@@ -376,8 +376,12 @@ class DisturbanceMpc:
 
     @staticmethod
     def _to_heading_frame(E0: FloatArray, yaw_rad: float) -> FloatArray:
-        Jt = rotation_J(yaw_rad).T
-        return np.concatenate([Jt @ E0[:3], Jt @ E0[3:]])
+        """E' = T^T E: the error's position and velocity rotated into the heading frame."""
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        ex, ey, epsi, evx, evy, er = E0.tolist()
+        return np.array(
+            [c * ex + s * ey, c * ey - s * ex, epsi, c * evx + s * evy, c * evy - s * evx, er]
+        )
 
     def terminal_gain(self, yaw_rad: float) -> FloatArray:
         """K_f = -(C B_mpc)^+ C A in the earth frame (eq. 19): K_f' T^T."""
@@ -438,7 +442,8 @@ class DisturbanceMpc:
             status=status,
             iterations=iterations,
             solve_time_s=elapsed,
-            slack_active=bool(np.nanmax(np.abs(slacks), initial=0.0) > 1e-6),
+            # A failed solve's NaN slacks compare False: not active.
+            slack_active=bool(np.abs(slacks).max() > 1e-6),
             slacks=slacks,
             cost=cost,
         )

@@ -15,6 +15,7 @@ solve xi + dt K1 sqrt|xi| sign(xi) + dt^2 K2 sign(xi) = a, where sign(0) is the 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -44,22 +45,30 @@ class ObserverParams:
             raise ValueError("observer: discretization must be 'implicit' or 'explicit'")
 
 
+def implicit_sta_axis(a: float, dt_s: float, k1: float, k2: float) -> tuple[float, float]:
+    """Solve xi + dt k1 sqrt|xi| sgn(xi) + dt^2 k2 sgn(xi) = a on one axis: (xi, sgn), where
+    sgn is the selected element of sign(xi) (in [-1, 1] where xi = 0). Scalar: it runs three
+    times a control step, where numpy's per-call cost outweighs the arithmetic."""
+    threshold = dt_s * dt_s * k2
+    mag = abs(a)
+    if mag <= threshold:
+        return 0.0, a / threshold
+    # sqrt|xi| = s solves s^2 + dt k1 s - (|a| - dt^2 k2) = 0, s >= 0.
+    g = dt_s * k1
+    root = 0.5 * (-g + math.sqrt(g * g + 4.0 * (mag - threshold)))
+    sign = math.copysign(1.0, a)
+    return sign * root * root, sign
+
+
 def implicit_sta_step(
     a: FloatArray, dt_s: float, K1: FloatArray, K2: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
-    """Solve xi + dt K1 sqrt|xi| sgn(xi) + dt^2 K2 sgn(xi) = a per axis.
-
-    Returns (xi, sgn) where sgn is the selected element of sign(xi) (in [-1, 1] where xi = 0).
-    """
-    threshold = dt_s * dt_s * K2
-    mag = np.abs(a)
-    inside = mag <= threshold
-    # sqrt|xi| = s solves s^2 + dt K1 s - (|a| - dt^2 K2) = 0, s >= 0.
-    rest = np.maximum(mag - threshold, 0.0)
-    root = 0.5 * (-dt_s * K1 + np.sqrt((dt_s * K1) ** 2 + 4.0 * rest))
-    xi = np.where(inside, 0.0, np.sign(a) * root * root)
-    sgn = np.where(inside, a / threshold, np.sign(a))
-    return xi, sgn
+    """`implicit_sta_axis` on every axis of a: (xi, sgn) as arrays."""
+    pairs = [
+        implicit_sta_axis(float(ai), dt_s, float(k1), float(k2))
+        for ai, k1, k2 in zip(a, K1, K2, strict=True)
+    ]
+    return np.array([p[0] for p in pairs]), np.array([p[1] for p in pairs])
 
 
 class StaObserver:
@@ -106,11 +115,7 @@ class StaObserver:
             return self.d_hat.copy()
         f = self._known_accel
         if self.params.discretization == "implicit":
-            a = self._z + dt * (f + self._w) - eta_dot
-            xi, sgn = implicit_sta_step(a, dt, self._K1, self._K2)
-            self._w = self._w - dt * self._K2 * sgn
-            d_hat = -self._K1 * np.sqrt(np.abs(xi)) * np.sign(xi) + self._w
-            self._z = self._z + dt * (f + d_hat)
+            xi, d_hat = self._implicit_update(self._z, dt, f, eta_dot)
         else:
             # Explicit Euler: the estimate of the previous sample drives z over the interval.
             prev = -self._K1 * np.sqrt(np.abs(self._xi)) * np.sign(self._xi) + self._w
@@ -123,3 +128,22 @@ class StaObserver:
         self.d_hat = d_hat
         result: FloatArray = d_hat.copy()
         return result
+
+    def _implicit_update(
+        self, z_prev: FloatArray, dt: float, f: FloatArray, eta_dot: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """The backward-Euler step (module docstring) per axis on floats: (xi, D_hat); z, w
+        updated. a = z + dt (f + w) - eta_dot, w -= dt K2 sgn, D_hat = -K1 sqrt|xi| sign xi + w,
+        z += dt (f + D_hat)."""
+        z, w, fa, v = z_prev.tolist(), self._w.tolist(), f.tolist(), eta_dot.tolist()
+        K1, K2 = self.params.K1, self.params.K2
+        xi, d_hat = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]
+        for i in range(3):
+            x, sgn = implicit_sta_axis(z[i] + dt * (fa[i] + w[i]) - v[i], dt, K1[i], K2[i])
+            w[i] = w[i] - dt * K2[i] * sgn
+            sign_x = (x > 0.0) - (x < 0.0)
+            d_hat[i] = -K1[i] * math.sqrt(abs(x)) * sign_x + w[i]
+            z[i] = z[i] + dt * (fa[i] + d_hat[i])
+            xi[i] = x
+        self._z, self._w = np.array(z), np.array(w)
+        return np.array(xi), np.array(d_hat)

@@ -359,6 +359,8 @@ def run_bench(
         "horizon": 10,
         "scenarios": [bench_replay(r, sample_every, clarabel) for r in replays],
     }
+    if reference_solvers and not clarabel:
+        report["clarabel"] = "not installed: comparisons skipped"
     if from_log is None and world is None and vehicle is None:
         ct, c_iterations = compensated_step_times(steps)
         report["compensated"] = {

@@ -1,9 +1,9 @@
 """`rov-companion bench` run as a command, its figures checked against the README's targets.
 
-The counts (steps, OSQP iterations and status, the QP sample, SLSQP's unsuccessful runs) and
-the agreement with Clarabel are deterministic: they are held close to the figures the README
-quotes. The timings depend on a machine shared with other work: they are printed, and held
-to the wide targets the README states next to them.
+The counts (steps, each solver's iterations and fallbacks, the QP sample, SLSQP's unsuccessful
+runs) and the agreement with Clarabel are deterministic: they are held close to the figures
+measured (notes/qp.md). The timings depend on a machine shared with other work: they are
+printed, and held to the wide targets the README states next to them.
 """
 
 from __future__ import annotations
@@ -26,9 +26,9 @@ REPO = Path(__file__).resolve().parents[2]
 # seen 20x slower so), and the thread count changes SLSQP's rounding, hence its count.
 ONE_THREAD = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 TIMING_TARGETS = {  # the README's targets for a shared machine [ms]
-    "step_time_p50_ms": 2.0,
-    "step_time_p99_ms": 20.0,
-    "step_time_max_ms": 100.0,  # the control period
+    "step_time_ms_p50": 2.0,
+    "step_time_ms_p99": 20.0,
+    "step_time_ms_max": 100.0,  # the control period
 }
 
 
@@ -44,37 +44,61 @@ def _bench(*args: str) -> dict[str, Any]:
     return result
 
 
+def _scenario(r: dict[str, Any], name: str) -> dict[str, Any]:
+    found: dict[str, Any] = next(s for s in r["scenarios"] if s["scenario"].startswith(name))
+    return found
+
+
 def _meets_step_targets(r: dict[str, Any]) -> bool:
-    return all(r[k] <= v for k, v in TIMING_TARGETS.items())
+    """The default solver's (DAQP's) step on every scenario of the run within the targets."""
+    return all(
+        s["solvers"]["daqp"][k] <= v for s in r["scenarios"] for k, v in TIMING_TARGETS.items()
+    )
 
 
-def _meets_timing(r: dict[str, Any]) -> bool:
-    return _meets_step_targets(r) and r["slsqp_over_controller_step_p50"] >= 10.0
+def _counts_hold(s: dict[str, Any], osqp_p50: tuple[int, int], osqp_p99: tuple[int, int]) -> None:
+    """A scenario's deterministic figures: 1200 steps, no fallback, DAQP's 1-2 active-set
+    changes (p99 <= 5), OSQP's iterations in their bands, and, where Clarabel ran, every
+    sampled QP's first input within 1e-6 N of Clarabel's for DAQP (1e-2 N for OSQP, whose
+    tolerance is 1e-5 and whose polish does not always succeed)."""
+    daqp, osqp = s["solvers"]["daqp"], s["solvers"]["osqp"]
+    assert s["steps"] == 1200
+    assert daqp["fallback_steps"] == osqp["fallback_steps"] == 0
+    assert daqp["iterations_p50"] <= 2 and daqp["iterations_p99"] <= 5
+    assert osqp_p50[0] <= osqp["iterations_p50"] <= osqp_p50[1]
+    assert osqp_p99[0] <= osqp["iterations_p99"] <= osqp_p99[1]
+    if "first_input_vs_clarabel_max_n" in daqp:
+        assert daqp["qp_sample_size"] == osqp["qp_sample_size"] == 60
+        assert daqp["clarabel_failures"] == 0
+        assert daqp["first_input_vs_clarabel_max_n"] <= 1e-6
+        assert osqp["first_input_vs_clarabel_max_n"] <= 1e-2
 
 
 def test_bench_meets_its_targets() -> None:
-    """Every run's counts; the timing targets on the best of up to three runs (another
-    process's time slices land in a run's p99 and max on a shared machine)."""
+    """`bench`: the three scenarios (paper's model, BlueROV2 model, the shipped flight) with
+    every solver; every run's counts; the timing targets on the best of up to three runs
+    (another process's time slices land in a run's p99 and max on a shared machine)."""
     runs = []
     for _ in range(3):
         r = _bench()
         runs.append(r)
-        assert r["steps"] == 1200
-        assert 23 <= r["osqp_iterations_p50"] <= 27
-        assert 30 <= r["osqp_iterations_p99"] <= 40
-        assert 23 <= r["compensated_osqp_iterations_p50"] <= 27
-        assert r["osqp_solved_fraction"] == 1.0 and r["fallback_steps"] == 0
-        assert r["qp_sample_size"] == 60
-        assert r["osqp_vs_clarabel_rel_cost_max"] <= 1e-9
-        assert 36 <= r["slsqp_failures"] <= 42
-        if _meets_timing(r):
+        assert len(r["scenarios"]) == 3
+        _counts_hold(_scenario(r, "paper's model"), (23, 27), (30, 40))
+        _counts_hold(_scenario(r, "BlueROV2 model"), (28, 32), (88, 100))
+        _counts_hold(_scenario(r, "recorded flight"), (28, 32), (180, 220))
+        assert r["compensated"]["iterations_p50"] <= 2
+        assert 40 <= r["slsqp"]["failures"] <= 46
+        assert r["slsqp"]["rel_cost_vs_clarabel_max"] <= 1e-2
+        if _meets_step_targets(r) and r["slsqp"]["over_controller_step_p50"] >= 10.0:
             break
-    assert any(_meets_timing(r) for r in runs), [{k: r[k] for k in TIMING_TARGETS} for r in runs]
+    assert any(
+        _meets_step_targets(r) and r["slsqp"]["over_controller_step_p50"] >= 10.0 for r in runs
+    ), [[s["solvers"]["daqp"] for s in r["scenarios"]] for r in runs]
 
 
 def test_bench_on_the_bluerov2_model() -> None:
-    """`bench --world bluerov2 --vehicle bluerov2`: its OSQP iterations (deterministic) and the
-    timing targets on the best of up to three runs."""
+    """`bench --world bluerov2 --vehicle bluerov2`: that scenario alone, its iterations
+    (deterministic) and the timing targets on the best of up to three runs."""
     runs = []
     for _ in range(3):
         r = _bench(
@@ -83,12 +107,41 @@ def test_bench_on_the_bluerov2_model() -> None:
             "--vehicle", "configs/vehicles/bluerov2.yaml",
         )  # fmt: skip
         runs.append(r)
-        assert r["world"] == "configs/worlds/bluerov2.yaml"
-        assert 23 <= r["osqp_iterations_p50"] <= 27
-        assert 80 <= r["osqp_iterations_p99"] <= 90
-        assert r["osqp_solved_fraction"] == 1.0 and r["fallback_steps"] == 0
+        (s,) = r["scenarios"]
+        assert s["world"] == "configs/worlds/bluerov2.yaml"
+        _counts_hold(s, (28, 32), (88, 100))
         if _meets_step_targets(r):
             break
-    assert any(_meets_step_targets(r) for r in runs), [
-        {k: r[k] for k in TIMING_TARGETS} for r in runs
-    ]
+    assert any(_meets_step_targets(r) for r in runs), [r["scenarios"] for r in runs]
+
+
+def test_bench_from_log_on_the_shipped_flight() -> None:
+    """`bench --from-log` on the shipped recorded flight (BlueROV2 world and vehicle over
+    MAVLink): the QPs that are hard for OSQP (p99 in the hundreds of iterations) are 1-2
+    active-set changes for DAQP, agree with Clarabel, and the step meets the targets (best of
+    up to three runs)."""
+    runs = []
+    for _ in range(3):
+        r = _bench(
+            "--from-log", "configs/bench/bluerov2_flight_steps.csv",
+            "--vehicle", "configs/vehicles/bluerov2.yaml",
+        )  # fmt: skip
+        runs.append(r)
+        (s,) = r["scenarios"]
+        assert s["scenario"] == "recorded flight"
+        _counts_hold(s, (28, 32), (180, 220))
+        assert s["solvers"]["osqp"]["iterations_max"] >= 1000
+        if _meets_step_targets(r):
+            break
+    assert any(_meets_step_targets(r) for r in runs), [r["scenarios"] for r in runs]
+
+
+def test_bench_from_log_refuses_a_file_that_is_not_a_step_log(tmp_path: Path) -> None:
+    bad = tmp_path / "steps.csv"
+    bad.write_text("time_boot_ms,mode\n0,tracking\n")
+    run = subprocess.run(
+        [sys.executable, "-m", "rov_companion", "bench", "--from-log", str(bad)],
+        capture_output=True, text=True, timeout=300, check=False, cwd=REPO,
+    )  # fmt: skip
+    assert run.returncode == 2
+    assert "not a step log with replay columns" in run.stderr

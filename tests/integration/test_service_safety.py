@@ -334,7 +334,7 @@ def test_repeated_solver_failure(tmp_path: Path) -> None:
         cfg, _ = _start(
             tmp_path,
             sim.port,
-            vehicle={"controller": {"mpc": {"osqp_max_iter": 1}}},
+            vehicle={"controller": {"mpc": {"solver": "osqp", "osqp_max_iter": 1}}},
             safety={"max_solver_failures": 3},
         )
         with daemon_process(cfg) as daemon:

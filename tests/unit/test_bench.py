@@ -31,11 +31,15 @@ def test_bench_without_clarabel_says_what_to_install_in_one_line_and_runs_the_re
     assert result.stderr == CLARABEL_MISSING + "\n"
     assert "pip install clarabel" in result.stderr
     report = json.loads(result.stdout)
-    assert report["steps"] == 40 and report["osqp_solved_fraction"] == 1.0
-    assert report["clarabel"] == "not installed: comparison skipped"
-    assert report["qp_sample_size"] == 2
-    # SLSQP against OSQP instead: the same QPs, so close costs (SLSQP's own tolerance).
-    assert report["slsqp_vs_osqp_rel_cost_max"] < 0.05
+    assert report["clarabel"] == "not installed: comparisons skipped"
+    assert [s["steps"] for s in report["scenarios"]] == [40, 40, 1200]
+    for scenario in report["scenarios"]:
+        for solver in ("daqp", "osqp"):
+            assert scenario["solvers"][solver]["fallback_steps"] == 0
+            assert "first_input_vs_clarabel_max_n" not in scenario["solvers"][solver]
+    # SLSQP against DAQP instead: the same QPs, so close costs (SLSQP's own tolerance).
+    assert report["slsqp"]["qp_sample_size"] == 2
+    assert report["slsqp"]["rel_cost_vs_daqp_max"] < 0.05
 
 
 def test_bench_with_clarabel_compares_with_it() -> None:
@@ -43,4 +47,5 @@ def test_bench_with_clarabel_compares_with_it() -> None:
     assert result.returncode == 0, result.stderr
     assert result.stderr == ""
     report = json.loads(result.stdout)
-    assert report["osqp_vs_clarabel_rel_cost_max"] < 1e-6
+    for scenario in report["scenarios"]:
+        assert scenario["solvers"]["daqp"]["first_input_vs_clarabel_max_n"] < 1e-6

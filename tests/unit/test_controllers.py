@@ -49,7 +49,7 @@ def test_non_finite_state_gives_zero_thrust(name: str) -> None:
 def test_solver_failure_gives_the_bounded_feed_forward_command() -> None:
     """With OSQP limited to one iteration the QP cannot finish: the step falls back to the
     feed-forward of eq. 11 (F_mpc = 0), clipped to the thrust limits."""
-    params = ControllerParams(mpc=MpcParams(osqp_max_iter=1, osqp_polish=False))
+    params = ControllerParams(mpc=MpcParams(solver="osqp", osqp_max_iter=1, osqp_polish=False))
     controller = DobMpcController(params, use_observer=False)
     state = VehicleState(0.0, np.array([0.2, -0.5, 0.17]), np.array([0.1, 0.0, 0.0]))
     reference = Circle().sample(0.0)

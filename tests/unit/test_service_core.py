@@ -781,7 +781,8 @@ def test_non_finite_state_is_rejected_counted_and_stops_tracking(message: str, f
 def test_repeated_solver_failure_stops_after_max_solver_failures() -> None:
     """OSQP limited to one iteration: every step is the fallback; after three, neutral."""
     loop = paper_loop(
-        vehicle={"controller": {"mpc": {"osqp_max_iter": 1}}}, safety={"max_solver_failures": 3}
+        vehicle={"controller": {"mpc": {"solver": "osqp", "osqp_max_iter": 1}}},
+        safety={"max_solver_failures": 3},
     )
     loop.tracking(seconds=0.0)
     loop.until(lambda: loop.core.mode is Mode.STOPPING, 1.0, "stopping")
