@@ -2,14 +2,14 @@
 
 Scenarios: the paper's circle (the paper's world and vehicle), the BlueROV2's (its world and
 vehicle file), and a recorded flight (`--from-log STEPS.csv`, the daemon's step log; one is
-shipped, FLIGHT). The closed-loop scenarios are flown once against the truth model; then the
-same states (and, for a flight, the logged disturbance estimates) are replayed through one
-controller per solver (SOLVERS: DAQP on the condensed QP, OSQP on the sparse one), each timed
-step by step: the whole controller step (observer + FBL + QP), the QP solve, the iterations.
-A sample of each solver's QPs is solved again by Clarabel (interior point, tolerance 1e-10) on
-the sparse QP, and the first inputs compared. On the paper's circle scipy's SLSQP (the SQP
-family the paper used) is compared too, and the step with delay compensation
-(`compensated_step_times`) is timed. Prints JSON.
+shipped, FLIGHT). Each solver (SOLVERS: DAQP on the condensed QP, OSQP on the sparse one) runs
+in a fresh controller: the closed-loop scenarios are flown by each against the truth model (so
+each warm-starts from its own plans), the flight's states and logged disturbance estimates are
+replayed into each. Each step is timed: the whole controller step (observer + FBL + QP), the
+QP solve, the iterations. A sample of each solver's QPs is solved again by Clarabel
+(interior point, tolerance 1e-10) on the sparse QP, and the first inputs compared. On the
+paper's circle scipy's SLSQP (the SQP family the paper used) is compared too, and the step with
+delay compensation (`compensated_step_times`) is timed. Prints JSON.
 
 Clarabel is not a dependency of the base install (`pip install -e '.[bench]'` adds it):
 without it the Clarabel comparisons are skipped and one line on stderr says what to install.
@@ -24,13 +24,19 @@ import os
 import platform
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
-from rov_companion.control.controllers import ControllerParams, DobMpcController, VehicleState
+from rov_companion.control.controllers import (
+    ControllerParams,
+    ControlStep,
+    DobMpcController,
+    VehicleState,
+)
 from rov_companion.control.delay import CompensationParams, DelayCompensator
 from rov_companion.control.estimator import StateEstimator
 from rov_companion.control.model import HorizontalModel
@@ -180,20 +186,22 @@ CONTROL_MODES = ("tracking", "holding")
 
 @dataclass(frozen=True)
 class Replay:
-    """A scenario's controller inputs, step by step: states (with D_hat where recorded) and
-    references, and the controller parameters they are fed to."""
+    """A scenario: a closed loop against a truth model (`scenario`, flown anew by each solver,
+    so that each warm-starts from its own plans) or a recorded flight's controller inputs
+    (`states` with the logged D_hat, `references`), and the controller parameters."""
 
     name: str
     world: str
     vehicle: str
     params: ControllerParams
-    states: list[VehicleState]
-    references: list[ReferencePoint]
+    steps: int
+    scenario: Scenario | None = None
+    states: tuple[VehicleState, ...] = ()
+    references: tuple[ReferencePoint, ...] = ()
 
 
 def closed_loop(name: str, steps: int, world: str | None, vehicle: str | None) -> Replay:
-    """Fly DOBMPC (the default solver) against `world`'s truth model on the paper's circle and
-    keep the states it was given."""
+    """DOBMPC on the paper's circle against `world`'s truth model, `vehicle` its model."""
     w = load_world(world)
     params = load_vehicle(Path(vehicle)) if vehicle is not None else ControllerParams()
     scenario = Scenario(
@@ -202,20 +210,24 @@ def closed_loop(name: str, steps: int, world: str | None, vehicle: str | None) -
         eta0=(*w.initial_pos_ned_m, w.initial_yaw_rad),
         duration_s=steps * 0.1,
     )
-    controller = DobMpcController(params, use_observer=True)
-    plant = TruthPlant(scenario.truth, np.array(scenario.eta0), seed=scenario.seed)
+    return Replay(name, world or "the paper's", vehicle or "the paper's", params, steps, scenario)
+
+
+def drive(replay: Replay, controller: DobMpcController) -> Iterator[tuple[int, ControlStep]]:
+    """The controller's steps over the scenario: the recorded inputs in order, or the closed
+    loop with the truth model stepped by each command (outside the step's own timing)."""
+    sc = replay.scenario
+    if sc is None:
+        for k, (state, ref) in enumerate(zip(replay.states, replay.references, strict=True)):
+            yield k, controller.step(state, ref)
+        return
+    plant = TruthPlant(sc.truth, np.array(sc.eta0), seed=sc.seed)
     truth = plant.state()
-    states, references = [], []
-    for k in range(steps):
-        t = k * scenario.dt_s
-        state = VehicleState(t, truth.eta.copy(), truth.eta_dot.copy())
-        ref = scenario.trajectory.sample(t)
-        states.append(state)
-        references.append(ref)
-        truth = plant.step(controller.step(state, ref).forces_n, scenario.dt_s)
-    return Replay(
-        name, world or "the paper's", vehicle or "the paper's", params, states, references
-    )
+    for k in range(replay.steps):
+        t = k * sc.dt_s
+        step = controller.step(VehicleState(t, truth.eta, truth.eta_dot), sc.trajectory.sample(t))
+        yield k, step
+        truth = plant.step(step.forces_n, sc.dt_s)
 
 
 def logged_flight(path: Path, vehicle: Path | None) -> Replay:
@@ -247,15 +259,18 @@ def logged_flight(path: Path, vehicle: Path | None) -> Replay:
     t_s = cols["time_boot_ms"][rows].astype(float) * 1e-3
     if not all(np.all(np.isfinite(a)) for a in (ref_eta, ref_rate, ref_acc, err, d_hat, t_s)):
         raise SimError(f"--from-log {path}: non-finite values in the replayed columns")
-    states = [
+    states = tuple(
         VehicleState(t_s[k], ref_eta[k] + err[k, :3], ref_rate[k] + err[k, 3:], d_hat[k])
         for k in range(len(rows))
-    ]
-    references = [ReferencePoint(ref_eta[k], ref_rate[k], ref_acc[k]) for k in range(len(rows))]
+    )
+    references = tuple(
+        ReferencePoint(ref_eta[k], ref_rate[k], ref_acc[k]) for k in range(len(rows))
+    )
     params = load_vehicle(vehicle) if vehicle is not None else ControllerParams()
     return Replay(
-        "recorded flight", str(path), str(vehicle or "the paper's"), params, states, references
-    )
+        "recorded flight", str(path), str(vehicle or "the paper's"), params, len(states),
+        states=states, references=references,
+    )  # fmt: skip
 
 
 def _percentiles(prefix: str, values: object, scale: float = 1.0) -> dict[str, float]:
@@ -270,13 +285,12 @@ def _percentiles(prefix: str, values: object, scale: float = 1.0) -> dict[str, f
 def replay_solver(
     replay: Replay, solver: SolverName, sample_every: int, clarabel: bool
 ) -> dict[str, object]:
-    """The replay through a fresh controller on `solver`: step and solve times, iterations,
+    """The scenario through a fresh controller on `solver`: step and solve times, iterations,
     fallbacks, and (with Clarabel) its sampled QPs' first inputs against Clarabel's."""
     params = replace(replay.params, mpc=replace(replay.params.mpc, solver=solver))
     controller = DobMpcController(params, use_observer=True)
     step_s, solve_s, iterations, fallbacks, samples = [], [], [], 0, []
-    for k, (state, ref) in enumerate(zip(replay.states, replay.references, strict=True)):
-        step = controller.step(state, ref)
+    for k, step in drive(replay, controller):
         step_s.append(step.step_time_s)
         solve_s.append(step.solve_time_s)
         iterations.append(step.iterations)
@@ -320,7 +334,7 @@ def bench_replay(replay: Replay, sample_every: int, clarabel: bool) -> dict[str,
         "scenario": replay.name,
         "world": replay.world,
         "vehicle": replay.vehicle,
-        "steps": len(replay.states),
+        "steps": replay.steps,
         "solvers": {s: replay_solver(replay, s, sample_every, clarabel) for s in SOLVERS},
     }
 
@@ -378,8 +392,8 @@ def _slsqp(replay: Replay, sample_every: int, clarabel: bool) -> dict[str, objec
     controller = DobMpcController(replay.params, use_observer=True)
     Q = np.diag(replay.params.mpc.Q_diag)
     rel, times, failed, step_s = [], [], 0, []
-    for k, (state, ref) in enumerate(zip(replay.states, replay.references, strict=True)):
-        step_s.append(controller.step(state, ref).step_time_s)
+    for k, step in drive(replay, controller):
+        step_s.append(step.step_time_s)
         result, inputs = controller.mpc.last_result, controller.mpc.last_inputs
         if k % sample_every or result is None or not result.ok or inputs is None:
             continue

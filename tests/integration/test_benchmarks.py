@@ -84,7 +84,7 @@ def test_bench_meets_its_targets() -> None:
         runs.append(r)
         assert len(r["scenarios"]) == 3
         _counts_hold(_scenario(r, "paper's model"), (23, 27), (30, 40))
-        _counts_hold(_scenario(r, "BlueROV2 model"), (28, 32), (88, 100))
+        _counts_hold(_scenario(r, "BlueROV2 model"), (23, 27), (80, 90))
         _counts_hold(_scenario(r, "recorded flight"), (28, 32), (180, 220))
         assert r["compensated"]["iterations_p50"] <= 2
         assert 40 <= r["slsqp"]["failures"] <= 46
@@ -109,7 +109,7 @@ def test_bench_on_the_bluerov2_model() -> None:
         runs.append(r)
         (s,) = r["scenarios"]
         assert s["world"] == "configs/worlds/bluerov2.yaml"
-        _counts_hold(s, (28, 32), (88, 100))
+        _counts_hold(s, (23, 27), (80, 90))
         if _meets_step_targets(r):
             break
     assert any(_meets_step_targets(r) for r in runs), [r["scenarios"] for r in runs]
