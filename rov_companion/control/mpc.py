@@ -1,4 +1,6 @@
-"""Linear MPC on the feedback-linearized error model, solved with OSQP (paper eq. 13-21).
+"""Linear MPC on the feedback-linearized error model (paper eq. 13-21), solved by DAQP on the
+condensed QP (`rov_companion.control.dense_qp`, the default) or by OSQP on the sparse QP below
+(`MpcParams.solver`); both solve the same QP.
 
 Error model (eq. 13): E = [e; e_v], E(k+1) = A E(k) + B_mpc F_mpc(k), A = [[I, dt I], [0, I]],
 B_mpc = [0; dt B_F], B_F = M_eta^-1 B_eta held over the horizon and refreshed every step.
@@ -10,7 +12,8 @@ errors, the forces and the slacks as variables and the dynamics as equality rows
 coordinates its constraint matrix and the terminal law K_f are constant, and only the weights
 Q' = T^T Q T and P' (the Lyapunov solution for Q') depend on psi, affinely in
 (cos 2 psi, sin 2 psi). OSQP is set up once; each step updates l, u and the Hessian values in
-place (fixed sparsity) and warm-starts from the shifted previous plan.
+place (fixed sparsity) and warm-starts from the shifted previous plan. The condensed form
+eliminates the equality rows from this same QP (dense_qp's docstring).
 
 Scaling. The QP is equilibrated once, at set-up, by the modified Ruiz iteration OSQP itself
 runs (`equilibrate`), and handed to OSQP scaled, with OSQP's own scaling off: OSQP scales
