@@ -17,8 +17,9 @@ affinely (mpc.heading_weight_basis), so H_d = H_0 + c2 H_c + s2 H_s and
 T' H t = K_0 + c2 K_c + s2 K_s are formed once at set-up, with the constant of the cost
 t' H t / 2. A step is then a few small matrix-vector products and one DAQP solve, and the
 solve's cost is set by the number of active-set changes, not by the vehicle's conditioning.
-DAQP is warm-started from the previous step's active set (the constraints whose multiplier
-was non-zero); if a warm start fails, the step is solved once more from the empty set.
+One DAQP workspace is set up once and updated in place each step; it starts each solve from
+the previous step's active set (1-2 changes a step on the benchmarked flights). If a warm
+start fails, the step is solved once more from the empty set.
 """
 
 from __future__ import annotations
@@ -131,10 +132,10 @@ class CondensedQp:
         # forces' bounds and the rows' upper bounds change per step.
         self._upper = np.concatenate([np.zeros(n_u), np.full(n_s, DAQP_INF), np.zeros(n_rows)])
         self._lower = np.concatenate([np.zeros(n_u + n_s), np.full(n_rows, -DAQP_INF)])
-        N = n_u // 4
+        N = n_e // Phi.shape[1]
         self._upper_u, self._lower_u = (
-            self._upper[:n_u].reshape(N, 4),
-            self._lower[:n_u].reshape(N, 4),
+            self._upper[:n_u].reshape(N, n_u // N),
+            self._lower[:n_u].reshape(N, n_u // N),
         )
         self._cold = np.zeros(n_z + n_rows, dtype=np.int32)
         self._warm = False
@@ -144,7 +145,9 @@ class CondensedQp:
         settings = self._model.settings
         settings["iter_limit"] = iter_limit
         self._model.settings = settings
-        upper, lower = self.bounds(np.zeros(Phi.shape[1]), np.full(4, -1.0), np.full(4, 1.0))
+        upper, lower = self.bounds(
+            np.zeros(Phi.shape[1]), np.full(n_u // N, -1.0), np.full(n_u // N, 1.0)
+        )
         flag, _ = self._model.setup(
             self.hessian(1.0, 0.0), self.f_const.copy(), self.G, upper, lower, self._cold
         )
