@@ -1,4 +1,6 @@
-"""Linear MPC on the feedback-linearized error model, solved with OSQP (paper eq. 13-21).
+"""Linear MPC on the feedback-linearized error model (paper eq. 13-21), solved by DAQP on the
+condensed QP (`rov_companion.control.dense_qp`, the default) or by OSQP on the sparse QP below
+(`MpcParams.solver`); both solve the same QP.
 
 Error model (eq. 13): E = [e; e_v], E(k+1) = A E(k) + B_mpc F_mpc(k), A = [[I, dt I], [0, I]],
 B_mpc = [0; dt B_F], B_F = M_eta^-1 B_eta held over the horizon and refreshed every step.
@@ -10,7 +12,8 @@ errors, the forces and the slacks as variables and the dynamics as equality rows
 coordinates its constraint matrix and the terminal law K_f are constant, and only the weights
 Q' = T^T Q T and P' (the Lyapunov solution for Q') depend on psi, affinely in
 (cos 2 psi, sin 2 psi). OSQP is set up once; each step updates l, u and the Hessian values in
-place (fixed sparsity) and warm-starts from the shifted previous plan.
+place (fixed sparsity) and warm-starts from the shifted previous plan. The condensed form
+eliminates the equality rows from this same QP (dense_qp's docstring).
 
 Scaling. The QP is equilibrated once, at set-up, by the modified Ruiz iteration OSQP itself
 runs (`equilibrate`), and handed to OSQP scaled, with OSQP's own scaling off: OSQP scales
@@ -32,12 +35,14 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 import osqp
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from rov_companion.control.dense_qp import CondensedQp, CondensedQpError, prediction_matrices
 from rov_companion.control.model import HorizontalModel, rotation_J
 
 FloatArray = NDArray[np.float64]
@@ -51,6 +56,10 @@ MAX_WEIGHT = 1e6
 OSQP_RHO = 1.0
 OSQP_CHECK_TERMINATION = 5
 SCALING_ITERATIONS = 10
+# DAQP's iteration limit: it needs 1-10 active-set changes per step on the benchmarked QPs.
+DAQP_MAX_ITER = 1000
+SolverName = Literal["daqp", "osqp"]
+SOLVERS: tuple[SolverName, ...] = ("daqp", "osqp")
 
 
 class MpcError(Exception):
@@ -94,8 +103,14 @@ class MpcParams:
     """OSQP's iteration limit per step; beyond it the step falls back to the feed-forward."""
     osqp_polish: bool = True
     """Let OSQP polish its solution."""
+    # Left out of the sweep's run ids at its default, so that the ids of results shipped
+    # before it existed stay the same (both solvers give the same plan to ~1e-6 N).
+    solver: SolverName = field(default="daqp", metadata={"in_run_id": "unless_default"})
+    """The QP solver: "daqp" (condensed form, dual active set) or "osqp" (sparse form, ADMM)."""
 
     def __post_init__(self) -> None:
+        if self.solver not in SOLVERS:
+            raise MpcError(f"mpc: solver {self.solver!r} is not one of {', '.join(SOLVERS)}")
         if self.dt_s <= 0 or self.horizon < 2:
             raise MpcError("mpc: dt_s must be > 0 and horizon >= 2")
         if len(self.Q_diag) != 6 or min(self.Q_diag) <= 0:
@@ -277,15 +292,41 @@ class DisturbanceMpc:
         H_c = self._hessian(1.0, 0.0) - self._hessian(0.0, 0.0)
         H_s = self._hessian(0.0, 1.0) - self._hessian(0.0, 0.0)
         self._Px_basis = tuple(H[rows_idx, cols] for H in (self._hessian(0.0, 0.0), H_c, H_s))
+        self._x_prev: FloatArray | None = None
+        self._y_prev: FloatArray | None = None
+        self._dense: CondensedQp | None = None
+        if p.solver == "daqp":
+            Phi, Gamma = prediction_matrices(self.A, self.B_body, N)
+            H_basis = (self._hessian(0.0, 0.0), H_c, H_s)
+            try:
+                self._dense = CondensedQp(
+                    Phi, Gamma, H_basis, self._q, state_rows, self._state_bound, n_s, DAQP_MAX_ITER
+                )
+            except CondensedQpError as exc:
+                raise MpcError(f"mpc: {exc}") from exc
+        else:
+            self._setup_osqp()
+        # Inputs and result of the latest solve, so benchmarks can pose the same QP to other
+        # solvers and compare the answers.
+        self.last_inputs: tuple[FloatArray, float, FloatArray, FloatArray] | None = None
+        self.last_result: MpcResult | None = None
+
+    def _setup_osqp(self) -> None:
+        """OSQP on the sparse QP, equilibrated here once (module docstring: Scaling)."""
+        p = self.params
+        n_e, n_u = self._n_e, self._n_u
+        n_x = n_e + n_u + self._n_s
+        N, nu_ = p.horizon, 4
         # One equilibration, at psi = 0 (module docstring: Scaling).
-        D, E, c = equilibrate(self._hessian(1.0, 0.0), self._q, A_qp, SCALING_ITERATIONS)
+        D, E, c = equilibrate(self._hessian(1.0, 0.0), self._q, self.A_qp, SCALING_ITERATIONS)
         self._D, self._E, self._c = D, E, c
-        factor = c * D[rows_idx] * D[cols]
+        factor = c * D[self._P_rows] * D[self._P_cols]
         self._Px_scaled = tuple(factor * b for b in self._Px_basis)
         P_csc = sp.csc_matrix(
-            (self._Px_scaled[0] + self._Px_scaled[1], (rows_idx, cols)), shape=(n_x, n_x)
+            (self._Px_scaled[0] + self._Px_scaled[1], (self._P_rows, self._P_cols)),
+            shape=(n_x, n_x),
         )
-        A_csc = sp.csc_matrix(E[:, None] * A_qp * D[None, :])
+        A_csc = sp.csc_matrix(E[:, None] * self.A_qp * D[None, :])
         lower, upper = self._bounds(
             np.zeros(6), np.full(4, p.thrust_min_n), np.full(4, p.thrust_max_n)
         )
@@ -312,10 +353,6 @@ class DisturbanceMpc:
             scaling=0,
             verbose=False,
         )
-        self._x_prev: FloatArray | None = None
-        self._y_prev: FloatArray | None = None
-        # Inputs of the latest solve, so benchmarks can pose the same QP to other solvers.
-        self.last_inputs: tuple[FloatArray, float, FloatArray, FloatArray] | None = None
 
     def _hessian(self, c2: float, s2: float) -> FloatArray:
         """H of x'Hx/2: 2 blkdiag(Q', .., Q', P', R, .., R, w_q I); (c2, s2) = (cos, sin) 2 psi."""
@@ -358,8 +395,12 @@ class DisturbanceMpc:
 
     @staticmethod
     def _to_heading_frame(E0: FloatArray, yaw_rad: float) -> FloatArray:
-        Jt = rotation_J(yaw_rad).T
-        return np.concatenate([Jt @ E0[:3], Jt @ E0[3:]])
+        """E' = T^T E: the error's position and velocity rotated into the heading frame."""
+        c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+        ex, ey, epsi, evx, evy, er = E0.tolist()
+        return np.array(
+            [c * ex + s * ey, c * ey - s * ex, epsi, c * evx + s * evy, c * evy - s * evx, er]
+        )
 
     def terminal_gain(self, yaw_rad: float) -> FloatArray:
         """K_f = -(C B_mpc)^+ C A in the earth frame (eq. 19): K_f' T^T."""
@@ -378,8 +419,11 @@ class DisturbanceMpc:
         return result
 
     def reset(self) -> None:
+        """Forget the warm start (OSQP's previous plan, DAQP's active set)."""
         self._x_prev = None
         self._y_prev = None
+        if self._dense is not None:
+            self._dense.reset()
 
     def solve(
         self, E0: FloatArray, yaw_rad: float, lb_n: FloatArray, ub_n: FloatArray
@@ -387,16 +431,52 @@ class DisturbanceMpc:
         """Solve eq. 21 from the earth-frame error E0 = [e; e_v] at heading `yaw_rad`.
 
         `lb_n`, `ub_n` are the bounds of F_mpc per thruster (eq. 15), held over the horizon.
+        A failed solve is a result whose status is not "solved" and whose plan is NaN.
         """
+        lb = np.asarray(lb_n, dtype=float)
+        ub = np.asarray(ub_n, dtype=float)
+        E0 = np.asarray(E0, dtype=float)
+        self.last_inputs = (E0, float(yaw_rad), lb, ub)
+        self.last_result = self._solve(E0, yaw_rad, lb, ub)
+        return self.last_result
+
+    def _solve(self, E0: FloatArray, yaw_rad: float, lb: FloatArray, ub: FloatArray) -> MpcResult:
         N = self.params.horizon
-        self.last_inputs = (np.asarray(E0, dtype=float), float(yaw_rad), lb_n, ub_n)
-        E0_body = self._to_heading_frame(np.asarray(E0, dtype=float), yaw_rad)
+        E0_body = self._to_heading_frame(E0, yaw_rad)
         c2, s2 = math.cos(2 * yaw_rad), math.sin(2 * yaw_rad)
+        if self._dense is not None:
+            sol = self._dense.solve(E0_body, c2, s2, lb, ub)
+            plan = sol.z[: self._n_u].reshape(N, 4)
+            slacks = sol.z[self._n_u :]
+            status, iterations, elapsed, cost = (
+                sol.status, sol.iterations, sol.solve_time_s, sol.cost
+            )  # fmt: skip
+        else:
+            plan, slacks, status, iterations, elapsed, cost = self._solve_osqp(
+                E0_body, c2, s2, lb, ub
+            )
+        return MpcResult(
+            f_mpc_n=plan[0].copy(),
+            plan_n=plan,
+            status=status,
+            iterations=iterations,
+            solve_time_s=elapsed,
+            # A failed solve's NaN slacks compare False: not active.
+            slack_active=bool(np.abs(slacks).max() > 1e-6),
+            slacks=slacks,
+            cost=cost,
+        )
+
+    def _solve_osqp(
+        self, E0_body: FloatArray, c2: float, s2: float, lb_n: FloatArray, ub_n: FloatArray
+    ) -> tuple[FloatArray, FloatArray, str, int, float, float]:
+        """OSQP on the sparse QP: (plan, slacks, status, iterations, seconds, cost)."""
+        N = self.params.horizon
         ne, nu_ = self._n_e, self._n_u
         lower, upper = self._lower, self._upper
         lower[:6] = upper[:6] = self._E_first * (self.A @ E0_body)
-        lower[ne : ne + nu_] = (self._E_thrust * np.asarray(lb_n, float)).ravel()
-        upper[ne : ne + nu_] = (self._E_thrust * np.asarray(ub_n, float)).ravel()
+        lower[ne : ne + nu_] = (self._E_thrust * lb_n).ravel()
+        upper[ne : ne + nu_] = (self._E_thrust * ub_n).ravel()
         b0, bc, bs = self._Px_scaled
         self._solver.update(l=lower, u=upper, Px=b0 + c2 * bc + s2 * bs)
         if self._x_prev is not None and self._y_prev is not None:
@@ -421,13 +501,4 @@ class DisturbanceMpc:
             plan = np.full((N, 4), np.nan)
             slacks = np.full(self._n_s, np.nan)
             cost = float("nan")
-        return MpcResult(
-            f_mpc_n=plan[0].copy(),
-            plan_n=plan,
-            status=status,
-            iterations=int(res.info.iter),
-            solve_time_s=elapsed,
-            slack_active=bool(np.nanmax(np.abs(slacks), initial=0.0) > 1e-6),
-            slacks=slacks,
-            cost=cost,
-        )
+        return plan, slacks, status, int(res.info.iter), elapsed, cost
