@@ -87,8 +87,16 @@ class RcInputs:
                 self.set_override(channel, 0 if value == _OVERRIDE_RELEASE_EXT else value, now_us)
 
     def on_manual_control(self, msg: Message, now_us: int) -> None:
-        """MANUAL_CONTROL from the GCS: channels 1-11, as ArduSub's joystick handling sets them."""
-        gain = max(0.1, min(1.0, self._params["JS_GAIN_DEFAULT"]))
+        """MANUAL_CONTROL from the GCS: channels 1-8, as ArduSub's joystick handling sets them.
+
+        `Sub::transform_manual_control_to_rc_override`: forward (x), lateral (y) and yaw (r)
+        are 1500 + 0.4 gain stick, throttle (z, 0..1000) 1500 + 0.8 gain (z - 500), the gain
+        JS_GAIN_DEFAULT kept within JS_GAIN_MIN..JS_GAIN_MAX; pitch and roll neutral, camera
+        pan released, tilt centred. Lights and the video switch are not RC channels.
+        """
+        low = self._params["JS_GAIN_MIN"]
+        high = max(low, self._params["JS_GAIN_MAX"])
+        gain = max(low, min(high, self._params["JS_GAIN_DEFAULT"]))
         rpy_scale = 0.4 * gain
         throttle_scale = 0.8 * gain
         throttle_base = PWM_NEUTRAL_US - 500.0 * throttle_scale
@@ -105,9 +113,6 @@ class RcInputs:
             clamp(msg.y * rpy_scale + PWM_NEUTRAL_US),
             0,
             PWM_NEUTRAL_US,
-            1100,
-            1100,
-            1100,
         )
         for channel, value in enumerate(channels, start=1):
             self.set_override(channel, value, now_us)

@@ -52,6 +52,8 @@ def _param_table() -> tuple[ParamSpec, ...]:
         ParamSpec("FS_PILOT_INPUT", int8, float(FS_PILOT_DISARM)),
         ParamSpec("FS_PILOT_TIMEOUT", real32, 3.0),
         ParamSpec("JS_GAIN_DEFAULT", real32, 0.5),
+        ParamSpec("JS_GAIN_MIN", real32, 0.25),
+        ParamSpec("JS_GAIN_MAX", real32, 1.0),
     ]
     specs += [ParamSpec(f"MOT_{n}_DIRECTION", int8, 1.0) for n in range(1, 9)]
     specs.append(ParamSpec("FRAME_CONFIG", int8, 1.0))  # 1 = vectored (BlueROV2)

@@ -330,14 +330,15 @@ def test_overrides_from_another_system_or_mavlink1_channels_9_up_are_ignored() -
     assert b.outputs()[8] == 1750
 
 
-def test_manual_control_writes_pilot_channels_and_the_lights_channels() -> None:
+def test_manual_control_writes_pilot_channels_1_to_8_only() -> None:
     b = Bench()
     b.override({9: 1800})
     b.send(mavlink.MAVLink_manual_control_message(1, 500, -250, 500, 0, 0))
     rc = [b.ap.rc_in_us(ch, b.now_us) for ch in range(1, 12)]
-    # JS gain 0.5: x 500 -> 1500 + 0.2 * 500; throttle 500 -> 1500; lights 1100 (the hazard).
-    assert rc == [1500, 1500, 1500, 1500, 1600, 1450, 0, 1500, 1100, 1100, 1100]
-    assert b.outputs()[8] == 1100
+    # JS gain 0.5: x 500 -> 1500 + 0.2 * 500; throttle 500 -> 1500; ArduSub 4.7 sets channels
+    # 1-8 only (lights are servo functions on buttons), so channel 9 keeps its override.
+    assert rc == [1500, 1500, 1500, 1500, 1600, 1450, 0, 1500, 1800, 0, 0]
+    assert b.outputs()[8] == 1800
 
 
 def test_motor_outputs_mix_pilot_axes_when_armed_and_sit_at_neutral_otherwise() -> None:
