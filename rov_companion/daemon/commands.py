@@ -1,6 +1,6 @@
 """Commands and trajectory uploads from ground tools, on either link.
 
-COMMAND_LONG to this component (start, identify, hold, continue, stop, status; see
+COMMAND_LONG to this component (start, identify, hold, hold here, continue, stop, status; see
 `rov_companion.ground.protocol`) is answered with COMMAND_ACK; uploads use the mission protocol
 (`rov_companion.mavlink.mission`) and are checked against this vehicle's limits. Both are accepted
 only from `ground.allowed_system_ids` and, with a signing key, only when signed with it; a
@@ -24,6 +24,7 @@ from rov_companion.ground.protocol import (
     CMD_START,
     CMD_STATUS,
     CMD_STOP,
+    HOLD_HERE,
     Mode,
 )
 from rov_companion.mavlink.link import MavMessage
@@ -52,9 +53,15 @@ class GroundCommands:
     """
 
     def __init__(
-        self, s: CoreState, modes: Modes, safety: Safety, status_text: Callable[[], str]
+        self,
+        s: CoreState,
+        modes: Modes,
+        safety: Safety,
+        status_text: Callable[[], str],
+        hold_here: Callable[[CoreOutput, float], tuple[int, str]],
     ) -> None:
         self.s = s
+        self._hold_here = hold_here
         self.modes = modes
         self.safety = safety
         self._status_text = status_text
@@ -131,6 +138,8 @@ class GroundCommands:
         elif cmd == CMD_HOLD:
             if msg.param1 == 1.0:
                 result, text = self.modes.continue_tracking(out)
+            elif msg.param1 == HOLD_HERE:
+                result, text = self._hold_here(out, now_s)
             else:
                 result, text = self.modes.hold(out)
         elif cmd == CMD_STOP:

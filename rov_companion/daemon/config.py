@@ -187,6 +187,22 @@ class SafetyConfig:
     link_return_window_s: float = 10.0
 
 
+@dataclass(frozen=True)
+class ManualConfig:
+    """Manual flight through the daemon (`rov_companion.daemon.manual`)."""
+
+    enabled: bool = True
+    """Fly the horizontal thrusters from the pilot's sticks (RC_CHANNELS) when not tracking,
+    and let a stick take over from tracking, holding or identifying [bool]."""
+    dead_band: float = 0.1
+    """Stick deflection (share of full stick, from JS_GAIN_DEFAULT) at or below which the
+    sticks count as centred: no takeover, neutral thrust [0..1)."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.dead_band < 1.0:
+            raise ValueError("dead_band: must be in [0, 1)")
+
+
 TrajectorySpec = Circle | FigureEight | Line | Hold
 
 
@@ -285,6 +301,7 @@ class ServiceConfig:
     setup: SetupConfig = field(default_factory=SetupConfig)
     loop: LoopConfig = field(default_factory=LoopConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    manual: ManualConfig = field(default_factory=ManualConfig)
     guard: GuardConfig = field(default_factory=GuardConfig)
     identify: IdentifyConfig = field(default_factory=IdentifyConfig)
     estimator: EstimatorParams = field(default_factory=EstimatorParams)

@@ -15,6 +15,9 @@ Modes (also the HEARTBEAT custom_mode of this component):
     2 holding   station keeping at the last reference point
     3 stopping  neutral (1500 us) for `safety.neutral_hold_s`, then the channels are released
     4 identifying  the identification programme (`rov_companion.daemon.identify_mode`)
+    5 manual    the pilot's sticks (RC_CHANNELS) fly the horizontal thrusters
+                (`rov_companion.daemon.manual`); a stick beyond the dead band while
+                tracking, holding or identifying takes over at once
 
 Every exit from tracking or holding goes through stopping: a stop command, the trajectory's end
 (if so configured), SIGTERM / SIGINT, stale state (no fresh position for `safety.stale_periods`
@@ -37,6 +40,7 @@ from rov_companion.control.estimator import StateEstimator
 from rov_companion.daemon import identify_mode
 from rov_companion.daemon.commands import GroundCommands, feasibility_limits
 from rov_companion.daemon.config import ServiceConfig
+from rov_companion.daemon.manual import Manual
 from rov_companion.daemon.modes import Modes
 from rov_companion.daemon.outputs import CoreOutput, Destination, Send
 from rov_companion.daemon.safety import Safety
@@ -67,8 +71,11 @@ class ServiceCore:
         self._modes = Modes(s, self._apply_session)
         self._safety = Safety(s, self._modes, self._apply_session)
         self._loop = ControlLoop(s, self._safety, self._apply_session)
-        self._telemetry = Telemetry(s)
-        self._commands = GroundCommands(s, self._modes, self._safety, self._telemetry.status_text)
+        self._manual = Manual(s, self._modes, self._safety)
+        self._telemetry = Telemetry(s, lambda: self._manual.pilot_seen)
+        self._commands = GroundCommands(
+            s, self._modes, self._safety, self._telemetry.status_text, self._manual.hold_here
+        )
         self._autostart_pending = config.tracking.autostart
 
     # -- what the shell and the tests read -----------------------------------------------
@@ -167,6 +174,8 @@ class ServiceCore:
                 self._loop.on_position(msg, rx_ns, now_s, out)
             elif kind == "ATTITUDE":
                 self._loop.on_attitude(msg, rx_ns, now_s, out)
+            elif kind == "RC_CHANNELS":
+                self._manual.on_rc_channels(msg, now_s, out)
         else:
             self._commands.on_tool_message(msg, "autopilot", now_s, out)
         return out
@@ -234,6 +243,7 @@ class ServiceCore:
             s.log(out, "info", "autostart", f"autostart: {text}", result=result)
         if s.active:
             self._safety.check_wall_staleness(now_s, out)
+        self._manual.tick(now_s, out)
         if s.link_return is not None and s.mode is Mode.IDLE:
             self._safety.try_link_return(now_s, out)
         if s.fit_job is not None:

@@ -16,7 +16,7 @@ from rov_companion.daemon.outputs import CoreOutput, Send
 from rov_companion.daemon.state import ApplySession, CoreState
 from rov_companion.ground.protocol import CMD_START, RECHECK_START_S, Mode
 from rov_companion.mavlink.session_types import Phase, Severity
-from rov_companion.trajectory.base import Trajectory, at_rest
+from rov_companion.trajectory.base import ReferencePoint, Trajectory, at_rest
 
 
 class Modes:
@@ -194,6 +194,22 @@ class Modes:
         s.guard.reset()
         s.compensator.restart()
         s.set_mode(out, mode, why)
+
+    def hold_at(self, out: CoreOutput, point: ReferencePoint, why: str) -> None:
+        """Hold `point` with a fresh controller, from whatever was flown (hold here)."""
+        s = self.s
+        s.link_return = None
+        s.active_traj = None
+        s.hold_ref = s.last_ref = point
+        s.t0_ms = None
+        s.traj_offset_s = s.traj_time_s = 0.0
+        s.fails = 0
+        s.fault = False
+        s.active_since_s = s.now_s
+        s.controller.reset()
+        s.guard.reset()
+        s.compensator.restart()
+        s.set_mode(out, Mode.HOLDING, why)
 
     def hold(self, out: CoreOutput) -> tuple[int, str]:
         s = self.s

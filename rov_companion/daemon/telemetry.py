@@ -5,6 +5,7 @@ NAMED_VALUE_FLOAT every `telemetry.period_s` (see `TELEMETRY_NAMES`), and the on
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -17,8 +18,9 @@ from rov_companion.mavlink.link import MavMessage
 class Telemetry:
     """What the daemon reports of itself, paced on the monotonic clock [s]."""
 
-    def __init__(self, s: CoreState) -> None:
+    def __init__(self, s: CoreState, pilot_seen: Callable[[], bool] = lambda: False) -> None:
         self.s = s
+        self._pilot_seen = pilot_seen
         self._next_heartbeat_s = 0.0
         self._next_telemetry_s = 0.0
         self._started_s: float | None = None
@@ -39,7 +41,7 @@ class Telemetry:
         s = self.s
         if s.mode is Mode.STOPPING and s.fault:
             status = mav.MAV_STATE_CRITICAL
-        elif s.active:
+        elif s.active or s.mode is Mode.MANUAL:
             status = mav.MAV_STATE_ACTIVE
         else:
             status = mav.MAV_STATE_STANDBY
@@ -67,6 +69,7 @@ class Telemetry:
         values["rejects"] = float(st.estimator.rejections.total + st.other_boot)
         values["rx_errors"] = float(st.rx_errors)
         values["refused"] = float(st.refusals.total)
+        values["pilot"] = 1.0 if self._pilot_seen() else 0.0
         s = st.last_step
         if s is not None:
             e = s.step.error
@@ -108,6 +111,7 @@ class Telemetry:
             f"t={s.traj_time_s:.1f}/{duration}s",
             f"vehicle={s.session.phase.value}",
             f"armed={'yes' if s.session.armed else 'no'}",
+            f"pilot={'seen' if self._pilot_seen() else 'none'}",
         ]
         if s.session.refusal:
             parts.append(f"refused={s.session.refusal}")

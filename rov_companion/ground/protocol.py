@@ -8,6 +8,7 @@ Commands, COMMAND_LONG to the daemon's component, answered with COMMAND_ACK:
 
     start     MAV_CMD_MISSION_START (300)           track the loaded trajectory from its start
     hold      MAV_CMD_DO_PAUSE_CONTINUE (193), p1=0  hold at the present reference point
+    hold-here MAV_CMD_DO_PAUSE_CONTINUE (193), p1=2  hold the present pose (also from manual)
     continue  MAV_CMD_DO_PAUSE_CONTINUE (193), p1=1  resume the trajectory where it was held
     stop      MAV_CMD_DO_FLIGHTTERMINATION (185), p1=1  neutral, release (also when broadcast)
     identify  MAV_CMD_USER_1 (31010)                fly the identification programme, then fit
@@ -33,12 +34,15 @@ CMD_HOLD = mav.MAV_CMD_DO_PAUSE_CONTINUE
 CMD_STOP = mav.MAV_CMD_DO_FLIGHTTERMINATION
 CMD_STATUS = mav.MAV_CMD_REQUEST_MESSAGE
 CMD_IDENTIFY = mav.MAV_CMD_USER_1
+# CMD_HOLD's param1: 0 hold the reference, 1 continue, HOLD_HERE hold the present pose.
+HOLD_HERE = 2.0
 # How long a start waits for a refused vehicle's parameters to be read again and found
 # right [s]; the reads take one retry period when answered, attempts x retry when not. The
 # start's COMMAND_ACK is MAV_RESULT_IN_PROGRESS until then, and the final one follows.
 RECHECK_START_S = 10.0
 TELEMETRY_NAMES = (
-    "mode",  # service mode (0 idle, 1 tracking, 2 holding, 3 stopping, 4 identifying)
+    "mode",  # service mode (0 idle, 1 tracking, 2 holding, 3 stopping, 4 identifying, 5 manual)
+    "pilot",  # 1 when the pilot's sticks (RC_CHANNELS) came within the stale limit
     "ready",  # 1 when the vehicle is set up and has a position estimate
     "traj_t",  # trajectory (or identification programme) time [s]
     "traj_dur",  # trajectory duration [s]
@@ -74,6 +78,7 @@ class Mode(enum.IntEnum):
     HOLDING = 2
     STOPPING = 3
     IDENTIFYING = 4
+    MANUAL = 5
 
 
 @dataclass(frozen=True)
@@ -91,6 +96,7 @@ CONTROL_COMMANDS: dict[str, tuple[int, float]] = {
     "start": (CMD_START, 0.0),
     "hold": (CMD_HOLD, 0.0),
     "continue": (CMD_HOLD, 1.0),
+    "hold-here": (CMD_HOLD, HOLD_HERE),
     "stop": (CMD_STOP, 1.0),
     "identify": (CMD_IDENTIFY, 0.0),
 }

@@ -15,8 +15,10 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from rov_companion.mavlink.session_requests import Params, SessionRequests
 from rov_companion.mavlink.session_types import (
     GCS_SYSID_PARAMS,
+    JS_GAIN_PARAM,
     MSG_ID_ATTITUDE,
     MSG_ID_LOCAL_POSITION_NED,
+    MSG_ID_RC_CHANNELS,
     EventKind,
     Phase,
     SessionConfig,
@@ -49,6 +51,8 @@ class SessionSetup(SessionRequests):
         self.refusal = None
         self._params = Params()
         self._param_sets.clear()
+        # Read again once configured; a read left over must not hold the set-up up.
+        self._param_reads.pop(JS_GAIN_PARAM, None)
         self._needs_reboot = []
         self._position_seen_s = None
         self._request_rates(now_s)
@@ -60,6 +64,8 @@ class SessionSetup(SessionRequests):
         for msg_id, label in (
             (MSG_ID_ATTITUDE, "ATTITUDE"),
             (MSG_ID_LOCAL_POSITION_NED, "LOCAL_POSITION_NED"),
+            # The pilot's sticks, once a period: manual flight and takeover.
+            (MSG_ID_RC_CHANNELS, "RC_CHANNELS"),
         ):
             self._command(
                 mav.MAV_CMD_SET_MESSAGE_INTERVAL,
@@ -76,7 +82,11 @@ class SessionSetup(SessionRequests):
                     self.config.target_system, self.config.target_component, stream, hz, 1
                 )
             )
-        self._last_stream_s = {MSG_ID_ATTITUDE: now_s, MSG_ID_LOCAL_POSITION_NED: now_s}
+        self._last_stream_s = {
+            MSG_ID_ATTITUDE: now_s,
+            MSG_ID_LOCAL_POSITION_NED: now_s,
+            MSG_ID_RC_CHANNELS: now_s,
+        }
 
     def _refresh_quiet_streams(self, now_s: float) -> None:
         quiet = [
@@ -226,6 +236,8 @@ class SessionSetup(SessionRequests):
     def _configured(self, now_s: float) -> None:
         outputs = ", ".join(f"{p.param_id}={p.function}" for p in self.config.passthrough)
         self._event(EventKind.PARAM, f"passthrough ok: {outputs}")
+        # The pilot's stick scale (`rov_companion.daemon.manual`): read, waited for by nothing.
+        self._read_param(JS_GAIN_PARAM, now_s)
         if self._position_seen_s is not None:
             self.phase = Phase.READY
             self._event(EventKind.READY, "position estimate available: ready")

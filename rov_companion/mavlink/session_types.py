@@ -20,10 +20,13 @@ RCIN_FUNCTION_BASE = 50
 MOTOR_FUNCTION_BASE = 32
 MSG_ID_ATTITUDE = mav.MAVLINK_MSG_ID_ATTITUDE
 MSG_ID_LOCAL_POSITION_NED = mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+MSG_ID_RC_CHANNELS = mav.MAVLINK_MSG_ID_RC_CHANNELS
 # Messages stamped with the autopilot's time_boot_ms that the session follows.
 TIMED_MESSAGES = ("ATTITUDE", "LOCAL_POSITION_NED", "SYSTEM_TIME", "GLOBAL_POSITION_INT")
 # ArduSub renamed SYSID_MYGCS to MAV_GCS_SYSID (4.7); older firmware answers the old name.
 GCS_SYSID_PARAMS = ("MAV_GCS_SYSID", "SYSID_MYGCS")
+# The pilot's joystick gain at start-up (ArduSub scales the sticks' RC overrides with it).
+JS_GAIN_PARAM = "JS_GAIN_DEFAULT"
 
 
 def function_name(value: int) -> str:

@@ -180,6 +180,7 @@ def test_locks_on_to_1_1_only() -> None:
     assert {(m.command, m.param1, m.param2) for m in intervals} == {
         (mav.MAV_CMD_SET_MESSAGE_INTERVAL, 30.0, 100_000.0),
         (mav.MAV_CMD_SET_MESSAGE_INTERVAL, 32.0, 100_000.0),
+        (mav.MAV_CMD_SET_MESSAGE_INTERVAL, 65.0, 100_000.0),
     }
     assert all(m.target_system == 1 and m.target_component == 1 for m in out.messages)
 
