@@ -74,7 +74,8 @@ def _cmd_status(args: argparse.Namespace) -> int:
             f" (in a row {v.get('fails', 0.0):.0f})\n"
             f"link        heartbeat {v.get('hb_age', 0.0):.1f} s ago  state age "
             f"{v.get('state_age', 0.0):.0f} ms  rejected {v.get('rejects', 0.0):.0f}  "
-            f"bad bytes {v.get('rx_errors', 0.0):.0f}"
+            f"bad bytes {v.get('rx_errors', 0.0):.0f}\n"
+            f"pilot       {'sticks seen (RC_CHANNELS)' if v.get('pilot') else 'no pilot input'}"
         )
     return 0
 
@@ -95,7 +96,13 @@ def add_control(sub: Subparsers) -> Handler:
         add_daemon_target(p)
         add_timeout(p, 5.0, "to wait for the ACK")
         if name == "hold":
-            p.add_argument("--resume", action="store_true", help="continue the held trajectory")
+            how = p.add_mutually_exclusive_group()
+            how.add_argument("--resume", action="store_true", help="continue the held trajectory")
+            how.add_argument(
+                "--here",
+                action="store_true",
+                help="hold the present pose (also after manual flight or a takeover)",
+            )
         add_signing_key(p)
         p.set_defaults(action=name)
     return _cmd_control
@@ -104,7 +111,11 @@ def add_control(sub: Subparsers) -> Handler:
 def _cmd_control(args: argparse.Namespace) -> int:
     from rov_companion.ground.protocol import control_command
 
-    action = "continue" if getattr(args, "resume", False) else args.action
+    action = args.action
+    if getattr(args, "resume", False):
+        action = "continue"
+    elif getattr(args, "here", False):
+        action = "hold-here"
     key = signing_key(args, action)
     ok, text = run_async(
         action,

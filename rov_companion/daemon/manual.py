@@ -202,9 +202,7 @@ class Manual:
             return
         last = self.pilot.last_s
         age = "never" if last is None else f"{now_s - last:.2f} s ago"
-        self.safety.begin_stop(
-            out, f"pilot input stale: last RC_CHANNELS {age}", now_s, fault=True
-        )
+        self.safety.begin_stop(out, f"pilot input stale: last RC_CHANNELS {age}", now_s, fault=True)
 
     def hold_here(self, out: CoreOutput, now_s: float) -> tuple[int, str]:
         """Hold the present pose (from idle, manual, tracking or holding)."""
