@@ -1,8 +1,8 @@
 """The `rov-companion` command line: argument parsing only; the work is in the modules it calls.
 
 Each subcommand's options and handler are in `daemon` (run, web, neutral), `ground` (status,
-start / hold / stop, upload, check, identify) and `lab` (sim, bench, sweep); what they share
-is in `common`.
+start / hold / stop, upload, check, identify, restore) and `lab` (sim, bench, sweep); what
+they share is in `common`.
 """
 
 from __future__ import annotations
@@ -13,7 +13,14 @@ from collections.abc import Sequence
 
 from rov_companion.cli.common import CliError, Handler
 from rov_companion.cli.daemon import add_neutral, add_run, add_web
-from rov_companion.cli.ground import add_check, add_control, add_identify, add_status, add_upload
+from rov_companion.cli.ground import (
+    add_check,
+    add_control,
+    add_identify,
+    add_restore,
+    add_status,
+    add_upload,
+)
 from rov_companion.cli.lab import add_bench, add_sim, add_sweep
 
 
@@ -35,6 +42,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, Handler]]:
         add_sweep,
         add_web,
         add_identify,
+        add_restore,
     ):
         handlers[add.__name__.removeprefix("add_")] = add(sub)
     control = add_control(sub)

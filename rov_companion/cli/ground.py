@@ -361,3 +361,58 @@ def _identify_connect(args: argparse.Namespace) -> int:
         print(f"rov-companion: {result.text}", file=sys.stderr)
         return 1
     return 0
+
+
+def add_restore(sub: Subparsers) -> Handler:
+    p = sub.add_parser(
+        "restore",
+        help="give ArduSub its motor functions back (the daemon stopped, autopilot disarmed)",
+        description="Write back the SERVOn_FUNCTION values the daemon's set-up saved before it "
+        "set passthrough (setup.record_file), then reboot the autopilot, so that the pilot's "
+        "joystick drives the thrusters through ArduSub's own mixer again without the daemon "
+        "(e.g. after it crashed). Refuses, with the reason, while the autopilot is armed or a "
+        "daemon is heard. Exit code 0 restored, 3 refused or failed, 2 could not start.",
+    )
+    p.add_argument("--connect", required=True, help="autopilot endpoint, e.g. tcp:127.0.0.1:5760")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument(
+        "--config",
+        default=str(SHIPPED_SERVICE),
+        help="service configuration YAML whose setup.record_file to read (the shipped one)",
+    )
+    where.add_argument("--record", help="the saved record itself (JSON)")
+    add_timeout(p, 5.0, "to wait for a heartbeat")
+    return _cmd_restore
+
+
+def _cmd_restore(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from rov_companion.ground.restore import RestoreError, restore
+    from rov_companion.mavlink.session_record import read_record
+
+    try:
+        if args.record is not None:
+            path = Path(args.record)
+        else:
+            from rov_companion.daemon.config_files import load_service_config
+            from rov_companion.daemon.strict_yaml import ConfigError
+
+            try:
+                config = load_service_config(args.config)
+            except ConfigError as exc:
+                raise CliError(f"restore: {args.config}: {exc}") from None
+            if config.setup.record_file is None:
+                raise CliError(f"restore: {args.config}: setup.record_file is null: no record")
+            path = config.resolve(config.setup.record_file)
+        record = read_record(path)
+    except RestoreError as exc:
+        raise CliError(f"restore: {exc}") from None
+    try:
+        lines = run_async("restore", restore(args.connect, record, heartbeat_s=args.timeout))
+    except RestoreError as exc:
+        print(f"restore: refused: {exc}", file=sys.stderr)
+        return 3
+    for line in lines:
+        print(line)
+    return 0

@@ -151,6 +151,9 @@ class SetupConfig:
     retry_s: float = 1.0
     attempts: int = 5
     position_report_s: float = 10.0
+    record_file: str | None = "ardusub-outputs.json"
+    """Where the set-up saves the SERVOn_FUNCTION values it changes, before it changes them,
+    for `rov-companion restore` (relative to the service file; null: not saved) [path]."""
 
 
 @dataclass(frozen=True)

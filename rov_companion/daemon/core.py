@@ -51,6 +51,7 @@ from rov_companion.ground.protocol import Mode
 from rov_companion.mavlink.link import MavMessage
 from rov_companion.mavlink.mission import MissionReceiver
 from rov_companion.mavlink.session import VehicleSession
+from rov_companion.mavlink.session_record import OutputsRecord
 from rov_companion.mavlink.session_types import EventKind, SessionEvent, SessionOutput, Severity
 from rov_companion.mavlink.signing import RefusedFrame
 from rov_companion.trajectory.base import Trajectory
@@ -286,6 +287,8 @@ class ServiceCore:
             self._safety.cancel_link_return(out, e.text)
         if e.kind is EventKind.REBOOTED:
             self._loop.forget_clock()
+        if e.kind is EventKind.ORIGINALS:
+            out.record = OutputsRecord(s.target, dict(s.session.originals))
 
 
 def initial_trajectory(config: ServiceConfig) -> Trajectory | None:

@@ -16,6 +16,7 @@ from rov_companion.control.controllers import ControlStep
 from rov_companion.control.estimator import EstimatedState
 from rov_companion.control.thrusters import PWM_NEUTRAL_US
 from rov_companion.mavlink.link import MavMessage
+from rov_companion.mavlink.session_record import OutputsRecord
 from rov_companion.trajectory.base import ReferencePoint
 
 UINT16_MAX = 65535
@@ -64,6 +65,9 @@ class CoreOutput:
     sends: list[Send] = field(default_factory=list)
     logs: list[LogLine] = field(default_factory=list)
     step: StepRecord | None = None
+    # ArduSub's output functions before the set-up changed them: the shell writes them to
+    # `setup.record_file` before it sends anything of this output.
+    record: OutputsRecord | None = None
 
 
 def override_message(

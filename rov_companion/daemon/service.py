@@ -37,6 +37,7 @@ from rov_companion.daemon.outputs import (
 )
 from rov_companion.daemon.strict_yaml import ConfigError
 from rov_companion.mavlink.link import MavlinkCodec, MavlinkLink, MavMessage, open_link
+from rov_companion.mavlink.session_record import write_record
 from rov_companion.mavlink.signing import LinkSigning, RefusedFrame, StreamTable
 from rov_companion.trajectory.validate import TrajectoryError
 
@@ -152,6 +153,15 @@ async def run_service(
     links: dict[str, MavlinkLink] = {}
 
     def dispatch(out: CoreOutput) -> None:
+        if out.record is not None and config.setup.record_file is not None:
+            # Before the PARAM_SETs of the same output go out: a crash right after them
+            # still leaves the record for `rov-companion restore`.
+            path = config.resolve(config.setup.record_file)
+            try:
+                write_record(path, out.record)
+                log.write(LogLine("info", "outputs_recorded", f"output functions saved to {path}"))
+            except OSError as exc:
+                log.write(LogLine("error", "outputs_recorded", f"cannot write {path}: {exc}"))
         tx_ns = 0
         for s in out.sends:
             targets = ("autopilot", "ground") if s.to == "both" else (s.to,)

@@ -39,6 +39,8 @@ class SessionSetup(SessionRequests):
         self._waiting_since_s = 0.0
         self._last_position_report_s = 0.0
         self._last_stream_s: dict[int, float] = {}
+        # SERVOn_FUNCTION values the set-up changed from (ArduSub's own), for a restore.
+        self.originals: dict[str, int] = {}
 
     def _param_names(self) -> list[str]:
         return [p.param_id for p in self.config.passthrough] + [
@@ -157,6 +159,11 @@ class SessionSetup(SessionRequests):
             and abs(rc_time - c.rc_override_time_s) > 1e-3
         ):
             changes.append(("RC_OVERRIDE_TIME", c.rc_override_time_s))
+        originals = {name: round(values[name]) for name, _ in changes if name.endswith("_FUNCTION")}
+        if originals:
+            self.originals = originals
+            listed = ", ".join(f"{k}={v}" for k, v in sorted(originals.items()))
+            self._event(EventKind.ORIGINALS, f"output functions before the set-up: {listed}")
         if changes:
             for name, value in changes:
                 self._set_param(name, value, now_s)

@@ -119,6 +119,8 @@ class EventKind(enum.Enum):
     ARMED = "armed"
     DISARMED = "disarmed"
     COMMAND_FAILED = "command_failed"
+    # The output functions about to be changed (`VehicleSession.originals`): record them.
+    ORIGINALS = "originals"
 
 
 @dataclass(frozen=True)

@@ -237,3 +237,45 @@ def test_hold_here_after_manual_keeps_the_pose_within_5_mm(
     rms = float(np.sqrt(np.mean(err**2)))
     print(f"hold here after manual: position error RMS {rms * 1000:.2f} mm over [10, 20] s")
     assert sel.sum() > 50 and rms <= 0.005
+
+
+def test_restore_after_a_daemon_crash_gives_the_joystick_ardusubs_mixer_again(
+    tmp_path: Path,
+) -> None:
+    with sitl_process(tmp_path, ekf_delay_s=0.5, lockstep=False) as sim:
+        setup = {"set_params": True, "allow_reboot": True, "rc_override_time_s": 1.0}
+        cfg = service_config(tmp_path, sim.port, setup=setup)
+        gcs = Gcs(sim.port)
+        player = JoystickPlayer("127.0.0.1", sim.port, rate_hz=20.0)
+        try:
+            with daemon_process(cfg) as daemon:
+                daemon.wait_for(lambda e: e.get("event") == "vehicle_ready", 60.0, "set-up")
+                record = json.loads((tmp_path / "ardusub-outputs.json").read_text())
+                assert record == {
+                    "autopilot": [1, 1],
+                    "functions": {f"SERVO{n}_FUNCTION": 32 + n for n in range(1, 5)},
+                }
+                daemon.proc.kill()  # a crash: no neutral, no release
+                daemon.proc.wait(5.0)
+            autopilot = f"udpout:127.0.0.1:{sim.port}"
+            gcs.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            player.set(x=600)
+            wait(2.0, gcs)
+            truth = sim.truth()
+            assert servo(truth)[-1].tolist() == [0, 0, 0, 0]  # passthrough: no thrust at all
+            refused = run_cli("restore", "--connect", autopilot, "--config", str(cfg))
+            assert refused.returncode == 3 and "armed" in refused.stderr, refused.stderr
+            gcs.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+            wait(1.0, gcs)
+            done = run_cli("restore", "--connect", autopilot, "--config", str(cfg))
+            assert done.returncode == 0, done.stderr
+            assert "SERVO1_FUNCTION = 33" in done.stdout and "rebooting" in done.stdout
+            wait(1.0, gcs)
+            gcs.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            wait(1.5, gcs)
+            out = servo(sim.truth())[-1].tolist()
+            print(f"after restore, 60 % forward: outputs 1-4 {out}")
+            assert out == list(ARDUSUB_60_FORWARD)
+        finally:
+            player.close()
+            gcs.close()
