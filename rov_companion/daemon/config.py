@@ -201,6 +201,11 @@ class ManualConfig:
     """Stick deflection (share of full stick, from JS_GAIN_DEFAULT) at or below which the
     sticks count as centred: no takeover, neutral thrust [0..1)."""
 
+    engage_mode: ModeName | None = "POSHOLD"
+    """The ArduSub mode a joystick button selects to mean "hold here" (POSHOLD: map a button
+    to k_mode_poshold, BTNn_FUNCTION = 8); seen in the autopilot's HEARTBEAT, the daemon then
+    holds the present pose and asks for setup.mode_on_start again; null: no button [mode]."""
+
     def __post_init__(self) -> None:
         if not 0.0 <= self.dead_band < 1.0:
             raise ValueError("dead_band: must be in [0, 1)")

@@ -72,7 +72,7 @@ class ServiceCore:
         self._modes = Modes(s, self._apply_session)
         self._safety = Safety(s, self._modes, self._apply_session)
         self._loop = ControlLoop(s, self._safety, self._apply_session)
-        self._manual = Manual(s, self._modes, self._safety)
+        self._manual = Manual(s, self._modes, self._safety, self._apply_session)
         self._telemetry = Telemetry(s, lambda: self._manual.pilot_seen)
         self._commands = GroundCommands(
             s, self._modes, self._safety, self._telemetry.status_text, self._manual.hold_here
@@ -287,6 +287,8 @@ class ServiceCore:
             self._safety.cancel_link_return(out, e.text)
         if e.kind is EventKind.REBOOTED:
             self._loop.forget_clock()
+        if e.kind is EventKind.MODE_CHANGED:
+            self._manual.on_autopilot_mode(s.session.custom_mode, now_s, out)
         if e.kind is EventKind.ORIGINALS:
             out.record = OutputsRecord(s.target, dict(s.session.originals))
 

@@ -31,10 +31,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from rov_companion.control.model import ThrusterGeometry
 from rov_companion.control.thrusters import PWM_NEUTRAL_US, ThrusterOutput
+from rov_companion.daemon.config import ARDUSUB_MODES
 from rov_companion.daemon.modes import Modes
 from rov_companion.daemon.outputs import CoreOutput, neutral_pwm
 from rov_companion.daemon.safety import Safety
-from rov_companion.daemon.state import CoreState
+from rov_companion.daemon.state import ApplySession, CoreState
 from rov_companion.ground.protocol import Mode
 from rov_companion.mavlink.link import MavMessage
 from rov_companion.mavlink.session_types import JS_GAIN_PARAM, Severity
@@ -138,8 +139,11 @@ class PilotInput:
 class Manual:
     """The core's manual-flight part: pilot input, takeover, manual overrides, hold here."""
 
-    def __init__(self, s: CoreState, modes: Modes, safety: Safety) -> None:
+    def __init__(
+        self, s: CoreState, modes: Modes, safety: Safety, apply_session: ApplySession
+    ) -> None:
         self.s = s
+        self._apply_session = apply_session
         self.modes = modes
         self.safety = safety
         c = s.config
@@ -203,6 +207,22 @@ class Manual:
         last = self.pilot.last_s
         age = "never" if last is None else f"{now_s - last:.2f} s ago"
         self.safety.begin_stop(out, f"pilot input stale: last RC_CHANNELS {age}", now_s, fault=True)
+
+    def on_autopilot_mode(self, custom_mode: int, now_s: float, out: CoreOutput) -> None:
+        """The autopilot entered `custom_mode`: the engage button (`manual.engage_mode`)
+        pressed while manual or idle -> hold here, and the set-up's mode again."""
+        s = self.s
+        m = s.config.manual
+        if m.engage_mode is None or custom_mode != ARDUSUB_MODES[m.engage_mode]:
+            return
+        if s.mode not in (Mode.MANUAL, Mode.IDLE):
+            return
+        result, text = self.hold_here(out, now_s)
+        if result != mav.MAV_RESULT_ACCEPTED:
+            s.say(out, Severity.WARNING, "engage_refused", f"hold here (button) refused: {text}")
+        back = s.config.setup.mode_on_start
+        if back is not None:
+            self._apply_session(s.session.request_mode(ARDUSUB_MODES[back], now_s), out)
 
     def hold_here(self, out: CoreOutput, now_s: float) -> tuple[int, str]:
         """Hold the present pose (from idle, manual, tracking or holding)."""

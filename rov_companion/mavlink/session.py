@@ -183,6 +183,8 @@ class VehicleSession(SessionSetup):
         self._last_heartbeat_s = now_s
         self.alive = True
         armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+        if self._locked_once and int(msg.custom_mode) != self.custom_mode:
+            self._event(EventKind.MODE_CHANGED, f"autopilot mode {int(msg.custom_mode)}")
         self.custom_mode = int(msg.custom_mode)
         self.system_status = int(msg.system_status)
         if armed != self.armed:

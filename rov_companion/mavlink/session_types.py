@@ -121,6 +121,8 @@ class EventKind(enum.Enum):
     COMMAND_FAILED = "command_failed"
     # The output functions about to be changed (`VehicleSession.originals`): record them.
     ORIGINALS = "originals"
+    # The autopilot's flight mode (HEARTBEAT custom_mode) changed; `custom_mode` is the new one.
+    MODE_CHANGED = "mode_changed"
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,7 @@ from typing import Final
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from pymavlink.dialects.v20.ardupilotmega import MAVLink_message as Message
 
+from sitl.autopilot.buttons import Buttons
 from sitl.autopilot.clock import BootClock, us
 from sitl.autopilot.commands import Commands
 from sitl.autopilot.failsafes import Failsafes
@@ -51,6 +52,7 @@ class ArduSubAutopilot:
         self._rc = RcInputs(self._params)
         self._outputs = ServoOutputs(self._params, self._rc, self._modes, self._motor_test)
         self._failsafes = Failsafes(self._params, self._rc, self._modes, self._motor_test, now_us)
+        self._buttons = Buttons(self._params, self._modes)
         self._telemetry = Telemetry(
             self._config,
             self._clock,
@@ -208,7 +210,7 @@ class ArduSubAutopilot:
         self._rc.on_manual_control(msg, now_us)
         self._failsafes.pilot_heard(now_us)
         self._failsafes.gcs_heard(now_us)
-        return []
+        return self._buttons.update(int(msg.buttons), now_us)
 
     def _on_setup_signing(self, msg: Message, now_us: int, mavlink2: bool) -> list[Message]:
         if self._modes.armed:

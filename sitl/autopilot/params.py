@@ -56,6 +56,8 @@ def _param_table() -> tuple[ParamSpec, ...]:
         ParamSpec("JS_GAIN_MAX", real32, 1.0),
     ]
     specs += [ParamSpec(f"MOT_{n}_DIRECTION", int8, 1.0) for n in range(1, 9)]
+    # Joystick buttons (AP_JSButton): none mapped here unless configured.
+    specs += [ParamSpec(f"BTN{n}_FUNCTION", int8, 0.0) for n in range(16)]
     specs.append(ParamSpec("FRAME_CONFIG", int8, 1.0))  # 1 = vectored (BlueROV2)
     return tuple(specs)
 

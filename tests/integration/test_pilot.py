@@ -38,6 +38,7 @@ pytestmark = pytest.mark.integration
 PERIOD_MS = 100
 # Seen on ArduSub 4.7.0-dev with its motor functions, 60 % forward stick, armed in MANUAL.
 ARDUSUB_60_FORWARD = (1380, 1380, 1620, 1620)
+ENGAGE_BUTTON = 3
 
 
 class Gcs:
@@ -97,7 +98,8 @@ def truth_first(truth: dict[str, Any], since_ms: int, pred: Any) -> int:
 
 @pytest.fixture
 def rig(tmp_path: Path) -> Iterator[tuple[Any, DaemonProcess, Gcs, JoystickPlayer]]:
-    with sitl_process(tmp_path, params=PASSTHROUGH_PARAMS, ekf_delay_s=0.5, lockstep=False) as sim:
+    params = (*PASSTHROUGH_PARAMS, f"BTN{ENGAGE_BUTTON}_FUNCTION=8")  # k_mode_poshold
+    with sitl_process(tmp_path, params=params, ekf_delay_s=0.5, lockstep=False) as sim:
         cfg = service_config(tmp_path, sim.port, setup={"mode_on_start": "ALT_HOLD"})
         with daemon_process(cfg) as daemon:
             gcs = Gcs(sim.port)
@@ -279,3 +281,23 @@ def test_restore_after_a_daemon_crash_gives_the_joystick_ardusubs_mixer_again(
         finally:
             player.close()
             gcs.close()
+
+
+def test_a_joystick_button_mapped_to_poshold_engages_hold_here(
+    rig: tuple[Any, DaemonProcess, Gcs, JoystickPlayer],
+) -> None:
+    _, daemon, gcs, player = rig
+    arm(gcs, daemon)
+    player.set(y=400)
+    daemon.wait_mode("manual", 10.0)
+    wait(1.0, gcs)
+    player.set(y=0, buttons=1 << ENGAGE_BUTTON)
+    record = daemon.wait_mode("holding", 5.0)
+    assert "hold here" in record["msg"]
+    player.set(buttons=0)
+    # The daemon asks for its set-up mode (ALT_HOLD, 2) again: ArduSub holds depth.
+    daemon.wait_for(lambda e: e.get("msg") == "autopilot mode 2", 5.0, "ALT_HOLD again")
+    wait(2.0, gcs)
+    status = json.loads(run_cli("status", "--connect", f"udpout:127.0.0.1:{daemon.ground_port}",
+                                "--json").stdout)  # fmt: skip
+    assert status["mode"] == "holding"

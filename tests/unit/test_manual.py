@@ -237,3 +237,38 @@ def test_status_and_telemetry_say_whether_pilot_input_is_seen() -> None:
     loop.run(1.0)
     assert loop.core.telemetry_values(loop.now_s)["pilot"] == 0.0
     assert "pilot=none" in loop.core.status_text()
+
+
+def test_the_engage_button_holds_here_and_asks_for_the_set_up_mode_again() -> None:
+    loop = PilotLoop()
+    loop.ready()
+    loop.arm()
+    loop.stick(forward=0.6)
+    loop.run(0.3)
+    loop.stick()
+    assert loop.core.mode is Mode.MANUAL
+    n = len(loop.to_autopilot)
+    loop.ardusub.custom_mode = 16  # a button mapped to k_mode_poshold was pressed
+    loop.until(lambda: loop.core.mode is Mode.HOLDING, 1.5, "hold here from the button")
+    asked = [
+        m
+        for _, m in loop.to_autopilot[n:]
+        if m.get_type() == "COMMAND_LONG" and m.command == mav.MAV_CMD_DO_SET_MODE
+    ]
+    assert asked and asked[0].param2 == 2.0  # ALT_HOLD, setup.mode_on_start
+    # Tracking or holding already: the button changes nothing of the daemon's.
+    loop.ardusub.custom_mode = 2
+    loop.run(1.1)
+    loop.ardusub.custom_mode = 16
+    loop.run(1.1)
+    assert loop.core.mode is Mode.HOLDING
+
+
+def test_the_engage_button_disarmed_is_refused_with_the_reason() -> None:
+    loop = PilotLoop()
+    loop.ready()
+    loop.ardusub.custom_mode = 16
+    loop.run(1.1)
+    texts = [str(m.text) for _, m in loop.to_autopilot if m.get_type() == "STATUSTEXT"]
+    assert "hold here (button) refused: autopilot not armed" in texts
+    assert loop.core.mode is Mode.IDLE

@@ -41,6 +41,7 @@ class FakeArduSub:
     drop_requests: int = 0
     ack_results: dict[int, int] = field(default_factory=dict)
     armed: bool = False
+    custom_mode: int = 2  # ALT_HOLD
     boot_ms: int = 30_000
     streaming: bool = False
     rebooted: int = 0
@@ -63,7 +64,12 @@ class FakeArduSub:
         )
         return self.frame(
             mav.MAVLink_heartbeat_message(
-                mav.MAV_TYPE_SUBMARINE, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, base, 2, 3, 3
+                mav.MAV_TYPE_SUBMARINE,
+                mav.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                base,
+                self.custom_mode,
+                3,
+                3,
             ),
             src,
         )

@@ -87,3 +87,26 @@ def test_sticks_out_of_range_are_refused_by_the_player() -> None:
         Sticks(z=-1)
     msg = manual_control(Sticks(x=600, buttons=0b100))
     assert (msg.target, msg.x, msg.y, msg.z, msg.r, msg.buttons) == (1, 600, 0, 500, 0, 4)
+
+
+def test_a_button_mapped_to_poshold_changes_the_mode_on_the_press_only() -> None:
+    b = Bench(ekf_delay_s=0.0, BTN3_FUNCTION=8)  # k_mode_poshold
+    b.run(0.1)
+    b.send(manual_control(Sticks(buttons=1 << 3)))
+    assert b.ap.mode == MODES["POSHOLD"]
+    b.command(mavlink.MAV_CMD_DO_SET_MODE, 1, MODES["ALT_HOLD"])
+    b.send(manual_control(Sticks(buttons=1 << 3)))  # still held: no new press
+    assert b.ap.mode == MODES["ALT_HOLD"]
+    b.send(manual_control(Sticks()))
+    b.send(manual_control(Sticks(buttons=1 << 3)))
+    assert b.ap.mode == MODES["POSHOLD"]
+    b.send(manual_control(Sticks(buttons=1 << 5)))  # BTN5 unmapped: nothing
+    assert b.ap.mode == MODES["POSHOLD"]
+
+
+def test_arm_and_disarm_buttons() -> None:
+    b = Bench(BTN0_FUNCTION=3, BTN1_FUNCTION=4)
+    b.send(manual_control(Sticks(buttons=1)))
+    assert b.ap.armed
+    b.send(manual_control(Sticks(buttons=2)))
+    assert not b.ap.armed
