@@ -40,7 +40,7 @@ MESSAGES_KEPT = 100
 # A status summary is asked for this often, and soon after any other message.
 STATUS_EVERY_S = 10.0
 STATUS_AFTER_TEXT_S = 0.2
-_MODE_TEXT = re.compile(r"^mode (idle|tracking|holding|stopping): ")
+_MODE_TEXT = re.compile(r"^mode (idle|tracking|holding|stopping|identifying|manual): ")
 
 
 def _severity_name(value: int) -> str:

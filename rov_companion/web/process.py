@@ -91,6 +91,11 @@ async def serve(
         (config.identity.system_id, config.identity.component_id),
         token,
         config.signing_key(),
+        restore_from=(
+            None
+            if config.setup.record_file is None
+            else (config.autopilot.endpoint, config.resolve(config.setup.record_file))
+        ),
     )
     runner = web.AppRunner(page.app(), access_log=None, shutdown_timeout=1.0)
     await runner.setup()

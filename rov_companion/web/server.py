@@ -15,7 +15,9 @@ Routes (relative to the page, so that it also works behind BlueOS's /extension/<
     GET  /api                the routes, as JSON
     GET  /api/state          the daemon's state, with the plot history (JSON)
     GET  /api/events         the same as server-sent events: once a second and on each change
-    POST /api/command/NAME   start | hold | continue | stop       (token required)
+    POST /api/command/NAME   start | hold | hold-here | continue | stop  (token required)
+    POST /api/restore        ArduSub's motor functions back, reboot (token required;
+                             `rov_companion.ground.restore`, on the autopilot endpoint)
     POST /api/upload         multipart field "file": a trajectory  (token required)
 
 Commands and uploads need ``Authorization: Bearer TOKEN``; without it, or with another one,
@@ -39,7 +41,9 @@ from aiohttp import BodyPartReader, web
 
 from rov_companion.ground import upload
 from rov_companion.ground.protocol import CONTROL_COMMANDS, control_command, tool_signing
+from rov_companion.ground.restore import RestoreError, restore
 from rov_companion.mavlink.link import parse_endpoint
+from rov_companion.mavlink.session_record import read_record
 from rov_companion.trajectory.validate import TrajectoryError
 from rov_companion.web.monitor import DaemonLink
 
@@ -89,8 +93,11 @@ class WebPage:
         token: str,
         signing_key: bytes | None,
         clock: Callable[[], float] = time.time,
+        restore_from: tuple[str, Path] | None = None,
     ) -> None:
         self.endpoint = daemon_endpoint
+        # The autopilot endpoint and the set-up's record, for api/restore.
+        self._restore_from = restore_from
         self.daemon = daemon
         self._token = token.encode()
         self._key = signing_key
@@ -113,6 +120,7 @@ class WebPage:
         app.router.add_get("/api/events", self._events)
         app.router.add_post("/api/command/{action}", self._command)
         app.router.add_post("/api/upload", self._upload)
+        app.router.add_post("/api/restore", self._restore)
         app.cleanup_ctx.append(self._link_task)
         return app
 
@@ -207,6 +215,19 @@ class WebPage:
             return await control_command(
                 self.endpoint, action, self.daemon, COMMAND_TIMEOUT_S, signing_key=self._key
             )
+
+        return await self._guarded(request, work)
+
+    async def _restore(self, request: web.Request) -> web.Response:
+        async def work() -> tuple[bool, str]:
+            if self._restore_from is None:
+                return False, "restore: no record (setup.record_file is null)"
+            endpoint, path = self._restore_from
+            try:
+                lines = await restore(endpoint, read_record(path))
+            except (RestoreError, OSError, ValueError) as exc:
+                return False, f"restore refused: {exc}"
+            return True, "; ".join(lines)
 
         return await self._guarded(request, work)
 

@@ -32,6 +32,7 @@ from rov_companion.lab.sim_mavlink import (
     sitl_process,
 )
 from tests.integration.test_service_e2e import PASSTHROUGH_PARAMS, service_config, servo
+from tests.webstack import web_stack
 
 pytestmark = pytest.mark.integration
 
@@ -301,3 +302,31 @@ def test_a_joystick_button_mapped_to_poshold_engages_hold_here(
     status = json.loads(run_cli("status", "--connect", f"udpout:127.0.0.1:{daemon.ground_port}",
                                 "--json").stdout)  # fmt: skip
     assert status["mode"] == "holding"
+
+
+def test_the_web_page_shows_manual_and_pilot_input_and_offers_hold_here_and_restore(
+    tmp_path: Path,
+) -> None:
+    with web_stack(tmp_path / "stack") as stack:
+        stack.daemon.wait_for(lambda e: e.get("event") == "vehicle_ready", 30.0, "ready")
+        gcs = Gcs(stack.sitl.port)
+        try:
+            with JoystickPlayer("127.0.0.1", stack.sitl.port) as player:
+                arm(gcs, stack.daemon)
+                player.set(x=400)
+                stack.daemon.wait_mode("manual", 10.0)
+                wait(2.5, gcs)
+                status, state = stack.http("GET", "api/state")
+                assert status == 200 and state["mode"] == "manual"
+                assert state["values"]["pilot"] == 1.0
+                player.centre()
+                wait(0.5, gcs)
+                status, answer = stack.http("POST", "api/command/hold-here", token=stack.token)
+                assert status == 200 and answer == {"ok": True, "text": "hold-here: accepted"}
+                stack.daemon.wait_mode("holding", 5.0)
+                # No record (passthrough was set before the daemon came): refused, saying why.
+                status, answer = stack.http("POST", "api/restore", token=stack.token)
+                assert status == 200 and not answer["ok"]
+                assert "ardusub-outputs.json" in answer["text"], answer
+        finally:
+            gcs.close()

@@ -149,3 +149,13 @@ def test_the_page_prepares_files_with_the_upload_tools_defaults() -> None:
     args = parser.parse_args(["upload", "f.yaml", "--connect", "udpout:127.0.0.1:14771"])
     cli = FileOptions(args.speed, args.origin, args.sample_period, args.max_speed)
     assert cli == FileOptions()
+
+
+def test_manual_and_identifying_mode_texts_show_at_once() -> None:
+    view = DaemonView(DAEMON)
+    view.handle(framed(heartbeat(Mode.TRACKING)), 1.0)
+    (text,) = status_texts("mode manual: pilot took over from tracking", 8)
+    view.handle(framed(text), 1.2)
+    assert (view.mode, view.mode_since_s) == ("manual", 1.2)
+    view.handle(framed(heartbeat(Mode.MANUAL)), 2.0)
+    assert view.mode == "manual" and view.mode_since_s == 1.2

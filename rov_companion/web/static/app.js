@@ -7,6 +7,7 @@ const HISTORY = 900;
 const COLORS = ["#2b6cb0", "#dd6b20", "#38a169"];
 const HEALTH = [
   ["ready", "vehicle ready", (v) => (v ? "yes" : "no")],
+  ["pilot", "pilot input (sticks)", (v) => (v ? "seen" : "none")],
   ["solve_ms", "QP solve [ms]", (v) => v.toFixed(2)],
   ["fails", "fallbacks in a row", (v) => v.toFixed(0)],
   ["fallbacks", "fallbacks since start", (v) => v.toFixed(0)],
@@ -178,9 +179,14 @@ async function post(url, body) {
 }
 
 function initCommands() {
-  for (const name of ["start", "hold", "continue", "stop"]) {
+  for (const name of ["start", "hold", "hold-here", "continue", "stop"]) {
     $(name).addEventListener("click", () => post("api/command/" + name, null));
   }
+  $("restore").addEventListener("click", () => {
+    if (window.confirm("Give ArduSub its motor functions back and reboot the autopilot?")) {
+      post("api/restore", null);
+    }
+  });
   $("upload").addEventListener("click", () => {
     const file = $("file").files[0];
     if (!file) { say(false, "choose a trajectory file first"); return; }
