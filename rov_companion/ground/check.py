@@ -15,9 +15,12 @@ nothing: no parameter writes, no arming, no overrides, no rate requests) into an
     ATTITUDE rate    the rate achieved (not asked for) against the controller's
     position         LOCAL_POSITION_NED streamed: rate and age
     signing          MAVLink 2 signing on the autopilot link, against the configuration
+    pilot input      the sticks in RC_CHANNELS (channels 4-6): a joystick that can take over
+    daemon           the daemon's mode, from its HEARTBEAT on this link, if it is heard
 
 FAIL is what makes the daemon refuse, or its overrides go nowhere; WARN is what it works
-around (it asks for the rates and waits for a position) or a risk to know of. Exit code
+around (it asks for the rates and waits for a position) or a risk to know of; pilot input and
+daemon are reported (OK) for the operator to read. Exit code
 (`exit_code`): 0 all OK, 1 warnings only, 3 at least one FAIL.
 """
 
@@ -31,6 +34,7 @@ from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from rov_companion.ground.protocol import Mode
 from rov_companion.mavlink.session_types import GCS_SYSID_PARAMS, Passthrough, function_name
 
 if TYPE_CHECKING:
@@ -80,6 +84,7 @@ class Expectations:
     max_rc_override_time_s: float = 1.0
     signing_key: bool = False
     require_autopilot_signing: bool = False
+    daemon: tuple[int, int] = (255, 191)
 
     def param_names(self) -> tuple[str, ...]:
         """The parameters to read (SYSID_MYGCS only if MAV_GCS_SYSID does not exist)."""
@@ -118,6 +123,8 @@ class Observation:
     frames_signed: int = 0  # frames that carried a signature
     frames_verified: int = 0  # of those, verified with the configured key
     frames_refused: int = 0  # refused by the signing checks (wrong key, replay)
+    pilot_rc_us: tuple[int, int, int] | None = None  # last RC_CHANNELS ch 4, 5, 6 [us]
+    daemon_mode: int | None = None  # the daemon's HEARTBEAT custom_mode, if heard
 
 
 def expectations(config: ServiceConfig) -> Expectations:
@@ -131,6 +138,7 @@ def expectations(config: ServiceConfig) -> Expectations:
         max_rc_override_time_s=config.setup.max_rc_override_time_s,
         signing_key=config.signing.key_file is not None,
         require_autopilot_signing=config.signing.require_autopilot,
+        daemon=(config.identity.system_id, config.identity.component_id),
     )
 
 
@@ -163,8 +171,35 @@ def evaluate(obs: Observation, exp: Expectations) -> list[Item]:
         _rate(obs.streams.get("ATTITUDE", Stream()), exp),
         _position(obs.streams.get("LOCAL_POSITION_NED", Stream()), exp),
         _signing(obs, exp),
+        _pilot(obs.pilot_rc_us),
+        _daemon(obs.daemon_mode),
     ]
     return items
+
+
+def _pilot(rc_us: tuple[int, int, int] | None) -> Item:
+    if rc_us is None:
+        return Item("pilot input", Level.OK, "no RC_CHANNELS heard (the daemon asks for it)")
+    yaw, forward, lateral = rc_us
+    if not any(rc_us):
+        return Item(
+            "pilot input",
+            Level.OK,
+            "none: RC_CHANNELS 4-6 are 0 (no joystick on the link; nobody can take over)",
+        )
+    return Item(
+        "pilot input", Level.OK, f"sticks seen: yaw {yaw}, forward {forward}, lateral {lateral} us"
+    )
+
+
+def _daemon(mode: int | None) -> Item:
+    if mode is None:
+        return Item("daemon", Level.OK, "not heard on this link")
+    try:
+        name = Mode(mode).name.lower()
+    except ValueError:
+        name = f"mode {mode}"
+    return Item("daemon", Level.OK, f"heard: {name}")
 
 
 def _vehicle(hb: Mapping[str, int]) -> Item:

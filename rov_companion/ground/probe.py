@@ -38,6 +38,8 @@ class _Seen:
     frames: int = 0
     signed: int = 0
     verified: int = 0
+    pilot_rc_us: tuple[int, int, int] | None = None
+    daemon_mode: int | None = None
 
 
 def _stream(arrivals_s: list[float], since_s: float, end_s: float) -> Stream:
@@ -80,7 +82,10 @@ async def observe(
     seen = _Seen()
 
     def on_message(m: MavMessage, rx_ns: int) -> None:
-        if (m.get_srcSystem(), m.get_srcComponent()) != target:
+        src = (m.get_srcSystem(), m.get_srcComponent())
+        if src == expected.daemon and m.get_type() == "HEARTBEAT":
+            seen.daemon_mode = int(m.custom_mode)
+        if src != target:
             return
         seen.frames += 1
         buf = m.get_msgbuf()
@@ -98,6 +103,8 @@ async def observe(
             seen.params[str(m.param_id)] = float(m.param_value)
         elif kind == "AUTOPILOT_VERSION":
             seen.version = int(m.flight_sw_version)
+        elif kind == "RC_CHANNELS":
+            seen.pilot_rc_us = (int(m.chan4_raw), int(m.chan5_raw), int(m.chan6_raw))
 
     signing = None if signing_key is None else LinkSigning(signing_key, 0, require_signed=False)
     codec = MavlinkCodec(*source, signing=signing)
@@ -141,4 +148,6 @@ async def observe(
         frames_signed=seen.signed,
         frames_verified=seen.verified,
         frames_refused=codec.refused,
+        pilot_rc_us=seen.pilot_rc_us,
+        daemon_mode=seen.daemon_mode,
     )

@@ -126,7 +126,11 @@ def test_idle_daemon_flies_a_60_percent_forward_stick_and_release_is_neutral(
     wait(1.0, gcs)
     player.set(x=600)
     daemon.wait_mode("manual", 10.0)
-    wait(4.0, gcs)
+    wait(1.0, gcs)
+    checked = run_cli("check", "--connect", f"udpout:127.0.0.1:{sim.port}", "--json")
+    pilot = {i["name"]: i for i in json.loads(checked.stdout)["items"]}["pilot input"]
+    assert pilot["found"] == "sticks seen: yaw 1500, forward 1620, lateral 1500 us"
+    wait(3.0, gcs)
     held_ms = gcs.rc[-1][0]  # the stick still held
     player.centre()
     wait(1.5, gcs)

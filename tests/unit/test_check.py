@@ -53,7 +53,7 @@ def test_a_vehicle_set_up_for_the_daemon_is_all_ok() -> None:
     items = evaluate(GOOD, EXPECTED)
     assert [i.level for i in items] == [Level.OK] * len(items)
     assert exit_code(items) == EXIT_OK
-    assert len(items) == 12  # 10 points and one per output
+    assert len(items) == 14  # 12 points and one per output
     assert _by_name(items)["firmware"].found == "ArduSub 4.1.2 (official)"
 
 
@@ -127,5 +127,19 @@ def test_text_report_puts_each_fix_under_its_line() -> None:
     text = format_text(items, "header").splitlines()
     fail = next(k for k, line in enumerate(text) if line.startswith("FAIL"))
     assert "SERVO1_FUNCTION" in text[fail] and "fix: set SERVO1_FUNCTION = 61" in text[fail + 1]
-    assert text[-1] == "11 OK, 0 WARN, 1 FAIL"
+    assert text[-1] == "13 OK, 0 WARN, 1 FAIL"
     assert firmware_text((4 << 24) | (7 << 16)) == "4.7.0 (dev)"
+
+
+def test_pilot_input_and_the_daemons_mode_are_reported() -> None:
+    items = _by_name(evaluate(GOOD, EXPECTED))
+    assert items["pilot input"].found.startswith("no RC_CHANNELS")
+    assert items["daemon"].found == "not heard on this link"
+    seen = dataclasses.replace(GOOD, pilot_rc_us=(1500, 1620, 1500), daemon_mode=5)
+    items = _by_name(evaluate(seen, EXPECTED))
+    assert items["pilot input"].found == "sticks seen: yaw 1500, forward 1620, lateral 1500 us"
+    assert items["daemon"].found == "heard: manual"
+    none = dataclasses.replace(GOOD, pilot_rc_us=(0, 0, 0), daemon_mode=42)
+    items = _by_name(evaluate(none, EXPECTED))
+    assert "no joystick" in items["pilot input"].found
+    assert items["daemon"].found == "heard: mode 42"
