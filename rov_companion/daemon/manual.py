@@ -176,6 +176,7 @@ class Manual:
         was = s.mode
         a = self.pilot.axes
         sticks = f"forward {a.forward:+.2f}, lateral {a.lateral:+.2f}, yaw {a.yaw:+.2f}"
+        self._warn_held_sticks(out)
         if was is Mode.IDLE:
             if not s.session.ready:
                 return
@@ -191,6 +192,15 @@ class Manual:
             f"pilot took over from {was.name.lower()} ({sticks}): manual until engaged again",
         )
         s.set_mode(out, Mode.MANUAL, f"pilot took over from {was.name.lower()}")
+
+    def _warn_held_sticks(self, out: CoreOutput) -> None:
+        """RC_OVERRIDE_TIME -1: ArduSub keeps a lost joystick's last sticks, and the daemon's
+        own overrides keep its pilot-input failsafe from acting; say so on each entry."""
+        s = self.s
+        if s.session.found.get("RC_OVERRIDE_TIME", 0.0) < 0.0:
+            s.say(out, Severity.WARNING, "manual_hazard",
+                  "RC_OVERRIDE_TIME is -1: if the joystick is lost, its last sticks stay in "
+                  "RC_CHANNELS and are flown; stop with rov-companion stop")  # fmt: skip
 
     def _fly(self, out: CoreOutput) -> None:
         s = self.s

@@ -272,3 +272,14 @@ def test_the_engage_button_disarmed_is_refused_with_the_reason() -> None:
     texts = [str(m.text) for _, m in loop.to_autopilot if m.get_type() == "STATUSTEXT"]
     assert "hold here (button) refused: autopilot not armed" in texts
     assert loop.core.mode is Mode.IDLE
+
+
+def test_entering_manual_with_overrides_held_forever_warns() -> None:
+    loop = PilotLoop()
+    loop.ardusub.params["RC_OVERRIDE_TIME"] = -1.0
+    loop.ready()
+    loop.stick(forward=0.6)
+    loop.run(0.3)
+    assert loop.core.mode is Mode.MANUAL
+    texts = [str(m.text) for _, m in loop.to_autopilot if m.get_type() == "STATUSTEXT"]
+    assert any(t.startswith("RC_OVERRIDE_TIME is -1: if the joystick is lost") for t in texts)
