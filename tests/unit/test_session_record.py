@@ -65,3 +65,26 @@ def test_a_damaged_record_is_refused_with_the_reason(tmp_path: Path, text: str, 
 def test_a_missing_record_names_the_file(tmp_path: Path) -> None:
     with pytest.raises(RestoreError, match=r"nothing\.json"):
         read_record(tmp_path / "nothing.json")
+
+
+def test_the_core_hands_the_record_to_its_shell_with_the_writes() -> None:
+    from tests.unit.test_service_core import Loop, service_config
+
+    records = []
+
+    class Recording(Loop):
+        def take(self, out):  # type: ignore[no-untyped-def]
+            if out.record is not None:
+                kinds = [s.msg.get_type() for s in out.sends]
+                records.append((out.record, kinds))
+            return super().take(out)
+
+    ardusub = FakeArduSub()
+    ardusub.params["SERVO2_FUNCTION"] = 34.0
+    loop = Recording(
+        service_config(setup={"set_params": True, "allow_reboot": True}), None, ardusub
+    )
+    loop.run(3.0)
+    ((record, kinds),) = records
+    assert record == OutputsRecord((1, 1), {"SERVO2_FUNCTION": 34})
+    assert "PARAM_SET" in kinds  # the shell writes the record before it sends these
