@@ -189,6 +189,9 @@ class SetupConfig:
     """How many times a set-up request is sent before the daemon gives up and says so."""
     position_report_s: float = 10.0
     """While waiting for the autopilot's position, say so this often [s]."""
+    record_file: str | None = "ardusub-outputs.json"
+    """Where the set-up saves the SERVOn_FUNCTION values it changes, before it changes them,
+    for `rov-companion restore` (relative to the service file; null: not saved) [path]."""
 
 
 @dataclass(frozen=True)
@@ -234,6 +237,27 @@ class SafetyConfig:
     the point where tracking stopped, or `resume` along the trajectory."""
     link_return_window_s: float = 10.0
     """on_link_return acts only when the link comes back within this long of the loss [s]."""
+
+
+@dataclass(frozen=True)
+class ManualConfig:
+    """Manual flight through the daemon (`rov_companion.daemon.manual`)."""
+
+    enabled: bool = True
+    """Fly the horizontal thrusters from the pilot's sticks (RC_CHANNELS) when not tracking,
+    and let a stick take over from tracking, holding or identifying [bool]."""
+    dead_band: float = 0.1
+    """Stick deflection (share of full stick, from JS_GAIN_DEFAULT) at or below which the
+    sticks count as centred: no takeover, neutral thrust [0..1)."""
+
+    engage_mode: ModeName | None = "POSHOLD"
+    """The ArduSub mode a joystick button selects to mean "hold here" (POSHOLD: map a button
+    to k_mode_poshold, BTNn_FUNCTION = 8); seen in the autopilot's HEARTBEAT, the daemon then
+    holds the present pose and asks for setup.mode_on_start again; null: no button [mode]."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.dead_band < 1.0:
+            raise ValueError("dead_band: must be in [0, 1)")
 
 
 TrajectorySpec = Circle | FigureEight | Line | Hold
@@ -364,6 +388,8 @@ class ServiceConfig:
     """The control loop: controller, period, priority."""
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     """Limits that send the thrusters to neutral, and what happens when a lost link returns."""
+    manual: ManualConfig = field(default_factory=ManualConfig)
+    """Manual flight from the pilot's sticks, and the pilot's takeover."""
     guard: GuardConfig = field(default_factory=GuardConfig)
     """The loop guard: stops a loop that is not tracking (rov_companion/control/guard.py)."""
     identify: IdentifyConfig = field(default_factory=IdentifyConfig)

@@ -15,8 +15,10 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from rov_companion.mavlink.session_requests import Params, SessionRequests
 from rov_companion.mavlink.session_types import (
     GCS_SYSID_PARAMS,
+    JS_GAIN_PARAM,
     MSG_ID_ATTITUDE,
     MSG_ID_LOCAL_POSITION_NED,
+    MSG_ID_RC_CHANNELS,
     EventKind,
     Phase,
     SessionConfig,
@@ -37,6 +39,8 @@ class SessionSetup(SessionRequests):
         self._waiting_since_s = 0.0
         self._last_position_report_s = 0.0
         self._last_stream_s: dict[int, float] = {}
+        # SERVOn_FUNCTION values the set-up changed from (ArduSub's own), for a restore.
+        self.originals: dict[str, int] = {}
 
     def _param_names(self) -> list[str]:
         return [p.param_id for p in self.config.passthrough] + [
@@ -49,6 +53,8 @@ class SessionSetup(SessionRequests):
         self.refusal = None
         self._params = Params()
         self._param_sets.clear()
+        # Read again once configured; a read left over must not hold the set-up up.
+        self._param_reads.pop(JS_GAIN_PARAM, None)
         self._needs_reboot = []
         self._position_seen_s = None
         self._request_rates(now_s)
@@ -60,6 +66,8 @@ class SessionSetup(SessionRequests):
         for msg_id, label in (
             (MSG_ID_ATTITUDE, "ATTITUDE"),
             (MSG_ID_LOCAL_POSITION_NED, "LOCAL_POSITION_NED"),
+            # The pilot's sticks, once a period: manual flight and takeover.
+            (MSG_ID_RC_CHANNELS, "RC_CHANNELS"),
         ):
             self._command(
                 mav.MAV_CMD_SET_MESSAGE_INTERVAL,
@@ -76,7 +84,11 @@ class SessionSetup(SessionRequests):
                     self.config.target_system, self.config.target_component, stream, hz, 1
                 )
             )
-        self._last_stream_s = {MSG_ID_ATTITUDE: now_s, MSG_ID_LOCAL_POSITION_NED: now_s}
+        self._last_stream_s = {
+            MSG_ID_ATTITUDE: now_s,
+            MSG_ID_LOCAL_POSITION_NED: now_s,
+            MSG_ID_RC_CHANNELS: now_s,
+        }
 
     def _refresh_quiet_streams(self, now_s: float) -> None:
         quiet = [
@@ -147,6 +159,11 @@ class SessionSetup(SessionRequests):
             and abs(rc_time - c.rc_override_time_s) > 1e-3
         ):
             changes.append(("RC_OVERRIDE_TIME", c.rc_override_time_s))
+        originals = {name: round(values[name]) for name, _ in changes if name.endswith("_FUNCTION")}
+        if originals:
+            self.originals = originals
+            listed = ", ".join(f"{k}={v}" for k, v in sorted(originals.items()))
+            self._event(EventKind.ORIGINALS, f"output functions before the set-up: {listed}")
         if changes:
             for name, value in changes:
                 self._set_param(name, value, now_s)
@@ -226,6 +243,8 @@ class SessionSetup(SessionRequests):
     def _configured(self, now_s: float) -> None:
         outputs = ", ".join(f"{p.param_id}={p.function}" for p in self.config.passthrough)
         self._event(EventKind.PARAM, f"passthrough ok: {outputs}")
+        # The pilot's stick scale (`rov_companion.daemon.manual`): read, waited for by nothing.
+        self._read_param(JS_GAIN_PARAM, now_s)
         if self._position_seen_s is not None:
             self.phase = Phase.READY
             self._event(EventKind.READY, "position estimate available: ready")
