@@ -121,6 +121,9 @@ class VehicleSession(SessionSetup):
             self._on_param(msg, now_s)
         elif kind in TIMED_MESSAGES:
             sample = self._on_timed(msg, now_s)
+        elif kind == "RC_CHANNELS":
+            # Not used for the clock: only that the stream runs (`_refresh_quiet_streams`).
+            self._last_stream_s[msg.get_msgId()] = now_s
         if self.phase is Phase.CONFIGURING:
             self._advance_configuration(now_s)
         return self._out(sample)
@@ -180,6 +183,8 @@ class VehicleSession(SessionSetup):
         self._last_heartbeat_s = now_s
         self.alive = True
         armed = bool(msg.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+        if self._locked_once and int(msg.custom_mode) != self.custom_mode:
+            self._event(EventKind.MODE_CHANGED, f"autopilot mode {int(msg.custom_mode)}")
         self.custom_mode = int(msg.custom_mode)
         self.system_status = int(msg.system_status)
         if armed != self.armed:
