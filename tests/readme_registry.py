@@ -60,15 +60,28 @@ T200_SHEET = "a T200 data sheet's name (its supply voltage)"
 EQ = "an equation or figure number of the paper"
 MM = 1e3  # a figure in mm of a test's bound in m
 # Checked bands (tests/readme_bands.py) shared by several figures.
-P50_ITERATIONS = Band("23-27", "r['osqp_iterations_p50']")
-QP_SAMPLE = Band("= 60", "r['qp_sample_size']")
+QP_SAMPLE = Band("= 60", "osqp['qp_sample_size']")
 TIMED = (
     "a target for this shared, loaded 2-core machine, not a band of the figure: the step time"
     " moves with the load; the test takes the best of up to three runs, the benchmark prints it"
 )
-STEP_P50 = Band("<= 2", "TIMING_TARGETS['step_time_p50_ms']", reason=TIMED)
-STEP_P99 = Band("<= 20", "TIMING_TARGETS['step_time_p99_ms']", reason=TIMED)
-STEP_MAX = Band("<= 100", "TIMING_TARGETS['step_time_max_ms']", reason=TIMED + "; = the period")
+STEP_P50 = Band("<= 2", "TIMING_TARGETS['step_time_ms_p50']", reason=TIMED)
+STEP_P99 = Band("<= 20", "TIMING_TARGETS['step_time_ms_p99']", reason=TIMED)
+STEP_MAX = Band("<= 100", "TIMING_TARGETS['step_time_ms_max']", reason=TIMED + "; = the period")
+STEP_P50_TARGET = Band("<= 2", "TIMING_TARGETS['step_time_ms_p50']")
+STEP_P99_TARGET = Band("<= 20", "TIMING_TARGETS['step_time_ms_p99']")
+STEP_MAX_TARGET = Band("<= 100", "TIMING_TARGETS['step_time_ms_max']")
+ACTIVE_SET = "a bound on DAQP's active-set changes, which are 1-2 on every scenario"
+CLARABEL_DAQP = Band(
+    "<= 1e-6",
+    "daqp['first_input_vs_clarabel_max_n']",
+    reason="the requirement on agreement, far above what DAQP reaches",
+)
+CLARABEL_OSQP = Band(
+    "<= 1e-2",
+    "osqp['first_input_vs_clarabel_max_n']",
+    reason="OSQP stops at its 1e-5 tolerance; its polish does not always succeed",
+)
 PERCENT = 100.0  # a figure in % of a test's bound as a fraction
 FOREIGN_RMS = Band("2.7-5.1", "dob['pos_err_rms_m']", MM)
 FOREIGN_YAW = Band("0.08-0.16", "np.degrees(dob['yaw_err_rms_rad'])")
@@ -334,53 +347,160 @@ FIGURES: tuple[Figure, ...] = (
         (DOB_MAX, DOB_MAX, DOB_YAW, DOB_YAW),
     ),
     # Benchmark
-    held("over the {1200} steps of the paper scenario", BENCH, (Band("= 1200", "r['steps']"),)),
+    held("over the {1200} steps of the paper's circle", BENCH, (Band("= 1200", "s['steps']"),)),
+    held("On a sample of {60} QPs of each solver", BENCH, (QP_SAMPLE,)),
     name("(interior point, tolerance {1e-10})", "a setting of rov_companion/lab/bench.py"),
-    name("(x86_64, {2} cores,", "the machine"),
-    held(
-        "| {0.56} ms / {0.97} ms / {5.53} ms | p50 <= {2} ms, p99 <= {20} ms,"
-        " max <= {100} ms (the period) |",
-        BENCH,
-        (STEP_P50, STEP_P99, STEP_MAX, None, None, None),
+    name("x86_64, {2} cores, shared with other work, load average {9.5}):", "the machine"),
+    *(
+        held(
+            f"| {scenario} | daqp | {{{p50}}} / {{{p99}}} / {{{mx}}} | {{{q50}}} / {{{q99}}} |"
+            f" {{{i50}}} / {{{i99}}} / {{{imax}}} |",
+            BENCH,
+            (
+                *(STEP_P50, STEP_P99, STEP_MAX),
+                *("printed: the test checks no QP solve time",) * 2,
+                Band("<= 2", "daqp['iterations_p50']", reason=ACTIVE_SET),
+                Band("<= 5", "daqp['iterations_p99']", reason=ACTIVE_SET),
+                "printed, not held",
+            ),
+        )
+        for scenario, p50, p99, mx, q50, q99, i50, i99, imax in (
+            ("paper's model", "0.271", "0.374", "0.60", "0.139", "0.187", "1", "1", "12"),
+            ("BlueROV2 model", "0.274", "0.508", "1.12", "0.140", "0.244", "1", "1", "17"),
+            ("recorded flight", "0.237", "0.389", "1.08", "0.132", "0.235", "1", "2", "14"),
+        )
+    ),
+    *(
+        held(
+            f"| {scenario} | osqp | {{{p50}}} / {{{p99}}} / {{{mx}}} | {{{q50}}} / {{{q99}}} |"
+            f" {{{i50}}} / {{{i99}}} / {{{imax}}} |",
+            BENCH,
+            (
+                *("printed: the test's timing targets are DAQP's",) * 5,
+                f"{band50} (the test's band, passed to _counts_hold: not read)",
+                f"{band99} (the test's band, passed to _counts_hold: not read)",
+                held_max,
+            ),
+        )
+        for scenario, p50, p99, mx, q50, q99, i50, i99, imax, band50, band99, held_max in (
+            (
+                "paper's model",
+                "0.472",
+                "0.755",
+                "5.26",
+                "0.279",
+                "0.423",
+                "25",
+                "35",
+                "740",
+                "23-27",
+                "30-40",
+                "printed, not held",
+            ),
+            (
+                "BlueROV2 model",
+                "0.520",
+                "0.983",
+                "5.62",
+                "0.330",
+                "0.715",
+                "25",
+                "85",
+                "875",
+                "23-27",
+                "80-90",
+                "printed, not held",
+            ),
+            (
+                "recorded flight",
+                "0.458",
+                "2.036",
+                "52.8",
+                "0.299",
+                "1.805",
+                "30",
+                "200",
+                "1405",
+                "28-32",
+                "180-220",
+                ">= 1000 (test_bench_from_log_on_the_shipped_flight)",
+            ),
+        )
     ),
     held(
-        "| {25} / {35} | {23}-{27} / {30}-{40} |",
+        "(they move with the machine's load; at the default priority",
         BENCH,
-        (P50_ITERATIONS, Band("30-40", "r['osqp_iterations_p99']"), None, None, None, None),
+        "printed by the command",
     ),
     held(
-        "| {100} % of {1200} steps | {100} % |",
+        "on every run: {1200} steps and no fallback step in each scenario, for both solvers; DAQP's"
+        " iterations p50 <= {2} and p99 <= {5}; OSQP's p50 / p99 within {23}-{27} / {30}-{40}"
+        " (paper's model), {23}-{27} / {80}-{90} (BlueROV2 model) and {28}-{32} / {180}-{220}"
+        " (recorded flight); and the wide timing targets for a shared machine, DAQP's step p50"
+        " <= {2} ms, p99 <= {20} ms and max <= {100} ms (the period)",
         BENCH,
-        (SOLVED, Band("= 1200", "r['steps']"), SOLVED),
+        (
+            Band("= 1200", "s['steps']"),
+            Band("<= 2", "daqp['iterations_p50']"),
+            Band("<= 5", "daqp['iterations_p99']"),
+            *("= the test's bands (passed to _counts_hold: not read)",) * 12,
+            STEP_P50_TARGET,
+            STEP_P99_TARGET,
+            STEP_MAX_TARGET,
+        ),
     ),
     held(
-        "(max of {60} QPs) | {6e-10} | <= {1e-9} |",
+        "({60} QPs per scenario and solver): DAQP's first input within {9.3e-8} N (paper's model),"
+        " {1.5e-9} N (BlueROV2 model) and {4.9e-9} N (recorded flight) of Clarabel's, OSQP's within"
+        " {9.2e-8} N, {1.5e-3} N (one BlueROV2 QP where OSQP stops at its tolerance) and {5.0e-9}"
+        " N; the test requires {1e-6} N for DAQP, {1e-2} N for OSQP (whose tolerance is {1e-5}",
         BENCH,
-        (QP_SAMPLE, Band("<= 1e-9", "r['osqp_vs_clarabel_rel_cost_max']"), None),
-    ),
-    held("| {48.9} ms, about {87}x the whole controller step | >= {10}x", BENCH, ">= 10x (timing)"),
-    held(
-        "| {39} of {60} QPs | {36}-{42} of {60} |",
-        BENCH,
-        (Band("36-42", "r['slsqp_failures']"), QP_SAMPLE, None, None, None),
-    ),
-    name("the {2}-core machine shared with other work, load average {6}-{9});", "the machine"),
-    held(
-        "| the paper's | the paper's | {25} / {35} | {0.52} / {0.87} | {0.27} | {0.76} / {1.47} |",
-        BENCH,
-        (P50_ITERATIONS, Band("30-40", "r['osqp_iterations_p99']"), STEP_P50, STEP_P99)
-        + ("printed: the test checks no QP solve or compensated step time",) * 3,
+        (
+            QP_SAMPLE,
+            *(CLARABEL_DAQP,) * 3,
+            *(CLARABEL_OSQP,) * 3,
+            Band("<= 1e-6", "daqp['first_input_vs_clarabel_max_n']"),
+            Band("<= 1e-2", "osqp['first_input_vs_clarabel_max_n']"),
+            "= the solver's setting (osqp_eps_abs, osqp_eps_rel)",
+        ),
     ),
     held(
-        "| {25} / {85} | {0.56} / {1.38} | {0.30} | {0.71} / {1.52} |",
-        "tests/integration/test_benchmarks.py::test_bench_on_the_bluerov2_model",
-        (P50_ITERATIONS, Band("80-90", "r['osqp_iterations_p99']"))
-        + ("p50 <= 2 ms, p99 <= 20 ms (timings on a shared machine, best of three runs)",) * 5,
+        "SLSQP: {44} of the {60} paper's QPs without success (the test: {40}-{46}), its solve many"
+        " times the whole controller step (the test: at least {10}x)",
+        BENCH,
+        (
+            Band("40-46", "r['slsqp']['failures']"),
+            QP_SAMPLE,
+            None,
+            None,
+            ">= 10 (slsqp over_controller_step_p50, inside any(): not read)",
+        ),
     ),
     held(
-        "OSQP iterations (p50 {25}, as the plain step's)",
+        "figures equal to {1e-6}). How",
+        "tests/unit/test_solver_closed_loop.py::test_daqp_and_osqp_give_the_papers_figures_alike",
+        "abs 1e-6",
+    ),
+    held(
+        "DAQP's iterations (p50 <= {2}, held by the same test)",
         BENCH,
-        (Band("23-27", "r['compensated_osqp_iterations_p50']"),),
+        (Band("<= 2", "r['compensated']['iterations_p50']"),),
+    ),
+    held(
+        "In the run above: {0.446} / {0.752} ms p50 / p99 against the plain {0.271} ms (printed).",
+        BENCH,
+        ("printed by the command, not held",) * 3,
+    ),
+    name("(exit {2}, `not a step log", "an exit code"),
+    held(
+        "(its maximum above {1000} iterations, held by",
+        "tests/integration/test_benchmarks.py::test_bench_from_log_on_the_shipped_flight",
+        (Band(">= 1000", "s['solvers']['osqp']['iterations_max']"),),
+    ),
+    held(
+        "(within {1e-4} N, the log's rounding)",
+        "tests/unit/test_bench_replay.py::test_the_replayed_flight_gives_the_logged_forces",
+        "1e-4 N",
     ),
     held("a steady p99 of {5} ms or less", LATENCY, "= the benchmark's target"),
     held("of up to three {20} s runs", LATENCY, "= the test's runs"),
@@ -737,6 +857,8 @@ FIGURES: tuple[Figure, ...] = (
     name("J(psi) M_hRB^-{1} B_h", "a formula"),
     name("(cos {2}psi, sin {2}psi)", "a formula"),
     name("thrust limits (eq. {15},", EQ),
+    name("The dynamics (eq. {13}) are eliminated", EQ),
+    name("the thrust limits (eq. {15}) and the slacks' signs", EQ),
     held(
         "[-{40}, {50}] N per thruster",
         CONTROLLER,
