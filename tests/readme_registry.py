@@ -46,6 +46,9 @@ SITL_FACTS = CLAIMS + "test_sitl_facts"
 IDENTIFY_MODE = "tests/unit/test_identify_mode.py::"
 IDENTIFY_DAEMON = "tests/integration/test_identify_daemon.py::test_identify_connect_fits_light_yaw_within_10_percent"  # noqa: E501
 FOREIGN = "tests/integration/test_foreign_worlds.py::"
+PILOT = "tests/integration/test_pilot.py::"
+PILOT_IDLE = PILOT + "test_idle_daemon_flies_a_60_percent_forward_stick_and_release_is_neutral"
+PILOT_RESTORE = PILOT + "test_restore_after_a_daemon_crash_gives_the_joystick_ardusubs_mixer_again"
 FOREIGN_MAV = FOREIGN + "test_the_bluerov2_file_uncommissioned_on_foreign_over_mavlink"
 FOREIGN_IN_PROCESS = (
     FOREIGN + "test_the_bluerov2_file_uncommissioned_on_each_foreign_world_in_process"
@@ -156,6 +159,7 @@ GUARD_STOP = Band(
     " earliest the limit-cycle symptom can fire",
 )
 CONFIG = "= the shipped configuration"
+PILOT_60 = (1380, 1380, 1620, 1620)  # ArduSub 4.7's outputs 1-4 at 60 % forward stick
 
 FIGURES: tuple[Figure, ...] = (
     # Quick start
@@ -532,6 +536,79 @@ FIGURES: tuple[Figure, ...] = (
         "tests/integration/test_web.py::test_web_latency_benchmark_runs_and_reports",
         "printed by the command with 5 browsers, not held: the test runs one browser and checks"
         " p99 <= 5 ms (meets_target) and redraws > 0",
+    ),
+    # The pilot's sticks
+    name("are released), {4} identifying", "a protocol value (ground.Mode.IDENTIFYING)"),
+    name("{5} manual (the pilot's sticks fly", "a protocol value (ground.Mode.MANUAL)"),
+    name("ArduSub's channels {4}, {5} and {6};", "ArduSub's channels"),
+    name("(HEARTBEAT `custom_mode` {5})", "a protocol value (ground.Mode.MANUAL)"),
+    name("the group scaled into [-{1}, {1}];", "a formula"),
+    held(
+        "(exit code {3}), while the autopilot is armed",
+        PILOT_RESTORE,
+        (Band("= 3", "refused.returncode"),),
+    ),
+    name("load average about {8.8} on the shared {2}-core machine):", "the load and the machine"),
+    held(
+        "| idle daemon, {60} % forward stick: outputs {1}-{4} | {1380}, {1380}, {1620}, {1620} us"
+        " (ArduSub {4.7} gives the same) | within {5} % of ArduSub's offset per thruster |",
+        PILOT_IDLE,
+        (
+            "= the test's stick (x=600 of 1000)",
+            *(None, None),
+            *(Band(f"= {v}", f"ARDUSUB_60_FORWARD[{i}]") for i, v in enumerate(PILOT_60)),
+            *(None, "0.05 x the offset from 1500 us (a product: not read)"),
+        ),
+    ),
+    held(
+        "| ... the vehicle | {8.37} m forward along its heading in {3} s, -{0.01} m across | more"
+        " than {0.3} m forward, across under {0.3}x forward |",
+        PILOT_IDLE,
+        (
+            Band("> 0.3", "along", reason="the test's requirement that the vehicle went forward"),
+            "= the test's window",
+            "abs(across) < 0.3 x along (a product: not read)",
+            Band("> 0.3", "along"),
+            "= the test's factor (not read)",
+        ),
+    ),
+    held(
+        "| stick released: neutral | {200} ms after the last RC_CHANNELS with the stick |",
+        PILOT_IDLE,
+        "<= 2 x PERIOD_MS (a product: not read)",
+    ),
+    held(
+        "the stick's outputs {100} ms after the first RC_CHANNELS with it",
+        PILOT + "test_takeover_while_tracking_within_one_period_and_no_resume",
+        (Band("<= 100", "follows - first_with"),),
+    ),
+    held(
+        "| RC_CHANNELS lost in manual | neutral {500} ms after the loss |",
+        PILOT + "test_rc_channels_lost_while_manual_is_neutral_within_the_stale_periods",
+        "<= stale_periods x PERIOD_MS after the first missed period (a product: not read)",
+    ),
+    held(
+        "| position error RMS {0.43} mm over {10} s | <= {5} mm |",
+        PILOT + "test_hold_here_after_manual_keeps_the_pose_within_5_mm",
+        (
+            Band("<= 5", "rms", MM, reason="the test's requirement; 0.35-0.43 mm measured"),
+            "= the test's window (10 s to 20 s)",
+            Band("<= 5", "rms", MM),
+        ),
+    ),
+    held(
+        "| the {60} % forward stick gives {1380}, {1380}, {1620}, {1620} us through ArduSub's"
+        " mixer |",
+        PILOT_RESTORE,
+        (
+            "= the test's stick (x=600 of 1000)",
+            *(Band(f"= {v}", f"ARDUSUB_60_FORWARD[{i}]") for i, v in enumerate(PILOT_60)),
+        ),
+    ),
+    held(
+        "every output within {1} us over {31} stick combinations",
+        "tests/unit/test_manual.py::test_the_daemon_mixer_drives_each_output_as_the_sitls_ardusub_mixer",
+        (Band("<= 1", "abs(pwm - ardusub)"), "= the test's cases (every 7th of 216)"),
     ),
     # Install on BlueOS
     name("Python {3.11} slim", "a version"),
@@ -1061,7 +1138,6 @@ FIGURES: tuple[Figure, ...] = (
         DAEMON,
         (None, MOTOR[0], None, MOTOR[1], None, MOTOR[2], None, MOTOR[3]),
     ),
-    name("also drives channels {9}-{11} on ArduSub", "ArduSub's channels"),
     name("on loopback on the shared {2}-core machine, as its load varied", "the machine"),
     name("(real-time factor 56) on the shared {2}-core machine;", "the machine"),
     held(
