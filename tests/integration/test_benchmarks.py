@@ -2,8 +2,8 @@
 
 The counts (steps, each solver's iterations and fallbacks, the QP sample, SLSQP's unsuccessful
 runs) and the agreement with Clarabel are deterministic: they are held close to the figures
-measured (notes/qp.md). The timings depend on a machine shared with other work: they are
-printed, and held to the wide targets the README states next to them.
+measured (docs/results/benchmark.md). The timings depend on a machine shared with other work:
+they are printed, and held to the wide targets the benchmark page states next to them.
 """
 
 from __future__ import annotations

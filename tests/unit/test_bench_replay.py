@@ -17,7 +17,7 @@ def test_the_replayed_flight_gives_the_logged_forces() -> None:
     """Every step of the shipped flight (the daemon's log of a MAVLink flight) replayed through
     a fresh controller: the forces equal the logged ones within 1e-4 N (the log keeps forces to
     4 decimals and states to 6; measured 7.4e-5 N). Fails when the controller has changed since
-    the flight was recorded: then re-record it (notes/qp.md)."""
+    the flight was recorded: then re-record it (docs/results/benchmark.md)."""
     replay = logged_flight(*FLIGHT)
     cols = read_csv_columns(FLIGHT[0])
     logged = np.column_stack([cols[f"f{i}_n"] for i in range(1, 5)])
