@@ -245,8 +245,12 @@ async def _serve(config: SitlConfig, truth_log: TruthLogWriter | None) -> None:
 
     # The key stored at power-on counts as saved now (as if the vehicle's clock were set).
     sim = Simulator(config, truth_log, signing_timestamp=signing_timestamp(time.time()))
-    server = SitlServer(sim, config)
+    server = SitlServer(sim, config, truth_log)
     await server.run(shutdown, ready)
+    if server.lockstep_timeouts:
+        print(
+            f"rov-sitl: lockstep: {server.lockstep_timeouts} time-outs", file=sys.stderr, flush=True
+        )
     counts = server.link.counts()
     if counts != LinkCounts():
         print(f"rov-sitl: link: {counts.summary()}", file=sys.stderr, flush=True)

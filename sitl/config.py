@@ -132,15 +132,15 @@ def _default_wiring() -> tuple[ThrusterWiring, ...]:
 class ClockConfig:
     """Real time (at `speed` x) or lockstep: one `lockstep_step_s` per override from the GCS id.
 
-    In lockstep a step is also taken when no step came within `lockstep_step_s / speed` of
-    wall time, so the simulator never hangs and idle phases run at `speed` x real time. A
-    client late by less than `lockstep_reply_s` of wall time is back in lockstep at once: the
-    answers to the states the fallback sent meanwhile take no step (rule in `sitl.lockstep`).
+    In lockstep, while the client drives the vehicle, each state waits for its reply up to
+    `lockstep_reply_s` of wall time (a longer wait is a counted time-out); while it is idle a
+    step is taken when none came within `lockstep_step_s / speed` of wall time, so idle phases
+    run at `speed` x real time (rule in `sitl.lockstep`).
     """
 
     lockstep: bool = False
     lockstep_step_s: float = 0.1
-    lockstep_reply_s: float = 0.5
+    lockstep_reply_s: float = 2.0
     realtime_step_s: float = 0.1
     speed: float = 1.0
 
@@ -148,8 +148,8 @@ class ClockConfig:
         for name in ("lockstep_step_s", "realtime_step_s"):
             if not 0.001 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name}: must be in [0.001, 1] s")
-        if not 0.0 <= self.lockstep_reply_s <= 10.0:
-            raise ValueError("lockstep_reply_s: must be in [0, 10] s")
+        if not 0.0 < self.lockstep_reply_s <= 60.0:
+            raise ValueError("lockstep_reply_s: must be in (0, 60] s")
         if not 0.01 <= self.speed <= 1000.0:
             raise ValueError("speed: must be in [0.01, 1000]")
 

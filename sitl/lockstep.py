@@ -1,77 +1,85 @@
-"""When the lockstep clock takes a step: one per override from the GCS, a fallback otherwise.
+"""When the lockstep clock takes a step: on the client's reply while it answers, on its own clock
+while it is idle.
 
 Pure: the shell tells it the wall time of each event (its monotonic clock, seconds) and asks
-when the fallback is due. The rule, for a client that answers each state (telemetry of a
-step) with one override:
+when the next step is due without a reply. The rule, for a client that answers each state
+(telemetry of a step) with one override while it drives the vehicle (the daemon tracking,
+holding, identifying, arming or stopping):
 
-1. An override from the GCS id is applied at the present step at once. It then takes the
-   next step, unless steps are owed (rule 3): then it pays one and takes none.
-2. When no step was taken for `fallback_s` of wall time (the step divided by the speed), the
-   fallback takes one on the outputs as they are: the client is late, or silent.
-3. A fallback step taken while the client is late, i.e. within `reply_s` (plus the fallback
-   period) of its last override, is owed: the client is still computing on an earlier state
-   and will answer that one and then each state the fallback sent meanwhile, in order. Those
-   answers take no step; the answer to the newest state takes the next one. So after a late
-   reply every override is again answered by exactly one step, and step k runs on the answer
-   to state k. The fallback steps themselves ran on the old command, as they would have in
-   real time at that speed.
-4. While owed steps are being paid, each next override may take up to `fallback_s + reply_s`.
-   If none comes in that time, the client has answered the newest state already (it answers
-   only the newest, or was silent rather than late): nothing more is owed, and the fallback
-   takes the step its last override was waiting for.
-5. A fallback step with no override within `fallback_s + reply_s` before it is not owed: the
-   client is silent (idle, or gone), and nothing it sends later answers those states.
+1. Every override from the GCS id is applied at the present step and takes the next step.
+2. An override that drives a channel (a pulse on at least one of them) makes the client
+   *answering*: from then on each state is awaited, however long its reply takes, up to
+   `timeout_s` of wall time. A reply later than that is a *time-out*: the step is taken on the
+   outputs as they are, counted, and the client is idle again (rule 4). A time-out is never
+   silent: the shell logs it and writes the count into the truth log.
+3. An override that drives no channel (each one released or ignored: the daemon's release at
+   the end of a stop) takes its step and makes the client idle.
+4. While the client is idle (set-up, boot, EKF wait, no overrides at all) a step is taken when
+   none came for `fallback_s` of wall time (the step divided by the speed), so those phases
+   run at `speed` x real time. A reboot of the autopilot makes the client idle (`idle`): it
+   cannot answer states that are not sent.
 
-Without the owed count, one late reply would leave every later override a step (or several)
-behind its state for the rest of the run: the fallback step has already sent the next state,
-and each override would then step once more.
+So no wall-clock guess decides what a step runs on while the daemon drives: step k runs on the
+answer to state k, on a quiet machine and on a loaded one alike, or the run says that it did
+not (the time-out count).
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+from typing import Final
+
+# RC_CHANNELS_OVERRIDE: 0 and UINT16_MAX leave a channel as it is; UINT16_MAX - 1 on
+# channels 9..18 (and 0 on 1..8) releases it. Anything else is a pulse that drives it.
+_IGNORE_OR_RELEASE: Final = frozenset({0, 65534, 65535})
+
+
+def drives_a_channel(channels_us: Iterable[int]) -> bool:
+    """True when an override's 18 channel values set at least one pulse (rules 2 and 3)."""
+    return any(int(v) not in _IGNORE_OR_RELEASE for v in channels_us)
+
 
 class LockstepPacer:
-    """The lockstep rule above; `fallback_s` and `reply_s` are wall seconds (> 0, >= 0)."""
+    """The lockstep rule above; `fallback_s` and `timeout_s` are wall seconds (> 0)."""
 
-    def __init__(self, fallback_s: float, reply_s: float, now_s: float) -> None:
+    def __init__(self, fallback_s: float, timeout_s: float, now_s: float) -> None:
+        if not (fallback_s > 0.0 and timeout_s > 0.0):
+            raise ValueError("lockstep fallback and time-out must be > 0 s")
         self._fallback_s = fallback_s
-        self._window_s = fallback_s + reply_s
+        self._timeout_s = timeout_s
         self._last_step_s = now_s
-        self._last_override_s: float | None = None
-        self._owed = 0
-        self._paid_since_step = False
+        self._answering = False
+        self._timeouts = 0
 
     @property
-    def owed(self) -> int:
-        """Overrides still to come that take no step (rule 3)."""
-        return self._owed
+    def answering(self) -> bool:
+        """True while each state is awaited (rule 2)."""
+        return self._answering
 
-    def on_override(self, now_s: float) -> bool:
-        """An override from the GCS id arrived and was applied; True: take the step now."""
-        self._last_override_s = now_s
-        if self._owed > 0:
-            self._owed -= 1
-            self._paid_since_step = True
-            return False
-        self._stepped(now_s)
-        return True
+    @property
+    def timeouts(self) -> int:
+        """Replies that did not come within the time-out since the start (rule 2)."""
+        return self._timeouts
+
+    def on_override(self, now_s: float, drives: bool) -> None:
+        """An override from the GCS id arrived and was applied: the caller takes the step."""
+        self._answering = drives
+        self._last_step_s = now_s
 
     def deadline_s(self) -> float:
-        """Wall time at which the fallback step is due if no override takes one before."""
-        if self._paid_since_step and self._last_override_s is not None:
-            return self._last_override_s + self._window_s
-        return self._last_step_s + self._fallback_s
+        """Wall time at which a step is due if no override takes one before."""
+        wait_s = self._timeout_s if self._answering else self._fallback_s
+        return self._last_step_s + wait_s
 
-    def on_fallback(self, now_s: float) -> None:
-        """The deadline has passed: the caller takes the fallback step."""
-        if self._paid_since_step:
-            self._owed = 0
-        elif self._last_override_s is not None and now_s - self._last_override_s <= self._window_s:
-            self._owed += 1
-        else:
-            self._owed = 0
-        self._stepped(now_s)
-
-    def _stepped(self, now_s: float) -> None:
+    def on_deadline(self, now_s: float) -> bool:
+        """The deadline has passed: the caller takes the step. True if it is a time-out."""
+        timed_out = self._answering
+        if timed_out:
+            self._timeouts += 1
+            self._answering = False
         self._last_step_s = now_s
-        self._paid_since_step = False
+        return timed_out
+
+    def idle(self) -> None:
+        """The client cannot answer (the autopilot reboots): step on the own clock (rule 4)."""
+        self._answering = False

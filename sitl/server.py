@@ -4,8 +4,9 @@ A UDP endpoint (and optionally a TCP server) speaking MAVLink 2 as system 1 / co
 through `sitl.link` (pymavlink's codec with ArduPilot's signing rules); the set of peers it
 sends to (every address that sent to it, plus the configured `out` peers); and the clock:
 real time at `speed` x, or lockstep, where each RC_CHANNELS_OVERRIDE from the GCS system id
-advances one step and a wall-clock fallback steps when none comes (`sitl.lockstep` decides
-which). The vehicle itself is `sitl.vehicle.Simulator`.
+advances one step: while the client drives the vehicle each state waits for its reply (up to
+a counted, logged time-out), while it is idle the clock runs on at `speed` x (`sitl.lockstep`
+has the rule). The vehicle itself is `sitl.vehicle.Simulator`.
 
 A reboot of the autopilot is a restart of its process, as with ArduPilot: the TCP clients are
 dropped and the TCP port refuses connections until the autopilot is up again (the UDP port
@@ -25,7 +26,8 @@ from pymavlink.dialects.v20.ardupilotmega import MAVLink_message as Message
 from sitl.autopilot.messages import COMPONENT_ID, SYSTEM_ID
 from sitl.config import SitlConfig, parse_address
 from sitl.link import Decoded, MavlinkLink
-from sitl.lockstep import LockstepPacer
+from sitl.lockstep import LockstepPacer, drives_a_channel
+from sitl.truthlog import TruthLogWriter
 from sitl.vehicle import Simulator
 
 _MAX_LEARNED_PEERS: Final = 32
@@ -45,10 +47,16 @@ class _UdpProtocol(asyncio.DatagramProtocol):
 
 
 class SitlServer:
-    """MAVLink over UDP/TCP around a `Simulator`, with the real-time or lockstep clock."""
+    """MAVLink over UDP/TCP around a `Simulator`, with the real-time or lockstep clock.
 
-    def __init__(self, sim: Simulator, config: SitlConfig) -> None:
+    `truth_log` (the one `sim` writes) gets the count of lockstep time-outs.
+    """
+
+    def __init__(
+        self, sim: Simulator, config: SitlConfig, truth_log: TruthLogWriter | None = None
+    ) -> None:
         self._sim = sim
+        self._truth_log = truth_log
         self._clock = config.clock
         self._network = config.network
         self._link = MavlinkLink(SYSTEM_ID, COMPONENT_ID, require_signing=config.signing.require)
@@ -64,6 +72,11 @@ class SitlServer:
         self._pacer: LockstepPacer | None = None
         self._pacer_changed = asyncio.Event()
         self._last_step_wall_s = 0.0
+
+    @property
+    def lockstep_timeouts(self) -> int:
+        """Lockstep replies not awaited to the end (0 in real time)."""
+        return 0 if self._pacer is None else self._pacer.timeouts
 
     @property
     def link(self) -> MavlinkLink:
@@ -109,8 +122,11 @@ class SitlServer:
                 and msg.get_type() == "RC_CHANNELS_OVERRIDE"
                 and msg.get_srcSystem() == self._sim.autopilot.gcs_sysid
             ):
-                if self._pacer.on_override(asyncio.get_running_loop().time()):
-                    self._step(self._clock.lockstep_step_s)
+                channels = [getattr(msg, f"chan{n}_raw", 0) for n in range(1, 19)]
+                self._pacer.on_override(
+                    asyncio.get_running_loop().time(), drives_a_channel(channels)
+                )
+                self._step(self._clock.lockstep_step_s)
                 self._pacer_changed.set()
 
     def _on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
@@ -185,6 +201,22 @@ class SitlServer:
         self._last_step_wall_s = asyncio.get_running_loop().time()
         self._send(self._sim.step(dt_s))
         self._follow_reboot()
+        if self._pacer is not None and self._rebooting:
+            self._pacer.idle()
+
+    def _timed_out(self) -> None:
+        """A reply not awaited to the end: said on stderr, counted in the truth log's rows."""
+        assert self._pacer is not None
+        count = self._pacer.timeouts
+        if self._truth_log is not None:
+            self._truth_log.lockstep_timeouts = count
+        print(
+            f"rov-sitl: lockstep time-out: no reply to the state at "
+            f"{self._sim.time_us / 1e6:.3f} s within {self._clock.lockstep_reply_s:g} s "
+            f"of wall time (time-out {count}); the clock runs on its own until the next reply",
+            file=sys.stderr,
+            flush=True,
+        )
 
     async def _run_realtime(self) -> None:
         loop = asyncio.get_running_loop()
@@ -210,7 +242,8 @@ class SitlServer:
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(self._pacer_changed.wait(), timeout=delay_s)
                 continue
-            pacer.on_fallback(loop.time())
+            if pacer.on_deadline(loop.time()):
+                self._timed_out()
             self._step(self._clock.lockstep_step_s)
 
     # ----------------------------------------------------------------- lifetime

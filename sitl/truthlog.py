@@ -9,7 +9,8 @@ autopilot's clock, -1 while it reboots), x_m, y_m (NED), yaw_rad (continuous, no
 u_m_s, v_m_s, r_rad_s (body frame, over ground), current_north_m_s, current_east_m_s,
 servo1_us..servo4_us (pulse on outputs 1..4 during the step, 0 = no pulse),
 thrust1_n..thrust4_n (applied force, the paper's thruster numbering), armed (0/1),
-mode (ArduSub custom_mode number).
+mode (ArduSub custom_mode number), lockstep_timeouts (lockstep replies not awaited to the end
+of this step: the count so far, `sitl.lockstep`; 0 in real time).
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ COLUMNS: Final = (
     *(f"thrust{n}_n" for n in range(1, LOGGED_THRUSTERS + 1)),
     "armed",
     "mode",
+    "lockstep_timeouts",
 )
 
 
@@ -56,9 +58,14 @@ class TruthRow:
 
 
 class TruthLogWriter:
-    """Writes `TruthRow`s as CSV to an open text stream, flushing each row."""
+    """Writes `TruthRow`s as CSV to an open text stream, flushing each row.
+
+    `lockstep_timeouts` is set by the shell that counts them (`sitl.server`); each row carries
+    the count at its writing.
+    """
 
     def __init__(self, stream: TextIO) -> None:
+        self.lockstep_timeouts = 0
         self._stream = stream
         self._writer = csv.writer(stream, lineterminator="\n")
         self._writer.writerow(COLUMNS)
@@ -76,6 +83,7 @@ class TruthLogWriter:
             *(f"{f:.9g}" for f in s.thrust_applied_n),
             "1" if row.armed else "0",
             str(row.mode),
+            str(self.lockstep_timeouts),
         ]
         self._writer.writerow(values)
         self._stream.flush()

@@ -1,10 +1,11 @@
-"""Lockstep after a late reply: the SITL process against a client that answers every state.
+"""Lockstep with a late reply: the SITL process against a client that answers every state.
 
 The client answers each LOCAL_POSITION_NED (one per 0.1 s step) with an override whose
 channel-9 value names the state it answers; SERVO1 is RCIN9, so the truth log shows which
-answer drove each step. Once, the client is late by several fallback periods. The steps the
-fallback took meanwhile run on the old command (as they would in real time); afterwards
-every step must again be driven by the answer to the state it starts from.
+answer drove each step. Once, the client is late by several fallback periods: the SITL waits
+for it (no step meanwhile), and every step is driven by the answer to the state it starts
+from. Then the client goes silent for longer than the time-out: one counted time-out, on
+stderr and in the truth log, and the clock runs on its own again.
 """
 
 from __future__ import annotations
@@ -44,13 +45,13 @@ def next_state(conn: Any, after_ms: int, timeout_s: float = 5.0) -> int:
     raise AssertionError(f"no state after {after_ms} ms within {timeout_s} s")
 
 
-def test_a_client_late_once_is_back_in_lockstep_with_one_step_per_override(
+def test_a_late_client_is_awaited_and_a_silent_one_is_a_counted_time_out(
     sitl_factory: Factory,
 ) -> None:
-    # speed 1: the fallback fires after 0.1 s of wall time, far above a prompt reply.
+    # speed 1: while idle the clock steps every 0.1 s of wall time, far above a prompt reply.
     sim = sitl_factory(
         {"autopilot": {"ekf_position_delay_s": 0.0, "params": {"SERVO1_FUNCTION": 59}},
-         "clock": {"speed": 1.0}},
+         "clock": {"speed": 1.0, "lockstep_reply_s": 1.0}},
         lockstep=True,
     )  # fmt: skip
     conn = sim.connect()
@@ -65,36 +66,39 @@ def test_a_client_late_once_is_back_in_lockstep_with_one_step_per_override(
     prompt_start_s = 0.0
     for n in range(late_at + prompt_steps):
         if n == late_at:
-            time.sleep(late_s)  # four fallback periods and a half
+            time.sleep(late_s)  # four idle periods and a half
         if n == late_at + 10:
             prompt_start_s = time.monotonic()
         answer(conn, state)
         answered.append(state)
         newer = next_state(conn, state)
-        # The states come one step apart, in order; none is skipped.
+        # The states come one step apart, in order; none is skipped, none is taken unasked.
         assert newer == state + STEP_MS
         state = newer
     prompt_wall_s = time.monotonic() - prompt_start_s
+    # Silent now for 1.5 time-outs: one time-out, then the own clock (0.1 s a step).
+    silent_s = 1.5
+    time.sleep(silent_s)
     sim.stop()
 
     log = read_truth_log(sim.truth_log)
     servo_by_end_ms = dict(zip(log["time_boot_ms"].astype(int), log["servo1_us"], strict=True))
-    late_state = answered[late_at]
-    stale = pulse_for(late_state - STEP_MS)
-    # The steps the fallback took while the client was late ran on its previous answer.
-    fallback_steps = 0
-    while servo_by_end_ms[late_state + (fallback_steps + 1) * STEP_MS] == stale:
-        fallback_steps += 1
-    print(f"fallback steps while late by {late_s} s: {fallback_steps}")
-    assert 3 <= fallback_steps <= 5
-    fallback = {late_state + k * STEP_MS for k in range(fallback_steps)}
-    # Every other step, before and after, ran on the answer to the state it started from.
     mismatches = [
         (start, servo_by_end_ms[start + STEP_MS], pulse_for(start))
         for start in answered
-        if start not in fallback and servo_by_end_ms[start + STEP_MS] != pulse_for(start)
+        if servo_by_end_ms[start + STEP_MS] != pulse_for(start)
     ]
     assert mismatches == []
-    # One step per override after the catch-up: 50 prompt steps, no fallback pace (0.1 s each).
+    # One step per override: 50 prompt steps, no idle pace (0.1 s each).
     print(f"prompt phase: {prompt_steps - 10} steps in {prompt_wall_s:.3f} s wall")
     assert prompt_wall_s < 0.05 * (prompt_steps - 10)
+    # The silence: the step after the last answer came only with the time-out, counted.
+    timeouts = dict(zip(log["time_boot_ms"].astype(int), log["lockstep_timeouts"], strict=True))
+    assert timeouts[state - STEP_MS] == 0 and timeouts[state + STEP_MS] == 1
+    assert log["lockstep_timeouts"][-1] == 1
+    idle_steps = int(log["time_boot_ms"][-1] - state) // STEP_MS
+    print(f"silent {silent_s} s after the last answer: {idle_steps} steps, 1 time-out")
+    # 1 s waited, then about 5 steps at 0.1 s until the stop: 2..10 allows late wake-ups and
+    # a slow stop on a loaded machine; at the idle pace from the last answer on it would be 15.
+    assert 2 <= idle_steps <= 10
+    assert "lockstep time-out" in sim.stderr()

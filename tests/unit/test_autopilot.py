@@ -9,7 +9,6 @@ and the link's signing rules (`sitl.link`).
 from __future__ import annotations
 
 import itertools
-import math
 from collections.abc import Iterable
 from typing import Any
 
@@ -30,7 +29,6 @@ from sitl.link import (
     decode_datagram,
     signing_timestamp,
 )
-from sitl.lockstep import LockstepPacer
 from sitl.sensors import NavMeasurement
 
 Message = mavlink.MAVLink_message
@@ -551,106 +549,6 @@ def test_garbage_does_not_hide_frames_of_later_datagrams_or_after_plain_noise() 
     # ... but each datagram is parsed afresh, and noise without a start byte is skipped.
     assert [m.get_type() for m, _ in decode_datagram(frame)] == ["HEARTBEAT"]
     assert [m.get_type() for m, _ in decode_datagram(b"\x00\x13noise" + frame)] == ["HEARTBEAT"]
-
-
-# ---------------------------------------------------------------------- lockstep rule
-FALLBACK_S = 0.01  # a 0.1 s step at speed 10
-REPLY_S = 0.5
-
-
-def run_lockstep(delays_s: list[float]) -> tuple[list[tuple[int, int, bool]], int]:
-    """A client answers every state in order, `delays_s[j]` of wall time after it has both
-    state j and sent its previous answer (2 ms once the list is used up); the pacer decides
-    the steps. The run ends at the first step an override takes once the list is used up.
-    Returns the steps, each as (state it started from, state whose answer it ran on, whether
-    an override took it), and the number of answers."""
-    pacer = LockstepPacer(FALLBACK_S, REPLY_S, now_s=0.0)
-    steps: list[tuple[int, int, bool]] = []
-    sent_at_s = [0.0]  # when each state went out
-    answering, applied, busy_until_s = 0, -1, 0.0
-    while not (steps and steps[-1][2] and answering >= len(delays_s)):
-        answer_s = math.inf
-        if answering < len(sent_at_s):
-            delay_s = delays_s[answering] if answering < len(delays_s) else 0.002
-            answer_s = max(sent_at_s[answering], busy_until_s) + delay_s
-        deadline_s = pacer.deadline_s()
-        if answer_s <= deadline_s:
-            applied, busy_until_s = answering, answer_s
-            answering += 1
-            if not pacer.on_override(answer_s):
-                continue
-            steps.append((len(sent_at_s) - 1, applied, True))
-            sent_at_s.append(answer_s)
-        else:
-            pacer.on_fallback(deadline_s)
-            steps.append((len(sent_at_s) - 1, applied, False))
-            sent_at_s.append(deadline_s)
-    return steps, answering
-
-
-def test_lockstep_prompt_client_gets_one_step_per_answer_and_no_fallback() -> None:
-    steps, answers = run_lockstep([0.002] * 50)
-    assert steps == [(k, k, True) for k in range(50)] and answers == 50
-
-
-def test_lockstep_after_one_late_reply_each_step_runs_on_the_answer_to_its_state() -> None:
-    # A cold QP solve: 25 ms for state 10 at a 10 ms fallback.
-    steps, answers = run_lockstep([0.002] * 10 + [0.025] + [0.002] * 30)
-    assert answers == len(steps) == 41
-    # Two fallback steps ran on the answer to state 9, as they would in real time; the
-    # answers to states 10 and 11 paid for them, the answer to 12 took the next step.
-    assert [s for s in steps if not s[2]] == [(10, 9, False), (11, 9, False)]
-    assert [s for s in steps if s[2]] == [(k, k, True) for k in (*range(10), *range(12, 41))]
-
-
-@settings(max_examples=200, deadline=None)
-@given(st.lists(st.one_of(st.floats(0.0, 0.009), st.floats(0.0, 0.45)), max_size=60))
-def test_lockstep_any_late_reply_within_the_window_keeps_step_k_on_answer_k(
-    late_delays_s: list[float],
-) -> None:
-    # The first answer is prompt: before a client's first override the fallback steps are
-    # not owed (a client that starts talking answers the state it has, not old ones).
-    steps, answers = run_lockstep([0.002, *late_delays_s])
-    assert all(start == applied for start, applied, by_override in steps if by_override)
-    # Each answer took one step or paid for one the fallback took while the client was late.
-    assert len(steps) == answers
-    assert steps[-1] == (answers - 1, answers - 1, True)
-
-
-def test_lockstep_a_client_that_answers_only_the_newest_state_costs_one_window() -> None:
-    pacer = LockstepPacer(FALLBACK_S, REPLY_S, now_s=0.0)
-    assert pacer.on_override(0.001)
-    for _ in range(3):  # late: three fallback steps
-        pacer.on_fallback(pacer.deadline_s())
-    assert pacer.owed == 3
-    assert not pacer.on_override(0.035)  # the answer to the newest state only
-    assert pacer.deadline_s() == pytest.approx(0.035 + FALLBACK_S + REPLY_S)
-    pacer.on_fallback(pacer.deadline_s())  # nothing more came: it answered the newest
-    assert pacer.owed == 0
-    assert pacer.on_override(0.6)  # and the next answer steps at once
-
-
-def test_lockstep_reply_window_is_configured_in_wall_seconds() -> None:
-    clock = build_config({"clock": {"lockstep_step_s": 0.1, "speed": 10.0}}).clock
-    assert clock.lockstep_fallback_s == pytest.approx(0.01)
-    assert clock.lockstep_reply_s == 0.5
-    with pytest.raises(ConfigError, match=r"clock\.lockstep_reply_s: must be in \[0, 10\] s"):
-        build_config({"clock": {"lockstep_reply_s": -0.1}})
-
-
-def test_lockstep_a_silent_client_owes_nothing_when_it_speaks_again() -> None:
-    pacer = LockstepPacer(FALLBACK_S, REPLY_S, now_s=0.0)
-    assert pacer.on_override(0.001)
-    now_s = 0.001
-    while now_s < 2.0:  # idle for two seconds: the fallback paces the world
-        now_s = pacer.deadline_s()
-        pacer.on_fallback(now_s)
-    assert pacer.owed == 0
-    assert pacer.on_override(now_s + 0.001)
-    fresh = LockstepPacer(FALLBACK_S, REPLY_S, now_s=0.0)
-    for _ in range(5):  # no override ever: not late, silent
-        fresh.on_fallback(fresh.deadline_s())
-    assert fresh.owed == 0
 
 
 # ---------------------------------------------------------------------- link signing

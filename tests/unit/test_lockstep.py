@@ -1,0 +1,103 @@
+"""The lockstep rule (`sitl.lockstep`): a reply is awaited while the client drives, the clock
+runs on its own while it is idle, and a time-out is counted, never silent."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from sitl.config import ConfigError, build_config
+from sitl.lockstep import LockstepPacer, drives_a_channel
+
+FALLBACK_S = 0.01  # a 0.1 s step at speed 10
+TIMEOUT_S = 2.0
+
+
+def run_lockstep(delays_s: list[float]) -> tuple[list[tuple[int, int, bool]], int]:
+    """A client answers every state in order with a driving override, `delays_s[j]` of wall
+    time after it has both state j and sent its previous answer; it is silent once the list
+    is used up. The pacer decides the steps; the run ends at the first step the client does
+    not answer. Returns the steps, each as (state it started from, state whose answer it ran
+    on, whether an override took it), and the pacer's time-out count."""
+    pacer = LockstepPacer(FALLBACK_S, TIMEOUT_S, now_s=0.0)
+    pacer.on_override(0.0, drives=True)  # state 0 went out on a first answer
+    steps: list[tuple[int, int, bool]] = []
+    sent_at_s = [0.0]  # when each state went out
+    answered, applied, busy_until_s = 0, -1, 0.0
+    while True:
+        answer_s = math.inf
+        if answered < len(sent_at_s) and answered < len(delays_s):
+            answer_s = max(sent_at_s[answered], busy_until_s) + delays_s[answered]
+        deadline_s = pacer.deadline_s()
+        if answer_s <= deadline_s:
+            applied, busy_until_s = answered, answer_s
+            answered += 1
+            pacer.on_override(answer_s, drives=True)
+            steps.append((len(sent_at_s) - 1, applied, True))
+            sent_at_s.append(answer_s)
+        else:
+            pacer.on_deadline(deadline_s)
+            steps.append((len(sent_at_s) - 1, applied, False))
+            return steps, pacer.timeouts
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.one_of(st.floats(0.0, 0.009), st.floats(0.0, 1.99)), max_size=60))
+def test_any_reply_within_the_time_out_takes_exactly_the_step_of_its_state(
+    delays_s: list[float],
+) -> None:
+    # However late (up to the time-out, 200 fallback periods), step k runs on the answer
+    # to state k and no step is taken without an answer, until the client goes silent.
+    steps, timeouts = run_lockstep(delays_s)
+    assert steps[:-1] == [(k, k, True) for k in range(len(delays_s))]
+    # The step after the last answer is the client's silence: one counted time-out.
+    assert steps[-1] == (len(delays_s), len(delays_s) - 1, False) and timeouts == 1
+
+
+def test_a_reply_later_than_the_time_out_is_counted_and_the_clock_runs_on_its_own() -> None:
+    pacer = LockstepPacer(FALLBACK_S, TIMEOUT_S, now_s=0.0)
+    pacer.on_override(1.0, drives=True)
+    assert pacer.answering and pacer.deadline_s() == pytest.approx(1.0 + TIMEOUT_S)
+    assert pacer.on_deadline(3.0)  # a time-out
+    assert pacer.timeouts == 1 and not pacer.answering
+    # Idle now: the own clock at the fallback pace, and those steps are no time-outs.
+    assert pacer.deadline_s() == pytest.approx(3.0 + FALLBACK_S)
+    assert not pacer.on_deadline(3.01)
+    assert pacer.timeouts == 1
+    pacer.on_override(3.015, drives=True)  # the late reply: answering again
+    assert pacer.answering and pacer.timeouts == 1
+
+
+def test_an_idle_client_is_not_awaited_before_its_override_after_a_release_or_reboot() -> None:
+    pacer = LockstepPacer(FALLBACK_S, TIMEOUT_S, now_s=0.0)
+    now_s = 0.0
+    while now_s < 2.0 * TIMEOUT_S:  # set-up, boot: no override at all
+        now_s = pacer.deadline_s()
+        assert not pacer.on_deadline(now_s)
+    pacer.on_override(now_s, drives=True)
+    pacer.on_override(now_s + 0.001, drives=False)  # the daemon's release ends its stop
+    assert not pacer.answering and pacer.deadline_s() == pytest.approx(now_s + 0.001 + FALLBACK_S)
+    pacer.on_override(now_s + 0.002, drives=True)
+    pacer.idle()  # the autopilot reboots: the states it does not send are not awaited
+    assert not pacer.answering and not pacer.on_deadline(pacer.deadline_s())
+    assert pacer.timeouts == 0
+
+
+def test_an_override_drives_when_one_channel_has_a_pulse() -> None:
+    ignore, release_ext = 65535, 65534
+    assert not drives_a_channel([ignore] * 8 + [release_ext] * 10)
+    assert not drives_a_channel([0] * 18)
+    assert drives_a_channel([ignore] * 8 + [1500] + [0] * 9)
+
+
+def test_the_time_out_is_configured_in_wall_seconds() -> None:
+    clock = build_config({"clock": {"lockstep_step_s": 0.1, "speed": 10.0}}).clock
+    assert clock.lockstep_fallback_s == pytest.approx(0.01)
+    assert clock.lockstep_reply_s == 2.0
+    with pytest.raises(ConfigError, match=r"clock\.lockstep_reply_s: must be in \(0, 60\] s"):
+        build_config({"clock": {"lockstep_reply_s": 0.0}})
+    with pytest.raises(ValueError, match="must be > 0 s"):
+        LockstepPacer(FALLBACK_S, 0.0, now_s=0.0)
