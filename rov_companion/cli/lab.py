@@ -120,7 +120,12 @@ def add_sweep(sub: Subparsers) -> Handler:
     p.add_argument("--workers", type=int, help="processes / local Ray CPUs (default: all cores)")
     p.add_argument("--address", help="Ray cluster to use, e.g. auto (with --backend ray)")
     p.add_argument("--markdown", action="store_true", help="print the README table (markdown)")
-    p.add_argument("--dry-run", action="store_true", help="count the runs to do, run nothing")
+    p.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="count the runs to do (missing or stale), run nothing; with --markdown, "
+        "print the table of the results as they are",
+    )
     add_progress(p)
     p.add_argument(
         "--through-sitl",

@@ -116,6 +116,9 @@ class RunLog:
     # the daemon acts on it itself), and its first verdict (None: it saw nothing).
     guard_watched: bool = False
     guard_stop: GuardStop | None = None
+    # Over MAVLink: the SITL's lockstep time-outs (its truth log; `sitl.lockstep`), None in
+    # process. More than 0: some step did not wait for the daemon's reply to its state.
+    lockstep_timeouts: int | None = None
 
     def errors(self) -> FloatArray:
         """Truth tracking error [x, y, yaw wrapped] per step."""

@@ -418,9 +418,18 @@ def fly(
         wall_s = time.monotonic() - tracking_since
     truth = read_truth_log(sim.truth_path)
     steps = read_csv_columns(work_dir / "steps.csv")
-    log = _run_log(controller, trajectory, truth, steps, wall_s)
+    log = replace(
+        _run_log(controller, trajectory, truth, steps, wall_s),
+        lockstep_timeouts=lockstep_timeouts(truth),
+    )
     reason = str(stop.get("msg", "")).removeprefix("mode stopping: ")
     return log if reason.endswith(" ended") else replace(log, stop_reason=reason)
+
+
+def lockstep_timeouts(truth: Mapping[str, NDArray[Any]]) -> int:
+    """The SITL's lockstep time-outs over a whole run (its truth log's last count)."""
+    counts = truth["lockstep_timeouts"]
+    return int(counts[-1]) if len(counts) else 0
 
 
 def identify(

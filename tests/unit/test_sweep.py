@@ -21,6 +21,7 @@ from rov_companion.control.guard import GuardConfig, LoopGuard
 from rov_companion.lab.in_process import run_in_process
 from rov_companion.lab.scenario import Scenario
 from rov_companion.lab.sim_metrics import run_metrics
+from rov_companion.lab.sweep import results as version
 from rov_companion.lab.sweep.execution import (
     ProcessPoolBackend,
     ProgressBar,
@@ -717,3 +718,100 @@ def test_sensor_noise_goes_through_the_estimator_and_leaves_the_current_alone() 
     # More noise, more error; at the estimator's design noise the error stays below 5 cm
     # (measured 22 mm over 120 s).
     assert metrics[0.0] < metrics[0.25] < metrics[1.0] < 0.05
+
+
+# ---------------------------------------------------------------- code versions
+def test_the_code_version_covers_controller_model_truth_loop_and_over_mavlink_the_daemon() -> None:
+    in_process = {name for name, _ in version.source_files(through_sitl=False)}
+    assert {
+        "rov_companion/control/mpc.py",
+        "rov_companion/control/model.py",
+        "rov_companion/control/observer.py",
+        "rov_companion/lab/in_process.py",
+        "sitl/dynamics.py",
+        "sitl/current.py",
+    } <= in_process
+    assert "rov_companion/daemon/core.py" not in in_process
+    over_mavlink = {name for name, _ in version.source_files(through_sitl=True)}
+    assert {"rov_companion/daemon/core.py", "sitl/server.py", "sitl/autopilot/core.py"} <= (
+        over_mavlink
+    )
+    assert version.code_version(False) != version.code_version(True)
+    assert len(version.code_version(False)) == version.DIGITS
+
+
+def test_the_code_version_changes_with_a_byte_of_a_source(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    source = tmp_path / "mpc.py"
+    source.write_text("GAIN = 1.0\n")
+    monkeypatch.setattr(version, "source_files", lambda through_sitl: [("c/mpc.py", source)])
+    compute = version.code_version.__wrapped__
+    before = compute(False)
+    source.write_text("GAIN = 1.5\n")
+    assert compute(False) != before
+    source.write_text("GAIN = 1.0\n")
+    assert compute(False) == before
+
+
+def test_the_code_version_is_the_same_in_another_process() -> None:
+    out = subprocess.run(
+        [sys.executable, "-c", "from rov_companion.lab.sweep import results as version; "
+         "print(version.code_version(False), version.code_version(True))"],
+        capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    assert out.stdout.split() == [version.code_version(False), version.code_version(True)]
+
+
+def test_rows_of_another_code_version_are_stale_run_again_and_marked_in_the_table(
+    tmp_path: Path,
+) -> None:
+    spec = spec_of(**short(current_speed_m_s=[0.0, 0.2]), controllers=["pid"])
+    tasks = expand(spec)
+    path = tmp_path / "results.csv"
+    rows = execute(tasks, path, SerialBackend()).rows
+    assert {r["code_version"] for r in rows} == {version.code_version(False)}
+    assert "Stale" not in markdown_table(spec, rows, [], mark_stale=True)
+    # One row of other code: only that one is run again.
+    write_results(path, [{**rows[0], "code_version": "0123456789ab"}, rows[1]])
+    stale_table = markdown_table(spec, read_results(path), [], mark_stale=True)
+    assert stale_table.endswith(
+        f"**Stale:** 1 of 2 runs were computed by another code version than the present "
+        f"({version.code_version(False)}); `rov-companion sweep {spec.source}` runs them again."
+    )
+    assert "Stale" not in markdown_table(spec, read_results(path), [])
+    again = CountingBackend()
+    outcome = execute(tasks, path, again)
+    assert again.ran == [task_id(tasks[0])]
+    assert [r["code_version"] for r in read_results(path)] == [version.code_version(False)] * 2
+    assert without_timing(outcome.rows[0]) == without_timing(rows[0])
+    # A file written before the version was recorded: every row is stale.
+    with path.open("w", newline="") as f:
+        writer = csv.writer(f)
+        header = [c for c in COLUMNS if c != "code_version"]
+        writer.writerow(header)
+        for r in rows:
+            writer.writerow([format_cell(r[c]) for c in header])
+    assert [r["code_version"] for r in read_results(path)] == ["", ""]
+    everything = CountingBackend()
+    execute(tasks, path, everything)
+    assert everything.ran == [task_id(t) for t in tasks]
+
+
+def test_sweep_dry_run_counts_stale_rows_and_prints_the_table_as_it_is(
+    tmp_path: Path, capsys
+) -> None:
+    sweep = tmp_path / "s.yaml"
+    sweep.write_text(
+        "name: s\ncontrollers: [pid]\nseeds: [1]\nduration_s: 1.0\n"
+        "steady_window_s: [0.0, 1.0]\naxes: {current_speed_m_s: [0.0, 0.2]}\n"
+    )
+    out = tmp_path / "out"
+    assert cli.main(["sweep", str(sweep), "--out", str(out)]) == 0
+    rows = read_results(out / "results.csv")
+    write_results(out / "results.csv", [{**rows[0], "code_version": "old"}, rows[1]])
+    capsys.readouterr()
+    assert cli.main(["sweep", str(sweep), "--out", str(out), "--dry-run", "--markdown"]) == 0
+    text = capsys.readouterr().out
+    assert "2 runs, 1 to do (1 of them stale" in text
+    assert "**Stale:** 1 of 2 runs" in text

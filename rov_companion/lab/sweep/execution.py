@@ -18,6 +18,7 @@ from rov_companion.lab.sweep.model import Row, RunTask, SweepError
 from rov_companion.lab.sweep.results import (
     COLUMNS,
     format_cell,
+    is_current,
     read_results,
     task_id,
     write_results,
@@ -205,13 +206,18 @@ class SweepOutcome:
         return self.new_runs / self.elapsed_s if self.new_runs and self.elapsed_s > 0 else None
 
 
+def _current(task: RunTask, row: Row | None) -> bool:
+    return row is not None and is_current(row, task.settings.through_sitl)
+
+
 def execute(
     tasks: Sequence[RunTask],
     results_path: Path,
     backend: Backend,
     progress: ProgressBar | None = None,
 ) -> SweepOutcome:
-    """Run the tasks not yet in `results_path`, appending each row as it finishes.
+    """Run the tasks not yet in `results_path`, or there only as a row of another code
+    version (stale: `results.code_version`), appending each row as it finishes.
 
     At the end the file is rewritten with this sweep's rows in task order, followed by any
     rows of other runs it held before (they are kept, not lost).
@@ -220,7 +226,7 @@ def execute(
     existing = read_results(results_path)
     by_id = {str(r["run_id"]): r for r in existing}
     ids = [task_id(t) for t in tasks]
-    todo = [t for t, i in zip(tasks, ids, strict=True) if i not in by_id]
+    todo = [t for t, i in zip(tasks, ids, strict=True) if not _current(t, by_id.get(i))]
     if todo:
         # Rewritten first so that a file cut short by an interrupted run is whole again.
         write_results(results_path, existing)

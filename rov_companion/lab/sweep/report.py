@@ -12,6 +12,7 @@ import numpy as np
 from rov_companion.lab.sweep import navigation
 from rov_companion.lab.sweep.execution import SweepOutcome
 from rov_companion.lab.sweep.model import AXES, NAVIGATION_AXES, Axis, GridAxis, Row, SweepSpec
+from rov_companion.lab.sweep.results import code_version, is_current
 
 
 def num(row: Row, key: str) -> float:
@@ -197,10 +198,32 @@ def _guard_line(spec: SweepSpec, rows: Sequence[Row]) -> str:
     )
 
 
-def markdown_table(spec: SweepSpec, rows: Sequence[Row], plots: Sequence[Path]) -> str:
+def stale_line(spec: SweepSpec, rows: Sequence[Row]) -> str | None:
+    """What a table says of rows computed by other code than the present (None: all current)."""
+    through_sitl = spec.settings.through_sitl
+    stale = sum(not is_current(r, through_sitl) for r in rows)
+    if not stale:
+        return None
+    return (
+        f"**Stale:** {stale} of {len(rows)} runs were computed by another code version than "
+        f"the present ({code_version(through_sitl)}); `rov-companion sweep {spec.source}` "
+        "runs them again."
+    )
+
+
+def markdown_table(
+    spec: SweepSpec, rows: Sequence[Row], plots: Sequence[Path], *, mark_stale: bool = False
+) -> str:
     """The README table: per value of the report axis (and of the split axis), per controller,
     the p95 of the position RMS, the share of runs within the target and, when the results
-    record it, the runs the loop guard stops and the p95 of its time."""
+    record it, the runs the loop guard stops and the p95 of its time. `mark_stale`: a last
+    line says how many rows are stale (`stale_line`), if any."""
+    table = _table(spec, rows, plots)
+    note = stale_line(spec, rows) if mark_stale else None
+    return table if note is None else f"{table}\n\n{note}"
+
+
+def _table(spec: SweepSpec, rows: Sequence[Row], plots: Sequence[Path]) -> str:
     axis, split = spec.report_axis, spec.report_split
     if axis in NAVIGATION_AXES:
         table = navigation.navigation_table(rows, spec.source)

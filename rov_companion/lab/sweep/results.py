@@ -1,19 +1,32 @@
-"""The results file: run ids (a stable hash of everything a run depends on), its columns, and
-reading and writing it (CSV, one row per run)."""
+"""The results file: run ids (a stable hash of everything a run depends on), code versions,
+its columns, and reading and writing it (CSV, one row per run).
+
+A row's `run_id` names its inputs (`task_id`); its `code_version` names the code that turned
+them into figures: the controller, model, observer, solver set-up and estimator
+(rov_companion/control), the reference (rov_companion/trajectory), the loop in process and
+the metrics (rov_companion/lab), the SITL's truth (sitl/dynamics.py, current, sensors,
+navigation), and the solver libraries' versions (their defaults are solver settings too).
+Over MAVLink the whole daemon, its MAVLink layer and the whole SITL enter as well. A row of
+another version is stale: `rov-companion sweep` runs it again.
+"""
 
 from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import hashlib
 import json
 import os
 from collections.abc import Sequence
+from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 
+import rov_companion
+import sitl
 from rov_companion.lab.sweep.model import (
     AXES,
     NAVIGATION_AXES,
@@ -76,6 +89,66 @@ def task_id(task: RunTask) -> str:
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
+# ---------------------------------------------------------------- code versions
+_PACKAGE: Final = Path(rov_companion.__file__).resolve().parent
+_SITL: Final = Path(sitl.__file__).resolve().parent
+# (root, glob): the sources of a row computed in process.
+IN_PROCESS_SOURCES: Final = (
+    (_PACKAGE, "control/*.py"),
+    (_PACKAGE, "trajectory/*.py"),
+    (_PACKAGE, "lab/in_process.py"),
+    (_PACKAGE, "lab/scenario.py"),
+    (_PACKAGE, "lab/sim_metrics.py"),
+    (_PACKAGE, "lab/sweep/runs.py"),
+    (_PACKAGE, "lab/sweep/model.py"),
+    (_SITL, "dynamics.py"),
+    (_SITL, "current.py"),
+    (_SITL, "sensors.py"),
+    (_SITL, "navigation.py"),
+)
+# More for a row flown over MAVLink (`--through-sitl`): the daemon and the SITL process.
+THROUGH_SITL_SOURCES: Final = (
+    (_PACKAGE, "daemon/*.py"),
+    (_PACKAGE, "mavlink/*.py"),
+    (_PACKAGE, "lab/sim_mavlink.py"),
+    (_SITL, "**/*.py"),
+)
+SOLVER_LIBRARIES: Final = ("osqp", "numpy", "scipy", "filterpy")
+DIGITS: Final = 12
+
+
+def _library_version(name: str) -> str:
+    try:
+        return metadata.version(name)
+    except metadata.PackageNotFoundError:
+        return "absent"
+
+
+def source_files(through_sitl: bool) -> list[tuple[str, Path]]:
+    """The files a row's version hashes, as (name relative to its package root, path)."""
+    groups = IN_PROCESS_SOURCES + (THROUGH_SITL_SOURCES if through_sitl else ())
+    files: dict[str, Path] = {}
+    for root, pattern in groups:
+        for path in root.glob(pattern):
+            if "__pycache__" not in path.parts:
+                files[f"{root.name}/{path.relative_to(root).as_posix()}"] = path
+    return sorted(files.items())
+
+
+@functools.cache
+def code_version(through_sitl: bool = False) -> str:
+    """12 hex digits of SHA-256 over the sources (name and bytes) and the library versions."""
+    digest = hashlib.sha256()
+    for name, path in source_files(through_sitl):
+        data = path.read_bytes()
+        digest.update(f"{name}\0{len(data)}\0".encode())
+        digest.update(data)
+    for lib in SOLVER_LIBRARIES:
+        digest.update(f"{lib}=={_library_version(lib)}\0".encode())
+    return digest.hexdigest()[:DIGITS]
+
+
+# ---------------------------------------------------------------- columns
 INPUT_COLUMNS: tuple[str, ...] = ("run_id", "controller", "trajectory", "seed", *AXES)
 METRIC_COLUMNS: tuple[str, ...] = (
     "pos_err_rms_m",
@@ -99,11 +172,22 @@ GUARD_NOT_RECORDED: Row = {
     "guard_symptom": "",
     "guard_reason": "",
 }
-COLUMNS = INPUT_COLUMNS + METRIC_COLUMNS + GUARD_COLUMNS
+# The code that computed the row (`code_version`); empty in files written before it
+# was recorded, which are stale as a row of another version is.
+VERSION_COLUMNS: tuple[str, ...] = ("code_version",)
+COLUMNS = INPUT_COLUMNS + METRIC_COLUMNS + GUARD_COLUMNS + VERSION_COLUMNS
 # The only column that depends on the machine rather than on the task.
 TIMING_COLUMNS = ("wall_time_s",)
 _TEXT_COLUMNS = frozenset(
-    {"run_id", "controller", "trajectory", "failure", "guard_symptom", "guard_reason"}
+    {
+        "run_id",
+        "controller",
+        "trajectory",
+        "failure",
+        "guard_symptom",
+        "guard_reason",
+        "code_version",
+    }
 )
 _BOOL_COLUMNS = frozenset({"failed", "guard_stopped"})
 _INT_COLUMNS = frozenset(
@@ -111,7 +195,7 @@ _INT_COLUMNS = frozenset(
 )
 
 
-_DEFAULTS: Row = {**NAVIGATION_DEFAULTS, **GUARD_NOT_RECORDED}
+_DEFAULTS: Row = {**NAVIGATION_DEFAULTS, **GUARD_NOT_RECORDED, "code_version": ""}
 
 
 def format_cell(value: Cell) -> str:
@@ -144,8 +228,8 @@ def _parse_cell(column: str, text: str, where: str) -> Cell:
 def read_results(path: Path) -> list[Row]:
     """The rows of a results file (empty if it does not exist); its columns must be COLUMNS.
 
-    Files written before the navigation axes or the guard columns are read with those at
-    their defaults (the guard: not recorded)."""
+    Files written before the navigation axes, the guard or the code version columns are read
+    with those at their defaults (the guard and the version: not recorded)."""
     if not path.exists():
         return []
     with path.open(newline="") as f:
@@ -155,7 +239,11 @@ def read_results(path: Path) -> list[Row]:
             return []
         columns = tuple(header)
         missing = set(COLUMNS) - set(columns)
-        if set(columns) - set(COLUMNS) or not missing <= {*NAVIGATION_AXES, *GUARD_COLUMNS}:
+        if set(columns) - set(COLUMNS) or not missing <= {
+            *NAVIGATION_AXES,
+            *GUARD_COLUMNS,
+            *VERSION_COLUMNS,
+        }:
             raise SweepError(
                 "", f"{path}: its columns are not this version's; write to another --out"
             )
@@ -169,6 +257,12 @@ def read_results(path: Path) -> list[Row]:
             }
             rows.append({c: row[c] if c in row else _DEFAULTS[c] for c in COLUMNS})
     return rows
+
+
+def is_current(row: Row, through_sitl: bool) -> bool:
+    """Whether `row` was computed by the present code (a row of a file written before the
+    version was recorded never counts as that); else it is stale."""
+    return row.get("code_version") == code_version(through_sitl)
 
 
 def write_results(path: Path, rows: Sequence[Row]) -> None:

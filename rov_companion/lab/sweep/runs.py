@@ -30,7 +30,12 @@ from rov_companion.lab.in_process import run_in_process
 from rov_companion.lab.scenario import RunLog, Scenario, SimError
 from rov_companion.lab.sim_metrics import run_metrics
 from rov_companion.lab.sweep.model import GridAxis, RandomAxis, Row, RunTask, SweepError, SweepSpec
-from rov_companion.lab.sweep.results import GUARD_NOT_RECORDED, METRIC_COLUMNS, task_id
+from rov_companion.lab.sweep.results import (
+    GUARD_NOT_RECORDED,
+    METRIC_COLUMNS,
+    code_version,
+    task_id,
+)
 from sitl.sensors import SensorNoise
 
 
@@ -77,6 +82,7 @@ def run_one(task: RunTask) -> Row:
         "seed": task.seed,
         **task.axis_values(),
         **GUARD_NOT_RECORDED,
+        "code_version": code_version(task.settings.through_sitl),
     }
     started = time.perf_counter()
     try:
