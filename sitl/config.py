@@ -135,7 +135,10 @@ class ClockConfig:
     In lockstep, while the client drives the vehicle, each state waits for its reply up to
     `lockstep_reply_s` of wall time (a longer wait is a counted time-out); while it is idle a
     step is taken when none came within `lockstep_step_s / speed` of wall time, so idle phases
-    run at `speed` x real time (rule in `sitl.lockstep`).
+    run at `speed` x real time (rule in `sitl.lockstep`). The 2 s default is 20 of the
+    daemon's periods, and below the 3 s wall-clock stale limit of the dvl preset's flights: a
+    state the daemon leaves unanswered while it waits for a later sample costs one time-out,
+    not the flight.
     """
 
     lockstep: bool = False

@@ -123,10 +123,9 @@ class SitlServer:
                 and msg.get_srcSystem() == self._sim.autopilot.gcs_sysid
             ):
                 channels = [getattr(msg, f"chan{n}_raw", 0) for n in range(1, 19)]
-                self._pacer.on_override(
-                    asyncio.get_running_loop().time(), drives_a_channel(channels)
-                )
-                self._step(self._clock.lockstep_step_s)
+                now_s = asyncio.get_running_loop().time()
+                if self._pacer.on_override(now_s, drives_a_channel(channels)):
+                    self._step(self._clock.lockstep_step_s)
                 self._pacer_changed.set()
 
     def _on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
@@ -242,8 +241,16 @@ class SitlServer:
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(self._pacer_changed.wait(), timeout=delay_s)
                 continue
+            syncing = not pacer.answering
             if pacer.on_deadline(loop.time()):
                 self._timed_out()
+            elif syncing and pacer.answering and pacer.queued_answers:
+                print(
+                    f"rov-sitl: lockstep: in step with the client at {self._sim.time_us / 1e6:.3f}"
+                    f" s ({pacer.queued_answers} answers to older states so far took no step)",
+                    file=sys.stderr,
+                    flush=True,
+                )
             self._step(self._clock.lockstep_step_s)
 
     # ----------------------------------------------------------------- lifetime

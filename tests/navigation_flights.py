@@ -76,8 +76,8 @@ def fly(case: Case, work_dir: Path, seed: int = 1) -> Flight:
     log = sim_mavlink.fly(
         case.controller, PAPER_CIRCLE, trajectory, work_dir, seed, case.sitl_args, overrides
     )
-    # A lockstep flight waits for each of the daemon's replies; a time-out fails the flight.
-    assert log.lockstep_timeouts == 0, f"{log.lockstep_timeouts} lockstep time-outs"
+    # A lockstep flight waits for each of the daemon's replies; a late one fails the flight.
+    assert log.lockstep_late_replies == 0, f"{log.lockstep_late_replies} late lockstep replies"
     steps = sim_mavlink.read_csv_columns(work_dir / "steps.csv")
     periods = np.diff(np.asarray(steps["time_boot_ms"], dtype=float))
     if log.stop_reason:

@@ -117,8 +117,11 @@ class RunLog:
     guard_watched: bool = False
     guard_stop: GuardStop | None = None
     # Over MAVLink: the SITL's lockstep time-outs (its truth log; `sitl.lockstep`), None in
-    # process. More than 0: some step did not wait for the daemon's reply to its state.
+    # process, and of them the late replies: states the daemon did answer, after the SITL had
+    # stopped waiting (the others it never answered: it waited for a later sample). A late
+    # reply means a step that did not run on the answer to its state.
     lockstep_timeouts: int | None = None
+    lockstep_late_replies: int | None = None
 
     def errors(self) -> FloatArray:
         """Truth tracking error [x, y, yaw wrapped] per step."""

@@ -14,6 +14,7 @@ from sitl.lockstep import LockstepPacer, drives_a_channel
 
 FALLBACK_S = 0.01  # a 0.1 s step at speed 10
 TIMEOUT_S = 2.0
+SYNC_S = 0.25
 
 
 def run_lockstep(delays_s: list[float]) -> tuple[list[tuple[int, int, bool]], int]:
@@ -22,10 +23,11 @@ def run_lockstep(delays_s: list[float]) -> tuple[list[tuple[int, int, bool]], in
     is used up. The pacer decides the steps; the run ends at the first step the client does
     not answer. Returns the steps, each as (state it started from, state whose answer it ran
     on, whether an override took it), and the pacer's time-out count."""
-    pacer = LockstepPacer(FALLBACK_S, TIMEOUT_S, now_s=0.0)
-    pacer.on_override(0.0, drives=True)  # state 0 went out on a first answer
+    pacer = LockstepPacer(FALLBACK_S, TIMEOUT_S, now_s=0.0, sync_s=SYNC_S)
+    assert not pacer.on_override(0.0, drives=True)  # a first answer: in step after SYNC_S
+    assert not pacer.on_deadline(pacer.deadline_s()) and pacer.answering
     steps: list[tuple[int, int, bool]] = []
-    sent_at_s = [0.0]  # when each state went out
+    sent_at_s = [SYNC_S]  # when each state went out
     answered, applied, busy_until_s = 0, -1, 0.0
     while True:
         answer_s = math.inf
@@ -35,7 +37,7 @@ def run_lockstep(delays_s: list[float]) -> tuple[list[tuple[int, int, bool]], in
         if answer_s <= deadline_s:
             applied, busy_until_s = answered, answer_s
             answered += 1
-            pacer.on_override(answer_s, drives=True)
+            assert pacer.on_override(answer_s, drives=True)
             steps.append((len(sent_at_s) - 1, applied, True))
             sent_at_s.append(answer_s)
         else:
@@ -57,9 +59,15 @@ def test_any_reply_within_the_time_out_takes_exactly_the_step_of_its_state(
     assert steps[-1] == (len(delays_s), len(delays_s) - 1, False) and timeouts == 1
 
 
+def answering_pacer(now_s: float) -> LockstepPacer:
+    pacer = LockstepPacer(FALLBACK_S, TIMEOUT_S, now_s=0.0, sync_s=SYNC_S)
+    pacer.on_override(now_s - SYNC_S, drives=True)
+    pacer.on_deadline(now_s)
+    return pacer
+
+
 def test_a_reply_later_than_the_time_out_is_counted_and_the_clock_runs_on_its_own() -> None:
-    pacer = LockstepPacer(FALLBACK_S, TIMEOUT_S, now_s=0.0)
-    pacer.on_override(1.0, drives=True)
+    pacer = answering_pacer(1.0)
     assert pacer.answering and pacer.deadline_s() == pytest.approx(1.0 + TIMEOUT_S)
     assert pacer.on_deadline(3.0)  # a time-out
     assert pacer.timeouts == 1 and not pacer.answering
@@ -67,20 +75,42 @@ def test_a_reply_later_than_the_time_out_is_counted_and_the_clock_runs_on_its_ow
     assert pacer.deadline_s() == pytest.approx(3.0 + FALLBACK_S)
     assert not pacer.on_deadline(3.01)
     assert pacer.timeouts == 1
-    pacer.on_override(3.015, drives=True)  # the late reply: answering again
+    assert not pacer.on_override(3.015, drives=True)  # the late reply: in step again
+    assert not pacer.on_deadline(pacer.deadline_s())
     assert pacer.answering and pacer.timeouts == 1
 
 
+def test_a_client_that_starts_on_an_older_state_is_brought_in_step() -> None:
+    """Idle steps sent states 7 and 8 while the client computed its first answer, to state
+    6; it then answers 7 and 8 back to back. Those three take no step; the next does, and it
+    is the answer to 9, the state that step starts from."""
+    pacer = LockstepPacer(FALLBACK_S, TIMEOUT_S, now_s=0.0, sync_s=SYNC_S)
+    now_s = 0.0
+    for _ in range(8):
+        now_s = pacer.deadline_s()
+        assert not pacer.on_deadline(now_s)
+    for answer_s in (now_s + 0.004, now_s + 0.009, now_s + 0.013):  # answers to 6, 7, 8
+        assert not pacer.on_override(answer_s, drives=True)
+    assert pacer.queued_answers == 2
+    assert pacer.deadline_s() == pytest.approx(now_s + 0.013 + SYNC_S)
+    assert not pacer.on_deadline(pacer.deadline_s())  # the step from 8 on the answer to 8
+    assert pacer.answering
+    assert pacer.on_override(pacer.deadline_s() - TIMEOUT_S + 0.003, drives=True)  # to 9
+
+
 def test_an_idle_client_is_not_awaited_before_its_override_after_a_release_or_reboot() -> None:
-    pacer = LockstepPacer(FALLBACK_S, TIMEOUT_S, now_s=0.0)
+    pacer = LockstepPacer(FALLBACK_S, TIMEOUT_S, now_s=0.0, sync_s=SYNC_S)
     now_s = 0.0
     while now_s < 2.0 * TIMEOUT_S:  # set-up, boot: no override at all
         now_s = pacer.deadline_s()
         assert not pacer.on_deadline(now_s)
     pacer.on_override(now_s, drives=True)
-    pacer.on_override(now_s + 0.001, drives=False)  # the daemon's release ends its stop
-    assert not pacer.answering and pacer.deadline_s() == pytest.approx(now_s + 0.001 + FALLBACK_S)
-    pacer.on_override(now_s + 0.002, drives=True)
+    pacer.on_deadline(now_s + SYNC_S)
+    assert pacer.on_override(now_s + 0.3, drives=False)  # the daemon's release ends its stop
+    assert not pacer.answering and pacer.deadline_s() == pytest.approx(now_s + 0.3 + FALLBACK_S)
+    pacer.on_override(now_s + 0.31, drives=True)
+    pacer.on_deadline(now_s + 0.31 + SYNC_S)
+    assert pacer.answering
     pacer.idle()  # the autopilot reboots: the states it does not send are not awaited
     assert not pacer.answering and not pacer.on_deadline(pacer.deadline_s())
     assert pacer.timeouts == 0
