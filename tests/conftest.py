@@ -6,7 +6,8 @@ times, the loop's period, an upload's duration, stream rates, a fit of a flight 
 machine's load changes) are one group: they run one at a time, on one worker, while the
 other worker takes the rest, one module at a time (so a module's fixtures are built once):
 the unit tests, CPU-bound flights in process, and the integration tests that bound no time
-of their own. Without xdist the markers do nothing.
+of their own. Without xdist the markers do nothing. `python tests/conftest.py` prints the
+timed group's module paths (.ci/run runs them once more beside CPU-bound processes).
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ TIMED = frozenset(
         "test_faults",
         "test_guard",
         "test_identify_daemon",
+        "test_lockstep_load",
         "test_navigation_flights",
         "test_power_on",
         "test_relay",
@@ -41,3 +43,12 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             module.rsplit("/", 1)[-1].removesuffix(".py") in TIMED
         )
         item.add_marker(pytest.mark.xdist_group("timed" if timed else module))
+
+
+def timed_paths() -> list[str]:
+    """The timed group's modules, as paths from the repository's root."""
+    return [f"tests/integration/{name}.py" for name in sorted(TIMED)]
+
+
+if __name__ == "__main__":
+    print(" ".join(timed_paths()))

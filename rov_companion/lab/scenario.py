@@ -116,12 +116,11 @@ class RunLog:
     # the daemon acts on it itself), and its first verdict (None: it saw nothing).
     guard_watched: bool = False
     guard_stop: GuardStop | None = None
-    # Over MAVLink: the SITL's lockstep time-outs (its truth log; `sitl.lockstep`), None in
-    # process, and of them the late replies: states the daemon did answer, after the SITL had
-    # stopped waiting (the others it never answered: it waited for a later sample). A late
-    # reply means a step that did not run on the answer to its state.
+    # Over MAVLink: the SITL's lockstep time-outs after its last reboot (its truth log;
+    # `sitl.lockstep`), None in process: states the daemon did not answer within the SITL's
+    # wait, because it was late or because it waits for a later sample (a late position).
+    # Their steps ran on the previous answer.
     lockstep_timeouts: int | None = None
-    lockstep_late_replies: int | None = None
 
     def errors(self) -> FloatArray:
         """Truth tracking error [x, y, yaw wrapped] per step."""

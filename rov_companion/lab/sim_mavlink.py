@@ -418,34 +418,23 @@ def fly(
         wall_s = time.monotonic() - tracking_since
     truth = read_truth_log(sim.truth_path)
     steps = read_csv_columns(work_dir / "steps.csv")
-    timeouts, late = lockstep_timeouts(truth, steps)
     log = replace(
         _run_log(controller, trajectory, truth, steps, wall_s),
-        lockstep_timeouts=timeouts,
-        lockstep_late_replies=late,
+        lockstep_timeouts=lockstep_timeouts(truth),
     )
     reason = str(stop.get("msg", "")).removeprefix("mode stopping: ")
     return log if reason.endswith(" ended") else replace(log, stop_reason=reason)
 
 
-def lockstep_timeouts(
-    truth: Mapping[str, NDArray[Any]], steps: Mapping[str, NDArray[Any]]
-) -> tuple[int, int]:
-    """The SITL's lockstep time-outs over a run after its last reboot, and how many of them
-    were late replies: the daemon's step log has a step at the state the SITL stopped waiting
-    on (the rest it never answered)."""
+def lockstep_timeouts(truth: Mapping[str, NDArray[Any]]) -> int:
+    """The SITL's lockstep time-outs over a run after its last reboot (truth log counts)."""
     tb = np.asarray(truth["time_boot_ms"], dtype=float)
     counts = np.asarray(truth["lockstep_timeouts"], dtype=float)
-    if len(counts) < 2:
-        return 0, 0
+    if len(counts) == 0:
+        return 0
     back = np.nonzero(np.diff(tb) < 0)[0]
     first = int(back[-1] + 1) if len(back) else 0
-    # Row k's count went up in the step that ended there: it waited on the state of row k-1.
-    up = np.nonzero(np.diff(counts) > 0)[0] + 1
-    before = up[up > first] - 1
-    answered = set(np.asarray(steps["time_boot_ms"], dtype=int).tolist())
-    late = sum(int(tb[k]) in answered for k in before)
-    return int(counts[-1]), int(late)
+    return int(counts[-1] - counts[first])
 
 
 def identify(

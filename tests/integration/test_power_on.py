@@ -132,7 +132,11 @@ def test_started_together_the_set_up_reboot_is_seen_and_the_daemon_gets_ready(
         f"\npower-on over {transport}: reboot {uptimes[0]:.1f} s after boot, seen as "
         f"{rebooted}; ready {ready_s:.1f} s after start-up"
     )
-    assert len(uptimes) == 1 and uptimes[0] < 5.0  # the reboot came just after boot
+    # The reboot came with the set-up, just after boot: about 1 s on a quiet machine, 5.0 s
+    # seen over TCP beside two CPU-bound processes (the set-up's parameter exchange is paced
+    # by the daemon's wall clock, and the idle lockstep clock runs at 1x wall). 15 s is three
+    # times that and still well before any start (which waits for ready, after the reboot).
+    assert len(uptimes) == 1 and uptimes[0] < 15.0
     assert len(rebooted) == 1 and rebooted[0].startswith("autopilot rebooted (")
     assert rejected == []  # nothing of the old boot was mixed with the new one
     tracked = truth["servo1_us"][truth["armed"] > 0]

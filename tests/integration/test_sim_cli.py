@@ -43,8 +43,8 @@ def check_outputs(out: Path, controllers: tuple[str, ...]) -> dict[str, dict[str
     assert set(metrics) == set(controllers)
     for name in controllers:
         assert METRIC_KEYS <= set(metrics[name])
-        # Over MAVLink each step ran on the daemon's reply to its state: no late reply.
-        assert metrics[name].get("lockstep_late_replies", 0) == 0
+        # Over MAVLink each step ran on the daemon's reply to its state: no lockstep time-out.
+        assert metrics[name].get("lockstep_timeouts", 0) == 0
         assert metrics[name]["steady_window_s"] == [5.0, 20.0]
         lines = (out / f"{name}_log.csv").read_text().splitlines()
         assert lines[0].startswith("time_s,") and len(lines) > 150
