@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from rov_companion.lab.sim_mavlink import lockstep_timeouts
 from sitl.config import ConfigError, build_config
 from sitl.lockstep import LockstepPacer, drives_a_channel
 
@@ -131,3 +133,13 @@ def test_the_time_out_is_configured_in_wall_seconds() -> None:
         build_config({"clock": {"lockstep_reply_s": 0.0}})
     with pytest.raises(ValueError, match="must be > 0 s"):
         LockstepPacer(FALLBACK_S, 0.0, now_s=0.0)
+
+
+def test_a_flights_time_outs_are_counted_from_the_last_reboot() -> None:
+    # Two time-outs before the set-up reboot (time_boot_ms steps back), one after it.
+    truth = {
+        "time_boot_ms": np.array([0, 100, 200, 300, -1, 0, 100, 200, 300], dtype=float),
+        "lockstep_timeouts": np.array([0, 1, 2, 2, 2, 2, 2, 3, 3], dtype=float),
+    }
+    assert lockstep_timeouts(truth) == 1
+    assert lockstep_timeouts({k: v[:4] for k, v in truth.items()}) == 2
