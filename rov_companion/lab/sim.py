@@ -203,15 +203,13 @@ def main_sim(args: argparse.Namespace, started_s: float | None = None) -> int:
                 metrics[name].update(guard_stop_s=stop.time_s, guard=text)
         metrics[name]["mode"] = "in-process" if args.in_process else "sitl+daemon over UDP"
         if log.lockstep_timeouts is not None:
-            # Each step waited for the daemon's reply to its state unless these say otherwise.
-            late = log.lockstep_late_replies
-            metrics[name].update(
-                lockstep_timeouts=log.lockstep_timeouts, lockstep_late_replies=late
-            )
-            if late:
+            # Each step ran on the daemon's reply to its state unless this says otherwise.
+            metrics[name]["lockstep_timeouts"] = log.lockstep_timeouts
+            if log.lockstep_timeouts:
                 print(
-                    f"{name}: {late} lockstep late replies: steps that did not run on the "
-                    "daemon's answer to their state (it came after clock.lockstep_reply_s)"
+                    f"{name}: {log.lockstep_timeouts} lockstep time-outs: states the daemon did "
+                    "not answer within clock.lockstep_reply_s (late, or waiting for a later "
+                    "sample); their steps ran on its previous answer"
                 )
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     if logs:
