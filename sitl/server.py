@@ -75,7 +75,7 @@ class SitlServer:
 
     @property
     def lockstep_timeouts(self) -> int:
-        """Lockstep replies not awaited to the end (0 in real time)."""
+        """Lockstep time-outs so far (0 in real time)."""
         return 0 if self._pacer is None else self._pacer.timeouts
 
     @property
@@ -168,6 +168,10 @@ class SitlServer:
         if rebooting == self._rebooting:
             return
         self._rebooting = rebooting
+        if rebooting and self._pacer is not None:
+            # The client cannot answer the states a rebooting autopilot does not send.
+            self._pacer.idle()
+            self._pacer_changed.set()
         if rebooting:
             if self._tcp_server is not None:
                 self._tcp_server.close()
@@ -200,11 +204,9 @@ class SitlServer:
         self._last_step_wall_s = asyncio.get_running_loop().time()
         self._send(self._sim.step(dt_s))
         self._follow_reboot()
-        if self._pacer is not None and self._rebooting:
-            self._pacer.idle()
 
     def _timed_out(self) -> None:
-        """A reply not awaited to the end: said on stderr, counted in the truth log's rows."""
+        """A reply not awaited to its end: said on stderr, counted in the truth log's rows."""
         assert self._pacer is not None
         count = self._pacer.timeouts
         if self._truth_log is not None:

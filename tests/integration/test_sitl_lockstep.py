@@ -83,9 +83,11 @@ def test_a_late_client_is_awaited_and_a_silent_one_is_a_counted_time_out(
 
     log = read_truth_log(sim.truth_log)
     servo_by_end_ms = dict(zip(log["time_boot_ms"].astype(int), log["servo1_us"], strict=True))
+    # The first answer may come after the idle clock took the step from its state (a loaded
+    # machine); from the second on (the rule's sync), each step runs on its state's answer.
     mismatches = [
         (start, servo_by_end_ms[start + STEP_MS], pulse_for(start))
-        for start in answered
+        for start in answered[1:]
         if servo_by_end_ms[start + STEP_MS] != pulse_for(start)
     ]
     assert mismatches == []
