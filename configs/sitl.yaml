@@ -55,7 +55,7 @@ autopilot:
 clock:
   lockstep: false
   lockstep_step_s: 0.1
-  lockstep_reply_s: 2.0               # how long a reply is awaited (longer: a counted time-out)
+  lockstep_reply_s: 1.0               # how long a reply is awaited (longer: a counted time-out)
   realtime_step_s: 0.1
   speed: 1.0
 

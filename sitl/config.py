@@ -135,15 +135,16 @@ class ClockConfig:
     In lockstep, while the client drives the vehicle, each state waits for its reply up to
     `lockstep_reply_s` of wall time (a longer wait is a counted time-out); while it is idle a
     step is taken when none came within `lockstep_step_s / speed` of wall time, so idle phases
-    run at `speed` x real time (rule in `sitl.lockstep`). The 2 s default is 20 of the
-    daemon's periods, and below the 3 s wall-clock stale limit of the dvl preset's flights: a
-    state the daemon leaves unanswered while it waits for a later sample costs one time-out,
-    not the flight.
+    run at `speed` x real time (rule in `sitl.lockstep`). The 1 s default is 10 of the
+    daemon's periods, and short enough that a state the daemon leaves unanswered while it
+    waits for a later sample (the dvl preset's late positions) costs one time-out, not the
+    flight: the daemon's wall-clock limits (heartbeat 3 s, the dvl flights' stale position 3 s)
+    see at most this wait plus a second of simulated time between heartbeats.
     """
 
     lockstep: bool = False
     lockstep_step_s: float = 0.1
-    lockstep_reply_s: float = 2.0
+    lockstep_reply_s: float = 1.0
     realtime_step_s: float = 0.1
     speed: float = 1.0
 

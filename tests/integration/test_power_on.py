@@ -132,11 +132,13 @@ def test_started_together_the_set_up_reboot_is_seen_and_the_daemon_gets_ready(
         f"\npower-on over {transport}: reboot {uptimes[0]:.1f} s after boot, seen as "
         f"{rebooted}; ready {ready_s:.1f} s after start-up"
     )
-    # The reboot came with the set-up, just after boot: about 1 s on a quiet machine, 5.0 s
-    # seen over TCP beside two CPU-bound processes (the set-up's parameter exchange is paced
-    # by the daemon's wall clock, and the idle lockstep clock runs at 1x wall). 15 s is three
-    # times that and still well before any start (which waits for ready, after the reboot).
-    assert len(uptimes) == 1 and uptimes[0] < 15.0
+    # One reboot, the set-up's: before the vehicle was ever armed. Its uptime is the set-up's
+    # wall time (the daemon paces the parameter exchange on its clock, the idle lockstep clock
+    # runs at 1x wall): about 1 s on a quiet machine, 5.0 s over TCP beside two CPU-bound
+    # processes, 16.0 s at load average 12 on the 2 cores; printed, not bounded.
+    assert len(uptimes) == 1
+    down = np.nonzero(truth["time_boot_ms"] < 0)[0]
+    assert np.all(np.nonzero(truth["armed"] > 0)[0] > down[-1])
     assert len(rebooted) == 1 and rebooted[0].startswith("autopilot rebooted (")
     assert rejected == []  # nothing of the old boot was mixed with the new one
     tracked = truth["servo1_us"][truth["armed"] > 0]

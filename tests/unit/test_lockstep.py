@@ -128,7 +128,7 @@ def test_an_override_drives_when_one_channel_has_a_pulse() -> None:
 def test_the_time_out_is_configured_in_wall_seconds() -> None:
     clock = build_config({"clock": {"lockstep_step_s": 0.1, "speed": 10.0}}).clock
     assert clock.lockstep_fallback_s == pytest.approx(0.01)
-    assert clock.lockstep_reply_s == 2.0
+    assert clock.lockstep_reply_s == 1.0
     with pytest.raises(ConfigError, match=r"clock\.lockstep_reply_s: must be in \(0, 60\] s"):
         build_config({"clock": {"lockstep_reply_s": 0.0}})
     with pytest.raises(ValueError, match="must be > 0 s"):
