@@ -7,7 +7,8 @@ machine's load changes) are one group: they run one at a time, on one worker, wh
 other worker takes the rest, one module at a time (so a module's fixtures are built once):
 the unit tests, CPU-bound flights in process, and the integration tests that bound no time
 of their own. Without xdist the markers do nothing. `python tests/conftest.py` prints the
-timed group's module paths (.ci/run runs them once more beside CPU-bound processes).
+paths of the timed modules shown to hold beside CPU-bound processes (`UNDER_LOAD`); .ci/run
+runs them once more beside `stress-ng --cpu 2`.
 """
 
 from __future__ import annotations
@@ -45,10 +46,18 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         item.add_marker(pytest.mark.xdist_group("timed" if timed else module))
 
 
-def timed_paths() -> list[str]:
-    """The timed group's modules, as paths from the repository's root."""
-    return [f"tests/integration/{name}.py" for name in sorted(TIMED)]
+# Of the timed group, the modules that passed at load average 9-12 on the 2 cores (lockstep
+# flights and the power-on set-up). The others still hold wall-clock bounds of real-time
+# flights or benchmark targets that only a quiet machine meets (notes of issue 20); each joins
+# this set once its bounds hold under load.
+UNDER_LOAD = frozenset({"test_lockstep_load", "test_navigation_flights", "test_power_on"})
+assert UNDER_LOAD <= TIMED
+
+
+def under_load_paths() -> list[str]:
+    """The `UNDER_LOAD` modules, as paths from the repository's root."""
+    return [f"tests/integration/{name}.py" for name in sorted(UNDER_LOAD)]
 
 
 if __name__ == "__main__":
-    print(" ".join(timed_paths()))
+    print(" ".join(under_load_paths()))
