@@ -46,11 +46,12 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         item.add_marker(pytest.mark.xdist_group("timed" if timed else module))
 
 
-# Of the timed group, the modules that passed at load average 9-12 on the 2 cores (lockstep
-# flights and the power-on set-up). The others still hold wall-clock bounds of real-time
-# flights or benchmark targets that only a quiet machine meets (notes of issue 20); each joins
+# Of the timed group, the modules that passed each time they ran beside stress-ng --cpu 2 or
+# at load average 9-12 on the 2 cores (a lockstep flight, the power-on set-up). The others
+# still hold wall-clock bounds of real-time flights or benchmark targets that only a quiet
+# machine meets, or (test_navigation_flights) failed once so (notes of issue 20); each joins
 # this set once its bounds hold under load.
-UNDER_LOAD = frozenset({"test_lockstep_load", "test_navigation_flights", "test_power_on"})
+UNDER_LOAD = frozenset({"test_lockstep_load", "test_power_on"})
 assert UNDER_LOAD <= TIMED
 
 
