@@ -17,14 +17,16 @@ holding, identifying, arming or stopping):
    none came for `fallback_s` of wall time (the step divided by the speed), so those phases
    run at `speed` x real time. A reboot of the autopilot makes the client idle (`idle`): it
    cannot answer states that are not sent.
-4. The first driving override after idleness takes no step at once: the clock stepped on its
-   own meanwhile, so the client may be answering a state older than the newest, with the
-   newer ones queued (it answers each in order, back to back). Each further override within
-   `sync_s` of the last is such a queued answer and takes no step either; when `sync_s`
-   passes without one, the client has answered the newest state, and the step is taken:
-   from then on step k runs on the answer to state k. Without this, a client slower than one
-   idle period at its first reply would stay one step behind (a silent actuation delay of a
-   step) for the rest of its run.
+4. The first driving override after idleness takes no step at once: the clock may have
+   stepped on its own while the client computed it, so it may answer the state before the
+   newest, with the newest queued (the client answers each state in order, back to back).
+   A second override within `sync_s` is that queued answer: it takes the step. When `sync_s`
+   passes without one, the first answered the newest state, and the step is taken then. From
+   then on step k runs on the answer to state k. Without this, a client slower than one idle
+   period at its first reply stays one step behind (a silent actuation delay of a step) for
+   the rest of its run. A client slower than two idle periods at its first reply is still
+   one behind: the rule catches up one step, not more, so that a client that sends overrides
+   of its own accord (`rov-companion neutral`) has each after its first take a step.
 
 So no wall-clock guess decides what a step runs on while the daemon drives: step k runs on the
 answer to state k, on a quiet machine and on a loaded one alike, or the run says that it did
@@ -76,7 +78,7 @@ class LockstepPacer:
 
     @property
     def queued_answers(self) -> int:
-        """Overrides taken for answers to older states at the starts of driving (rule 4)."""
+        """Second overrides within the sync wait at the starts of driving (rule 4)."""
         return self._queued
 
     def on_override(self, now_s: float, drives: bool) -> bool:
@@ -90,6 +92,9 @@ class LockstepPacer:
             return True
         if self._syncing:
             self._queued += 1
+            self._syncing, self._answering = False, True
+            self._last_s = now_s
+            return True
         self._syncing = True
         self._last_s = now_s
         return False

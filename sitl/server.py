@@ -124,7 +124,16 @@ class SitlServer:
             ):
                 channels = [getattr(msg, f"chan{n}_raw", 0) for n in range(1, 19)]
                 now_s = asyncio.get_running_loop().time()
+                queued = self._pacer.queued_answers
                 if self._pacer.on_override(now_s, drives_a_channel(channels)):
+                    if self._pacer.queued_answers > queued:
+                        print(
+                            f"rov-sitl: lockstep: at {self._sim.time_us / 1e6:.3f} s the client's "
+                            "first reply answered the state before (the clock had stepped on its "
+                            "own): in step from its next",
+                            file=sys.stderr,
+                            flush=True,
+                        )
                     self._step(self._clock.lockstep_step_s)
                 self._pacer_changed.set()
 
@@ -243,16 +252,8 @@ class SitlServer:
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(self._pacer_changed.wait(), timeout=delay_s)
                 continue
-            syncing = not pacer.answering
             if pacer.on_deadline(loop.time()):
                 self._timed_out()
-            elif syncing and pacer.answering and pacer.queued_answers:
-                print(
-                    f"rov-sitl: lockstep: in step with the client at {self._sim.time_us / 1e6:.3f}"
-                    f" s ({pacer.queued_answers} answers to older states so far took no step)",
-                    file=sys.stderr,
-                    flush=True,
-                )
             self._step(self._clock.lockstep_step_s)
 
     # ----------------------------------------------------------------- lifetime

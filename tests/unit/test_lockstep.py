@@ -82,22 +82,26 @@ def test_a_reply_later_than_the_time_out_is_counted_and_the_clock_runs_on_its_ow
     assert pacer.answering and pacer.timeouts == 1
 
 
-def test_a_client_that_starts_on_an_older_state_is_brought_in_step() -> None:
-    """Idle steps sent states 7 and 8 while the client computed its first answer, to state
-    6; it then answers 7 and 8 back to back. Those three take no step; the next does, and it
-    is the answer to 9, the state that step starts from."""
+def test_a_client_that_starts_on_the_state_before_the_newest_is_brought_in_step() -> None:
+    """An idle step sent state 8 while the client computed its first answer, to state 7; it
+    then answers 8 at once. The first takes no step, the second takes the step from 8 (it
+    runs on the answer to 8), and from then on every answer takes its step."""
     pacer = LockstepPacer(FALLBACK_S, TIMEOUT_S, now_s=0.0, sync_s=SYNC_S)
     now_s = 0.0
     for _ in range(8):
         now_s = pacer.deadline_s()
         assert not pacer.on_deadline(now_s)
-    for answer_s in (now_s + 0.004, now_s + 0.009, now_s + 0.013):  # answers to 6, 7, 8
-        assert not pacer.on_override(answer_s, drives=True)
-    assert pacer.queued_answers == 2
-    assert pacer.deadline_s() == pytest.approx(now_s + 0.013 + SYNC_S)
-    assert not pacer.on_deadline(pacer.deadline_s())  # the step from 8 on the answer to 8
-    assert pacer.answering
-    assert pacer.on_override(pacer.deadline_s() - TIMEOUT_S + 0.003, drives=True)  # to 9
+    assert not pacer.on_override(now_s + 0.004, drives=True)  # the answer to 7
+    assert pacer.deadline_s() == pytest.approx(now_s + 0.004 + SYNC_S)
+    assert pacer.on_override(now_s + 0.009, drives=True)  # to 8: the step from 8
+    assert pacer.queued_answers == 1 and pacer.answering
+    assert pacer.on_override(now_s + 0.015, drives=True)  # to 9: the step from 9
+
+
+def test_a_client_that_sends_overrides_of_its_own_accord_has_each_after_the_first_step() -> None:
+    pacer = LockstepPacer(FALLBACK_S, TIMEOUT_S, now_s=0.0, sync_s=SYNC_S)
+    took = [pacer.on_override(0.05 * k, drives=True) for k in range(5)]  # 20 Hz, no states
+    assert took == [False, True, True, True, True]
 
 
 def test_an_idle_client_is_not_awaited_before_its_override_after_a_release_or_reboot() -> None:
