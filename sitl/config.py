@@ -171,18 +171,23 @@ def _default_wiring() -> tuple[ThrusterWiring, ...]:
 class ClockConfig:
     """Real time (at `speed` x) or lockstep: one `lockstep_step_s` per override from the GCS id.
 
-    In lockstep a step is also taken when no step came within `lockstep_step_s / speed` of
-    wall time, so the simulator never hangs and idle phases run at `speed` x real time. A
-    client late by less than `lockstep_reply_s` of wall time is back in lockstep at once: the
-    answers to the states the fallback sent meanwhile take no step (rule in `sitl.lockstep`).
+    In lockstep, while the client drives the vehicle, each state waits for its reply up to
+    `lockstep_reply_s` of wall time (a longer wait is a counted time-out); while it is idle a
+    step is taken when none came within `lockstep_step_s / speed` of wall time, so idle phases
+    run at `speed` x real time (rule in `sitl.lockstep`). The 1 s default is 10 of the
+    daemon's periods, and short enough that a state the daemon leaves unanswered while it
+    waits for a later sample (the dvl preset's late positions) costs one time-out, not the
+    flight: the daemon's wall-clock limits (heartbeat 3 s, the dvl flights' stale position 3 s)
+    see at most this wait plus a second of simulated time between heartbeats.
     """
 
     lockstep: bool = False
     """Advance one step per override from the GCS id (false: real time)."""
     lockstep_step_s: float = 0.1
     """Simulated time per lockstep step [s]."""
-    lockstep_reply_s: float = 0.5
-    """How late (wall time) a reply may be and still count for its state [s]."""
+    lockstep_reply_s: float = 1.0
+    """While a client drives, how long (wall time) each state waits for its reply before a
+    counted time-out steps on the previous answer [s]."""
     realtime_step_s: float = 0.1
     """Simulator step in real time [s]."""
     speed: float = 1.0
@@ -192,8 +197,8 @@ class ClockConfig:
         for name in ("lockstep_step_s", "realtime_step_s"):
             if not 0.001 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name}: must be in [0.001, 1] s")
-        if not 0.0 <= self.lockstep_reply_s <= 10.0:
-            raise ValueError("lockstep_reply_s: must be in [0, 10] s")
+        if not 0.0 < self.lockstep_reply_s <= 60.0:
+            raise ValueError("lockstep_reply_s: must be in (0, 60] s")
         if not 0.01 <= self.speed <= 1000.0:
             raise ValueError("speed: must be in [0.01, 1000]")
 

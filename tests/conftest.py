@@ -6,7 +6,9 @@ times, the loop's period, an upload's duration, stream rates, a fit of a flight 
 machine's load changes) are one group: they run one at a time, on one worker, while the
 other worker takes the rest, one module at a time (so a module's fixtures are built once):
 the unit tests, CPU-bound flights in process, and the integration tests that bound no time
-of their own. Without xdist the markers do nothing.
+of their own. Without xdist the markers do nothing. `python tests/conftest.py` prints the
+paths of the timed modules shown to hold beside CPU-bound processes (`UNDER_LOAD`); .ci/run
+runs them once more beside `stress-ng --cpu 2`.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ TIMED = frozenset(
         "test_faults",
         "test_guard",
         "test_identify_daemon",
+        "test_lockstep_load",
         "test_navigation_flights",
         "test_power_on",
         "test_relay",
@@ -41,3 +44,21 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             module.rsplit("/", 1)[-1].removesuffix(".py") in TIMED
         )
         item.add_marker(pytest.mark.xdist_group("timed" if timed else module))
+
+
+# Of the timed group, the modules that passed each time they ran beside stress-ng --cpu 2 or
+# at load average 9-12 on the 2 cores (a lockstep flight, the power-on set-up). The others
+# still hold wall-clock bounds of real-time flights or benchmark targets that only a quiet
+# machine meets, or (test_navigation_flights) failed once so (notes of issue 20); each joins
+# this set once its bounds hold under load.
+UNDER_LOAD = frozenset({"test_lockstep_load", "test_power_on"})
+assert UNDER_LOAD <= TIMED
+
+
+def under_load_paths() -> list[str]:
+    """The `UNDER_LOAD` modules, as paths from the repository's root."""
+    return [f"tests/integration/{name}.py" for name in sorted(UNDER_LOAD)]
+
+
+if __name__ == "__main__":
+    print(" ".join(under_load_paths()))

@@ -121,6 +121,11 @@ class RunLog:
     # the daemon acts on it itself), and its first verdict (None: it saw nothing).
     guard_watched: bool = False
     guard_stop: GuardStop | None = None
+    # Over MAVLink: the SITL's lockstep time-outs after its last reboot (its truth log;
+    # `sitl.lockstep`), None in process: states the daemon did not answer within the SITL's
+    # wait, because it was late or because it waits for a later sample (a late position).
+    # Their steps ran on the previous answer.
+    lockstep_timeouts: int | None = None
 
     def errors(self) -> FloatArray:
         """Truth tracking error [x, y, yaw wrapped] per step."""

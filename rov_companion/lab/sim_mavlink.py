@@ -418,9 +418,23 @@ def fly(
         wall_s = time.monotonic() - tracking_since
     truth = read_truth_log(sim.truth_path)
     steps = read_csv_columns(work_dir / "steps.csv")
-    log = _run_log(controller, trajectory, truth, steps, wall_s)
+    log = replace(
+        _run_log(controller, trajectory, truth, steps, wall_s),
+        lockstep_timeouts=lockstep_timeouts(truth),
+    )
     reason = str(stop.get("msg", "")).removeprefix("mode stopping: ")
     return log if reason.endswith(" ended") else replace(log, stop_reason=reason)
+
+
+def lockstep_timeouts(truth: Mapping[str, NDArray[Any]]) -> int:
+    """The SITL's lockstep time-outs over a run after its last reboot (truth log counts)."""
+    tb = np.asarray(truth["time_boot_ms"], dtype=float)
+    counts = np.asarray(truth["lockstep_timeouts"], dtype=float)
+    if len(counts) == 0:
+        return 0
+    back = np.nonzero(np.diff(tb) < 0)[0]
+    first = int(back[-1] + 1) if len(back) else 0
+    return int(counts[-1] - counts[first])
 
 
 def identify(
