@@ -187,12 +187,7 @@ class Modes:
         s.t0_ms = None
         s.traj_offset_s = s.traj_time_s = traj_time_s
         # The tick keeps its phase from the arming overrides: one override per state goes on.
-        s.fails = 0
-        s.fault = False
-        s.active_since_s = s.now_s
-        s.controller.reset()
-        s.guard.reset()
-        s.compensator.restart()
+        self._fresh_loop()
         s.set_mode(out, mode, why)
 
     def hold_at(self, out: CoreOutput, point: ReferencePoint, why: str) -> None:
@@ -203,13 +198,18 @@ class Modes:
         s.hold_ref = s.last_ref = point
         s.t0_ms = None
         s.traj_offset_s = s.traj_time_s = 0.0
+        self._fresh_loop()
+        s.set_mode(out, Mode.HOLDING, why)
+
+    def _fresh_loop(self) -> None:
+        """A fresh controller, guard and compensator, no failures counted, active from now."""
+        s = self.s
         s.fails = 0
         s.fault = False
         s.active_since_s = s.now_s
         s.controller.reset()
         s.guard.reset()
         s.compensator.restart()
-        s.set_mode(out, Mode.HOLDING, why)
 
     def hold(self, out: CoreOutput) -> tuple[int, str]:
         s = self.s
