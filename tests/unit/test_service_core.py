@@ -1144,4 +1144,3 @@ def test_an_irregular_position_stream_is_followed_and_a_lossy_regular_one_waited
         if k >= 10:
             slow.append(ekf.slow)
     assert np.mean(slow) <= 0.05
-
