@@ -4,8 +4,9 @@ A UDP endpoint (and optionally a TCP server) speaking MAVLink 2 as system 1 / co
 through `sitl.link` (pymavlink's codec with ArduPilot's signing rules); the set of peers it
 sends to (every address that sent to it, plus the configured `out` peers); and the clock:
 real time at `speed` x, or lockstep, where each RC_CHANNELS_OVERRIDE from the GCS system id
-advances one step and a wall-clock fallback steps when none comes (`sitl.lockstep` decides
-which). The vehicle itself is `sitl.vehicle.Simulator`.
+advances one step: while the client drives the vehicle each state waits for its reply (up to
+a counted, logged time-out), while it is idle the clock runs on at `speed` x (`sitl.lockstep`
+has the rule). The vehicle itself is `sitl.vehicle.Simulator`.
 
 A reboot of the autopilot is a restart of its process, as with ArduPilot: the TCP clients are
 dropped and the TCP port refuses connections until the autopilot is up again (the UDP port
@@ -25,7 +26,8 @@ from pymavlink.dialects.v20.ardupilotmega import MAVLink_message as Message
 from sitl.autopilot.messages import COMPONENT_ID, SYSTEM_ID
 from sitl.config import SitlConfig, parse_address
 from sitl.link import Decoded, MavlinkLink
-from sitl.lockstep import LockstepPacer
+from sitl.lockstep import LockstepPacer, drives_a_channel
+from sitl.truthlog import TruthLogWriter
 from sitl.vehicle import Simulator
 
 _MAX_LEARNED_PEERS: Final = 32
@@ -45,10 +47,16 @@ class _UdpProtocol(asyncio.DatagramProtocol):
 
 
 class SitlServer:
-    """MAVLink over UDP/TCP around a `Simulator`, with the real-time or lockstep clock."""
+    """MAVLink over UDP/TCP around a `Simulator`, with the real-time or lockstep clock.
 
-    def __init__(self, sim: Simulator, config: SitlConfig) -> None:
+    `truth_log` (the one `sim` writes) gets the count of lockstep time-outs.
+    """
+
+    def __init__(
+        self, sim: Simulator, config: SitlConfig, truth_log: TruthLogWriter | None = None
+    ) -> None:
         self._sim = sim
+        self._truth_log = truth_log
         self._clock = config.clock
         self._network = config.network
         self._link = MavlinkLink(SYSTEM_ID, COMPONENT_ID, require_signing=config.signing.require)
@@ -64,6 +72,11 @@ class SitlServer:
         self._pacer: LockstepPacer | None = None
         self._pacer_changed = asyncio.Event()
         self._last_step_wall_s = 0.0
+
+    @property
+    def lockstep_timeouts(self) -> int:
+        """Lockstep time-outs so far (0 in real time)."""
+        return 0 if self._pacer is None else self._pacer.timeouts
 
     @property
     def link(self) -> MavlinkLink:
@@ -109,7 +122,18 @@ class SitlServer:
                 and msg.get_type() == "RC_CHANNELS_OVERRIDE"
                 and msg.get_srcSystem() == self._sim.autopilot.gcs_sysid
             ):
-                if self._pacer.on_override(asyncio.get_running_loop().time()):
+                channels = [getattr(msg, f"chan{n}_raw", 0) for n in range(1, 19)]
+                now_s = asyncio.get_running_loop().time()
+                queued = self._pacer.queued_answers
+                if self._pacer.on_override(now_s, drives_a_channel(channels)):
+                    if self._pacer.queued_answers > queued:
+                        print(
+                            f"rov-sitl: lockstep: at {self._sim.time_us / 1e6:.3f} s the client's "
+                            "first reply answered the state before (the clock had stepped on its "
+                            "own): in step from its next",
+                            file=sys.stderr,
+                            flush=True,
+                        )
                     self._step(self._clock.lockstep_step_s)
                 self._pacer_changed.set()
 
@@ -153,6 +177,10 @@ class SitlServer:
         if rebooting == self._rebooting:
             return
         self._rebooting = rebooting
+        if rebooting and self._pacer is not None:
+            # The client cannot answer the states a rebooting autopilot does not send.
+            self._pacer.idle()
+            self._pacer_changed.set()
         if rebooting:
             if self._tcp_server is not None:
                 self._tcp_server.close()
@@ -186,6 +214,20 @@ class SitlServer:
         self._send(self._sim.step(dt_s))
         self._follow_reboot()
 
+    def _timed_out(self) -> None:
+        """A reply not awaited to its end: said on stderr, counted in the truth log's rows."""
+        assert self._pacer is not None
+        count = self._pacer.timeouts
+        if self._truth_log is not None:
+            self._truth_log.lockstep_timeouts = count
+        print(
+            f"rov-sitl: lockstep time-out: no reply to the state at "
+            f"{self._sim.time_us / 1e6:.3f} s within {self._clock.lockstep_reply_s:g} s "
+            f"of wall time (time-out {count}); the clock runs on its own until the next reply",
+            file=sys.stderr,
+            flush=True,
+        )
+
     async def _run_realtime(self) -> None:
         loop = asyncio.get_running_loop()
         step_s = self._clock.realtime_step_s
@@ -210,7 +252,8 @@ class SitlServer:
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(self._pacer_changed.wait(), timeout=delay_s)
                 continue
-            pacer.on_fallback(loop.time())
+            if pacer.on_deadline(loop.time()):
+                self._timed_out()
             self._step(self._clock.lockstep_step_s)
 
     # ----------------------------------------------------------------- lifetime
