@@ -622,6 +622,7 @@ FIGURES: tuple[Figure, ...] = (
     name("`RC_OVERRIDE_TIME` <= {1} s).", "advice"),
     name("(removed in {3.13})", "a version"),
     # Robustness sweeps: configs/sweeps/results/*/results.csv
+    name("a SHA-{256} prefix over the sources", "a hash's name"),
     held("({200} runs of {120} s, random current", MONTE_CARLO, "= the sweep file"),
     held("RMS {0.60} / {0.76} mm, MPC {56} / {88} mm.", MONTE_CARLO, "rounded, shipped results"),
     held("currents {0} to {1} m/s, mass and damping +-{30} %", ENVELOPE, "= the sweep file"),
@@ -1139,7 +1140,6 @@ FIGURES: tuple[Figure, ...] = (
         (None, MOTOR[0], None, MOTOR[1], None, MOTOR[2], None, MOTOR[3]),
     ),
     name("on loopback on the shared {2}-core machine, as its load varied", "the machine"),
-    name("(real-time factor 56) on the shared {2}-core machine;", "the machine"),
     held(
         "[--json]` listens to the autopilot for {3} s",
         CLAIMS + "test_check_and_power_on_facts",
@@ -1206,11 +1206,6 @@ FIGURES: tuple[Figure, ...] = (
     ),
     held(
         "runs the paper's {120} s scenario with a {10} Hz companion", SITL_BENCH, "= 120 s, 10 Hz"
-    ),
-    held(
-        "wall time: {2.15} s (real-time factor {56}) on the shared 2-core machine",
-        SITL_BENCH,
-        (SITL_WALL, SITL_FACTOR),
     ),
     held("is {4} s (a real-time factor of {30})", SITL_BENCH, (SITL_WALL, SITL_FACTOR)),
     held(
