@@ -401,7 +401,7 @@ FIGURES: tuple[Figure, ...] = (
     held("({108} runs of {60} s, DOBMPC", MISMATCH, "= the sweep file"),
     held(
         "with the yaw inertia at {0.3}x or {0.1}x and no added mass the loop breaks whatever the"
-        " mass ({0.5}-{2}x): {77} mm to {5.5} m RMS with the thrusters saturated on {74}-{100} % of"
+        " mass ({0.5}-{2}x): {77} mm to {5.2} m RMS with the thrusters saturated on {74}-{100} % of"
         " the steps in {15} of those {18} runs; in the other three ({0.3}x inertia, {3}x damping)"
         " the position stays at {12}-{14} mm but the yaw error is {1.1} deg RMS, a hundred times"
         " that of the holding runs, with thrust saturated on {5}-{10} % of the steps. Everywhere"
@@ -416,7 +416,7 @@ FIGURES: tuple[Figure, ...] = (
         CONFIG,
     ),
     held(
-        "The guard stops all {18} breaking runs, {3.1}-{3.2} s after the start ({3.1} s is the"
+        "The guard stops all {18} breaking runs, all at {3.1} s after the start ({3.1} s is the"
         " earliest its limit-cycle symptom can fire (its {3} s window of reversals full after the"
         " first two steps' changes; here on a thruster force or on D_hat yaw)): those loops"
         " oscillate from the start. It stays silent in {86} of the other {90}. The {4} of those"
@@ -489,7 +489,7 @@ FIGURES: tuple[Figure, ...] = (
     name("an instant {100}-{200} ms in the past.", "the sensors' published latency"),
     held(
         "position reports at {10} Hz that are {100} ms late take DOBMPC from {0.5} mm to {60} mm"
-        " and {200} ms late to {280} mm",
+        " and {200} ms late to {290} mm",
         NAV_SWEEP,
         "the shipped results, to 0.1 mm / 10 mm",
     ),

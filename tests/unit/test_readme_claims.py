@@ -257,7 +257,7 @@ def test_envelope_section_is_the_sweeps_table(monkeypatch: pytest.MonkeyPatch) -
         Path("configs/sweeps/results/envelope") / f"{p}.png"
         for p in ("error_vs_current_speed", "error_vs_mass_mismatch")
     ]
-    assert _section("sweep-envelope").strip() == markdown_table(spec, rows, plots).strip()
+    assert _section("sweep-envelope").strip() == markdown_table(spec, rows, plots, mark_stale=True).strip()
 
 
 @pytest.mark.parametrize(
@@ -279,7 +279,7 @@ def test_sweep_sections_are_the_sweeps_tables(
     plots = [Path(f"configs/sweeps/results/{name}") / f"{p}.png" for p in plot_names]
     assert all(p.exists() for p in plots)
     section = _section("sweep-" + name.replace("_", "-"))
-    assert section.strip() == markdown_table(spec, rows, plots).strip()
+    assert section.strip() == markdown_table(spec, rows, plots, mark_stale=True).strip()
 
 
 def _within_1cm_up_to(rows: list[Row], damping: float) -> tuple[float, int, int]:
@@ -396,7 +396,7 @@ def test_mismatch_paragraph() -> None:
     breaking = [r for r in light if r not in holding]
     assert len(breaking) == 15 and len(holding) == 3
     rms_mm = [float(r["pos_err_rms_m"]) * 1e3 for r in breaking]
-    assert round(min(rms_mm)) == 77 and round(max(rms_mm) / 1e3, 1) == 5.5
+    assert round(min(rms_mm)) == 77 and round(max(rms_mm) / 1e3, 1) == 5.2
     sat = [float(r["thrust_saturated_fraction"]) for r in breaking]
     assert round(100 * min(sat)) == 74 and round(100 * max(sat)) == 100
     held_mm = [float(r["pos_err_rms_m"]) * 1e3 for r in holding]
@@ -431,14 +431,14 @@ def _alternation_shares(rows: list[Row]) -> list[int]:
 
 def test_mismatch_guard_paragraph() -> None:
     """The loop guard over the mismatch sweep, from the guard columns of its shipped results:
-    every breaking run stopped at 3.1-3.2 s; 4 of the 90 others stopped, which hold the position
+    every breaking run stopped at 3.1 s; 4 of the 90 others stopped, which hold the position
     with a thruster force alternating (0.5x mass, no added mass, 0.3x or 1x damping)."""
     rows = _rows("mismatch")
     assert all(r["guard_stopped"] is not None for r in rows), "the guard is not recorded"
     light = [r for r in rows if float(r["inertia_scale"]) <= 0.3 and r["added_mass_scale"] == 0]
     assert len(light) == 18 and all(r["guard_stopped"] for r in light)
     assert round(min(float(r["guard_stop_s"]) for r in light), 1) == 3.1
-    assert round(max(float(r["guard_stop_s"]) for r in light), 1) == 3.2
+    assert round(max(float(r["guard_stop_s"]) for r in light), 1) == 3.1
     assert {r["guard_symptom"] for r in light} == {"limit_cycle"}
     channels = {str(r["guard_reason"]).split(" alternating")[0] for r in light}
     assert channels <= {"thruster 1 force", "thruster 2 force", "thruster 3 force",
@@ -509,10 +509,10 @@ def test_navigation_paragraphs() -> None:
         spec = load_sweep(REPO / "configs" / "sweeps" / f"{name}.yaml")
         assert len(expand(spec)) == runs and spec.settings.duration_s == 60.0
     e = _navigation_rms_mm("navigation")
-    # 10 Hz, no noise: none 0.5 -> 60 (100 ms) -> 280 mm (200 ms); compensated 1-2 mm.
+    # 10 Hz, no noise: none 0.5 -> 60 (100 ms) -> 290 mm (200 ms); compensated 1-2 mm.
     assert round(e[(0, 10.0, 0, "dobmpc", 0)], 1) == 0.5
     assert round(e[(100, 10.0, 0, "dobmpc", 0)], -1) == 60
-    assert round(e[(200, 10.0, 0, "dobmpc", 0)], -1) == 280
+    assert round(e[(200, 10.0, 0, "dobmpc", 0)], -1) == 290
     assert all(0.95 <= e[(t, 10.0, 0, "dobmpc", 3)] < 2.05 for t in (100, 200))
     # On time at 10 Hz the compensation changes nothing (to the table's 0.1 mm).
     for noise in (0, 1, 2):
