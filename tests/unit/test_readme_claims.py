@@ -257,7 +257,10 @@ def test_envelope_section_is_the_sweeps_table(monkeypatch: pytest.MonkeyPatch) -
         Path("configs/sweeps/results/envelope") / f"{p}.png"
         for p in ("error_vs_current_speed", "error_vs_mass_mismatch")
     ]
-    assert _section("sweep-envelope").strip() == markdown_table(spec, rows, plots, mark_stale=True).strip()
+    assert (
+        _section("sweep-envelope").strip()
+        == markdown_table(spec, rows, plots, mark_stale=True).strip()
+    )
 
 
 @pytest.mark.parametrize(
