@@ -45,19 +45,53 @@ AUTOPILOT = "tests/unit/test_autopilot.py::"
 SITL_FACTS = CLAIMS + "test_sitl_facts"
 IDENTIFY_MODE = "tests/unit/test_identify_mode.py::"
 IDENTIFY_DAEMON = "tests/integration/test_identify_daemon.py::test_identify_connect_fits_light_yaw_within_10_percent"  # noqa: E501
+FOREIGN = "tests/integration/test_foreign_worlds.py::"
+PILOT = "tests/integration/test_pilot.py::"
+PILOT_IDLE = PILOT + "test_idle_daemon_flies_a_60_percent_forward_stick_and_release_is_neutral"
+PILOT_RESTORE = PILOT + "test_restore_after_a_daemon_crash_gives_the_joystick_ardusubs_mixer_again"
+FOREIGN_MAV = FOREIGN + "test_the_bluerov2_file_uncommissioned_on_foreign_over_mavlink"
+FOREIGN_IN_PROCESS = (
+    FOREIGN + "test_the_bluerov2_file_uncommissioned_on_each_foreign_world_in_process"
+)
+WORLD_TESTS = "tests/unit/test_worlds.py::"
+FOREIGN_FIT = WORLD_TESTS + "test_the_foreign_worlds_are_outside_what_the_present_fit_can_represent"
+FOREIGN_FIT_BAND = (
+    "the test's assert on each foreign world: m_x more than 30 % off the truth or a position"
+    " residual above 3 mm (an `or`: not read); the figure is printed by the test"
+)
+T200_SHEET = "a T200 data sheet's name (its supply voltage)"
 EQ = "an equation or figure number of the paper"
 MM = 1e3  # a figure in mm of a test's bound in m
 # Checked bands (tests/readme_bands.py) shared by several figures.
-P50_ITERATIONS = Band("23-27", "r['osqp_iterations_p50']")
-QP_SAMPLE = Band("= 60", "r['qp_sample_size']")
+QP_SAMPLE = Band("= 60", "osqp['qp_sample_size']")
 TIMED = (
     "a target for this shared, loaded 2-core machine, not a band of the figure: the step time"
     " moves with the load; the test takes the best of up to three runs, the benchmark prints it"
 )
-STEP_P50 = Band("<= 2", "TIMING_TARGETS['step_time_p50_ms']", reason=TIMED)
-STEP_P99 = Band("<= 20", "TIMING_TARGETS['step_time_p99_ms']", reason=TIMED)
-STEP_MAX = Band("<= 100", "TIMING_TARGETS['step_time_max_ms']", reason=TIMED + "; = the period")
+STEP_P50 = Band("<= 2", "TIMING_TARGETS['step_time_ms_p50']", reason=TIMED)
+STEP_P99 = Band("<= 20", "TIMING_TARGETS['step_time_ms_p99']", reason=TIMED)
+STEP_MAX = Band("<= 100", "TIMING_TARGETS['step_time_ms_max']", reason=TIMED + "; = the period")
+STEP_P50_TARGET = Band("<= 2", "TIMING_TARGETS['step_time_ms_p50']")
+STEP_P99_TARGET = Band("<= 20", "TIMING_TARGETS['step_time_ms_p99']")
+STEP_MAX_TARGET = Band("<= 100", "TIMING_TARGETS['step_time_ms_max']")
+ACTIVE_SET = "a bound on DAQP's active-set changes, which are 1-2 on every scenario"
+CLARABEL_DAQP = Band(
+    "<= 1e-6",
+    "daqp['first_input_vs_clarabel_max_n']",
+    reason="the requirement on agreement, far above what DAQP reaches",
+)
+CLARABEL_OSQP = Band(
+    "<= 1e-2",
+    "osqp['first_input_vs_clarabel_max_n']",
+    reason="OSQP stops at its 1e-5 tolerance; its polish does not always succeed",
+)
 PERCENT = 100.0  # a figure in % of a test's bound as a fraction
+FOREIGN_RMS = Band("2.7-5.1", "dob['pos_err_rms_m']", MM)
+FOREIGN_YAW = Band("0.08-0.16", "np.degrees(dob['yaw_err_rms_rad'])")
+FOREIGN_MPC = Band("260-390", "mpc['pos_err_rms_m']", MM)
+EXACT_FIT = Band(
+    "< 0.1", "result.pos_residual_rms_m", MM, reason="the test's bound for an exact fit"
+)
 # The in-process figures of seed 1: the expected values test_seed_1_regression_figures holds
 # each within 10 % (the run is deterministic).
 IN_PROCESS_RMS = (("dobmpc", 0.56), ("mpc", 49.4), ("pid", 52.5))
@@ -125,6 +159,7 @@ GUARD_STOP = Band(
     " earliest the limit-cycle symptom can fire",
 )
 CONFIG = "= the shipped configuration"
+PILOT_60 = (1380, 1380, 1620, 1620)  # ArduSub 4.7's outputs 1-4 at 60 % forward stick
 
 FIGURES: tuple[Figure, ...] = (
     # Quick start
@@ -196,6 +231,48 @@ FIGURES: tuple[Figure, ...] = (
         (IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC),
     ),
     held("(seed {1}, {120} s, RMS over [{30} s, {120} s];", SCENARIO, (SEED, DURATION, *WINDOW)),
+    # Foreign worlds (results/paper.md)
+    held(
+        "Truth over [{30} s, {120} s] of the paper's circle, seed {1}:",
+        SCENARIO,
+        (*WINDOW, SEED),
+    ),
+    held(
+        "| foreign, MAVLink | {3.89} (max {15.5}) | {0.118} | {324} |",
+        FOREIGN_MAV,
+        (
+            FOREIGN_RMS,
+            "printed by the test, not held",
+            FOREIGN_YAW,
+            FOREIGN_MPC,
+        ),
+    ),
+    *(
+        held(
+            f"| {world}, in-process | {{{rms}}} | {{{yaw}}} | {{{mpc}}} |",
+            f"{FOREIGN_IN_PROCESS}[{world}]",
+            (
+                Band(f"= {rms}", f"IN_PROCESS['{world}'][0]", MM),
+                Band(f"= {yaw}", f"IN_PROCESS['{world}'][1]"),
+                Band(f"= {mpc}", f"IN_PROCESS['{world}'][2]", MM),
+            ),
+        )
+        for world, rms, yaw, mpc in (
+            ("t200_12v", "4.80", "0.024", "385"),
+            ("sim_thrusters", "7.10", "0.041", "596"),
+            ("bluff_body", "2.21", "0.042", "205"),
+            ("foreign", "4.04", "0.095", "329"),
+        )
+    ),
+    held(
+        "over MAVLink DOBMPC {2.7}-{5.1} mm and {0.08}-{0.16} deg, MPC {260}-{390} mm (the max is"
+        " printed, not held); in process each figure within {10} %",
+        FOREIGN_MAV,
+        (
+            *(FOREIGN_RMS, FOREIGN_RMS, FOREIGN_YAW, FOREIGN_YAW, FOREIGN_MPC, FOREIGN_MPC),
+            "rel 0.1 (test_the_bluerov2_file_uncommissioned_on_each_foreign_world_in_process)",
+        ),
+    ),
     held(
         "the daemon's loop guard, {3.1}-{3.3} s after the start in both worlds)",
         GUARD_MAV,
@@ -222,25 +299,25 @@ FIGURES: tuple[Figure, ...] = (
     held("over t in [{30} s, {120} s] of trajectory time", SCENARIO, WINDOW),
     held("| position RMS [mm] | {0.55} |", DOB_MAV, (DOB_RMS,)),
     held(
-        "| position RMS [mm] | 0.55 | {48.9} |", MPC_MAV, (Band("42-56", "m['pos_err_rms_m']", MM),)
+        "| position RMS [mm] | 0.55 | {48.6} |", MPC_MAV, (Band("42-56", "m['pos_err_rms_m']", MM),)
     ),
     held(
-        "| position RMS [mm] | 0.55 | 48.9 | {0.56} | {49.4} | {52.5} |",
+        "| position RMS [mm] | 0.55 | 48.6 | {0.56} | {49.4} | {52.5} |",
         PAPER,
         tuple(Band(f"= {v}", f"figures['{c}'][0]") for c, v in IN_PROCESS_RMS),
     ),
-    held("| position max [mm] | {1.72} |", DOB_MAV, (DOB_MAX,)),
+    held("| position max [mm] | {1.68} |", DOB_MAV, (DOB_MAX,)),
     held(
-        "| position max [mm] | 1.72 | {63.7} |", MPC_MAV, (Band("55-75", "m['pos_err_max_m']", MM),)
+        "| position max [mm] | 1.68 | {64.5} |", MPC_MAV, (Band("55-75", "m['pos_err_max_m']", MM),)
     ),
     held(
-        "| position max [mm] | 1.72 | 63.7 | {1.77} | {60.9} | {79.7} |",
+        "| position max [mm] | 1.68 | 64.5 | {1.77} | {60.9} | {79.7} |",
         PAPER,
         tuple(Band(f"= {v}", f"figures['{c}'][1]") for c, v in IN_PROCESS_MAX),
     ),
-    held("| yaw RMS [deg] | {0.0033} |", DOB_MAV, (DOB_YAW,)),
+    held("| yaw RMS [deg] | {0.0037} |", DOB_MAV, (DOB_YAW,)),
     held(
-        "| yaw RMS [deg] | 0.0033 | {1.29} (steady) |",
+        "| yaw RMS [deg] | 0.0037 | {1.29} (steady) |",
         MPC_MAV,
         (Band("1.15-1.45", "m['yaw_err_rms_deg']"),),
     ),
@@ -274,53 +351,160 @@ FIGURES: tuple[Figure, ...] = (
         (DOB_MAX, DOB_MAX, DOB_YAW, DOB_YAW),
     ),
     # Benchmark
-    held("over the {1200} steps of the paper scenario", BENCH, (Band("= 1200", "r['steps']"),)),
+    held("over the {1200} steps of the paper's circle", BENCH, (Band("= 1200", "s['steps']"),)),
+    held("On a sample of {60} QPs of each solver", BENCH, (QP_SAMPLE,)),
     name("(interior point, tolerance {1e-10})", "a setting of rov_companion/lab/bench.py"),
-    name("(x86_64, {2} cores,", "the machine"),
-    held(
-        "| {0.56} ms / {0.97} ms / {5.53} ms | p50 <= {2} ms, p99 <= {20} ms,"
-        " max <= {100} ms (the period) |",
-        BENCH,
-        (STEP_P50, STEP_P99, STEP_MAX, None, None, None),
+    name("x86_64, {2} cores, shared with other work, load average {9.5}):", "the machine"),
+    *(
+        held(
+            f"| {scenario} | daqp | {{{p50}}} / {{{p99}}} / {{{mx}}} | {{{q50}}} / {{{q99}}} |"
+            f" {{{i50}}} / {{{i99}}} / {{{imax}}} |",
+            BENCH,
+            (
+                *(STEP_P50, STEP_P99, STEP_MAX),
+                *("printed: the test checks no QP solve time",) * 2,
+                Band("<= 2", "daqp['iterations_p50']", reason=ACTIVE_SET),
+                Band("<= 5", "daqp['iterations_p99']", reason=ACTIVE_SET),
+                "printed, not held",
+            ),
+        )
+        for scenario, p50, p99, mx, q50, q99, i50, i99, imax in (
+            ("paper's model", "0.271", "0.374", "0.60", "0.139", "0.187", "1", "1", "12"),
+            ("BlueROV2 model", "0.274", "0.508", "1.12", "0.140", "0.244", "1", "1", "17"),
+            ("recorded flight", "0.237", "0.389", "1.08", "0.132", "0.235", "1", "2", "14"),
+        )
+    ),
+    *(
+        held(
+            f"| {scenario} | osqp | {{{p50}}} / {{{p99}}} / {{{mx}}} | {{{q50}}} / {{{q99}}} |"
+            f" {{{i50}}} / {{{i99}}} / {{{imax}}} |",
+            BENCH,
+            (
+                *("printed: the test's timing targets are DAQP's",) * 5,
+                f"{band50} (the test's band, passed to _counts_hold: not read)",
+                f"{band99} (the test's band, passed to _counts_hold: not read)",
+                held_max,
+            ),
+        )
+        for scenario, p50, p99, mx, q50, q99, i50, i99, imax, band50, band99, held_max in (
+            (
+                "paper's model",
+                "0.472",
+                "0.755",
+                "5.26",
+                "0.279",
+                "0.423",
+                "25",
+                "35",
+                "740",
+                "23-27",
+                "30-40",
+                "printed, not held",
+            ),
+            (
+                "BlueROV2 model",
+                "0.520",
+                "0.983",
+                "5.62",
+                "0.330",
+                "0.715",
+                "25",
+                "85",
+                "875",
+                "23-27",
+                "80-90",
+                "printed, not held",
+            ),
+            (
+                "recorded flight",
+                "0.458",
+                "2.036",
+                "52.8",
+                "0.299",
+                "1.805",
+                "30",
+                "200",
+                "1405",
+                "28-32",
+                "180-220",
+                ">= 1000 (test_bench_from_log_on_the_shipped_flight)",
+            ),
+        )
     ),
     held(
-        "| {25} / {35} | {23}-{27} / {30}-{40} |",
+        "(they move with the machine's load; at the default priority",
         BENCH,
-        (P50_ITERATIONS, Band("30-40", "r['osqp_iterations_p99']"), None, None, None, None),
+        "printed by the command",
     ),
     held(
-        "| {100} % of {1200} steps | {100} % |",
+        "on every run: {1200} steps and no fallback step in each scenario, for both solvers; DAQP's"
+        " iterations p50 <= {2} and p99 <= {5}; OSQP's p50 / p99 within {23}-{27} / {30}-{40}"
+        " (paper's model), {23}-{27} / {80}-{90} (BlueROV2 model) and {28}-{32} / {180}-{220}"
+        " (recorded flight); and the wide timing targets for a shared machine, DAQP's step p50"
+        " <= {2} ms, p99 <= {20} ms and max <= {100} ms (the period)",
         BENCH,
-        (SOLVED, Band("= 1200", "r['steps']"), SOLVED),
+        (
+            Band("= 1200", "s['steps']"),
+            Band("<= 2", "daqp['iterations_p50']"),
+            Band("<= 5", "daqp['iterations_p99']"),
+            *("= the test's bands (passed to _counts_hold: not read)",) * 12,
+            STEP_P50_TARGET,
+            STEP_P99_TARGET,
+            STEP_MAX_TARGET,
+        ),
     ),
     held(
-        "(max of {60} QPs) | {6e-10} | <= {1e-9} |",
+        "({60} QPs per scenario and solver): DAQP's first input within {9.3e-8} N (paper's model),"
+        " {1.5e-9} N (BlueROV2 model) and {4.9e-9} N (recorded flight) of Clarabel's, OSQP's within"
+        " {9.2e-8} N, {1.5e-3} N (one BlueROV2 QP where OSQP stops at its tolerance) and {5.0e-9}"
+        " N; the test requires {1e-6} N for DAQP, {1e-2} N for OSQP (whose tolerance is {1e-5}",
         BENCH,
-        (QP_SAMPLE, Band("<= 1e-9", "r['osqp_vs_clarabel_rel_cost_max']"), None),
-    ),
-    held("| {48.9} ms, about {87}x the whole controller step | >= {10}x", BENCH, ">= 10x (timing)"),
-    held(
-        "| {39} of {60} QPs | {36}-{42} of {60} |",
-        BENCH,
-        (Band("36-42", "r['slsqp_failures']"), QP_SAMPLE, None, None, None),
-    ),
-    name("the {2}-core machine shared with other work, load average {6}-{9});", "the machine"),
-    held(
-        "| the paper's | the paper's | {25} / {35} | {0.52} / {0.87} | {0.27} | {0.76} / {1.47} |",
-        BENCH,
-        (P50_ITERATIONS, Band("30-40", "r['osqp_iterations_p99']"), STEP_P50, STEP_P99)
-        + ("printed: the test checks no QP solve or compensated step time",) * 3,
+        (
+            QP_SAMPLE,
+            *(CLARABEL_DAQP,) * 3,
+            *(CLARABEL_OSQP,) * 3,
+            Band("<= 1e-6", "daqp['first_input_vs_clarabel_max_n']"),
+            Band("<= 1e-2", "osqp['first_input_vs_clarabel_max_n']"),
+            "= the solver's setting (osqp_eps_abs, osqp_eps_rel)",
+        ),
     ),
     held(
-        "| {25} / {85} | {0.56} / {1.38} | {0.30} | {0.71} / {1.52} |",
-        "tests/integration/test_benchmarks.py::test_bench_on_the_bluerov2_model",
-        (P50_ITERATIONS, Band("80-90", "r['osqp_iterations_p99']"))
-        + ("p50 <= 2 ms, p99 <= 20 ms (timings on a shared machine, best of three runs)",) * 5,
+        "SLSQP: {44} of the {60} paper's QPs without success (the test: {40}-{46}), its solve many"
+        " times the whole controller step (the test: at least {10}x)",
+        BENCH,
+        (
+            Band("40-46", "r['slsqp']['failures']"),
+            QP_SAMPLE,
+            None,
+            None,
+            ">= 10 (slsqp over_controller_step_p50, inside any(): not read)",
+        ),
     ),
     held(
-        "OSQP iterations (p50 {25}, as the plain step's)",
+        "figures equal to {1e-6}). How",
+        "tests/unit/test_solver_closed_loop.py::test_daqp_and_osqp_give_the_papers_figures_alike",
+        "abs 1e-6",
+    ),
+    held(
+        "DAQP's iterations (p50 <= {2}, held by the same test)",
         BENCH,
-        (Band("23-27", "r['compensated_osqp_iterations_p50']"),),
+        (Band("<= 2", "r['compensated']['iterations_p50']"),),
+    ),
+    held(
+        "In the run above: {0.446} / {0.752} ms p50 / p99 against the plain {0.271} ms (printed).",
+        BENCH,
+        ("printed by the command, not held",) * 3,
+    ),
+    name("(exit {2}, `not a step log", "an exit code"),
+    held(
+        "(its maximum above {1000} iterations, held by",
+        "tests/integration/test_benchmarks.py::test_bench_from_log_on_the_shipped_flight",
+        (Band(">= 1000", "s['solvers']['osqp']['iterations_max']"),),
+    ),
+    held(
+        "(within {1e-4} N, the log's rounding)",
+        "tests/unit/test_bench_replay.py::test_the_replayed_flight_gives_the_logged_forces",
+        "1e-4 N",
     ),
     held("a steady p99 of {5} ms or less", LATENCY, "= the benchmark's target"),
     held("of up to three {20} s runs", LATENCY, "= the test's runs"),
@@ -353,6 +537,79 @@ FIGURES: tuple[Figure, ...] = (
         "printed by the command with 5 browsers, not held: the test runs one browser and checks"
         " p99 <= 5 ms (meets_target) and redraws > 0",
     ),
+    # The pilot's sticks
+    name("are released), {4} identifying", "a protocol value (ground.Mode.IDENTIFYING)"),
+    name("{5} manual (the pilot's sticks fly", "a protocol value (ground.Mode.MANUAL)"),
+    name("ArduSub's channels {4}, {5} and {6};", "ArduSub's channels"),
+    name("(HEARTBEAT `custom_mode` {5})", "a protocol value (ground.Mode.MANUAL)"),
+    name("the group scaled into [-{1}, {1}];", "a formula"),
+    held(
+        "(exit code {3}), while the autopilot is armed",
+        PILOT_RESTORE,
+        (Band("= 3", "refused.returncode"),),
+    ),
+    name("load average about {8.8} on the shared {2}-core machine):", "the load and the machine"),
+    held(
+        "| idle daemon, {60} % forward stick: outputs {1}-{4} | {1380}, {1380}, {1620}, {1620} us"
+        " (ArduSub {4.7} gives the same) | within {5} % of ArduSub's offset per thruster |",
+        PILOT_IDLE,
+        (
+            "= the test's stick (x=600 of 1000)",
+            *(None, None),
+            *(Band(f"= {v}", f"ARDUSUB_60_FORWARD[{i}]") for i, v in enumerate(PILOT_60)),
+            *(None, "0.05 x the offset from 1500 us (a product: not read)"),
+        ),
+    ),
+    held(
+        "| ... the vehicle | {8.37} m forward along its heading in {3} s, -{0.01} m across | more"
+        " than {0.3} m forward, across under {0.3}x forward |",
+        PILOT_IDLE,
+        (
+            Band("> 0.3", "along", reason="the test's requirement that the vehicle went forward"),
+            "= the test's window",
+            "abs(across) < 0.3 x along (a product: not read)",
+            Band("> 0.3", "along"),
+            "= the test's factor (not read)",
+        ),
+    ),
+    held(
+        "| stick released: neutral | {200} ms after the last RC_CHANNELS with the stick |",
+        PILOT_IDLE,
+        "<= 2 x PERIOD_MS (a product: not read)",
+    ),
+    held(
+        "the stick's outputs {100} ms after the first RC_CHANNELS with it",
+        PILOT + "test_takeover_while_tracking_within_one_period_and_no_resume",
+        (Band("<= 100", "follows - first_with"),),
+    ),
+    held(
+        "| RC_CHANNELS lost in manual | neutral {500} ms after the loss |",
+        PILOT + "test_rc_channels_lost_while_manual_is_neutral_within_the_stale_periods",
+        "<= stale_periods x PERIOD_MS after the first missed period (a product: not read)",
+    ),
+    held(
+        "| position error RMS {0.43} mm over {10} s | <= {5} mm |",
+        PILOT + "test_hold_here_after_manual_keeps_the_pose_within_5_mm",
+        (
+            Band("<= 5", "rms", MM, reason="the test's requirement; 0.35-0.43 mm measured"),
+            "= the test's window (10 s to 20 s)",
+            Band("<= 5", "rms", MM),
+        ),
+    ),
+    held(
+        "| the {60} % forward stick gives {1380}, {1380}, {1620}, {1620} us through ArduSub's"
+        " mixer |",
+        PILOT_RESTORE,
+        (
+            "= the test's stick (x=600 of 1000)",
+            *(Band(f"= {v}", f"ARDUSUB_60_FORWARD[{i}]") for i, v in enumerate(PILOT_60)),
+        ),
+    ),
+    held(
+        "every output within {1} us over {31} stick combinations",
+        "tests/unit/test_manual.py::test_the_daemon_mixer_drives_each_output_as_the_sitls_ardusub_mixer",
+        (Band("<= 1", "abs(pwm - ardusub)"), "= the test's cases (every 7th of 216)"),
+    ),
     # Install on BlueOS
     name("Python {3.11} slim", "a version"),
     name("Raspberry Pi ({32} and {64} bit)", "architectures"),
@@ -365,6 +622,7 @@ FIGURES: tuple[Figure, ...] = (
     name("`RC_OVERRIDE_TIME` <= {1} s).", "advice"),
     name("(removed in {3.13})", "a version"),
     # Robustness sweeps: configs/sweeps/results/*/results.csv
+    name("a SHA-{256} prefix over the sources", "a hash's name"),
     held("({200} runs of {120} s, random current", MONTE_CARLO, "= the sweep file"),
     held("RMS {0.60} / {0.76} mm, MPC {56} / {88} mm.", MONTE_CARLO, "rounded, shipped results"),
     held("currents {0} to {1} m/s, mass and damping +-{30} %", ENVELOPE, "= the sweep file"),
@@ -482,6 +740,44 @@ FIGURES: tuple[Figure, ...] = (
         (
             *(IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC),
             *(IDENTIFIED_RMS, IDENTIFIED_RMS, IDENTIFIED_MPC, IDENTIFIED_MPC),
+        ),
+    ),
+    # Identification: the foreign worlds
+    held(
+        "| fitted m_x [kg] (truth {19.86}) |",
+        FOREIGN_FIT,
+        "= mass_kg - X_udot of configs/worlds/bluerov2.yaml (13.5 + 6.36 kg), as the test computes",
+    ),
+    held(
+        "| bluerov2 (the fitted form) | {19.86} | {0.00} | accepted |",
+        FOREIGN_FIT + "[bluerov2]",
+        (
+            "m_x within 0.1 % of the truth (abs(error) < 1e-3)",
+            EXACT_FIT,
+        ),
+    ),
+    *(
+        held(
+            f"| {world} | {{{m_x}}} | {{{residual}}} | accepted |",
+            FOREIGN_FIT + f"[{world}]",
+            FOREIGN_FIT_BAND,
+        )
+        for world, m_x, residual in (
+            ("t200_12v", "28.85", "3.91"),
+            ("sim_thrusters", "49.12", "17.22"),
+            ("bluff_body", "90.34", "138.54"),
+            ("foreign", "195.52", "120.41"),
+        )
+    ),
+    held(
+        "(m_x within {0.1} %, residual under {0.1} mm) and each foreign row off the truth (m_x more"
+        " than {30} % off or a residual above {3} mm)",
+        FOREIGN_FIT,
+        (
+            Band("< 0.1", "abs(error)", PERCENT),
+            EXACT_FIT,
+            "= the test's bound (an `or`: not read)",
+            "= the test's bound (an `or`: not read)",
         ),
     ),
     # Navigation sweeps
@@ -639,6 +935,8 @@ FIGURES: tuple[Figure, ...] = (
     name("J(psi) M_hRB^-{1} B_h", "a formula"),
     name("(cos {2}psi, sin {2}psi)", "a formula"),
     name("thrust limits (eq. {15},", EQ),
+    name("The dynamics (eq. {13}) are eliminated", EQ),
+    name("the thrust limits (eq. {15}) and the slacks' signs", EQ),
     held(
         "[-{40}, {50}] N per thruster",
         CONTROLLER,
@@ -841,9 +1139,7 @@ FIGURES: tuple[Figure, ...] = (
         DAEMON,
         (None, MOTOR[0], None, MOTOR[1], None, MOTOR[2], None, MOTOR[3]),
     ),
-    name("also drives channels {9}-{11} on ArduSub", "ArduSub's channels"),
     name("on loopback on the shared {2}-core machine, as its load varied", "the machine"),
-    name("(real-time factor 56) on the shared {2}-core machine;", "the machine"),
     held(
         "[--json]` listens to the autopilot for {3} s",
         CLAIMS + "test_check_and_power_on_facts",
@@ -911,11 +1207,6 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "runs the paper's {120} s scenario with a {10} Hz companion", SITL_BENCH, "= 120 s, 10 Hz"
     ),
-    held(
-        "wall time: {2.15} s (real-time factor {56}) on the shared 2-core machine",
-        SITL_BENCH,
-        (SITL_WALL, SITL_FACTOR),
-    ),
     held("is {4} s (a real-time factor of {30})", SITL_BENCH, (SITL_WALL, SITL_FACTOR)),
     held(
         "position at {6} Hz +-{50} % (the A50",
@@ -942,6 +1233,29 @@ FIGURES: tuple[Figure, ...] = (
         (Band("= 2", "pos.dropout_probability", PERCENT), Band("= 10", "att.rate_hz")),
     ),
     name("scaled by U[{1} - a, {1} + a])", "a formula"),
+    # The SITL's own thrusters, hydrodynamics of another form, worlds
+    name("Blue Robotics T200 data at {16} V", T200_SHEET),
+    held(
+        "the controller's curve between {1200} and {1800} us, within {0.17} N of it",
+        WORLD_TESTS + "test_the_default_thrusters_are_the_controllers_curve_away_from_its_ends",
+        (
+            "= the test's interval, where it asserts a difference under 1e-9 N",
+            "= the test's interval, where it asserts a difference under 1e-9 N",
+            Band("< 0.2", "np.max(np.abs(diff))"),
+        ),
+    ),
+    name("scales the {16} V points to the {12} V sheet's extremes", T200_SHEET),
+    held(
+        "extremes ({36.4} N forward, {28.6} N reverse)",
+        WORLD_TESTS + "test_the_12v_curve_has_the_12v_sheets_extremes_and_dead_band",
+        (
+            Band("= 36.4", "model.thrust_n(0, 1900)"),
+            Band("= 28.6", "model.thrust_n(0, 1100)", scale=-1.0),
+        ),
+    ),
+    name("(Fossen {2011}, eq. {6.51})", "a publication year and its equation number"),
+    name("bluff-body drag {1}/{2} rho C_d A", "a formula"),
+    name("on a battery sagged to {12} V", T200_SHEET),
     # Development
     name("(a measured figure of {0.55} mm to <= {0.8} mm, not to <= {10} mm;", "an example"),
 )
