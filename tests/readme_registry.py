@@ -491,6 +491,14 @@ FIGURES: tuple[Figure, ...] = (
         (Band("<= 2", "r['compensated']['iterations_p50']"),),
     ),
     held(
+        "average {0.75}), DAQP's whole step took {0.265} / {0.414} ms p50 / p99 on the paper's"
+        " model, {0.279} / {0.527} ms on the BlueROV2 model and {0.234} / {0.327} ms on the"
+        " recorded flight (OSQP: {0.440} / {0.718}, {0.506} / {0.875} and {0.439} / {1.574} ms),"
+        " and the compensated step {0.413} / {0.527} ms",
+        BENCH,
+        ("printed by the command, not held",) * 15,
+    ),
+    held(
         "In the run above: {0.446} / {0.752} ms p50 / p99 against the plain {0.271} ms (printed).",
         BENCH,
         ("printed by the command, not held",) * 3,
