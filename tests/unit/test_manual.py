@@ -91,6 +91,14 @@ class PilotLoop(Loop):
         self.ardusub.armed = True
         self.until(lambda: self.core.session.armed, 2.0, "armed")
 
+    def fly_manual_then_centre(self) -> None:
+        """Ready and armed, 60 % forward stick for 0.3 s (manual), then the sticks centred."""
+        self.ready()
+        self.arm()
+        self.stick(forward=0.6)
+        self.run(0.3)
+        self.stick()
+
     def _vehicle_period(self) -> None:
         super()._vehicle_period()
         if self.rc_stream:
@@ -176,11 +184,7 @@ def test_takeover_from_holding_and_identifying(mode: str, tmp_path: object) -> N
 
 def test_hold_here_holds_the_present_pose_and_start_engages_again() -> None:
     loop = PilotLoop()
-    loop.ready()
-    loop.arm()
-    loop.stick(forward=0.6)
-    loop.run(0.3)
-    loop.stick()
+    loop.fly_manual_then_centre()
     loop.run(0.2)
     result, _ = loop.command(CMD_HOLD, HOLD_HERE)
     assert result == mav.MAV_RESULT_ACCEPTED and loop.core.mode is Mode.HOLDING
@@ -241,11 +245,7 @@ def test_status_and_telemetry_say_whether_pilot_input_is_seen() -> None:
 
 def test_the_engage_button_holds_here_and_asks_for_the_set_up_mode_again() -> None:
     loop = PilotLoop()
-    loop.ready()
-    loop.arm()
-    loop.stick(forward=0.6)
-    loop.run(0.3)
-    loop.stick()
+    loop.fly_manual_then_centre()
     assert loop.core.mode is Mode.MANUAL
     n = len(loop.to_autopilot)
     loop.ardusub.custom_mode = 16  # a button mapped to k_mode_poshold was pressed
