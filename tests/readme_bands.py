@@ -21,8 +21,10 @@ import ast
 import functools
 import math
 import re
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TypeAlias
 
 WIDTH_LIMIT = 2.0  # a band more than 2x wider than its figure needs a stated reason
 
@@ -61,31 +63,79 @@ def _norm(expr: str) -> str:
     return ast.unparse(ast.parse(expr, mode="eval").body)
 
 
-def _constants(tree: ast.Module) -> dict[str, float]:
+FunctionNode: TypeAlias = ast.FunctionDef | ast.AsyncFunctionDef
+Bound: TypeAlias = tuple[float | None, float | None]
+
+_BINOPS: dict[type[ast.operator], Callable[[float, float], float]] = {
+    ast.Add: lambda a, b: a + b,
+    ast.Sub: lambda a, b: a - b,
+    ast.Mult: lambda a, b: a * b,
+    ast.Div: lambda a, b: a / b,
+    ast.Pow: lambda a, b: a**b,
+}
+_FUNCS: dict[str, Callable[[float], float]] = {
+    "math.radians": math.radians,
+    "math.degrees": math.degrees,
+    "np.radians": math.radians,
+    "np.degrees": math.degrees,
+    "float": float,
+    "int": float,
+}
+_NAMED = {"math.pi": math.pi, "np.pi": math.pi}
+_APPROX = ("pytest.approx", "approx")
+
+
+def _constants(tree: ast.Module, fns: Sequence[FunctionNode] = ()) -> dict[str, float]:
+    """Named numbers: module-level assignments (a number, or a simple expression of numbers and
+    of names assigned before it, e.g. ``LIMIT_MS = 2 * PERIOD_MS``), and the names the holder or
+    a function it calls assigns once to such an expression (a name assigned twice is dropped)."""
     out: dict[str, float] = {}
     for node in tree.body:
         target = node.targets[0] if isinstance(node, ast.Assign) else getattr(node, "target", None)
         value = getattr(node, "value", None)
         if isinstance(target, ast.Name) and value is not None:
-            try:
-                v = ast.literal_eval(value)
-            except ValueError:
-                continue
-            if isinstance(v, int | float) and not isinstance(v, bool):
-                out[target.id] = float(v)
+            if (v := _number(value, out)) is not None:
+                out[target.id] = v
+    local: dict[str, list[float | None]] = {}
+    for fn in fns:
+        for st in ast.walk(fn):
+            if isinstance(st, ast.Assign) and len(st.targets) == 1:
+                if isinstance(st.targets[0], ast.Name):
+                    local.setdefault(st.targets[0].id, []).append(_number(st.value, out))
+    for key, values in local.items():
+        if key not in out and len(values) == 1 and values[0] is not None:
+            out[key] = values[0]
     return out
 
 
-def _number(node: ast.expr, consts: dict[str, float]) -> float | None:
-    """A number, a module-level constant, or the expected value of ``pytest.approx(X, ...)``."""
+def _is_approx(node: ast.expr) -> bool:
+    return isinstance(node, ast.Call) and ast.unparse(node.func) in _APPROX and bool(node.args)
+
+
+def _number(node: ast.expr, consts: Mapping[str, float]) -> float | None:
+    """A number; a named constant; the expected value of ``pytest.approx(X, ...)``; or a simple
+    expression of them (``+ - * / **``, a sign, ``math.pi``, ``math.radians(X)``...)."""
     if isinstance(node, ast.Name):
         return consts.get(node.id)
-    if (
-        isinstance(node, ast.Call)
-        and ast.unparse(node.func) in ("pytest.approx", "approx")
-        and node.args
-    ):
+    if isinstance(node, ast.Attribute):
+        return _NAMED.get(ast.unparse(node))
+    if _is_approx(node):
+        assert isinstance(node, ast.Call)
         return _number(node.args[0], consts)
+    if isinstance(node, ast.Call):
+        func = _FUNCS.get(ast.unparse(node.func))
+        if func is None or len(node.args) != 1 or node.keywords:
+            return None
+        v = _number(node.args[0], consts)
+        return None if v is None else float(func(v))
+    if isinstance(node, ast.BinOp) and type(node.op) in _BINOPS:
+        a, b = _number(node.left, consts), _number(node.right, consts)
+        if a is None or b is None or (isinstance(node.op, ast.Div) and b == 0):
+            return None
+        return float(_BINOPS[type(node.op)](a, b))
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub | ast.UAdd):
+        v = _number(node.operand, consts)
+        return None if v is None else (-v if isinstance(node.op, ast.USub) else v)
     try:
         v = ast.literal_eval(node)
     except ValueError:
@@ -93,7 +143,7 @@ def _number(node: ast.expr, consts: dict[str, float]) -> float | None:
     return float(v) if isinstance(v, int | float) and not isinstance(v, bool) else None
 
 
-def _functions(tree: ast.Module, name: str) -> list[ast.FunctionDef | ast.AsyncFunctionDef]:
+def _functions(tree: ast.Module, name: str) -> list[FunctionNode]:
     """The holder function and the functions of the same file it calls, transitively."""
     defs = {n.name: n for n in tree.body if isinstance(n, ast.FunctionDef | ast.AsyncFunctionDef)}
     if name not in defs:
@@ -108,12 +158,11 @@ def _functions(tree: ast.Module, name: str) -> list[ast.FunctionDef | ast.AsyncF
     return [defs[n] for n in seen]
 
 
-def _constant_bound(
-    tree: ast.Module, subject: str, fns: list[ast.FunctionDef | ast.AsyncFunctionDef]
-) -> float | None:
+def _constant_bound(tree: ast.Module, subject: str, fns: list[FunctionNode]) -> Bound | None:
     """`NAME`, `NAME['key']` or `NAME['key'][i]`: a literal constant (module-level, or assigned
     in the holder or a function it calls; a number, or a dict or tuple of them) that the holder
-    uses; None when there is no such constant."""
+    uses. A number is the bound on either side, a pair ``(low, high)`` a band; None when there
+    is no such constant."""
     node = ast.parse(subject, mode="eval").body
     keys: list[object] = []
     while isinstance(node, ast.Subscript):
@@ -140,44 +189,145 @@ def _constant_bound(
                     value = value[key]
                 except (KeyError, IndexError, TypeError):
                     return None
-            ok = isinstance(value, int | float) and not isinstance(value, bool)
-            return float(value) if ok and used else None
+            if not used:
+                return None
+            if _is_real(value):
+                return float(value), float(value)
+            pair = isinstance(value, tuple | list) and len(value) == 2
+            if pair and all(_is_real(v) for v in value):
+                return float(value[0]), float(value[1])
+            return None
     return None
 
 
-def asserted_bounds(
-    repo: Path, holder: str, subject: str
-) -> list[tuple[float | None, float | None]]:
+def _is_real(v: object) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _settings(fns: list[FunctionNode], subject: str, consts: Mapping[str, float]) -> list[Bound]:
+    """`name=`: the number a call of the holder (or of a function it calls) passes as the
+    keyword argument `name` (a setting of the flight, e.g. ``fly(delay_s=0.05)``)."""
+    key = subject.strip().removesuffix("=")
+    out: list[Bound] = []
+    for fn in fns:
+        for call in ast.walk(fn):
+            for kw in call.keywords if isinstance(call, ast.Call) else []:
+                if kw.arg == key and (v := _number(kw.value, consts)) is not None:
+                    out.append((v, v))
+    return out
+
+
+def asserted_bounds(repo: Path, holder: str, subject: str) -> list[Bound]:
     """Every (low, high) the holder's asserts put on `subject`, in the test's unit."""
     path, _, func = holder.partition("::")
     tree = parse_source((repo / path).read_text())
-    consts = _constants(tree)
-    want = _norm(subject)
-    found: list[tuple[float | None, float | None]] = []
     fns = _functions(tree, func.split("[", 1)[0])
+    consts = _constants(tree, fns)
+    if subject.strip().endswith("="):
+        return _settings(fns, subject, consts)
+    want = _norm(subject)
+    found: list[Bound] = []
     if (value := _constant_bound(tree, subject, fns)) is not None:
-        found.append((value, value))  # a constant the test compares with: either side's bound
+        found.append(value)  # a constant the test compares with: either side's bound
     for fn in fns:
-        compares = [
-            part
-            for node in ast.walk(fn)
-            if isinstance(node, ast.Assert)
-            for part in _conjuncts(node.test)
-            if isinstance(part, ast.Compare)
-        ]
-        for cmp in compares:
-            found += _tuple_equal(cmp, want)
-            items = [cmp.left, *cmp.comparators]
-            for i, op in enumerate(cmp.ops):
-                left, right = items[i], items[i + 1]
-                if ast.unparse(left) == want and (v := _number(right, consts)) is not None:
-                    found.append(_from_op(op, v, subject_left=True))
-                elif ast.unparse(right) == want and (v := _number(left, consts)) is not None:
-                    found.append(_from_op(op, v, subject_left=False))
+        for cmp in _compares(fn):
+            found += [bound for text, bound in _facts(cmp, consts) if text == want]
     return found
 
 
-def _tuple_equal(cmp: ast.Compare, want: str) -> list[tuple[float | None, float | None]]:
+def _compares(fn: FunctionNode) -> list[ast.Compare]:
+    """The comparisons the function asserts: each part of an assert's `and`, and the compare
+    inside ``all(...)`` or ``any(...)`` of a generator (for all elements, or for the best)."""
+    out: list[ast.Compare] = []
+    todo = [node.test for node in ast.walk(fn) if isinstance(node, ast.Assert)]
+    while todo:
+        part = todo.pop(0)
+        if isinstance(part, ast.BoolOp) and isinstance(part.op, ast.And):
+            todo[:0] = part.values
+        elif isinstance(part, ast.Compare):
+            out.append(part)
+        elif (
+            isinstance(part, ast.Call)
+            and ast.unparse(part.func) in ("all", "any")
+            and len(part.args) == 1
+            and isinstance(part.args[0], ast.GeneratorExp)
+        ):
+            todo.append(part.args[0].elt)
+    return out
+
+
+def _facts(cmp: ast.Compare, consts: Mapping[str, float]) -> list[tuple[str, Bound]]:
+    """(subject, bound) for each link of a (chained) compare; see `_link`."""
+    out = _tuple_equal(cmp, consts)
+    items = [cmp.left, *cmp.comparators]
+    for i, op in enumerate(cmp.ops):
+        out += _link(items[i], op, items[i + 1], consts)
+    return out
+
+
+def _link(
+    left: ast.expr, op: ast.cmpop, right: ast.expr, consts: Mapping[str, float]
+) -> list[tuple[str, Bound]]:
+    """What ``left op right`` bounds:
+    - ``x <= 0.8e-3`` (or ``0.8e-3 >= x``): x, by a number or a simple expression of numbers
+      and named constants;
+    - ``x >= max(a, b)`` / ``x <= min(a, b)``: x by each of a and b;
+    - ``x >= 5 * y`` (a number times an expression): the ratio ``x / y``, by 5 (y positive:
+      an RMS, a period);
+    - ``x == pytest.approx(y, abs=t)``: ``abs(x - y)`` within t; ``rel=t``: ``abs(x / y - 1)``
+      within t; ``x == pytest.approx((a, b))``: ``x[0]`` and ``x[1]``."""
+    if isinstance(op, ast.Eq) and isinstance(right, ast.Call) and _is_approx(right):
+        return _approx(left, right, consts)
+    if (v := _number(right, consts)) is not None:
+        return [(ast.unparse(left), _from_op(op, v, subject_left=True))]
+    if (v := _number(left, consts)) is not None:
+        return [(ast.unparse(right), _from_op(op, v, subject_left=False))]
+    below = isinstance(op, ast.Lt | ast.LtE)  # left below right
+    if isinstance(right, ast.Call) and _extreme(right) == ("min" if below else "max"):
+        return [f for arg in right.args for f in _link(left, op, arg, consts)]
+    if isinstance(left, ast.Call) and _extreme(left) == ("max" if below else "min"):
+        return [f for arg in left.args for f in _link(arg, op, right, consts)]
+    out: list[tuple[str, Bound]] = []
+    for a, b, subject_left in ((left, right, True), (right, left, False)):
+        if isinstance(b, ast.BinOp) and isinstance(b.op, ast.Mult):
+            for k, other in ((b.left, b.right), (b.right, b.left)):
+                if (v := _number(k, consts)) is not None and _number(other, consts) is None:
+                    ratio = ast.BinOp(a, ast.Div(), other)
+                    out.append((ast.unparse(ratio), _from_op(op, v, subject_left)))
+    return out
+
+
+def _extreme(call: ast.Call) -> str:
+    """`min` or `max` for a call of either without keywords, else an empty string."""
+    name = ast.unparse(call.func)
+    return name if name in ("min", "max") and not call.keywords else ""
+
+
+def _approx(
+    left: ast.expr, right: ast.Call, consts: Mapping[str, float]
+) -> list[tuple[str, Bound]]:
+    """``x == pytest.approx(e, abs=t, rel=r)``: x equals e (a number, or each element of a
+    tuple of numbers: ``x[i]``), ``abs(x - e)`` is at most t and ``abs(x / e - 1)`` at most r."""
+    expected = right.args[0]
+    out: list[tuple[str, Bound]] = []
+    if (v := _number(expected, consts)) is not None:
+        out.append((ast.unparse(left), (v, v)))
+    elif isinstance(expected, ast.Tuple | ast.List):
+        for i, e in enumerate(expected.elts):
+            if (v := _number(e, consts)) is not None:
+                out.append((f"{ast.unparse(left)}[{i}]", (v, v)))
+    for kw in right.keywords:
+        if kw.arg not in ("abs", "rel") or (t := _number(kw.value, consts)) is None:
+            continue
+        if kw.arg == "abs":
+            off: ast.expr = ast.BinOp(left, ast.Sub(), expected)
+        else:
+            off = ast.BinOp(ast.BinOp(left, ast.Div(), expected), ast.Sub(), ast.Constant(1))
+        out.append((ast.unparse(ast.Call(ast.Name("abs"), [off], [])), (None, t)))
+    return out
+
+
+def _tuple_equal(cmp: ast.Compare, consts: Mapping[str, float]) -> list[tuple[str, Bound]]:
     """``(a, b) == (1.0, 2.0)`` or ``x == (1.0, 2.0)`` (or lists): each element equals its
     number, ``x[0] == 1.0`` and ``x[1] == 2.0``."""
     if len(cmp.ops) != 1 or not isinstance(cmp.ops[0], ast.Eq):
@@ -189,21 +339,14 @@ def _tuple_equal(cmp: ast.Compare, want: str) -> list[tuple[float | None, float 
         subjects = [ast.unparse(a) for a in left.elts]
     else:  # `x == (30.0, 120.0)`: x[0] and x[1]
         subjects = [f"{ast.unparse(left)}[{i}]" for i in range(len(right.elts))]
-    out: list[tuple[float | None, float | None]] = []
-    for a, b in zip(subjects, right.elts, strict=False):
-        if a == want and (v := _number(b, {})) is not None:
-            out.append((v, v))
-    return out
+    return [
+        (a, (v, v))
+        for a, b in zip(subjects, right.elts, strict=False)
+        if (v := _number(b, consts)) is not None
+    ]
 
 
-def _conjuncts(test: ast.expr) -> list[ast.expr]:
-    """`a and b and c` -> [a, b, c]: each part of an assert's conjunction is asserted."""
-    if isinstance(test, ast.BoolOp) and isinstance(test.op, ast.And):
-        return [p for v in test.values for p in _conjuncts(v)]
-    return [test]
-
-
-def _from_op(op: ast.cmpop, v: float, subject_left: bool) -> tuple[float | None, float | None]:
+def _from_op(op: ast.cmpop, v: float, subject_left: bool) -> Bound:
     if isinstance(op, ast.Eq):
         return v, v
     upper = isinstance(op, ast.Lt | ast.LtE) == subject_left
