@@ -257,11 +257,16 @@ def _compares(fn: FunctionNode) -> list[ast.Compare]:
 
 
 def _facts(cmp: ast.Compare, consts: Mapping[str, float]) -> list[tuple[str, Bound]]:
-    """(subject, bound) for each link of a (chained) compare; see `_link`."""
+    """(subject, bound) for each link of a (chained) compare (see `_link`), and each item of a
+    chain of equalities with one number."""
     out = _tuple_equal(cmp, consts)
     items = [cmp.left, *cmp.comparators]
     for i, op in enumerate(cmp.ops):
         out += _link(items[i], op, items[i + 1], consts)
+    # `a == b == 0.1`: each item of a chain of equalities equals its number
+    values = [v for e in items if (v := _number(e, consts)) is not None]
+    if len(items) > 2 and all(isinstance(op, ast.Eq) for op in cmp.ops) and len(values) == 1:
+        out += [(ast.unparse(e), (values[0], values[0])) for e in items]
     return out
 
 
@@ -275,7 +280,8 @@ def _link(
     - ``x >= 5 * y`` (a number times an expression): the ratio ``x / y``, by 5 (y positive:
       an RMS, a period);
     - ``x == pytest.approx(y, abs=t)``: ``abs(x - y)`` within t; ``rel=t``: ``abs(x / y - 1)``
-      within t; ``x == pytest.approx((a, b))``: ``x[0]`` and ``x[1]``."""
+      within t; ``x == pytest.approx((a, b))``: ``x[0]`` and ``x[1]``; ``x ==
+      pytest.approx(0.13 * y)``: ``x / y`` equals 0.13."""
     if isinstance(op, ast.Eq) and isinstance(right, ast.Call) and _is_approx(right):
         return _approx(left, right, consts)
     if (v := _number(right, consts)) is not None:
@@ -316,6 +322,8 @@ def _approx(
         for i, e in enumerate(expected.elts):
             if (v := _number(e, consts)) is not None:
                 out.append((f"{ast.unparse(left)}[{i}]", (v, v)))
+    else:  # `x == pytest.approx(0.13 * y)`: the ratio x / y
+        out += _link(left, ast.Eq(), expected, consts)
     for kw in right.keywords:
         if kw.arg not in ("abs", "rel") or (t := _number(kw.value, consts)) is None:
             continue

@@ -9,6 +9,8 @@ one block per README section.
 
 from __future__ import annotations
 
+import math
+
 from tests.readme_bands import Band
 from tests.readme_figures import Figure, held, name
 
@@ -86,6 +88,7 @@ CLARABEL_OSQP = Band(
     reason="OSQP stops at its 1e-5 tolerance; its polish does not always succeed",
 )
 PERCENT = 100.0  # a figure in % of a test's bound as a fraction
+PAPER_REL = Band("<= 10", "abs(m['pos_err_rms_m'] * 1e3 / rms_mm - 1)", PERCENT)
 FOREIGN_RMS = Band("2.7-5.1", "dob['pos_err_rms_m']", MM)
 FOREIGN_YAW = Band("0.08-0.16", "np.degrees(dob['yaw_err_rms_rad'])")
 FOREIGN_MPC = Band("260-390", "mpc['pos_err_rms_m']", MM)
@@ -116,6 +119,7 @@ UPLOAD = Band(
     reason="a timing on loopback on the shared machine (2.7-8.9 s as its load varied), on the"
     " best of three uploads",
 )
+LATENCY_TARGET = Band("= 5", "result['target_p99_ms']")
 SITL_WALL = Band("<= 4", "best['wall_s']")
 SITL_FACTOR = Band(">= 30", "best['real_time_factor']")
 GUARD_LIMIT = Band("<= 10", "(t_ms[-1] - t_ms[0]) * 1e-3")
@@ -151,7 +155,8 @@ IDENTIFIED_YAW = Band(
     "np.degrees(dob['yaw_err_rms_rad'])",
     reason="the two worlds share one bound (light_yaw 0.030 deg); the requirement is 0.1 deg",
 )
-IDENTIFIED_MPC = "MPC >= 5x DOBMPC and >= 120 mm (a bound on a ratio: not read)"
+IDENTIFIED_MPC = Band(">= 120", "mpc['pos_err_rms_m']", MM)
+IDENTIFIED_RATIO = Band(">= 5", "mpc['pos_err_rms_m'] / dob['pos_err_rms_m']")
 GUARD_STOP = Band(
     "<= 10",
     "(t_ms[-1] - t_ms[0]) * 1e-3",
@@ -159,6 +164,14 @@ GUARD_STOP = Band(
     " earliest the limit-cycle symptom can fire",
 )
 CONFIG = "= the shipped configuration"
+START = (
+    Band("= 0.2", "s.eta0[0]"),
+    Band("= 0.5", "s.eta0[1]", scale=-1.0),
+    Band("= 10", "s.eta0[2]", scale=180.0 / math.pi),
+)
+LIGHT_YAW = Band("= 0.13", "light['inertia_z_kg_m2'] / paper['inertia_z_kg_m2']")
+LIGHT_MASS = Band("= 1.6", "light['mass_kg'] / paper['mass_kg']")
+STICK_60 = Band("= 60", "x=", scale=0.1)  # the test's stick: x=600 of 1000
 PILOT_60 = (1380, 1380, 1620, 1620)  # ArduSub 4.7's outputs 1-4 at 60 % forward stick
 
 FIGURES: tuple[Figure, ...] = (
@@ -166,7 +179,7 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "circle of radius {5} m, start [{0.2} m, -{0.5} m, {10} deg]",
         SCENARIO,
-        (RADIUS, *(("= Scenario().eta0, approx",) * 3)),
+        (RADIUS, *START),
     ),
     held(
         "dt = {0.1} s, N = {10}, currents {0}..{0.1} m/s, {120} s)",
@@ -192,7 +205,7 @@ FIGURES: tuple[Figure, ...] = (
             *(Band("= 1.5", "blue['N_rr']", scale=-1.0), None),
         ),
     ),
-    held("with {0.13}x yaw inertia, {1.6}x mass, no added mass", WORLDS, CONFIG),
+    held("with {0.13}x yaw inertia, {1.6}x mass, no added mass", WORLDS, (LIGHT_YAW, LIGHT_MASS)),
     held(
         "| bluerov2, in-process | bluerov2 | {3.15} |",
         BLUEROV2 + "test_dobmpc_with_the_bluerov2_file_tracks_the_bluerov2_world",
@@ -289,13 +302,13 @@ FIGURES: tuple[Figure, ...] = (
         " in bluerov2: {1.40}-{1.44} mm, {0.017}-{0.018} deg, MPC {145}-{149} mm).)",
         SIM_IDENTIFY_MAV,
         (
-            *(IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC, IDENTIFIED_MPC),
+            *(IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_RATIO, IDENTIFIED_MPC),
             *(IDENTIFIED_RMS, IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_YAW),
             *(IDENTIFIED_MPC, IDENTIFIED_MPC),
         ),
     ),
     # Results
-    held("## Results (seed {1})", SCENARIO, "the default seed"),
+    held("## Results (seed {1})", SCENARIO, (SEED,)),
     held("over t in [{30} s, {120} s] of trajectory time", SCENARIO, WINDOW),
     held("| position RMS [mm] | {0.55} |", DOB_MAV, (DOB_RMS,)),
     held(
@@ -327,7 +340,11 @@ FIGURES: tuple[Figure, ...] = (
         tuple(Band(f"= {v}", f"figures['{c}'][2]") for c, v in IN_PROCESS_YAW),
     ),
     held("| solver failures | {0} | {0} |", MPC_MAV, "= 0 (both runs)"),
-    held("| solver failures | 0 | 0 | {0} | {0} | - |", PAPER, "= 0"),
+    held(
+        "| solver failures | 0 | 0 | {0} | {0} | - |",
+        PAPER,
+        (Band("= 0", "m['solver_failures']"),) * 2,
+    ),
     name("As in the paper's Fig. {4}b", EQ),
     name("the paper's Fig. {4}a-c and {5};", EQ),
     held(
@@ -338,7 +355,7 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "the T200 curve at {1} us resolution", CLAIMS + "test_pulse_widths_are_whole_us", "= 1 us"
     ),
-    held("holds each in-process figure within {10} %", PAPER, "rel 0.1"),
+    held("holds each in-process figure within {10} %", PAPER, (PAPER_REL,)),
     held(
         "(DOBMPC: RMS <= {0.8} mm, max <= {2.5} mm, yaw RMS <= {0.005} deg;",
         DOB_MAV,
@@ -483,7 +500,7 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "figures equal to {1e-6}). How",
         "tests/unit/test_solver_closed_loop.py::test_daqp_and_osqp_give_the_papers_figures_alike",
-        "abs 1e-6",
+        (Band("<= 1e-6", "abs(daqp - osqp)"),),
     ),
     held(
         "DAQP's iterations (p50 <= {2}, held by the same test)",
@@ -512,9 +529,9 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "(within {1e-4} N, the log's rounding)",
         "tests/unit/test_bench_replay.py::test_the_replayed_flight_gives_the_logged_forces",
-        "1e-4 N",
+        (Band("<= 1e-4", "np.max(np.abs(forces - logged))"),),
     ),
-    held("a steady p99 of {5} ms or less", LATENCY, "= the benchmark's target"),
+    held("a steady p99 of {5} ms or less", LATENCY, (LATENCY_TARGET,)),
     held("of up to three {20} s runs", LATENCY, "= the test's runs"),
     # The web page
     held(
@@ -525,7 +542,7 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "the answer is {401} and nothing",
         "tests/integration/test_web.py::test_command_without_token_is_refused_and_changes_nothing",
-        "= 401",
+        (Band("= 401", "status"),),
     ),
     held(
         "daemon's mode within {1} s:",
@@ -534,7 +551,7 @@ FIGURES: tuple[Figure, ...] = (
     ),
     name("page open in {5} headless Chromium browsers", "the command's option"),
     name("at nice {19} (`--browser-nice`)", "the command's option"),
-    held("a steady p99 of {5} ms or less. The benchmark", LATENCY, "= the benchmark's target"),
+    held("a steady p99 of {5} ms or less. The benchmark", LATENCY, (LATENCY_TARGET,)),
     name("in real time on the machine's {2} cores", "the machine"),
     name("shared with other work (load average {8}-{10}): with the page open in {5}", "the load"),
     held(
@@ -562,10 +579,10 @@ FIGURES: tuple[Figure, ...] = (
         " (ArduSub {4.7} gives the same) | within {5} % of ArduSub's offset per thruster |",
         PILOT_IDLE,
         (
-            "= the test's stick (x=600 of 1000)",
+            STICK_60,
             *(None, None),
             *(Band(f"= {v}", f"ARDUSUB_60_FORWARD[{i}]") for i, v in enumerate(PILOT_60)),
-            *(None, "0.05 x the offset from 1500 us (a product: not read)"),
+            *(None, Band("<= 5", "abs(got - ardusub) / abs(ardusub - 1500)", PERCENT)),
         ),
     ),
     held(
@@ -575,15 +592,15 @@ FIGURES: tuple[Figure, ...] = (
         (
             Band("> 0.3", "along", reason="the test's requirement that the vehicle went forward"),
             "= the test's window",
-            "abs(across) < 0.3 x along (a product: not read)",
+            Band("< 0.3", "abs(across) / along", reason="the test's requirement of a straight run"),
             Band("> 0.3", "along"),
-            "= the test's factor (not read)",
+            Band("< 0.3", "abs(across) / along"),
         ),
     ),
     held(
         "| stick released: neutral | {200} ms after the last RC_CHANNELS with the stick |",
         PILOT_IDLE,
-        "<= 2 x PERIOD_MS (a product: not read)",
+        (Band("<= 200", "neutral - last_held"),),
     ),
     held(
         "the stick's outputs {100} ms after the first RC_CHANNELS with it",
@@ -593,7 +610,7 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "| RC_CHANNELS lost in manual | neutral {500} ms after the loss |",
         PILOT + "test_rc_channels_lost_while_manual_is_neutral_within_the_stale_periods",
-        "<= stale_periods x PERIOD_MS after the first missed period (a product: not read)",
+        (Band("<= 500", "neutral - (last + PERIOD_MS)"),),
     ),
     held(
         "| position error RMS {0.43} mm over {10} s | <= {5} mm |",
@@ -609,7 +626,7 @@ FIGURES: tuple[Figure, ...] = (
         " mixer |",
         PILOT_RESTORE,
         (
-            "= the test's stick (x=600 of 1000)",
+            STICK_60,
             *(Band(f"= {v}", f"ARDUSUB_60_FORWARD[{i}]") for i, v in enumerate(PILOT_60)),
         ),
     ),
@@ -625,7 +642,7 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "telemetry every {0.5} s and the step log on",
         "tests/unit/test_blueos.py::test_default_config_serves_the_page_and_persists_in_config",
-        "= 0.5 s",
+        (Band("= 0.5", "config.telemetry.period_s"),),
     ),
     name("`RC_OVERRIDE_TIME` <= {1} s).", "advice"),
     name("(removed in {3.13})", "a version"),
@@ -909,16 +926,16 @@ FIGURES: tuple[Figure, ...] = (
         "tests/unit/test_identify.py::test_surge_only_excitation_is_refused_with_the_reason",
         "refusal at 5 Hz, 1 cm",
     ),
-    held("in the world's {0}-{0.1} m/s current", WORLDS, CONFIG),
+    held("in the world's {0}-{0.1} m/s current", WORLDS, (CURRENT_MIN, CURRENT_MAX)),
     held("over [{30} s, {120} s] and the MPC", SCENARIO, WINDOW),
-    held("against the world's {16} kg, and", WORLDS, CONFIG),
+    held("against the world's {16} kg, and", WORLDS, (Band("= 16", "light['mass_kg']"),)),
     held(
         "baseline's: {1.91} mm, {0.030} deg, MPC {175} mm; with `configs/worlds/bluerov2.yaml`"
         " {1.54} mm, {0.015} deg, MPC {152} mm (held by `tests/integration/test_sim_cli.py` in"
         " both worlds: <= {2.5} mm, <= {0.05} deg, MPC >= {5}x DOBMPC and >= {120} mm)",
         SIM_IDENTIFY,
         (IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC) * 2
-        + (IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC, IDENTIFIED_MPC),
+        + (IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_RATIO, IDENTIFIED_MPC),
     ),
     # Architecture
     held(
@@ -954,7 +971,11 @@ FIGURES: tuple[Figure, ...] = (
         ),
     ),
     name("The discs of eq. {14} and {16} are", EQ),
-    held("at most {7.6} % smaller in radius", CONTROLLER, "1 - cos(pi/8)"),
+    held(
+        "at most {7.6} % smaller in radius",
+        CONTROLLER,
+        (Band("= 7.6", "1.0 - math.cos(math.pi / mpc.polygon_sides)", PERCENT),),
+    ),
     name("over stages {1}..N-{1}", "a formula"),
     held(
         "penalised by {100} s + {100} s^{2}:",
@@ -1021,7 +1042,7 @@ FIGURES: tuple[Figure, ...] = (
         "tests/integration/test_faults.py::test_udp_delay_50_ms_each_way_stays_stable",
         "= the flight's delay_s=0.05, jitter_s=0.02",
     ),
-    held("applied one step ({100} ms) later", SCENARIO, "dt = 0.1 s"),
+    held("applied one step ({100} ms) later", SCENARIO, (Band("= 100", "s.dt_s", 1e3),)),
     held(
         "(defaults {500} ms and {5} periods; for the `dvl` preset {1000} ms).",
         CLAIMS + "test_navigation_facts",
@@ -1086,7 +1107,7 @@ FIGURES: tuple[Figure, ...] = (
             *(Band("= 1", "g.error_limit_m"), Band("= 0.5", "g.error_limit_rad")),
         ),
     ),
-    held("(yaw inertia {0.13}x, mass {1.6}x, no added mass,", WORLDS, CONFIG),
+    held("(yaw inertia {0.13}x, mass {1.6}x, no added mass,", WORLDS, (LIGHT_YAW, LIGHT_MASS)),
     held(
         "it stopped the daemon within {10} s of the start",
         "tests/unit/test_guard.py::"
