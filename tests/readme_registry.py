@@ -164,6 +164,20 @@ GUARD_STOP = Band(
     " earliest the limit-cycle symptom can fire",
 )
 CONFIG = "= the shipped configuration"
+CELL = "a cell of the sweep (the key or filter the test selects the rows by): not a bound"
+CELL_RULE = "the test's rule for a cell (an RMS within 1 cm, in _within_1cm_up_to): not a bound"
+HOLDS_1CM = {d: Band(f"= {v}", f"_within_1cm_up_to(rows, {d})[0]") for d, v in
+             ((0.7, 0.5), (1.0, 0.3), (1.3, 0.2))}  # fmt: skip
+ONE_CM_COUNTS = {
+    d: (
+        Band("= 3", f"_within_1cm_up_to(rows, {d})[1]"),
+        Band("= 6", f"_within_1cm_up_to(rows, {d})[2]"),
+    )
+    for d in (1.0, 1.3)
+}
+PAPER_INERTIA = Band("= 2", "vehicle['controller']['rigid_body']['inertia_z_kg_m2']")
+ALTERNATION_WINDOW = Band("= 3", "g.alternation_window_s")
+WITHIN_FACTOR = Band("= 3", "navigation.WITHIN_FACTOR")
 START = (
     Band("= 0.2", "s.eta0[0]"),
     Band("= 0.5", "s.eta0[1]", scale=-1.0),
@@ -648,26 +662,42 @@ FIGURES: tuple[Figure, ...] = (
     name("(removed in {3.13})", "a version"),
     # Robustness sweeps: configs/sweeps/results/*/results.csv
     name("a SHA-{256} prefix over the sources", "a hash's name"),
-    held("({200} runs of {120} s, random current", MONTE_CARLO, "= the sweep file"),
-    held("RMS {0.60} / {0.76} mm, MPC {56} / {88} mm.", MONTE_CARLO, "rounded, shipped results"),
+    held(
+        "({200} runs of {120} s, random current",
+        MONTE_CARLO,
+        (Band("= 200", "len(expand(spec))"), Band("= 120", "spec.settings.duration_s")),
+    ),
+    held(
+        "RMS {0.60} / {0.76} mm, MPC {56} / {88} mm.",
+        MONTE_CARLO,
+        (
+            Band("= 0.60", "[round(v, 2) for v in stats('dobmpc')][0]"),
+            Band("= 0.76", "[round(v, 2) for v in stats('dobmpc')][1]"),
+            Band("= 56", "[round(v) for v in stats('mpc')][0]"),
+            Band("= 88", "[round(v) for v in stats('mpc')][1]"),
+        ),
+    ),
     held("currents {0} to {1} m/s, mass and damping +-{30} %", ENVELOPE, "= the sweep file"),
     held("delete it to recompute, {540} runs)", ENVELOPE, "= the sweep file"),
     held(
         "DOBMPC holds {1} cm in every run ({6} per damping and speed) up to {0.5} m/s",
         ENVELOPE,
-        "the shipped results",
+        (CELL_RULE, Band("= 6", "_within_1cm_up_to(rows, 0.7)[2]"), HOLDS_1CM[0.7]),
     ),
     held(
         "damping is {30} % below the model's, up to {0.3} m/s with nominal damping ({3} of {6}"
         " runs at {0.4} m/s, none at {0.5} m/s) and up to {0.2} m/s with +{30} % damping "
         "({3} of {6} at {0.3} m/s). From {0.6} m/s",
         ENVELOPE,
-        "the shipped results",
+        (
+            *(CELL, HOLDS_1CM[1.0], *ONE_CM_COUNTS[1.0], CELL, CELL),
+            *(HOLDS_1CM[1.3], CELL, *ONE_CM_COUNTS[1.3], CELL, CELL),
+        ),
     ),
     held(
         "(in {1.5} % of the steps or more in the worst run of each cell; never up to {0.3} m/s)",
         ENVELOPE,
-        ">= 1.45 %; = 0",
+        (Band(">= 1.45", "f", PERCENT), CELL),
     ),
     held(
         "from {0.6} m/s (+{30} %), {0.7} m/s (nominal) or {1} m/s (-{30} %). +-{30} % mass",
@@ -675,13 +705,25 @@ FIGURES: tuple[Figure, ...] = (
         "the shipped results",
     ),
     held("by less than {3} % up to {0.3} m/s.", ENVELOPE, "rtol 3 %"),
-    held("(about {10} N of drag at the circle's {0.26} m/s)", ENVELOPE, "+-0.5 N, +-0.005 m/s"),
+    held(
+        "(about {10} N of drag at the circle's {0.26} m/s)",
+        ENVELOPE,
+        (Band("= 10", "-world['X_uu'] * speed ** 2"), Band("= 0.26", "speed")),
+    ),
     held(
         "reaches {1} cm, even in still water (their best runs: {198} mm and {314} mm)",
         ENVELOPE,
-        "rounded to the mm",
+        (
+            Band("> 1", "min(_rms_mm(rows, 'mpc') + _rms_mm(rows, 'pid'))", 0.1),
+            Band("= 198", "round(min(_rms_mm(rows, 'mpc', current_speed_m_s=0.0)))"),
+            Band("= 314", "round(min(_rms_mm(rows, 'pid', current_speed_m_s=0.0)))"),
+        ),
     ),
-    held("({108} runs of {60} s, DOBMPC", MISMATCH, "= the sweep file"),
+    held(
+        "({108} runs of {60} s, DOBMPC",
+        MISMATCH,
+        (Band("= 108", "len(expand(spec))"), Band("= 60", "spec.settings.duration_s")),
+    ),
     held(
         "with the yaw inertia at {0.3}x or {0.1}x and no added mass the loop breaks whatever the"
         " mass ({0.5}-{2}x): {77} mm to {5.2} m RMS with the thrusters saturated on {74}-{100} % of"
@@ -691,12 +733,29 @@ FIGURES: tuple[Figure, ...] = (
         " else DOBMPC holds within {11.8} mm, the runs above {10} mm being those with {3}x"
         " damping.",
         MISMATCH,
-        "the shipped results, rounded as written",
+        (
+            *(CELL, CELL, CELL, CELL),
+            Band("= 77", "round(min(rms_mm))"),
+            Band("= 5.2", "round(max(rms_mm) / 1e3, 1)"),
+            Band("= 74", "round(100 * min(sat))"),
+            Band("= 100", "round(100 * max(sat))"),
+            *(Band("= 15", "len(breaking)"), Band("= 18", "len(light)")),
+            *(Band("= 0.3", "inertia_scale="), Band("= 3", "damping_scale=")),
+            *(Band(">= 11.5", "min(held_mm)"), Band("< 14.5", "max(held_mm)")),
+            Band("= 1.1", "round(y, 1)"),
+            *(Band(">= 4.5", "min(sat_held)", PERCENT), Band("< 10.5", "max(sat_held)", PERCENT)),
+            Band("= 11.8", "round(max(others_mm), 1)"),
+            CELL,
+            Band("= 3", "float(r['damping_scale'])"),
+        ),
     ),
     held(
         "inertia ({2} x {0.1} + {3.3} kg m^{2}) stays above the nominal {2} kg m^{2},",
         MISMATCH,
-        CONFIG,
+        (
+            *(PAPER_INERTIA, CELL, Band("= 3.3", "TruthParams().N_rdot", scale=-1.0), None),
+            *(PAPER_INERTIA, None),
+        ),
     ),
     held(
         "The guard stops all {18} breaking runs, all at {3.1} s after the start ({3.1} s is the"
@@ -707,22 +766,64 @@ FIGURES: tuple[Figure, ...] = (
         " thrust: {0.5}x mass with no added mass ({5} kg against the model's {10} kg) at {0.3}x"
         " or {1}x damping and {1}x or {3}x inertia,",
         MISMATCH_GUARD,
-        "the shipped results' guard columns, rounded as written; the sweep's files",
+        (
+            Band("= 18", "len(light)"),
+            Band("= 3.1", "round(min(float(r['guard_stop_s']) for r in light), 1)"),
+            Band("= 3.1", "round(first * 0.1, 1)"),
+            ALTERNATION_WINDOW,
+            Band("= 86", "len(others) - len(stopped)"),
+            Band("= 90", "len(others)"),
+            Band("= 4", "len(stopped)"),
+            *(Band("= 2.7", "round(min(rms_mm), 1)"), Band("= 3.0", "round(max(rms_mm), 1)")),
+            Band("= 0.5", "mass="),
+            Band("= 5", "settings.world.scaled(mass=0.5, added_mass=0.0).mass_kg"),
+            Band("= 10", "model.mass_kg"),
+            *(CELL, CELL, CELL, CELL),
+        ),
     ),
     held(
         "where a thruster force flips by {10} N or more from one step to the next on {80}-{100} %"
         " of the steps of {3} s; the guard stops them {3.1}-{7.3} s after the start.",
         MISMATCH_GUARD,
-        "= the guard's defaults and reasons; rounded as written",
+        (
+            Band("= 10", "g.alternation_thrust_n"),
+            *(Band("= 80", "min(shares)"), Band("= 100", "max(shares)")),
+            ALTERNATION_WINDOW,
+            *(Band("= 3.1", "round(min(times), 1)"), Band("= 7.3", "round(max(times), 1)")),
+        ),
     ),
     held(
         "with one {100} ms step of measurement delay its error rises from {0.6} mm to {35} mm,"
         " worse than the plain MPC's {24} mm, and at two steps to {255}-{261} mm",
         NAVIGATION,
-        "per seed, rounded",
+        (
+            CELL,
+            Band("= 0.6", "[round(e, 1) for e in rms('dobmpc', 0)][0]"),
+            Band("= 35", "[round(e) for e in rms('dobmpc', 1)][0]"),
+            Band("= 24", "[round(e) for e in rms('mpc', 1)][0]"),
+            Band(">= 255", "min(rms('dobmpc', 2))"),
+            Band("<= 261", "round(max(rms('dobmpc', 2)))"),
+        ),
     ),
-    held("is at {9}-{10} mm, {25}-{29} times better", NAVIGATION, "rounded; ratio 24.5-29.5"),
-    held("error is {22} mm (MPC {51}-{55} mm)", NAVIGATION, "rounded"),
+    held(
+        "is at {9}-{10} mm, {25}-{29} times better",
+        NAVIGATION,
+        (
+            Band("= 9", "sorted(round(e) for e in rms('mpc', 2))[0]"),
+            Band("= 10", "sorted(round(e) for e in rms('mpc', 2))[1]"),
+            Band(">= 24.5", "min(ratios)"),
+            Band("< 29.5", "max(ratios)"),
+        ),
+    ),
+    held(
+        "error is {22} mm (MPC {51}-{55} mm)",
+        NAVIGATION,
+        (
+            Band("= 22", "[round(e) for e in rms('dobmpc', 0, 1.0)][0]"),
+            Band(">= 50.5", "min(rms('mpc', 0, 1.0))"),
+            Band("< 55.5", "max(rms('mpc', 0, 1.0))"),
+        ),
+    ),
     # Identification by the daemon
     name("(HEARTBEAT `custom_mode` {4})", "a protocol value (ground.Mode.IDENTIFYING)"),
     name("and exits {0} only when the fit is accepted. The service", "an exit code"),
@@ -812,9 +913,20 @@ FIGURES: tuple[Figure, ...] = (
         "position reports at {10} Hz that are {100} ms late take DOBMPC from {0.5} mm to {60} mm"
         " and {200} ms late to {290} mm",
         NAV_SWEEP,
-        "the shipped results, to 0.1 mm / 10 mm",
+        (
+            *(CELL, CELL, Band("= 0.5", "round(e[0, 10.0, 0, 'dobmpc', 0], 1)")),
+            Band("= 60", "round(e[100, 10.0, 0, 'dobmpc', 0], -1)"),
+            *(CELL, Band("= 290", "round(e[200, 10.0, 0, 'dobmpc', 0], -1)")),
+        ),
     ),
-    held("keeps it at {1}-{2} mm (table below)", NAV_SWEEP, "0.95-2.05 mm"),
+    held(
+        "keeps it at {1}-{2} mm (table below)",
+        NAV_SWEEP,
+        (
+            Band(">= 0.95", "e[t, 10.0, 0, 'dobmpc', 3]"),
+            Band("< 2.05", "e[t, 10.0, 0, 'dobmpc', 3]"),
+        ),
+    ),
     held("({216} runs of {60} s in-process:", NAV_SWEEP, "= the sweep file"),
     held(
         '("within {3}x of its zero-latency error and below every MPC and PID variant") holds in'
@@ -824,7 +936,13 @@ FIGURES: tuple[Figure, ...] = (
         " bound is the first to go; with {1}-{2} cm of noise it holds up to {300} ms at every"
         " rate.",
         NAV_SWEEP,
-        "the shipped results; ratio to 0.1, 25-26x",
+        (
+            *(WITHIN_FACTOR, CELL, CELL, CELL),
+            *(Band("= 1.9", "round(late, 1)"), Band("= 0.5", "round(on_time, 1)")),
+            Band("= 3.7", "round(late / on_time, 1)"),
+            Band("25-26", "e[200, 10.0, 0, 'mpc', 0] / late"),
+            *(WITHIN_FACTOR, CELL, CELL, CELL),
+        ),
     ),
     held(
         "`--out configs/sweeps/results/navigation_parts`; {64} runs)", NAV_SWEEP, "= the sweep file"
@@ -832,15 +950,27 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "present force: {16}-{97} mm), both together are best ({1.4}-{3.8} mm at {150} ms).",
         NAV_SWEEP,
-        ">= 15.5 mm, 97-98 mm; to 0.1 mm",
+        (
+            *(Band(">= 15.5", "min(alone)"), Band("97-98", "max(alone)")),
+            *(Band("= 1.4", "round(min(both), 1)"), Band("= 3.8", "round(max(both), 1)")),
+            CELL,
+        ),
     ),
-    held("On time at {5} Hz the pairing costs a little ({0.7} -> {1.2} mm", NAV_SWEEP, "to 0.1 mm"),
+    held(
+        "On time at {5} Hz the pairing costs a little ({0.7} -> {1.2} mm",
+        NAV_SWEEP,
+        (
+            CELL,
+            Band("= 0.7", "round(p[0, 5.0, 0, 'dobmpc', 0], 1)"),
+            Band("= 1.2", "round(p[0, 5.0, 0, 'dobmpc', 1], 1)"),
+        ),
+    ),
     # Identification
     name("and the residual; exit {0} only when", "an exit code"),
     held(
         "the pose's spread within {3}x both the noise assumed",
         IDENT,
-        "= motionless(still_factor)",
+        (Band("= 3", "inspect.signature(identify.motionless).parameters['still_factor'].default"),),
     ),
     name("in one line saying which (exit {2};", "an exit code"),
     name("Fossen's {3}-DOF form", "a model's name"),
