@@ -33,12 +33,14 @@ WIDTH_LIMIT = 2.0  # a band more than 2x wider than its figure needs a stated re
 class Band:
     """`stated`: "<= X", "< X", ">= X", "> X", "A-B" or "= X" in the figure's unit; `subject`:
     the asserted expression as written in the test; `scale`: the figure's unit per the test's;
-    `reason`: why a band wider than `WIDTH_LIMIT` x the figure is the right one."""
+    `reason`: why a band wider than `WIDTH_LIMIT` x the figure is the right one; `either`: the
+    figure is a threshold of one side of the test's ``or`` (read there too)."""
 
     stated: str
     subject: str
     scale: float = 1.0
     reason: str = ""
+    either: bool = False
 
     def limits(self) -> tuple[float | None, float | None]:
         s = self.stated.strip()
@@ -99,9 +101,15 @@ def _constants(tree: ast.Module, fns: Sequence[FunctionNode] = ()) -> dict[str, 
     local: dict[str, list[float | None]] = {}
     for fn in fns:
         for st in ast.walk(fn):
-            if isinstance(st, ast.Assign) and len(st.targets) == 1:
-                if isinstance(st.targets[0], ast.Name):
-                    local.setdefault(st.targets[0].id, []).append(_number(st.value, out))
+            if not (isinstance(st, ast.Assign) and len(st.targets) == 1):
+                continue
+            target, value = st.targets[0], st.value
+            pairs: list[tuple[ast.expr, ast.expr]] = [(target, value)]
+            if isinstance(target, ast.Tuple) and isinstance(value, ast.Tuple):  # `a, b = 1, 2`
+                pairs = list(zip(target.elts, value.elts, strict=False))
+            for name, expr in pairs:
+                if isinstance(name, ast.Name):
+                    local.setdefault(name.id, []).append(_number(expr, out))
     for key, values in local.items():
         if key not in out and len(values) == 1 and values[0] is not None:
             out[key] = values[0]
@@ -217,8 +225,10 @@ def _settings(fns: list[FunctionNode], subject: str, consts: Mapping[str, float]
     return out
 
 
-def asserted_bounds(repo: Path, holder: str, subject: str) -> list[Bound]:
-    """Every (low, high) the holder's asserts put on `subject`, in the test's unit."""
+def asserted_bounds(repo: Path, holder: str, subject: str, either: bool = False) -> list[Bound]:
+    """Every (low, high) the holder's asserts put on `subject`, in the test's unit; with
+    `either`, also the bounds of each side of an assert's `or` (a figure that is one of the
+    `or`'s thresholds, not a figure the `or` holds)."""
     path, _, func = holder.partition("::")
     tree = parse_source((repo / path).read_text())
     fns = _functions(tree, func.split("[", 1)[0])
@@ -229,20 +239,30 @@ def asserted_bounds(repo: Path, holder: str, subject: str) -> list[Bound]:
     found: list[Bound] = []
     if (value := _constant_bound(tree, subject, fns)) is not None:
         found.append(value)  # a constant the test compares with: either side's bound
+    elif _uses_names(ast.parse(subject, mode="eval").body, consts) and (
+        (v := _number(ast.parse(subject, mode="eval").body, consts)) is not None
+    ):
+        found.append((v, v))  # a setting of the test: an expression of its named numbers
     for fn in fns:
-        for cmp in _compares(fn):
+        for cmp in _compares(fn, either):
             found += [bound for text, bound in _facts(cmp, consts) if text == want]
     return found
 
 
-def _compares(fn: FunctionNode) -> list[ast.Compare]:
-    """The comparisons the function asserts: each part of an assert's `and`, and the compare
-    inside ``all(...)`` or ``any(...)`` of a generator (for all elements, or for the best)."""
+def _uses_names(node: ast.expr, consts: Mapping[str, float]) -> bool:
+    """Whether the expression names one of the test's constants (a bare number bounds nothing)."""
+    return any(isinstance(n, ast.Name) and n.id in consts for n in ast.walk(node))
+
+
+def _compares(fn: FunctionNode, either: bool = False) -> list[ast.Compare]:
+    """The comparisons the function asserts: each part of an assert's `and` (with `either`,
+    of its `or` too), and the compare inside ``all(...)`` or ``any(...)`` of a generator (for
+    all elements, or for the best)."""
     out: list[ast.Compare] = []
     todo = [node.test for node in ast.walk(fn) if isinstance(node, ast.Assert)]
     while todo:
         part = todo.pop(0)
-        if isinstance(part, ast.BoolOp) and isinstance(part.op, ast.And):
+        if isinstance(part, ast.BoolOp) and (either or isinstance(part.op, ast.And)):
             todo[:0] = part.values
         elif isinstance(part, ast.Compare):
             out.append(part)
@@ -379,7 +399,7 @@ def band_problems(
         if not isinstance(band, Band):  # None: not a measured figure; a string: in words
             continue
         lo, hi = band.limits()
-        asserted = asserted_bounds(repo, holder, band.subject)
+        asserted = asserted_bounds(repo, holder, band.subject, band.either)
         # A two-sided band may come from one chained compare or from two asserts.
         los = {b[0] for b in asserted if b[0] is not None}
         his = {b[1] for b in asserted if b[1] is not None}
