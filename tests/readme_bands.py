@@ -297,8 +297,8 @@ def _link(
     - ``x <= 0.8e-3`` (or ``0.8e-3 >= x``): x, by a number or a simple expression of numbers
       and named constants;
     - ``x >= max(a, b)`` / ``x <= min(a, b)``: x by each of a and b;
-    - ``x >= 5 * y`` (a number times an expression): the ratio ``x / y``, by 5 (y positive:
-      an RMS, a period);
+    - ``x >= 5 * y`` (numbers times expressions, ``1e-5 * y * z``): the ratio ``x / y`` (``x
+      / (y * z)``), by 5 (the divisor taken as positive: an RMS, a period, a speed bound);
     - ``x == pytest.approx(y, abs=t)``: ``abs(x - y)`` within t; ``rel=t``: ``abs(x / y - 1)``
       within t; ``x == pytest.approx((a, b))``: ``x[0]`` and ``x[1]``; ``x ==
       pytest.approx(0.13 * y)``: ``x / y`` equals 0.13."""
@@ -316,11 +316,21 @@ def _link(
     out: list[tuple[str, Bound]] = []
     for a, b, subject_left in ((left, right, True), (right, left, False)):
         if isinstance(b, ast.BinOp) and isinstance(b.op, ast.Mult):
-            for k, other in ((b.left, b.right), (b.right, b.left)):
-                if (v := _number(k, consts)) is not None and _number(other, consts) is None:
-                    ratio = ast.BinOp(a, ast.Div(), other)
-                    out.append((ast.unparse(ratio), _from_op(op, v, subject_left)))
+            factors = _factors(b)
+            numbers = [v for f in factors if (v := _number(f, consts)) is not None]
+            others = [f for f in factors if _number(f, consts) is None]
+            if numbers and others:
+                rest = functools.reduce(lambda x, y: ast.BinOp(x, ast.Mult(), y), others)
+                ratio = ast.BinOp(a, ast.Div(), rest)
+                out.append((ast.unparse(ratio), _from_op(op, math.prod(numbers), subject_left)))
     return out
+
+
+def _factors(node: ast.expr) -> list[ast.expr]:
+    """``a * 2 * b`` -> [a, 2, b]."""
+    if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Mult):
+        return [*_factors(node.left), *_factors(node.right)]
+    return [node]
 
 
 def _extreme(call: ast.Call) -> str:

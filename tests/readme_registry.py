@@ -164,6 +164,13 @@ GUARD_STOP = Band(
     " earliest the limit-cycle symptom can fire",
 )
 CONFIG = "= the shipped configuration"
+NO_FALLBACK = Band("= 0", "m['fallbacks']")  # a solver failure is a fallback step
+ONE_CM = Band("= 1", "pos_std_m=", 100.0)  # the test's noise
+FIVE_HZ = "the test's rate (sample_every=2 of the 10 Hz log: a quotient, not read)"
+ZERO_TERM = (
+    "a figure the test prints; it holds it under 1e-5 of the quadratic term's force (a bound"
+    " computed from the world: not a number)"
+)
 CELL = "a cell of the sweep (the key or filter the test selects the rows by): not a bound"
 CELL_RULE = "the test's rule for a cell (an RMS within 1 cm, in _within_1cm_up_to): not a bound"
 HOLDS_1CM = {d: Band(f"= {v}", f"_within_1cm_up_to(rows, {d})[0]") for d, v in
@@ -293,12 +300,14 @@ FIGURES: tuple[Figure, ...] = (
     ),
     held(
         "over MAVLink DOBMPC {2.7}-{5.1} mm and {0.08}-{0.16} deg, MPC {260}-{390} mm (the max is"
-        " printed, not held); in process each figure within {10} %",
+        " printed, not held); in process each figure within 10 %",
         FOREIGN_MAV,
-        (
-            *(FOREIGN_RMS, FOREIGN_RMS, FOREIGN_YAW, FOREIGN_YAW, FOREIGN_MPC, FOREIGN_MPC),
-            "rel 0.1 (test_the_bluerov2_file_uncommissioned_on_each_foreign_world_in_process)",
-        ),
+        (*(FOREIGN_RMS, FOREIGN_RMS, FOREIGN_YAW, FOREIGN_YAW, FOREIGN_MPC, FOREIGN_MPC),),
+    ),
+    held(
+        "in process each figure within {10} %",
+        FOREIGN_IN_PROCESS,
+        (Band("<= 10", "abs(m['dobmpc']['pos_err_rms_m'] / dob_rms - 1)", PERCENT),),
     ),
     held(
         "the daemon's loop guard, {3.1}-{3.3} s after the start in both worlds)",
@@ -306,9 +315,14 @@ FIGURES: tuple[Figure, ...] = (
         (GUARD_STOP, GUARD_STOP),
     ),
     held(
-        "(<= {3.5} mm; >= {0.1} m and saturated",
+        "(<= {3.5} mm; >= 0.1 m and saturated",
+        BLUEROV2 + "test_dobmpc_with_the_bluerov2_file_tracks_the_bluerov2_world",
+        (Band("<= 3.5", "m['pos_err_rms_m']", MM),),
+    ),
+    held(
+        "(<= 3.5 mm; >= {0.1} m and saturated",
         BLUEROV2 + "test_dobmpc_with_the_paper_file_loses_the_bluerov2_world",
-        "= the tests' bounds",
+        (Band(">= 0.1", "m['pos_err_rms_m']"),),
     ),
     held("`tests/integration/test_guard.py` in both worlds (<= {10} s)", GUARD_MAV, (GUARD_LIMIT,)),
     held(
@@ -353,7 +367,8 @@ FIGURES: tuple[Figure, ...] = (
         PAPER,
         tuple(Band(f"= {v}", f"figures['{c}'][2]") for c, v in IN_PROCESS_YAW),
     ),
-    held("| solver failures | {0} | {0} |", MPC_MAV, "= 0 (both runs)"),
+    held("| solver failures | {0} | 0 |", DOB_MAV, (NO_FALLBACK,)),
+    held("| solver failures | 0 | {0} |", MPC_MAV, (NO_FALLBACK,)),
     held(
         "| solver failures | 0 | 0 | {0} | {0} | - |",
         PAPER,
@@ -508,7 +523,7 @@ FIGURES: tuple[Figure, ...] = (
             QP_SAMPLE,
             None,
             None,
-            ">= 10 (slsqp over_controller_step_p50, inside any(): not read)",
+            Band(">= 10", "r['slsqp']['over_controller_step_p50']"),
         ),
     ),
     held(
@@ -838,7 +853,7 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "the world's {16} kg as the weighed rigid mass, a {60} s programme",
         IDENTIFY_DAEMON,
-        "= the world file and the test's settings",
+        (Band("= 16", "WEIGHED_MASS_KG"), Band("= 60", "DURATION_S")),
     ),
     held(
         "within {1.2} % of the truth's, the damping within {5.5} % to {9.1} % from run to run",
@@ -902,8 +917,8 @@ FIGURES: tuple[Figure, ...] = (
         (
             Band("< 0.1", "abs(error)", PERCENT),
             EXACT_FIT,
-            "= the test's bound (an `or`: not read)",
-            "= the test's bound (an `or`: not read)",
+            Band("> 30", "error", PERCENT, either=True),
+            Band("> 3", "result.pos_residual_rms_m", MM, either=True),
         ),
     ),
     # Navigation sweeps
@@ -1015,7 +1030,7 @@ FIGURES: tuple[Figure, ...] = (
         "tests/unit/test_identify.py::"
         "test_one_centimetre_noise_at_5_hz_masses_within_1_and_damping_within_20_percent",
         (
-            *("= the test's rate", "= the test's noise"),
+            *(FIVE_HZ, ONE_CM),
             *(
                 Band("<= 1", "max((errors[n] for n in ('m_x', 'm_y', 'I_z')))", PERCENT),
                 Band("<= 20", "max(errors.values())", PERCENT),
@@ -1037,8 +1052,8 @@ FIGURES: tuple[Figure, ...] = (
         " under {1e-5} of the quadratic term at {0.5} m/s, {1.2} rad/s |",
         "tests/unit/test_identify.py::test_bluerov2_world_noise_free_within_a_hundredth_of_a_percent",
         (
-            *(NOISE_FREE, NOISE_FREE, "= Table A1", "d_v, d_r <= 1e-5 x the quadratic term"),
-            *("d_v, d_r <= 1e-5 x the quadratic term", NOISE_FREE, "= the test's factor"),
+            *(NOISE_FREE, NOISE_FREE, "= Table A1", ZERO_TERM, ZERO_TERM, NOISE_FREE),
+            Band("<= 1e-5", "zero['d_v'] / (-truth.Y_vv * limits.max_speed_m_s)"),
             *("= ExcitationLimits", "= ExcitationLimits"),
         ),
     ),
@@ -1047,14 +1062,14 @@ FIGURES: tuple[Figure, ...] = (
         " d_v, d_r ({0} in Table A1) refused | <= {4.5} % |",
         "tests/unit/test_identify.py::test_bluerov2_world_with_noise_and_its_zero_damping_terms_refused",
         (
-            *("= the test's rate", "= the test's noise", NOISY_BLUEROV2, NOISY_BLUEROV2),
+            *(FIVE_HZ, ONE_CM, NOISY_BLUEROV2, NOISY_BLUEROV2),
             *("= Table A1", NOISY_BLUEROV2),
         ),
     ),
     held(
         "| light_yaw, surge-only programme | {5} Hz, {1} cm |",
         "tests/unit/test_identify.py::test_surge_only_excitation_is_refused_with_the_reason",
-        "refusal at 5 Hz, 1 cm",
+        (FIVE_HZ, ONE_CM),
     ),
     held("in the world's {0}-{0.1} m/s current", WORLDS, (CURRENT_MIN, CURRENT_MAX)),
     held("over [{30} s, {120} s] and the MPC", SCENARIO, WINDOW),
@@ -1071,7 +1086,7 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "that no module is over {600} lines and no class over {400}",
         "tests/unit/test_layout.py::test_module_and_class_sizes",
-        "= MAX_MODULE_LINES, MAX_CLASS_LINES",
+        (Band("<= 600", "lines"), Band("<= 400", "size")),
     ),
     # The controller, as implemented
     name("step of eq. {7}-{8} at", EQ),
@@ -1085,7 +1100,7 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "varying at {0.02} m/s^{3} its error stays below {2e-3} m/s^{2}",
         OBSERVER + "follows_a_slowly_varying_disturbance",
-        ("= the test's disturbance", None, Band("<= 2e-3", "np.max(np.abs(late[:, :2]))"), None),
+        (Band("= 0.02", "amp * w"), None, Band("<= 2e-3", "np.max(np.abs(late[:, :2]))"), None),
     ),
     name("J(psi) M_hRB^-{1} B_h", "a formula"),
     name("(cos {2}psi, sin {2}psi)", "a formula"),
@@ -1150,7 +1165,7 @@ FIGURES: tuple[Figure, ...] = (
         " its load varied (the upload test requires under {10} s",
         "tests/integration/test_upload.py::"
         "test_10000_points_upload_in_a_few_seconds_and_arrive_exactly",
-        ("= the test's points", "= the test's points", UPLOAD, UPLOAD, UPLOAD),
+        (Band("= 10", "got['time_s'].shape[0]", 1e-3), None, UPLOAD, UPLOAD, UPLOAD),
     ),
     held(
         "(default {255}). With",
@@ -1166,7 +1181,7 @@ FIGURES: tuple[Figure, ...] = (
     name("the STA observer (eq. {7}-{9}) runs on", EQ),
     name("each update integrating eq. {7} with the forces", EQ),
     name("`compensation.actuation_latency_s` with eq. {6} under", EQ),
-    held("On time at {10} Hz they change nothing", NAV_SWEEP, "equal to 0.1 mm"),
+    held("On time at {10} Hz they change nothing", NAV_SWEEP, (CELL,)),
     held(
         "in the fault flight with {50} ms (+-{20} ms) of UDP delay each way",
         "tests/integration/test_faults.py::test_udp_delay_50_ms_each_way_stays_stable",
@@ -1208,7 +1223,7 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "forever at -{1})",
         AUTOPILOT + "test_override_time_minus_one_holds_forever_and_zero_disables",
-        "held for 600 s",
+        (Band("= 1", "RC_OVERRIDE_TIME=", scale=-1.0),),
     ),
     held("ends in neutral ({1500} us for", DAEMON, (NEUTRAL,)),
     held(
@@ -1242,7 +1257,7 @@ FIGURES: tuple[Figure, ...] = (
         "it stopped the daemon within {10} s of the start",
         "tests/unit/test_guard.py::"
         "test_guard_fires_within_10_s_on_the_paper_file_in_a_world_light_in_yaw",
-        "fires at t <= 10 s",
+        (Band("<= 10", "hit[0]"),),
     ),
     held(
         "(`tests/integration/test_guard.py`, both worlds, limit {10} s).",
@@ -1257,12 +1272,12 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "and with {50} +- {20} ms delay (the in-process fault tests,",
         "tests/integration/test_faults.py::test_delay_50_ms_each_way_in_process",
-        "50 +- 20 ms each way",
+        (Band("= 50", "delay_s=", 1e3), Band("= 20", "jitter_s=", 1e3)),
     ),
     held(
         "corner at {0.5} m/s of current with mass and damping +-{30} % ({9} runs,",
         "tests/unit/test_guard.py::test_guard_is_silent_in_the_envelope_at_half_a_metre_per_second",
-        "0.5 m/s, 3 x 3 cases",
+        (Band("= 0.5", "current_speed_m_s="), "the test's parameters (+-30 %, 3 x 3 cases)", None),
     ),
     # Running on a vehicle
     held(
@@ -1364,7 +1379,9 @@ FIGURES: tuple[Figure, ...] = (
         (Band("= 0.1", "load_sitl_config(None).clock.lockstep_step_s"),),
     ),
     held(
-        "runs the paper's {120} s scenario with a {10} Hz companion", SITL_BENCH, "= 120 s, 10 Hz"
+        "runs the paper's {120} s scenario with a {10} Hz companion",
+        SITL_BENCH,
+        (Band("= 120", "report['simulated_s']"), "the companion's rate (1200 overrides in 120 s)"),
     ),
     held("is {4} s (a real-time factor of {30})", SITL_BENCH, (SITL_WALL, SITL_FACTOR)),
     held(
