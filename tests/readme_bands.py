@@ -367,10 +367,12 @@ def _approx(
 
 def _tuple_equal(cmp: ast.Compare, consts: Mapping[str, float]) -> list[tuple[str, Bound]]:
     """``(a, b) == (1.0, 2.0)`` or ``x == (1.0, 2.0)`` (or lists): each element equals its
-    number, ``x[0] == 1.0`` and ``x[1] == 2.0``."""
+    number, ``x[0] == 1.0`` and ``x[1] == 2.0``; ``x == {"a": 1.0}``: ``x['a'] == 1.0``."""
     if len(cmp.ops) != 1 or not isinstance(cmp.ops[0], ast.Eq):
         return []
     left, right = cmp.left, cmp.comparators[0]
+    if isinstance(right, ast.Dict):
+        return _dict_equal(ast.unparse(left), right, consts)
     if not isinstance(right, ast.Tuple | ast.List):
         return []
     if isinstance(left, ast.Tuple | ast.List):
@@ -382,6 +384,20 @@ def _tuple_equal(cmp: ast.Compare, consts: Mapping[str, float]) -> list[tuple[st
         for a, b in zip(subjects, right.elts, strict=False)
         if (v := _number(b, consts)) is not None
     ]
+
+
+def _dict_equal(left: str, right: ast.Dict, consts: Mapping[str, float]) -> list[tuple[str, Bound]]:
+    """``x == {"a": {"b": 1000}}``: ``x['a']['b']`` equals 1000 (literal keys, nested)."""
+    out: list[tuple[str, Bound]] = []
+    for key, value in zip(right.keys, right.values, strict=True):
+        if not isinstance(key, ast.Constant):
+            continue
+        subject = f"{left}[{key.value!r}]"
+        if isinstance(value, ast.Dict):
+            out += _dict_equal(subject, value, consts)
+        elif (v := _number(value, consts)) is not None:
+            out.append((_norm(subject), (v, v)))
+    return out
 
 
 def _from_op(op: ast.cmpop, v: float, subject_left: bool) -> Bound:

@@ -164,6 +164,8 @@ GUARD_STOP = Band(
     " earliest the limit-cycle symptom can fire",
 )
 CONFIG = "= the shipped configuration"
+ENVELOPE_SCALE = Band("= 30", "[round(100 * (s - 1.0)) for s in axes['mass_scale']][2]")
+NAV_DURATION = Band("= 60", "spec.settings.duration_s")
 NO_FALLBACK = Band("= 0", "m['fallbacks']")  # a solver failure is a fallback step
 ONE_CM = Band("= 1", "pos_std_m=", 100.0)  # the test's noise
 FIVE_HZ = "the test's rate (sample_every=2 of the 10 Hz log: a quotient, not read)"
@@ -207,7 +209,11 @@ FIGURES: tuple[Figure, ...] = (
         SCENARIO,
         (DT, HORIZON, CURRENT_MIN, CURRENT_MAX, DURATION),
     ),
-    held("or flies for more than {60} s.", CLAIMS + "test_ci_runs_the_quick_start", "= .ci/run"),
+    held(
+        "or flies for more than {60} s.",
+        CLAIMS + "test_ci_runs_the_quick_start",
+        (Band("= 60", "float(limit.group(1))"),),
+    ),
     name("von Benzon et al. {2022}, Table A1", "a publication year"),
     held(
         "m = {13.5} kg, I_z = {0.37} kg m^{2}, added mass {6.36} / {7.12} kg / {0.222} kg m^{2},"
@@ -692,8 +698,12 @@ FIGURES: tuple[Figure, ...] = (
             Band("= 88", "[round(v) for v in stats('mpc')][1]"),
         ),
     ),
-    held("currents {0} to {1} m/s, mass and damping +-{30} %", ENVELOPE, "= the sweep file"),
-    held("delete it to recompute, {540} runs)", ENVELOPE, "= the sweep file"),
+    held(
+        "currents {0} to {1} m/s, mass and damping +-{30} %",
+        ENVELOPE,
+        (Band("= 0", "min(speeds_m_s)"), Band("= 1", "max(speeds_m_s)"), ENVELOPE_SCALE),
+    ),
+    held("delete it to recompute, {540} runs)", ENVELOPE, (Band("= 540", "len(expand(spec))"),)),
     held(
         "DOBMPC holds {1} cm in every run ({6} per damping and speed) up to {0.5} m/s",
         ENVELOPE,
@@ -717,9 +727,21 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "from {0.6} m/s (+{30} %), {0.7} m/s (nominal) or {1} m/s (-{30} %). +-{30} % mass",
         ENVELOPE,
-        "the shipped results",
+        (
+            *(Band("= 0.6", "metres_from_m_s[1.3]"), CELL, Band("= 0.7", "metres_from_m_s[1.0]")),
+            *(Band("= 1", "metres_from_m_s[0.7]"), CELL, ENVELOPE_SCALE),
+        ),
     ),
-    held("by less than {3} % up to {0.3} m/s.", ENVELOPE, "rtol 3 %"),
+    held(
+        "by less than {3} % up to {0.3} m/s.",
+        ENVELOPE,
+        (
+            Band(
+                "<= 3", "max(abs(o / b - 1.0) for o, b in zip(other, base, strict=True))", PERCENT
+            ),
+            CELL,
+        ),
+    ),
     held(
         "(about {10} N of drag at the circle's {0.26} m/s)",
         ENVELOPE,
@@ -847,8 +869,8 @@ FIGURES: tuple[Figure, ...] = (
     ),
     held(
         "beyond `abort_factor` ({1.5}) x its limit",
-        IDENTIFY_MODE + "test_speed_beyond_its_bound_stops_the_run_with_which_bound",
-        "= the default, read from the stop text",
+        IDENT,
+        (Band("= 1.5", "IdentifyConfig().abort_factor"),),
     ),
     held(
         "the world's {16} kg as the weighed rigid mass, a {60} s programme",
@@ -942,7 +964,11 @@ FIGURES: tuple[Figure, ...] = (
             Band("< 2.05", "e[t, 10.0, 0, 'dobmpc', 3]"),
         ),
     ),
-    held("({216} runs of {60} s in-process:", NAV_SWEEP, "= the sweep file"),
+    held(
+        "({216} runs of {60} s in-process:",
+        NAV_SWEEP,
+        (Band("= 216", "runs_of['navigation']"), NAV_DURATION),
+    ),
     held(
         '("within {3}x of its zero-latency error and below every MPC and PID variant") holds in'
         " every cell up to {200} ms except one: at {10} Hz without noise, {200} ms late,"
@@ -960,7 +986,9 @@ FIGURES: tuple[Figure, ...] = (
         ),
     ),
     held(
-        "`--out configs/sweeps/results/navigation_parts`; {64} runs)", NAV_SWEEP, "= the sweep file"
+        "`--out configs/sweeps/results/navigation_parts`; {64} runs)",
+        NAV_SWEEP,
+        (Band("= 64", "runs_of['navigation_parts']"),),
     ),
     held(
         "present force: {16}-{97} mm), both together are best ({1.4}-{3.8} mm at {150} ms).",
@@ -1194,7 +1222,7 @@ FIGURES: tuple[Figure, ...] = (
         (
             Band("= 500", "EstimatorParams().max_age_ms"),
             Band("= 5", "SafetyConfig().stale_periods"),
-            "= SLOW_POSITION",
+            Band("= 1000", "SLOW_POSITION['estimator']['max_age_ms']"),
         ),
     ),
     held("the paper's circle, truth over [{30} s, {120} s]),", SCENARIO, WINDOW),

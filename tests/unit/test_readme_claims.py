@@ -20,7 +20,7 @@ from rov_companion.control.estimator import EstimatorParams
 from rov_companion.control.guard import GuardConfig, LoopGuard
 from rov_companion.control.mpc import MpcParams
 from rov_companion.control.thrusters import PWM_NEUTRAL_US
-from rov_companion.daemon.config import SafetyConfig, load_thrust_curve
+from rov_companion.daemon.config import IdentifyConfig, SafetyConfig, load_thrust_curve
 from rov_companion.daemon.config_files import load_service_config, load_vehicle_config
 from rov_companion.daemon.state import REFUSAL_REPORT_S
 from rov_companion.ground.protocol import Mode
@@ -144,7 +144,9 @@ def test_world_files_facts() -> None:
 def test_ci_runs_the_quick_start() -> None:
     """Quick start: .ci/run fails the first command if it flies for more than 60 s."""
     ci = (REPO / ".ci" / "run").read_text()
-    assert "t <= 60)" in ci and "limit 60 s" in ci
+    limit = re.search(r"t <= (\d+)\)", ci)
+    assert limit and "limit 60 s" in ci
+    assert float(limit.group(1)) == 60.0
 
 
 def test_navigation_facts() -> None:
@@ -201,7 +203,8 @@ def test_check_and_power_on_facts() -> None:
 def test_identification_facts() -> None:
     """Identification: 9 parameters, 5 s segments, 10 % refusal bound, a motionless log within
     3x the noise; the multisine's four frequencies per axis (0.03-0.6 Hz, none shared) and its
-    bounds: 30 N, 30 N, 1.5 N m, 0.5 m/s, 1.2 rad/s, 4 m, <= 120 s."""
+    bounds: 30 N, 30 N, 1.5 N m, 0.5 m/s, 1.2 rad/s, 4 m, <= 120 s; the daemon's mode stops a
+    run at `abort_factor` 1.5 x a bound by default."""
     import inspect
 
     from rov_companion.control import excitation, identify
@@ -219,6 +222,7 @@ def test_identification_facts() -> None:
     assert lim.duration_s == 120.0
     with pytest.raises(ValueError, match="120"):
         excitation.ExcitationLimits(duration_s=121.0)
+    assert IdentifyConfig().abort_factor == 1.5
 
 
 def test_pulse_widths_are_whole_us() -> None:
@@ -300,6 +304,13 @@ def _within_1cm_up_to(rows: list[Row], damping: float) -> tuple[float, int, int]
 
 def test_envelope_paragraph() -> None:
     """The paragraph under the envelope table, from its results file."""
+    spec = load_sweep(REPO / "configs" / "sweeps" / "envelope.yaml")
+    assert len(expand(spec)) == 540
+    axes = yaml.safe_load((REPO / "configs" / "sweeps" / "envelope.yaml").read_text())["axes"]
+    speeds_m_s = axes["current_speed_m_s"]
+    assert (min(speeds_m_s), max(speeds_m_s)) == (0.0, 1.0)
+    assert axes["mass_scale"] == axes["damping_scale"] == [0.7, 1.0, 1.3]  # +-30 %
+    assert [round(100 * (s - 1.0)) for s in axes["mass_scale"]] == [-30, 0, 30]
     rows = _rows("envelope")
     assert _within_1cm_up_to(rows, 0.7) == (0.5, 0, 6)
     assert _within_1cm_up_to(rows, 1.0) == (0.3, 3, 6)
@@ -317,7 +328,8 @@ def test_envelope_paragraph() -> None:
     assert all(f >= 0.0145 for (v, _), f in sat.items() if v >= 0.6)
     assert all(f == 0.0 for (v, _), f in sat.items() if v <= 0.3)
     # The error grows to metres from 0.6 m/s (+30 %), 0.7 m/s (nominal), 1 m/s (-30 %).
-    for damping, first in ((1.3, 0.6), (1.0, 0.7), (0.7, 1.0)):
+    metres_from_m_s = {1.3: 0.6, 1.0: 0.7, 0.7: 1.0}  # damping scale -> first speed
+    for damping, first in metres_from_m_s.items():
         speeds = sorted({v for v, d in sat if d == damping})
         metres = [
             v
@@ -331,7 +343,8 @@ def test_envelope_paragraph() -> None:
             base = _rms_mm(rows, "dobmpc", current_speed_m_s=v, damping_scale=d, mass_scale=1.0)
             for m in (0.7, 1.3):
                 other = _rms_mm(rows, "dobmpc", current_speed_m_s=v, damping_scale=d, mass_scale=m)
-                np.testing.assert_allclose(other, base, rtol=0.03)
+                assert len(other) == len(base) > 0
+                assert max(abs(o / b - 1.0) for o, b in zip(other, base, strict=True)) <= 0.03
     # Neither baseline reaches 1 cm, even in still water: their best runs.
     assert round(min(_rms_mm(rows, "mpc", current_speed_m_s=0.0))) == 198
     assert round(min(_rms_mm(rows, "pid", current_speed_m_s=0.0))) == 314
@@ -508,7 +521,8 @@ def _navigation_rms_mm(name: str) -> dict[Cell, float]:
 
 def test_navigation_paragraphs() -> None:
     """The navigation section's prose, from the navigation and navigation_parts results."""
-    for name, runs in (("navigation", 216), ("navigation_parts", 64)):
+    runs_of = {"navigation": 216, "navigation_parts": 64}
+    for name, runs in runs_of.items():
         spec = load_sweep(REPO / "configs" / "sweeps" / f"{name}.yaml")
         assert len(expand(spec)) == runs and spec.settings.duration_s == 60.0
     e = _navigation_rms_mm("navigation")
