@@ -164,6 +164,17 @@ GUARD_STOP = Band(
     " earliest the limit-cycle symptom can fire",
 )
 CONFIG = "= the shipped configuration"
+# Each end of OSQP's iteration bands (p50, p99) per scenario, as the bench paragraph lists them.
+OSQP_BANDS = tuple(
+    (scenario, i, j, f"= {v}")
+    for scenario, bands in (
+        ("paper's model", ((23, 27), (30, 40))),
+        ("BlueROV2 model", ((23, 27), (80, 90))),
+        ("recorded flight", ((28, 32), (180, 220))),
+    )
+    for i, band in enumerate(bands)
+    for j, v in enumerate(band)
+)
 ENVELOPE_SCALE = Band("= 30", "[round(100 * (s - 1.0)) for s in axes['mass_scale']][2]")
 NAV_DURATION = Band("= 60", "spec.settings.duration_s")
 NO_FALLBACK = Band("= 0", "m['fallbacks']")  # a solver failure is a fallback step
@@ -433,8 +444,8 @@ FIGURES: tuple[Figure, ...] = (
             BENCH,
             (
                 *("printed: the test's timing targets are DAQP's",) * 5,
-                f"{band50} (the test's band, passed to _counts_hold: not read)",
-                f"{band99} (the test's band, passed to _counts_hold: not read)",
+                Band(band50, f"OSQP_ITERATIONS[{scenario!r}][0]"),
+                Band(band99, f"OSQP_ITERATIONS[{scenario!r}][1]"),
                 held_max,
             ),
         )
@@ -499,7 +510,10 @@ FIGURES: tuple[Figure, ...] = (
             Band("= 1200", "s['steps']"),
             Band("<= 2", "daqp['iterations_p50']"),
             Band("<= 5", "daqp['iterations_p99']"),
-            *("= the test's bands (passed to _counts_hold: not read)",) * 12,
+            *(
+                Band(stated, f"OSQP_ITERATIONS[{scenario!r}][{i}][{j}]")
+                for scenario, i, j, stated in OSQP_BANDS
+            ),
             STEP_P50_TARGET,
             STEP_P99_TARGET,
             STEP_MAX_TARGET,

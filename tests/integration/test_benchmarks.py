@@ -30,6 +30,13 @@ TIMING_TARGETS = {  # the README's targets for a shared machine [ms]
     "step_time_ms_p99": 20.0,
     "step_time_ms_max": 100.0,  # the control period
 }
+# OSQP's iterations per scenario, p50 and p99 (low, high): deterministic, held close to the
+# figures measured (docs/results/benchmark.md).
+OSQP_ITERATIONS = {
+    "paper's model": ((23, 27), (30, 40)),
+    "BlueROV2 model": ((23, 27), (80, 90)),
+    "recorded flight": ((28, 32), (180, 220)),
+}
 
 
 def _bench(*args: str) -> dict[str, Any]:
@@ -90,9 +97,8 @@ def test_bench_meets_its_targets() -> None:
         r = _bench()
         runs.append(r)
         assert len(r["scenarios"]) == 3
-        _counts_hold(_scenario(r, "paper's model"), (23, 27), (30, 40))
-        _counts_hold(_scenario(r, "BlueROV2 model"), (23, 27), (80, 90))
-        _counts_hold(_scenario(r, "recorded flight"), (28, 32), (180, 220))
+        for name, (osqp_p50, osqp_p99) in OSQP_ITERATIONS.items():
+            _counts_hold(_scenario(r, name), osqp_p50, osqp_p99)
         assert r["compensated"]["iterations_p50"] <= 2
         assert 40 <= r["slsqp"]["failures"] <= 46
         assert r["slsqp"]["rel_cost_vs_clarabel_max"] <= 1e-2
@@ -115,7 +121,7 @@ def test_bench_on_the_bluerov2_model() -> None:
         runs.append(r)
         (s,) = r["scenarios"]
         assert s["world"] == "configs/worlds/bluerov2.yaml"
-        _counts_hold(s, (23, 27), (80, 90))
+        _counts_hold(s, *OSQP_ITERATIONS["BlueROV2 model"])
         if _meets_step_targets(s):
             break
     _each_scenario_met_the_targets(runs)
@@ -135,7 +141,7 @@ def test_bench_from_log_on_the_shipped_flight() -> None:
         runs.append(r)
         (s,) = r["scenarios"]
         assert s["scenario"] == "recorded flight"
-        _counts_hold(s, (28, 32), (180, 220))
+        _counts_hold(s, *OSQP_ITERATIONS["recorded flight"])
         assert s["solvers"]["osqp"]["iterations_max"] >= 1000
         if _meets_step_targets(s):
             break

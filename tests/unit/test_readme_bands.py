@@ -4,6 +4,7 @@ compared with the bound its holder test asserts; editing either one alone fails 
 from __future__ import annotations
 
 import dataclasses
+import math
 from pathlib import Path
 
 import pytest
@@ -132,6 +133,104 @@ def test_an_expected_value_and_an_approx_are_read(repo: Path) -> None:
     assert band_problems("x {1.8}", holder, (stale,), ["1.8"], repo)
 
 
+KINDS_FILE = """
+import math
+
+import pytest
+
+PERIOD_MS = 100
+LIMIT_MS = 2 * PERIOD_MS
+ITERATIONS = {"paper": ((23, 27), (30, 40))}
+
+
+def _counts(r, p50):
+    assert p50[0] <= r["p50"] <= p50[1]
+
+
+def test_kinds():
+    stale_periods = 5
+    amp, w = 0.2, 0.1
+    fly(delay_s=0.05, jitter_s=0.02)
+    assert released - held <= 2 * PERIOD_MS
+    assert lost <= stale_periods * PERIOD_MS
+    assert mpc["rms"] >= max(5 * dob["rms"], 0.12)
+    assert abs(across) < 0.3 * along
+    assert d_v <= 1e-5 * -truth.Y_vv * speed
+    assert daqp == pytest.approx(osqp, abs=1e-6)
+    assert rms_mm == pytest.approx(0.56, rel=0.1)
+    assert s.eta0 == pytest.approx((0.2, -0.5, math.radians(10.0)))
+    assert light["I"] == pytest.approx(0.13 * paper["I"])
+    assert any(r["over"] >= 10.0 for r in runs)
+    assert all(round(y, 1) == 1.1 for y in yaw_deg)
+    assert s.dt_s == mpc.dt_s == 0.1
+    assert SLOW == {"est": {"age_ms": 1000}}
+    assert error > 0.3 or residual_m > 3e-3
+    _counts(run(), ITERATIONS["paper"][0])
+"""
+KINDS = "tests/test_x.py::test_kinds"
+# subject, the test's (low, high) bounds of it, and a band of a figure that is that bound
+READ = [
+    ("released - held", [(None, 200.0)], Band("<= 200", "released - held")),
+    ("lost", [(None, 500.0)], Band("<= 0.5", "lost", scale=1e-3)),
+    ("mpc['rms']", [(0.12, None)], Band(">= 120", "mpc['rms']", scale=1e3)),
+    ("mpc['rms'] / dob['rms']", [(5.0, None)], Band(">= 5", "mpc['rms'] / dob['rms']")),
+    ("abs(across) / along", [(None, 0.3)], Band("< 0.3", "abs(across) / along")),
+    ("d_v / (-truth.Y_vv * speed)", [(None, 1e-5)], Band("<= 1e-5", "d_v / (-truth.Y_vv * speed)")),
+    ("abs(daqp - osqp)", [(None, 1e-6)], Band("<= 1e-6", "abs(daqp - osqp)")),
+    ("abs(rms_mm / 0.56 - 1)", [(None, 0.1)], Band("<= 10", "abs(rms_mm / 0.56 - 1)", 100.0)),
+    ("s.eta0[2]", [(math.radians(10.0),) * 2], Band("= 10", "s.eta0[2]", 180.0 / math.pi)),
+    ("light['I'] / paper['I']", [(0.13, 0.13)], Band("= 0.13", "light['I'] / paper['I']")),
+    ("r['over']", [(10.0, None)], Band(">= 10", "r['over']")),
+    ("round(y, 1)", [(1.1, 1.1)], Band("= 1.1", "round(y, 1)")),
+    ("s.dt_s", [(0.1, 0.1)], Band("= 100", "s.dt_s", 1e3)),
+    ("SLOW['est']['age_ms']", [(1000.0, 1000.0)], Band("= 1000", "SLOW['est']['age_ms']")),
+    ("ITERATIONS['paper'][0]", [(23.0, 27.0)], Band("23-27", "ITERATIONS['paper'][0]")),
+    ("delay_s=", [(0.05, 0.05)], Band("= 50", "delay_s=", 1e3)),
+    ("amp * w", [(0.02, 0.02)], Band("= 0.02", "amp * w")),
+    ("LIMIT_MS", [(200.0, 200.0)], Band("= 200", "LIMIT_MS")),
+]  # fmt: skip
+
+
+@pytest.fixture
+def kinds(tmp_path: Path) -> Path:
+    (tmp_path / "tests").mkdir()
+    (tmp_path / "tests" / "test_x.py").write_text(KINDS_FILE)
+    return tmp_path
+
+
+@pytest.mark.parametrize(("subject", "bounds", "band"), READ, ids=[r[0] for r in READ])
+def test_each_kind_of_bound_is_read_and_a_band_edited_from_it_fails(
+    kinds: Path, subject: str, bounds: list[tuple[float | None, float | None]], band: Band
+) -> None:
+    got = asserted_bounds(kinds, KINDS, subject)
+    assert len(got) == len(bounds)
+    for (lo, hi), (want_lo, want_hi) in zip(got, bounds, strict=True):
+        assert (lo is None) == (want_lo is None) and (hi is None) == (want_hi is None)
+        assert lo is None or lo == pytest.approx(want_lo)
+        assert hi is None or hi == pytest.approx(want_hi)
+    lo, hi = band.limits()
+    figure = f"{(hi if hi is not None else lo):g}"
+    assert band_problems(f"x {{{figure}}}", KINDS, (band,), [figure], kinds) == []
+    edited = _scaled(band, 1.5)
+    errors = band_problems(f"x {{{figure}}}", KINDS, (edited,), [figure], kinds)
+    assert errors and "is not the bound" in errors[0], edited
+
+
+def test_an_or_is_read_only_for_its_thresholds(kinds: Path) -> None:
+    """One side of an `or` holds no figure on its own: read only for a Band marked `either`."""
+    assert asserted_bounds(kinds, KINDS, "error") == []
+    assert asserted_bounds(kinds, KINDS, "error", either=True) == [(0.3, None)]
+    threshold = Band("> 30", "error", 100.0, either=True)
+    assert band_problems("x {30}", KINDS, (threshold,), ["30"], kinds) == []
+    unmarked = Band("> 30", "error", 100.0)
+    assert "asserts nothing" in band_problems("x {30}", KINDS, (unmarked,), ["30"], kinds)[0]
+
+
+def test_a_setting_the_test_does_not_name_or_a_bare_number_bounds_nothing(kinds: Path) -> None:
+    assert asserted_bounds(kinds, KINDS, "speed_s=") == []
+    assert asserted_bounds(kinds, KINDS, "2 * 3") == []  # no name of the test's
+
+
 def _edited(v: float, factor: float) -> float:
     return v * factor if v else 1.0  # 0 scaled stays 0
 
@@ -162,4 +261,4 @@ def test_every_checked_band_of_the_registry_fails_when_edited_alone() -> None:
             result = check(docs, [dataclasses.replace(fig, band=bands)])
             assert result.bad_bands, f"{band.stated} scaled in {fig.text!r} was not seen"
             edited += 1
-    assert edited >= 90
+    assert edited >= 440
