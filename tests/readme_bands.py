@@ -1,13 +1,27 @@
 """Bands that are checked: a registered figure's band is read from its test's own assert.
 
 `Band("<= 0.8", "m['pos_err_rms_m']", scale=1e3)` says: the holder test asserts
-``m['pos_err_rms_m'] <= 0.8e-3`` (the subject compared with a number or a module-level
-constant, in the test's function or in a function of the same file it calls, transitively),
-and the figure is in millimetres (`scale` = figure unit per the test's unit). A subject that
-is itself a literal constant the test uses (``TIMING_TARGETS['step_time_p50_ms']``, a target
-the test compares its measurement with; ``figures['dobmpc'][0]``, the expected value of a
-``pytest.approx``) gives its value as the bound on either side. The check reads
-the assert with `ast` and fails when
+``m['pos_err_rms_m'] <= 0.8e-3`` (in the test's function or in a function of the same file it
+calls, transitively), and the figure is in millimetres (`scale` = figure unit per the test's
+unit). What is read, with `ast` (the subject is matched as `ast.unparse` writes it):
+- a compare of the subject with a bound: a number, or a simple expression of numbers and
+  named numbers (``2 * PERIOD_MS``; module-level constants and names the holder assigns once,
+  ``stale_periods = 5``, ``amp, w = 0.2, 0.1``), chained (``0.042 <= x <= 0.056``), a part of
+  an assert's ``and``, or the compare inside ``all(...)`` / ``any(...)`` of a generator;
+- ``x >= max(a, b)`` (``x <= min(a, b)``): x bounded by a and by b;
+- ``x >= 5 * y`` (numbers times expressions): the ratio ``x / y`` bounded by 5;
+- ``x == pytest.approx(e, abs=t, rel=r)``: x equals e (a number, or element-wise a tuple:
+  ``x[i]``; ``0.13 * y``: the ratio ``x / y``), ``abs(x - e)`` <= t, ``abs(x / e - 1)`` <= r;
+- ``(a, b) == (1, 2)``, ``x == [1, 2]``, ``x == {"k": 1}``, ``a == b == 0.1``: each equality;
+- a subject that is a literal constant the test uses (``TIMING_TARGETS['step_time_p50_ms']``,
+  a target it compares its measurement with; a pair ``(low, high)`` is a band), or an
+  expression of the test's named numbers (``amp * w``): its value, the bound on either side;
+- a subject ``name=``: the number a call in the test passes as that keyword argument (a
+  setting of the flight: ``LinkModel(delay_s=0.05)``);
+- with ``either=True``, the two sides of an assert's ``or`` too: for a figure that is one of
+  the ``or``'s thresholds (a side of an ``or`` holds no measured figure on its own).
+A divisor of a ratio is taken as positive (an RMS, a period, a speed bound). The check fails
+when
 - no assert of the holder compares that subject with a number (the bound moved or went);
 - the band stated in the registry is not the test's bound (edit one, the other must follow);
 - the figure is outside its band;
