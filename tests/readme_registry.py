@@ -399,7 +399,9 @@ FIGURES: tuple[Figure, ...] = (
         (Band("= 1.29", "np.degrees(runs['mpc', 1]['yaw_err_mean_rad'])", scale=-1.0),),
     ),
     held(
-        "the T200 curve at {1} us resolution", CLAIMS + "test_pulse_widths_are_whole_us", "= 1 us"
+        "the T200 curve at {1} us resolution",
+        CLAIMS + "test_pulse_widths_are_whole_us",
+        (Band("= 1", "resolution_us"),),
     ),
     held("holds each in-process figure within {10} %", PAPER, (PAPER_REL,)),
     held(
@@ -440,13 +442,13 @@ FIGURES: tuple[Figure, ...] = (
     *(
         held(
             f"| {scenario} | osqp | {{{p50}}} / {{{p99}}} / {{{mx}}} | {{{q50}}} / {{{q99}}} |"
-            f" {{{i50}}} / {{{i99}}} / {{{imax}}} |",
+            f" {{{i50}}} / {{{i99}}} / {imax} |",
             BENCH,
             (
                 *("printed: the test's timing targets are DAQP's",) * 5,
                 Band(band50, f"OSQP_ITERATIONS[{scenario!r}][0]"),
                 Band(band99, f"OSQP_ITERATIONS[{scenario!r}][1]"),
-                held_max,
+                *held_max,
             ),
         )
         for scenario, p50, p99, mx, q50, q99, i50, i99, imax, band50, band99, held_max in (
@@ -459,10 +461,10 @@ FIGURES: tuple[Figure, ...] = (
                 "0.423",
                 "25",
                 "35",
-                "740",
+                "{740}",
                 "23-27",
                 "30-40",
-                "printed, not held",
+                ("printed, not held",),
             ),
             (
                 "BlueROV2 model",
@@ -473,10 +475,10 @@ FIGURES: tuple[Figure, ...] = (
                 "0.715",
                 "25",
                 "85",
-                "875",
+                "{875}",
                 "23-27",
                 "80-90",
-                "printed, not held",
+                ("printed, not held",),
             ),
             (
                 "recorded flight",
@@ -487,10 +489,10 @@ FIGURES: tuple[Figure, ...] = (
                 "1.805",
                 "30",
                 "200",
-                "1405",
+                "1405",  # held by test_bench_from_log_on_the_shipped_flight (below)
                 "28-32",
                 "180-220",
-                ">= 1000 (test_bench_from_log_on_the_shipped_flight)",
+                (),
             ),
         )
     ),
@@ -520,10 +522,15 @@ FIGURES: tuple[Figure, ...] = (
         ),
     ),
     held(
+        "| 30 / 200 / {1405} |",
+        "tests/integration/test_benchmarks.py::test_bench_from_log_on_the_shipped_flight",
+        (Band(">= 1000", "s['solvers']['osqp']['iterations_max']"),),
+    ),
+    held(
         "({60} QPs per scenario and solver): DAQP's first input within {9.3e-8} N (paper's model),"
         " {1.5e-9} N (BlueROV2 model) and {4.9e-9} N (recorded flight) of Clarabel's, OSQP's within"
         " {9.2e-8} N, {1.5e-3} N (one BlueROV2 QP where OSQP stops at its tolerance) and {5.0e-9}"
-        " N; the test requires {1e-6} N for DAQP, {1e-2} N for OSQP (whose tolerance is {1e-5}",
+        " N; the test requires {1e-6} N for DAQP, {1e-2} N for OSQP (whose tolerance is 1e-5",
         BENCH,
         (
             QP_SAMPLE,
@@ -531,8 +538,12 @@ FIGURES: tuple[Figure, ...] = (
             *(CLARABEL_OSQP,) * 3,
             Band("<= 1e-6", "daqp['first_input_vs_clarabel_max_n']"),
             Band("<= 1e-2", "osqp['first_input_vs_clarabel_max_n']"),
-            "= the solver's setting (osqp_eps_abs, osqp_eps_rel)",
         ),
+    ),
+    held(
+        "OSQP (whose tolerance is {1e-5}",
+        CONTROLLER,
+        (Band("= 1e-5", "MpcParams.osqp_eps_abs"),),
     ),
     held(
         "SLSQP: {44} of the {60} paper's QPs without success (the test: {40}-{46}), its solve many"
@@ -901,15 +912,16 @@ FIGURES: tuple[Figure, ...] = (
         ),
     ),
     held(
-        "DOBMPC {1.8} mm position RMS and {0.031} deg yaw RMS over [{30} s, {120} s], the MPC"
+        "DOBMPC {1.8} mm position RMS and {0.031} deg yaw RMS over [30 s, 120 s], the MPC"
         " baseline {170} mm (`tests/integration/test_sim_cli.py`; three runs: {1.77}-{1.82} mm,"
         " {169}-{173} mm)",
         SIM_IDENTIFY_MAV + "[light_yaw]",
         (
-            *(IDENTIFIED_RMS, IDENTIFIED_YAW, "= the scenario's window", "= the scenario's window"),
+            *(IDENTIFIED_RMS, IDENTIFIED_YAW),
             *(IDENTIFIED_MPC, IDENTIFIED_RMS, IDENTIFIED_RMS, IDENTIFIED_MPC, IDENTIFIED_MPC),
         ),
     ),
+    held("yaw RMS over [{30} s, {120} s], the MPC", SCENARIO, WINDOW),
     held(
         "DOBMPC {1.4} mm and {0.017} deg, the MPC baseline {147} mm (the same test; five runs:"
         " {1.40}-{1.44} mm, {145}-{149} mm)",
@@ -1059,8 +1071,8 @@ FIGURES: tuple[Figure, ...] = (
     held("duration <= {120} s. `rov", IDENT, (Band("= 120", "lim.duration_s"),)),
     held(
         "(`tests/unit/test_identify.py`, {120} s programme,",
-        "tests/unit/test_identify.py::test_noise_free_every_parameter_within_a_hundredth_of_a_percent",
-        "ExcitationLimits().duration_s = 120 s",
+        IDENT,
+        (Band("= 120", "lim.duration_s"),),
     ),
     held(
         "| every step, noise-free | {0.005} % | {0.005} % | <= {0.01} % |",
@@ -1091,13 +1103,17 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "| bluerov2 | every step, noise-free | {0.0002} % | {0.002} % (d_u, d_uu, d_vv, d_rr); d_v,"
         " d_r ({0} in Table A1) at {6.4e-4} N s/m and {3.0e-6} N m s/rad | <= {0.01} %; d_v, d_r"
-        " under {1e-5} of the quadratic term at {0.5} m/s, {1.2} rad/s |",
+        " under {1e-5} of the quadratic term at 0.5 m/s, 1.2 rad/s |",
         "tests/unit/test_identify.py::test_bluerov2_world_noise_free_within_a_hundredth_of_a_percent",
         (
             *(NOISE_FREE, NOISE_FREE, "= Table A1", ZERO_TERM, ZERO_TERM, NOISE_FREE),
             Band("<= 1e-5", "zero['d_v'] / (-truth.Y_vv * limits.max_speed_m_s)"),
-            *("= ExcitationLimits", "= ExcitationLimits"),
         ),
+    ),
+    held(
+        "quadratic term at {0.5} m/s, {1.2} rad/s |",
+        IDENT,
+        (Band("= 0.5", "lim.max_speed_m_s"), Band("= 1.2", "lim.max_yaw_rate_rad_s")),
     ),
     held(
         "| bluerov2 | {5} Hz, {1} cm white noise | {0.91} % | {3.1} % (d_u, d_uu, d_vv, d_rr);"
@@ -1457,8 +1473,8 @@ FIGURES: tuple[Figure, ...] = (
         "the controller's curve between {1200} and {1800} us, within {0.17} N of it",
         WORLD_TESTS + "test_the_default_thrusters_are_the_controllers_curve_away_from_its_ends",
         (
-            "= the test's interval, where it asserts a difference under 1e-9 N",
-            "= the test's interval, where it asserts a difference under 1e-9 N",
+            Band("= 1200", "INNER_US[0]"),
+            Band("= 1800", "INNER_US[1]"),
             Band("< 0.2", "np.max(np.abs(diff))"),
         ),
     ),

@@ -70,13 +70,15 @@ def test_paper_scenario_is_the_default_scenario() -> None:
 
 
 def test_controller_facts() -> None:
-    """The controller section: thrust limits, octagons, slack penalty, terminal set, current."""
+    """The controller section: thrust limits, octagons, slack penalty, terminal set, current;
+    OSQP's tolerance."""
     mpc = load_vehicle_config(REPO / "configs" / "vehicles" / "paper.yaml").controller.mpc
     assert (mpc.thrust_min_n, mpc.thrust_max_n) == (-40.0, 50.0)
     # An inscribed regular octagon's apothem is cos(pi / 8) of the radius: 7.6 % smaller.
     assert mpc.polygon_sides == 8
     assert 1.0 - math.cos(math.pi / mpc.polygon_sides) == pytest.approx(0.076, abs=5e-4)
     assert (MpcParams.slack_weight, MpcParams.slack_quadratic_weight) == (100.0, 100.0)
+    assert (MpcParams.osqp_eps_abs, MpcParams.osqp_eps_rel) == (1e-5, 1e-5)  # OSQP's tolerance
     assert mpc.eps_terminal[0] == 0.01  # the 1 cm terminal set
     current = Scenario().truth.current
     assert math.degrees(current.direction_rad) == pytest.approx(45.0)
@@ -230,7 +232,8 @@ def test_pulse_widths_are_whole_us() -> None:
     curve = load_thrust_curve("t200_16v", REPO)
     assert curve.pwm_us(np.linspace(-40.0, 50.0, 901)).dtype.kind == "i"
     # Every whole microsecond outside the dead band is reached: a force for each comes back.
-    grid = np.arange(1600, 1800)
+    resolution_us = 1
+    grid = np.arange(1600, 1800, resolution_us)
     np.testing.assert_array_equal(curve.pwm_us(curve.thrust_n(grid)), grid)
 
 

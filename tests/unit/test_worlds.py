@@ -19,6 +19,9 @@ from sitl.dynamics import DATA_DIR, ThrusterModel, ThrusterModelConfig, TruthPar
 REPO = Path(__file__).resolve().parents[2]
 WORLDS = REPO / "configs" / "worlds"
 FOREIGN_WORLDS = ("t200_12v", "sim_thrusters", "bluff_body", "foreign")
+# Where the SITL's default thrusters are the controller's curve to 1e-9 N [us] (the paper's
+# circle asks for about 1530-1650 us).
+INNER_US = (1200, 1800)
 STILL_WATER = CurrentParams(
     speed_min_m_s=0.0, speed_max_m_s=0.0, speed_initial_m_s=0.0, noise_variance=0.0
 )
@@ -53,7 +56,7 @@ def test_the_default_thrusters_are_the_controllers_curve_away_from_its_ends() ->
     controller = ThrustCurve.t200_16v()
     pwm = np.arange(1100, 1901)
     diff = np.array([model.thrust_n(0, p) for p in pwm]) - controller.thrust_n(pwm)
-    inner = (pwm >= 1200) & (pwm <= 1800)
+    inner = (pwm >= INNER_US[0]) & (pwm <= INNER_US[1])
     assert np.max(np.abs(diff[inner])) < 1e-9
     assert np.max(np.abs(diff)) < 0.2
 
