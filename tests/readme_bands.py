@@ -103,31 +103,38 @@ _APPROX = ("pytest.approx", "approx")
 
 def _constants(tree: ast.Module, fns: Sequence[FunctionNode] = ()) -> dict[str, float]:
     """Named numbers: module-level assignments (a number, or a simple expression of numbers and
-    of names assigned before it, e.g. ``LIMIT_MS = 2 * PERIOD_MS``), and the names the holder or
-    a function it calls assigns once to such an expression (a name assigned twice is dropped)."""
+    of names assigned before it, e.g. ``LIMIT_MS = 2 * PERIOD_MS``; ``A, B = 1.0, 2.0`` too),
+    and the names the holder or a function it calls assigns once to such an expression (a name
+    assigned twice is dropped)."""
     out: dict[str, float] = {}
     for node in tree.body:
-        target = node.targets[0] if isinstance(node, ast.Assign) else getattr(node, "target", None)
-        value = getattr(node, "value", None)
-        if isinstance(target, ast.Name) and value is not None:
-            if (v := _number(value, out)) is not None:
-                out[target.id] = v
+        for name, expr in _assigned(node):
+            if (v := _number(expr, out)) is not None:
+                out[name] = v
     local: dict[str, list[float | None]] = {}
     for fn in fns:
         for st in ast.walk(fn):
-            if not (isinstance(st, ast.Assign) and len(st.targets) == 1):
-                continue
-            target, value = st.targets[0], st.value
-            pairs: list[tuple[ast.expr, ast.expr]] = [(target, value)]
-            if isinstance(target, ast.Tuple) and isinstance(value, ast.Tuple):  # `a, b = 1, 2`
-                pairs = list(zip(target.elts, value.elts, strict=False))
-            for name, expr in pairs:
-                if isinstance(name, ast.Name):
-                    local.setdefault(name.id, []).append(_number(expr, out))
+            for name, expr in _assigned(st):
+                local.setdefault(name, []).append(_number(expr, out))
     for key, values in local.items():
         if key not in out and len(values) == 1 and values[0] is not None:
             out[key] = values[0]
     return out
+
+
+def _assigned(node: ast.AST) -> list[tuple[str, ast.expr]]:
+    """(name, value) of ``x = e`` and ``x: T = e``, and of each name of ``a, b = 1, 2``."""
+    if isinstance(node, ast.Assign) and len(node.targets) == 1:
+        target, value = node.targets[0], node.value
+    elif isinstance(node, ast.AnnAssign) and node.value is not None:
+        target, value = node.target, node.value
+    else:
+        return []
+    if isinstance(target, ast.Tuple) and isinstance(value, ast.Tuple):
+        pairs = list(zip(target.elts, value.elts, strict=False))
+    else:
+        pairs = [(target, value)]
+    return [(t.id, v) for t, v in pairs if isinstance(t, ast.Name)]
 
 
 def _is_approx(node: ast.expr) -> bool:

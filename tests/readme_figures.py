@@ -18,7 +18,8 @@ registered text; every holder must name a test that exists; a band given as `Ban
 (tests/readme_bands.py) must be the bound its test asserts and hold its figure.
 `python -m tests.readme_figures` lists each figure with its file, line, holder and band and
 exits 1 on a figure without a holder; tests/unit/test_readme_figures.py runs the same check in
-the suite.
+the suite. `python -m tests.readme_figures --bands` counts the figures by kind of band
+(checked, in words, printed) and lists those whose band is still in words.
 """
 
 from __future__ import annotations
@@ -285,11 +286,61 @@ def read_documents(repo: Path = REPO) -> dict[str, Readme]:
     return {str(p.relative_to(repo)): read_readme(p.read_text()) for p in documents(repo)}
 
 
+PRINTED = "printed"  # a band in words that starts so: a figure a command prints, not held
+
+
+def band_kind(band: Band | str | None) -> str:
+    """ "checked" (a `Band`), "printed" (printed by a command or a test, not held), "words" (a
+    band stated in words, not checked) or "none" (not a measured figure)."""
+    if isinstance(band, Band):
+        return "checked"
+    if band is None:
+        return "none"
+    return "printed" if band.startswith(PRINTED) else "words"
+
+
+def band_summary(figures: Sequence[Figure]) -> tuple[dict[str, int], dict[str, int], list[str]]:
+    """Counts of the registered figures by kind of band, of the registry lines by the kinds
+    they hold, and the figures whose band is in words (figure, holder, the words)."""
+    per_figure = {"checked": 0, "words": 0, "printed": 0, "none": 0}
+    per_line = {"checked": 0, "checked and words or printed": 0, "words": 0, "printed": 0}
+    in_words: list[str] = []
+    for fig in figures:
+        if fig.holder == NOT_A_FIGURE:
+            continue
+        braced = _braced(fig)
+        bands = (fig.band,) * len(braced) if isinstance(fig.band, str) else fig.band
+        kinds = {band_kind(b) for b in bands}
+        for figure, band in zip(braced, bands, strict=False):
+            per_figure[band_kind(band)] += 1
+            if band_kind(band) == "words":
+                in_words.append(f"{figure:>8}  {fig.holder}  [{band}]")
+        if "checked" in kinds:
+            per_line[
+                "checked" if kinds <= {"checked", "none"} else "checked and words or printed"
+            ] += 1
+        else:
+            per_line["words" if "words" in kinds else "printed"] += 1
+    return per_figure, per_line, in_words
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     from tests.readme_registry import FIGURES
 
     ap = argparse.ArgumentParser(prog="python -m tests.readme_figures", description=__doc__)
-    ap.parse_args(argv)
+    ap.add_argument(
+        "--bands",
+        action="store_true",
+        help="count the registered figures by kind of band (checked, in words, printed) and"
+        " list those whose band is in words",
+    )
+    args = ap.parse_args(argv)
+    if args.bands:
+        per_figure, per_line, in_words = band_summary(FIGURES)
+        print("figures:", ", ".join(f"{k} {v}" for k, v in per_figure.items()))
+        print("registry lines:", ", ".join(f"{k} {v}" for k, v in per_line.items()))
+        print("bands in words:", *in_words, sep="\n")
+        return 0
     docs = read_documents()
     result = check(docs, FIGURES)
     for row in listing(docs, result):

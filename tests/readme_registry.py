@@ -592,7 +592,7 @@ FIGURES: tuple[Figure, ...] = (
         (Band("<= 1e-4", "np.max(np.abs(forces - logged))"),),
     ),
     held("a steady p99 of {5} ms or less", LATENCY, (LATENCY_TARGET,)),
-    held("of up to three {20} s runs", LATENCY, "= the test's runs"),
+    held("of up to three {20} s runs", LATENCY, (Band("= 20", "LATENCY_RUN_S"),)),
     # The web page
     held(
         "random, mode {600})",
@@ -651,7 +651,7 @@ FIGURES: tuple[Figure, ...] = (
         PILOT_IDLE,
         (
             Band("> 0.3", "along", reason="the test's requirement that the vehicle went forward"),
-            "= the test's window",
+            Band("= 3", "STICK_HELD_S"),
             Band("< 0.3", "abs(across) / along", reason="the test's requirement of a straight run"),
             Band("> 0.3", "along"),
             Band("< 0.3", "abs(across) / along"),
@@ -677,7 +677,7 @@ FIGURES: tuple[Figure, ...] = (
         PILOT + "test_hold_here_after_manual_keeps_the_pose_within_5_mm",
         (
             Band("<= 5", "rms", MM, reason="the test's requirement; 0.35-0.43 mm measured"),
-            "= the test's window (10 s to 20 s)",
+            Band("= 10", "HOLD_TO_S - HOLD_FROM_S"),
             Band("<= 5", "rms", MM),
         ),
     ),

@@ -39,6 +39,8 @@ pytestmark = pytest.mark.integration
 PERIOD_MS = 100
 # Seen on ArduSub 4.7.0-dev with its motor functions, 60 % forward stick, armed in MANUAL.
 ARDUSUB_60_FORWARD = (1380, 1380, 1620, 1620)
+STICK_HELD_S = 3.0  # how long the forward stick is held and the displacement measured
+HOLD_FROM_S, HOLD_TO_S = 10.0, 20.0  # the window of "hold here" judged, after its first step
 ENGAGE_BUTTON = 3
 
 
@@ -130,7 +132,7 @@ def test_idle_daemon_flies_a_60_percent_forward_stick_and_release_is_neutral(
     checked = run_cli("check", "--connect", f"udpout:127.0.0.1:{sim.port}", "--json")
     pilot = {i["name"]: i for i in json.loads(checked.stdout)["items"]}["pilot input"]
     assert pilot["found"] == "sticks seen: yaw 1500, forward 1620, lateral 1500 us"
-    wait(3.0, gcs)
+    wait(STICK_HELD_S, gcs)
     held_ms = gcs.rc[-1][0]  # the stick still held
     player.centre()
     wait(1.5, gcs)
@@ -140,14 +142,15 @@ def test_idle_daemon_flies_a_60_percent_forward_stick_and_release_is_neutral(
     # Within 5 % of ArduSub's own mixer per thruster (the SITL's mixer gives the same).
     for got, ardusub in zip(out, ARDUSUB_60_FORWARD, strict=True):
         assert abs(got - ardusub) <= 0.05 * abs(ardusub - 1500), out
-    # The vehicle went forward: displacement along its heading, over 3 s of stick.
-    sel = (truth["time_boot_ms"] >= held_ms - 3000) & (truth["time_boot_ms"] <= held_ms)
+    # The vehicle went forward: displacement along its heading, over the stick's 3 s.
+    held_from_ms = held_ms - round(STICK_HELD_S * 1e3)
+    sel = (truth["time_boot_ms"] >= held_from_ms) & (truth["time_boot_ms"] <= held_ms)
     x, y, yaw = truth["x_m"][sel], truth["y_m"][sel], truth["yaw_rad"][sel]
     dx, dy = x[-1] - x[0], y[-1] - y[0]
     along = dx * math.cos(yaw[0]) + dy * math.sin(yaw[0])
     across = -dx * math.sin(yaw[0]) + dy * math.cos(yaw[0])
-    print(f"60 % forward, 3 s: outputs 1-4 {out.astype(int).tolist()}, {along:.2f} m forward, "
-          f"{across:+.2f} m across")  # fmt: skip
+    print(f"60 % forward, {STICK_HELD_S:g} s: outputs 1-4 {out.astype(int).tolist()}, "
+          f"{along:.2f} m forward, {across:+.2f} m across")  # fmt: skip
     assert along > 0.3 and abs(across) < 0.3 * along, (along, across)
     # Release: neutral within 2 control periods of the last RC_CHANNELS that held the stick.
     last_held, released = first_change(gcs.rc, held_ms, lambda ch: ch[1] == 1500)
@@ -239,10 +242,13 @@ def test_hold_here_after_manual_keeps_the_pose_within_5_mm(
     near = (truth["time_boot_ms"] >= t0 - 500) & (truth["time_boot_ms"] <= t0)
     gap = np.hypot(truth["x_m"][near] - ref[0], truth["y_m"][near] - ref[1]).min()
     assert gap < 0.03, gap
-    sel = (truth["time_boot_ms"] >= t0 + 10_000) & (truth["time_boot_ms"] <= t0 + 20_000)
+    sel = (truth["time_boot_ms"] >= t0 + round(HOLD_FROM_S * 1e3)) & (
+        truth["time_boot_ms"] <= t0 + round(HOLD_TO_S * 1e3)
+    )
     err = np.hypot(truth["x_m"][sel] - ref[0], truth["y_m"][sel] - ref[1])
     rms = float(np.sqrt(np.mean(err**2)))
-    print(f"hold here after manual: position error RMS {rms * 1000:.2f} mm over [10, 20] s")
+    window = f"[{HOLD_FROM_S:g}, {HOLD_TO_S:g}] s"
+    print(f"hold here after manual: position error RMS {rms * 1000:.2f} mm over {window}")
     assert sel.sum() > 50 and rms <= 0.005
 
 

@@ -45,6 +45,7 @@ pytestmark = pytest.mark.integration
 
 REPO = Path(__file__).resolve().parents[2]
 PY = sys.executable
+LATENCY_RUN_S = 20  # the length of each latency benchmark run [s]
 PASSTHROUGH_PARAMS = (
     "SERVO1_FUNCTION=61",
     "SERVO2_FUNCTION=62",
@@ -334,7 +335,7 @@ def test_latency_benchmark_meets_its_target(tmp_path: Path) -> None:
     results = []
     for k in range(3):
         run = subprocess.run(
-            [PY, "-m", "rov_companion.lab.latency_bench", "--duration", "20",
+            [PY, "-m", "rov_companion.lab.latency_bench", "--duration", str(LATENCY_RUN_S),
              "--out", str(tmp_path / str(k))],
             cwd=REPO, capture_output=True, text=True, timeout=180, check=False,
         )  # fmt: skip

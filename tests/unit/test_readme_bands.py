@@ -140,6 +140,7 @@ import pytest
 
 PERIOD_MS = 100
 LIMIT_MS = 2 * PERIOD_MS
+FROM_S, TO_S = 10.0, 20.0
 ITERATIONS = {"paper": ((23, 27), (30, 40))}
 
 
@@ -188,6 +189,7 @@ READ = [
     ("delay_s=", [(0.05, 0.05)], Band("= 50", "delay_s=", 1e3)),
     ("amp * w", [(0.02, 0.02)], Band("= 0.02", "amp * w")),
     ("LIMIT_MS", [(200.0, 200.0)], Band("= 200", "LIMIT_MS")),
+    ("TO_S - FROM_S", [(10.0, 10.0)], Band("= 10", "TO_S - FROM_S")),
 ]  # fmt: skip
 
 

@@ -7,8 +7,10 @@ from pathlib import Path
 
 import pytest
 
+from tests.readme_bands import Band
 from tests.readme_figures import (
     NOT_A_FIGURE,
+    band_summary,
     check,
     documents,
     held,
@@ -124,3 +126,17 @@ def test_the_generators_write_into_the_pages_that_hold_their_sections() -> None:
     assert {"fault-table", "navigation-flights"} <= set(read_readme(
         fault_table.PAGE.read_text() + navigation_flights.PAGE.read_text()
     ).markers)  # fmt: skip
+
+
+def test_the_band_summary_counts_each_kind_of_band() -> None:
+    figures = [
+        held("RMS {0.55} mm, max {1.7} mm", HOLDER, (Band("<= 0.8", "rms"), "<= 2.5 mm")),
+        held("{44} of {60}", HOLDER, (Band("40-46", "n"), None)),
+        held("p50 {0.27} ms", HOLDER, "printed by the command, not held"),
+        held("within {10} s", HOLDER, "= the test's limit"),
+        name("eq. {24}", "an equation number"),
+    ]
+    per_figure, per_line, in_words = band_summary(figures)
+    assert per_figure == {"checked": 2, "words": 2, "printed": 1, "none": 1}
+    assert per_line == {"checked": 1, "checked and words or printed": 1, "words": 1, "printed": 1}
+    assert [w.split()[0] for w in in_words] == ["1.7", "10"]
