@@ -1267,10 +1267,14 @@ FIGURES: tuple[Figure, ...] = (
         "the 5 Hz flights",
     ),
     held(
-        "the `dvl` flights skip one tick in {1199}:",
+        "the `dvl` flights skip one tick in {1199} (printed by the test, which holds at least {99} %"
+        " of the ticks on time):",
         NAV_FLIGHTS + "test_dvl_preset_steps_every_100_ms",
-        ">= 99 % at 100 ms: up to 11 of 1199 ticks off, not 1 (the first steps follow the"
-        " arming overrides' phase); not yet one source with the test",
+        (
+            "printed by the test (its count of steps off 100 ms), not held: the test's bound is"
+            " the one after it",
+            Band(">= 99", "np.mean(periods_ms == 100.0)", PERCENT),
+        ),
     ),
     # Safety model
     held(
@@ -1325,7 +1329,7 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "with {10} % loss each way",
         "tests/integration/test_faults.py::test_loss_10_percent_each_way_in_process",
-        "10 % each way",
+        (Band("= 10", "LOSS_EACH_WAY", PERCENT),),
     ),
     held(
         "and with {50} +- {20} ms delay (the in-process fault tests,",
@@ -1420,7 +1424,7 @@ FIGURES: tuple[Figure, ...] = (
         "an autopilot rebooted {1} s after its boot",
         "tests/integration/test_power_on.py::"
         "test_autopilot_rebooted_1_s_after_boot_is_seen_and_set_up_again",
-        "rebooted 1 s after boot",
+        (Band("0.8-2.0", "uptimes[0]"),),
     ),
     # The SITL
     held(
