@@ -81,6 +81,7 @@ STALE_PERIODS = 5  # the daemon's default safety.stale_periods
 NEUTRAL_DEADLINE_S = (STALE_PERIODS + 3) * PERIOD_S
 CIRCLE_60 = Circle(radius_m=5.0, duration=60.0)
 WINDOW_S = (10.0, 60.0)
+LOSS_EACH_WAY = 0.1  # the in-process loss flights' packet loss, each way
 # 2 cm and 0.5 deg standard deviations on what the SITL reports (as test_service_e2e's noise).
 SENSOR_NOISE = ("--noise-pos-m", "0.02", "--noise-yaw-rad", "0.0087")
 NEUTRAL_OR_RELEASED = frozenset({PWM_NEUTRAL_US, RC_RELEASE_EXT})
@@ -480,11 +481,11 @@ def test_loss_10_percent_each_way_in_process(tmp_path: Path) -> None:
     rows = {}
     for noise in (True, False):
         name = "noisy" if noise else "clean"
-        for loss in (0.0, 0.1):
+        for loss in (0.0, LOSS_EACH_WAY):
             link = LinkModel(loss=loss, attitude_lag_s=0.01)
             rows[(name, loss)] = _fly_in_process(tmp_path / f"{name}{loss}", link, noise=noise)
     for name, limit in (("noisy", 2.0), ("clean", 3.0)):
-        a, b = rows[(name, 0.0)], rows[(name, 0.1)]
+        a, b = rows[(name, 0.0)], rows[(name, LOSS_EACH_WAY)]
         ratio = b["pos_err_rms_mm"] / a["pos_err_rms_mm"]
         report(f"loss10_in_process/{name}", lossless=a, lossy=b, rms_ratio=round(ratio, 2))
         assert a["ended"] == b["ended"] == "circle ended"
