@@ -251,23 +251,33 @@ def asserted_bounds(repo: Path, holder: str, subject: str, either: bool = False)
     `either`, also the bounds of each side of an assert's `or` (a figure that is one of the
     `or`'s thresholds, not a figure the `or` holds)."""
     path, _, func = holder.partition("::")
-    tree = parse_source((repo / path).read_text())
-    fns = _functions(tree, func.split("[", 1)[0])
-    consts = _constants(tree, fns)
+    tree, fns, consts, facts = _holder((repo / path).read_text(), func.split("[", 1)[0], either)
     if subject.strip().endswith("="):
-        return _settings(fns, subject, consts)
+        return _settings(list(fns), subject, consts)
     want = _norm(subject)
     found: list[Bound] = []
-    if (value := _constant_bound(tree, subject, fns)) is not None:
+    if (value := _constant_bound(tree, subject, list(fns))) is not None:
         found.append(value)  # a constant the test compares with: either side's bound
     elif _uses_names(ast.parse(subject, mode="eval").body, consts) and (
         (v := _number(ast.parse(subject, mode="eval").body, consts)) is not None
     ):
         found.append((v, v))  # a setting of the test: an expression of its named numbers
-    for fn in fns:
-        for cmp in _compares(fn, either):
-            found += [bound for text, bound in _facts(cmp, consts) if text == want]
-    return found
+    return found + [bound for text, bound in facts if text == want]
+
+
+@functools.lru_cache(maxsize=256)
+def _holder(
+    source: str, func: str, either: bool
+) -> tuple[
+    ast.Module, tuple[FunctionNode, ...], Mapping[str, float], tuple[tuple[str, Bound], ...]
+]:
+    """A holder's tree, functions, named numbers and every (subject, bound) its asserts give
+    (cached by the file's text: the registry names the same tests often)."""
+    tree = parse_source(source)
+    fns = _functions(tree, func)
+    consts = _constants(tree, fns)
+    facts = tuple(f for fn in fns for cmp in _compares(fn, either) for f in _facts(cmp, consts))
+    return tree, tuple(fns), consts, facts
 
 
 def _uses_names(node: ast.expr, consts: Mapping[str, float]) -> bool:

@@ -5,12 +5,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from pathlib import Path
 
 import pytest
 
 from tests.readme_bands import Band, asserted_bounds, band_problems
-from tests.readme_figures import check, held, problems, read_documents, read_readme
+from tests.readme_figures import REPO, check, held, problems, read_readme
 from tests.readme_registry import FIGURES
 
 TEST_FILE = """
@@ -249,18 +250,19 @@ def _scaled(band: Band, factor: float) -> Band:
 
 def test_every_checked_band_of_the_registry_fails_when_edited_alone() -> None:
     """The test of the test on the real registry: each Band, its stated bound scaled by 1.5
-    while its test stays as it is, is reported (and unedited, none is)."""
-    docs = read_documents()
+    while its test stays as it is, is reported (and unedited, none is). `band_problems` is
+    what the claims check runs on each registered text."""
     edited = 0
     for fig in FIGURES:
         if isinstance(fig.band, str):
             continue
-        assert check(docs, [fig]).bad_bands == [], fig.text
+        figures = re.findall(r"\{([^{}]*)\}", fig.text)
+        assert band_problems(fig.text, fig.holder, fig.band, figures, REPO) == [], fig.text
         for j, band in enumerate(fig.band):
             if not isinstance(band, Band):
                 continue
             bands = (*fig.band[:j], _scaled(band, 1.5), *fig.band[j + 1 :])
-            result = check(docs, [dataclasses.replace(fig, band=bands)])
-            assert result.bad_bands, f"{band.stated} scaled in {fig.text!r} was not seen"
+            errors = band_problems(fig.text, fig.holder, bands, figures, REPO)
+            assert errors, f"{band.stated} scaled in {fig.text!r} was not seen"
             edited += 1
-    assert edited >= 440
+    assert edited >= 460
