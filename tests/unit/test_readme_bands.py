@@ -266,3 +266,30 @@ def test_every_checked_band_of_the_registry_fails_when_edited_alone() -> None:
             assert errors, f"{band.stated} scaled in {fig.text!r} was not seen"
             edited += 1
     assert edited >= 460
+
+
+def _outside(band: Band) -> str:
+    """A figure outside the band: above its upper end, or below its lower end."""
+    lo, hi = band.limits()
+    if hi is not None:
+        return f"{hi * 1.5 + 1.0:g}" if hi >= 0 else f"{hi / 1.5 + 1.0:g}"
+    assert lo is not None
+    return f"{lo / 1.5 - 1.0:g}" if lo >= 0 else f"{lo * 1.5 - 1.0:g}"
+
+
+def test_every_figure_of_the_registry_edited_outside_its_band_fails() -> None:
+    """The other half of one source: a figure of the documents edited alone (its band and its
+    test as they are) to a value outside its band is reported."""
+    edited = 0
+    for fig in FIGURES:
+        if isinstance(fig.band, str):
+            continue
+        figures = re.findall(r"\{([^{}]*)\}", fig.text)
+        for j, band in enumerate(fig.band):
+            if not isinstance(band, Band):
+                continue
+            moved = [*figures[:j], _outside(band), *figures[j + 1 :]]
+            errors = band_problems(fig.text, fig.holder, fig.band, moved, REPO)
+            assert any("outside its band" in e for e in errors), (fig.text, band.stated, moved[j])
+            edited += 1
+    assert edited >= 460
