@@ -195,15 +195,16 @@ class CondensedQp:
     def solve(
         self, E0_body: FloatArray, c2: float, s2: float, lb_n: FloatArray, ub_n: FloatArray
     ) -> DenseSolution:
-        """Solve the dense QP from E'_0 at (c2, s2) with the forces in [lb_n, ub_n] per stage."""
-        H = self.hessian(c2, s2)
-        f = self.gradient(E0_body, c2, s2)
-        upper, lower = self.bounds(E0_body, lb_n, ub_n)
+        """Solve the dense QP from E'_0 at (c2, s2) with the forces in [lb_n, ub_n] per stage.
+        Crossed force bounds are refused before any of the QP is formed."""
         if (lb_n > ub_n).any():
             # DAQP takes crossed simple bounds for one of them and reports success.
             self.reset()
             nan = np.full(self.n_z, np.nan)
             return DenseSolution(nan, DAQP_FLAG_NAMES[DAQP_INFEASIBLE], 0, 0.0, float("nan"))
+        H = self.hessian(c2, s2)
+        f = self.gradient(E0_body, c2, s2)
+        upper, lower = self.bounds(E0_body, lb_n, ub_n)
         started = time.perf_counter()
         self._model.update(H=H, f=f, bupper=upper, blower=lower)
         x, fval, flag, info = self._model.solve()

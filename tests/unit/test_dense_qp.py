@@ -136,3 +136,19 @@ def test_the_solver_key_selects_the_solver(solver: str) -> None:
 def test_a_bad_solver_key_names_its_path(solver: Any) -> None:
     with pytest.raises(ConfigError, match=r"vehicle\.controller\.mpc\.solver"):
         parse_service_config(_service_with_solver(solver), CONFIGS)
+
+
+def test_crossed_force_bounds_are_refused_before_the_qp_is_formed() -> None:
+    """lb > ub: the status is DAQP's infeasibility with a NaN plan, and none of H, f or the
+    bounds is formed (each would raise here)."""
+    dense = DisturbanceMpc(MODEL, MpcParams())._dense
+    assert dense is not None
+
+    def formed(*_: object) -> None:
+        raise AssertionError("the QP was formed for crossed bounds")
+
+    dense.hessian = dense.gradient = dense.bounds = formed  # type: ignore[method-assign,assignment]
+    lb, ub = np.full(4, 5.0), np.full(4, -5.0)  # per thruster, held over the horizon
+    bad = dense.solve(np.zeros(6), 1.0, 0.0, lb, ub)
+    assert bad.status == "daqp_infeasible" and bad.iterations == 0
+    assert np.all(np.isnan(bad.z))
