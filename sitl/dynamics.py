@@ -385,10 +385,6 @@ class ThrusterModel:
         self._dead_band_us = config.dead_band_us
         self._reverse = config.reverse_ratio
 
-    @property
-    def n_thrusters(self) -> int:
-        return len(self._reverse)
-
     def thrust_n(self, index: int, pwm_us: float) -> float:
         if abs(pwm_us - PWM_NEUTRAL_US) <= self._dead_band_us:
             return 0.0
