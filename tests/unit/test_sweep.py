@@ -740,17 +740,51 @@ def test_the_code_version_covers_controller_model_truth_loop_and_over_mavlink_th
     assert len(version.code_version(False)) == version.DIGITS
 
 
-def test_the_code_version_changes_with_a_byte_of_a_source(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+CODE = '''"""A module."""
+
+GAIN = 1.0  # the gain
+
+
+class Params:
+    """Parameters."""
+
+    rate_hz: float = 10.0
+    """How often [Hz]."""
+
+    def period_s(self) -> float:
+        """The period."""
+        return 1.0 / self.rate_hz
+'''
+
+
+@pytest.mark.parametrize(
+    ("edit", "same"),
+    [
+        (("A module.", "A module, described otherwise."), True),
+        (("# the gain", "# the gain, commented otherwise"), True),
+        (('"""How often [Hz]."""', '"""How often, per second [Hz]."""'), True),
+        (('        """The period."""\n', ""), True),
+        (("        return", "\n        # a comment and a blank line\n        return"), True),
+        (("GAIN = 1.0", "GAIN = 1.5"), False),
+        (("rate_hz: float = 10.0", "rate_hz: float = 20.0"), False),
+        (("return 1.0 / self.rate_hz", "return 2.0 / self.rate_hz"), False),
+        (('"""The period."""', '"""The period."""\n        print("x")'), False),
+    ],
+)
+def test_the_code_version_follows_the_code_not_its_comments_or_docstrings(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, edit: tuple[str, str], same: bool
 ) -> None:
+    """On a temporary module: an edit of a comment, a docstring, an attribute docstring or the
+    layout keeps the version; an edit of what runs changes it."""
     source = tmp_path / "mpc.py"
-    source.write_text("GAIN = 1.0\n")
     monkeypatch.setattr(version, "source_files", lambda through_sitl: [("c/mpc.py", source)])
     compute = version.code_version.__wrapped__
+    source.write_text(CODE)
     before = compute(False)
-    source.write_text("GAIN = 1.5\n")
-    assert compute(False) != before
-    source.write_text("GAIN = 1.0\n")
+    assert edit[0] in CODE
+    source.write_text(CODE.replace(edit[0], edit[1]))
+    assert (compute(False) == before) is same
+    source.write_text(CODE)
     assert compute(False) == before
 
 

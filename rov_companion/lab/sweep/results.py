@@ -5,19 +5,22 @@ A row's `run_id` names its inputs (`task_id`); its `code_version` names the code
 them into figures: the controller, model, observer, solver set-up and estimator
 (rov_companion/control), the reference (rov_companion/trajectory), the loop in process and
 the metrics (rov_companion/lab), the SITL's truth (sitl/dynamics.py, current, sensors,
-navigation), and the solver libraries' versions (their defaults are solver settings too).
+navigation), and the solver libraries' versions (their defaults are solver settings too);
+of each source, what runs (its syntax tree), not its comments and docstrings.
 Over MAVLink the whole daemon, its MAVLink layer and the whole SITL enter as well. A row of
 another version is stale: `rov-companion sweep` runs it again.
 """
 
 from __future__ import annotations
 
+import ast
 import csv
 import dataclasses
 import functools
 import hashlib
 import json
 import os
+import sys
 from collections.abc import Sequence
 from importlib import metadata
 from pathlib import Path
@@ -113,7 +116,7 @@ THROUGH_SITL_SOURCES: Final = (
     (_PACKAGE, "lab/sim_mavlink.py"),
     (_SITL, "**/*.py"),
 )
-SOLVER_LIBRARIES: Final = ("osqp", "numpy", "scipy", "filterpy")
+SOLVER_LIBRARIES: Final = ("daqp", "osqp", "numpy", "scipy", "filterpy")
 DIGITS: Final = 12
 
 
@@ -135,12 +138,40 @@ def source_files(through_sitl: bool) -> list[tuple[str, Path]]:
     return sorted(files.items())
 
 
+def _without_text(node: ast.AST) -> ast.AST:
+    """The tree without its bare string statements: docstrings, attribute docstrings (they do
+    nothing when the code runs). Changes `node` in place."""
+    for child in ast.walk(node):
+        for field in ("body", "orelse", "finalbody"):
+            body = getattr(child, field, None)
+            if isinstance(body, list):
+                body[:] = [
+                    s
+                    for s in body
+                    if not (
+                        isinstance(s, ast.Expr)
+                        and isinstance(s.value, ast.Constant)
+                        and isinstance(s.value.value, str)
+                    )
+                ]
+    return node
+
+
+def code_text(source: str) -> str:
+    """What of a module's source runs: its syntax tree without comments, docstrings or layout
+    (`ast.dump` of the tree with the bare strings taken out, no line numbers)."""
+    return ast.dump(_without_text(ast.parse(source)))
+
+
 @functools.cache
 def code_version(through_sitl: bool = False) -> str:
-    """12 hex digits of SHA-256 over the sources (name and bytes) and the library versions."""
+    """12 hex digits of SHA-256 over each source's name and `code_text`, the Python version
+    (its syntax trees' form) and the library versions: an edit of a comment or a docstring
+    leaves it, and the results computed before, as they are."""
     digest = hashlib.sha256()
+    digest.update(f"python {sys.version_info[0]}.{sys.version_info[1]}\0".encode())
     for name, path in source_files(through_sitl):
-        data = path.read_bytes()
+        data = code_text(path.read_text(encoding="utf-8")).encode()
         digest.update(f"{name}\0{len(data)}\0".encode())
         digest.update(data)
     for lib in SOLVER_LIBRARIES:
