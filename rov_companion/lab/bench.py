@@ -1,15 +1,17 @@
 """`rov-companion bench`: the controller step and its QP, solver by solver, on three scenarios.
 
 Scenarios: the paper's circle (the paper's world and vehicle), the BlueROV2's (its world and
-vehicle file), and a recorded flight (`--from-log STEPS.csv`, the daemon's step log; one is
-shipped, FLIGHT). Each solver (SOLVERS: DAQP on the condensed QP, OSQP on the sparse one) runs
+vehicle file), and recorded flights (`--from-log STEPS.csv`, the daemon's step log; two are
+shipped: FLIGHT in the BlueROV2 world, FOREIGN_FLIGHT in the foreign world, both flown with the
+BlueROV2 vehicle file). Each solver (SOLVERS: DAQP on the condensed QP, OSQP on the sparse one) runs
 in a fresh controller: the closed-loop scenarios are flown by each against the truth model (so
 each warm-starts from its own plans), the flight's states and logged disturbance estimates are
 replayed into each. Each step is timed: the whole controller step (observer + FBL + QP), the
 QP solve, the iterations. A sample of each solver's QPs is solved again by Clarabel
 (interior point, tolerance 1e-10) on the sparse QP, and the first inputs compared. On the
 paper's circle scipy's SLSQP (the SQP family the paper used) is compared too, and the step with
-delay compensation (`compensated_step_times`) is timed. Prints JSON.
+delay compensation (`compensated_step_times`) is timed and printed beside the plain step of
+the same run (the paper's circle on the default solver). Prints JSON.
 
 Clarabel is not a dependency of the base install (`pip install -e '.[bench]'` adds it):
 without it the Clarabel comparisons are skipped and one line on stderr says what to install.
@@ -27,6 +29,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -129,12 +132,13 @@ def clarabel_available() -> bool:
     return importlib.util.find_spec("clarabel") is not None
 
 
-def compensated_step_times(steps: int) -> tuple[FloatArray, NDArray[np.int64]]:
-    """Seconds per control step of DOBMPC with delay compensation (pairing + prediction),
-    position reports 150 ms late every 0.1 s, attitude on time: what the compensation adds to
-    each period (its filter and paired observer fed with the new samples, the prediction, the
-    input history) and the controller step. The daemon's own estimator, which runs without
-    compensation too, is not timed. Returns the times and the OSQP iterations of each step."""
+def compensated_step_times(steps: int) -> tuple[FloatArray, FloatArray, NDArray[np.int64]]:
+    """Seconds per control step of DOBMPC (default solver) with delay compensation (pairing +
+    prediction), position reports 150 ms late every 0.1 s, attitude on time: what the
+    compensation adds to each period (its filter and paired observer fed with the new samples,
+    the prediction, the input history) and the controller step. The daemon's own estimator,
+    which runs without compensation too, is not timed. Returns the times, the controller's own
+    step time within each (`ControlStep.step_time_s`) and the QP iterations of each step."""
     nav = NavigationConfig(True, StreamTiming(rate_hz=10.0, latency_s=0.15), StreamTiming())
     scenario = Scenario(duration_s=steps * 0.1)
     controller = DobMpcController(scenario.controller, use_observer=True)
@@ -150,7 +154,7 @@ def compensated_step_times(steps: int) -> tuple[FloatArray, NDArray[np.int64]]:
     plant = TruthPlant(scenario.truth, np.array(scenario.eta0), seed=scenario.seed)
     truth = plant.state()
     sensors = Sensors(SensorNoise(), np.random.default_rng(1), depth_m=0.0)
-    times, iterations = [], []
+    times, controller_s, iterations = [], [], []
     for k in range(steps):
         t_ms = 100 * k
         reports.record(t_ms * 1000, sensors.measure(truth))
@@ -158,24 +162,32 @@ def compensated_step_times(steps: int) -> tuple[FloatArray, NDArray[np.int64]]:
         for sample in samples:
             estimator.update(sample)
         est = estimator.estimate(t_ms)
+        reference = scenario.trajectory.sample(t_ms * 1e-3)  # not timed: as in the plain step
         started = time.perf_counter()
         for sample in samples:
             compensator.observe(sample)
         cs = compensator.state(t_ms, est.eta, est.eta_dot, np.zeros(3))
         state = VehicleState(t_ms * 1e-3, cs.eta, cs.eta_dot, cs.d_hat)
-        step = controller.step(state, scenario.trajectory.sample(t_ms * 1e-3))
+        step = controller.step(state, reference)
         compensator.applied(t_ms, step.forces_n)
         times.append(time.perf_counter() - started)
+        controller_s.append(step.step_time_s)
         iterations.append(step.iterations)
         truth = plant.step(step.forces_n, scenario.dt_s)
-    return np.array(times), np.array(iterations, dtype=np.int64)
+    return np.array(times), np.array(controller_s), np.array(iterations, dtype=np.int64)
 
 
 REPO = Path(__file__).resolve().parents[2]
-# The shipped recorded flight and the vehicle file it was flown with: the daemon's step log of
+# The shipped recorded flights and the vehicle file each was flown with: the daemon's step log of
 # `rov-companion sim --world configs/worlds/bluerov2.yaml --vehicle configs/vehicles/bluerov2.yaml
-# --controllers dobmpc --out OUT` (OUT/dobmpc/steps.csv), over MAVLink against the SITL.
+# --controllers dobmpc --out OUT` (OUT/dobmpc/steps.csv), over MAVLink against the SITL, and the
+# first 60 s (600 steps) of the same with --world configs/worlds/foreign.yaml (a world whose
+# thrusters and hydrodynamics differ from the vehicle file in every way the others do at once).
 FLIGHT = (REPO / "configs/bench/bluerov2_flight_steps.csv", REPO / "configs/vehicles/bluerov2.yaml")
+FOREIGN_FLIGHT = (
+    REPO / "configs/bench/foreign_flight_steps.csv",
+    REPO / "configs/vehicles/bluerov2.yaml",
+)
 BLUEROV2 = (
     str(REPO / "configs/worlds/bluerov2.yaml"),
     str(REPO / "configs/vehicles/bluerov2.yaml"),
@@ -230,7 +242,7 @@ def drive(replay: Replay, controller: DobMpcController) -> Iterator[tuple[int, C
         truth = plant.step(step.forces_n, sc.dt_s)
 
 
-def logged_flight(path: Path, vehicle: Path | None) -> Replay:
+def logged_flight(path: Path, vehicle: Path | None, name: str = "recorded flight") -> Replay:
     """A recorded flight's controller inputs from the daemon's step log (daemon/logs.py): the
     state the controller was given is the reference plus the logged error E (so a delay-
     compensated state is replayed as it was), with the logged D_hat; rows of a control mode."""
@@ -268,7 +280,7 @@ def logged_flight(path: Path, vehicle: Path | None) -> Replay:
     )
     params = load_vehicle(vehicle) if vehicle is not None else ControllerParams()
     return Replay(
-        "recorded flight", str(path), str(vehicle or "the paper's"), params, len(states),
+        name, str(path), str(vehicle or "the paper's"), params, len(states),
         states=states, references=references,
     )  # fmt: skip
 
@@ -328,14 +340,14 @@ def _against_clarabel(
     }
 
 
-def bench_replay(replay: Replay, sample_every: int, clarabel: bool) -> dict[str, object]:
-    """One scenario, every solver side by side."""
+def bench_replay(replay: Replay, solvers: dict[str, dict[str, object]]) -> dict[str, object]:
+    """One scenario, every solver's figures (`replay_solver`) side by side."""
     return {
         "scenario": replay.name,
         "world": replay.world,
         "vehicle": replay.vehicle,
         "steps": replay.steps,
-        "solvers": {s: replay_solver(replay, s, sample_every, clarabel) for s in SOLVERS},
+        "solvers": solvers,
     }
 
 
@@ -349,8 +361,8 @@ def run_bench(
     vehicle: str | None = None,
     from_log: str | None = None,
 ) -> dict[str, object]:
-    """The benchmark's figures. With neither `world`/`vehicle` nor `from_log`: the three
-    scenarios (paper, BlueROV2, the shipped flight) and, on the paper's, SLSQP and the
+    """The benchmark's figures. With neither `world`/`vehicle` nor `from_log`: the four
+    scenarios (paper, BlueROV2, the two shipped flights) and, on the paper's, SLSQP and the
     compensated step; with `world`/`vehicle`: that closed loop; with `from_log`: that flight
     (with `vehicle` as its controller's file)."""
     clarabel = clarabel and reference_solvers
@@ -363,6 +375,7 @@ def run_bench(
             closed_loop("paper's model, paper circle", steps, None, None),
             closed_loop("BlueROV2 model, paper circle", steps, *BLUEROV2),
             logged_flight(*FLIGHT),
+            logged_flight(*FOREIGN_FLIGHT, name="foreign-world flight"),
         ]
     report: dict[str, object] = {
         "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
@@ -371,20 +384,40 @@ def run_bench(
         "python": platform.python_version(),
         "dt_s": 0.1,
         "horizon": 10,
-        "scenarios": [bench_replay(r, sample_every, clarabel) for r in replays],
     }
+    per_solver: list[dict[str, dict[str, object]]] = [
+        {s: replay_solver(r, s, sample_every, clarabel) for s in SOLVERS} for r in replays
+    ]
+    report["scenarios"] = [
+        bench_replay(r, solvers) for r, solvers in zip(replays, per_solver, strict=True)
+    ]
     if reference_solvers and not clarabel:
         report["clarabel"] = "not installed: comparisons skipped"
     if from_log is None and world is None and vehicle is None:
-        ct, c_iterations = compensated_step_times(steps)
-        report["compensated"] = {
-            "scenario": "paper circle, position 150 ms late every 0.1 s, pairing + prediction",
-            **_percentiles("step_time_ms", ct, 1e3),
-            **_percentiles("iterations", c_iterations),
-        }
+        report["compensated"] = _compensated(steps, per_solver[0][SOLVERS[0]])
         if reference_solvers:
             report["slsqp"] = _slsqp(replays[0], sample_every, clarabel)
     return report
+
+
+def _compensated(steps: int, plain: dict[str, object]) -> dict[str, object]:
+    """The compensated step's figures beside the plain step's of the same run (the paper's
+    circle on the default solver): their p50s and p99s and the differences, and the
+    compensation's own work per step (the compensated step less its controller step)."""
+    ct, controller_s, iterations = compensated_step_times(steps)
+    out: dict[str, object] = {
+        "scenario": "paper circle, position 150 ms late every 0.1 s, pairing + prediction",
+        "solver": SOLVERS[0],
+        **_percentiles("step_time_ms", ct, 1e3),
+        **_percentiles("compensation_ms", ct - controller_s, 1e3),
+        **_percentiles("iterations", iterations),
+    }
+    for q in ("p50", "p99"):
+        compensated_ms = float(np.percentile(ct, int(q[1:])) * 1e3)
+        plain_ms = cast(float, plain[f"step_time_ms_{q}"])
+        out[f"plain_step_time_ms_{q}"] = plain_ms
+        out[f"over_plain_ms_{q}"] = compensated_ms - plain_ms
+    return out
 
 
 def _slsqp(replay: Replay, sample_every: int, clarabel: bool) -> dict[str, object]:

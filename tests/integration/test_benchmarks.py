@@ -30,6 +30,7 @@ TIMING_TARGETS = {  # the README's targets for a shared machine [ms]
     "step_time_ms_p99": 20.0,
     "step_time_ms_max": 100.0,  # the control period
 }
+COMPENSATED_OVER_PLAIN_MS = 0.1  # the README's target for the compensated step [ms]
 
 
 def _bench(*args: str) -> dict[str, Any]:
@@ -62,43 +63,65 @@ def _each_scenario_met_the_targets(runs: list[dict[str, Any]]) -> None:
         assert any(met), (name, [_scenario(r, name)["solvers"]["daqp"] for r in runs])
 
 
-def _counts_hold(s: dict[str, Any], osqp_p50: tuple[int, int], osqp_p99: tuple[int, int]) -> None:
-    """A scenario's deterministic figures: 1200 steps, no fallback, DAQP's 1-2 active-set
-    changes (p99 <= 5), OSQP's iterations in their bands, and, where Clarabel ran, every
-    sampled QP's first input within 1e-6 N of Clarabel's for DAQP (1e-2 N for OSQP, whose
-    tolerance is 1e-5 and whose polish does not always succeed)."""
+def _counts_hold(
+    s: dict[str, Any],
+    osqp_p50: tuple[int, int],
+    osqp_p99: tuple[int, int],
+    *,
+    steps: int = 1200,
+    daqp_p99: int = 5,
+    osqp_fallbacks: int = 0,
+) -> None:
+    """A scenario's deterministic figures: its steps, no DAQP fallback, DAQP's 1-2 active-set
+    changes (p99 <= 5; 6 on the foreign-world flight, measured 5.01), OSQP's iterations in
+    their bands and its unsuccessful solves (none; one on the foreign-world flight), and,
+    where Clarabel ran, every sampled QP's first input within 1e-6 N of Clarabel's for DAQP
+    (1e-2 N for OSQP, whose tolerance is 1e-5 and whose polish does not always succeed)."""
     daqp, osqp = s["solvers"]["daqp"], s["solvers"]["osqp"]
-    assert s["steps"] == 1200
-    assert daqp["fallback_steps"] == osqp["fallback_steps"] == 0
-    assert daqp["iterations_p50"] <= 2 and daqp["iterations_p99"] <= 5
+    assert s["steps"] == steps
+    assert daqp["fallback_steps"] == 0
+    assert osqp["fallback_steps"] == osqp_fallbacks
+    assert daqp["iterations_p50"] <= 2 and daqp["iterations_p99"] <= daqp_p99
     assert osqp_p50[0] <= osqp["iterations_p50"] <= osqp_p50[1]
     assert osqp_p99[0] <= osqp["iterations_p99"] <= osqp_p99[1]
     if "first_input_vs_clarabel_max_n" in daqp:
-        assert daqp["qp_sample_size"] == osqp["qp_sample_size"] == 60
+        assert daqp["qp_sample_size"] == osqp["qp_sample_size"] == steps // 20
         assert daqp["clarabel_failures"] == 0
         assert daqp["first_input_vs_clarabel_max_n"] <= 1e-6
         assert osqp["first_input_vs_clarabel_max_n"] <= 1e-2
 
 
+def _compensation_within_target(r: dict[str, Any]) -> bool:
+    """The compensated step (late position) within COMPENSATED_OVER_PLAIN_MS of the plain
+    step, at the p50 (the README's target; measured 0.03-0.05 ms)."""
+    return bool(r["compensated"]["over_plain_ms_p50"] <= COMPENSATED_OVER_PLAIN_MS)
+
+
 def test_bench_meets_its_targets() -> None:
-    """`bench`: the three scenarios (paper's model, BlueROV2 model, the shipped flight) with
-    every solver; every run's counts; the timing targets, scenario by scenario, on the best of
-    up to three runs (another process's time slices land in a run's p99 and max on a shared
-    machine, and with three scenarios a run has three chances to catch one)."""
+    """`bench`: the four scenarios (paper's model, BlueROV2 model, the two shipped flights)
+    with every solver; every run's counts; the timing targets, scenario by scenario, and the
+    compensated step's, on the best of up to three runs (another process's time slices land
+    in a run's p99 and max on a shared machine, and with four scenarios a run has four chances
+    to catch one)."""
     runs = []
     for _ in range(3):
         r = _bench()
         runs.append(r)
-        assert len(r["scenarios"]) == 3
+        assert len(r["scenarios"]) == 4
         _counts_hold(_scenario(r, "paper's model"), (23, 27), (30, 40))
         _counts_hold(_scenario(r, "BlueROV2 model"), (23, 27), (80, 90))
         _counts_hold(_scenario(r, "recorded flight"), (28, 32), (180, 220))
+        _counts_hold(
+            _scenario(r, "foreign-world flight"), (23, 27), (290, 340),
+            steps=600, daqp_p99=6, osqp_fallbacks=1,
+        )  # fmt: skip
         assert r["compensated"]["iterations_p50"] <= 2
         assert 40 <= r["slsqp"]["failures"] <= 46
         assert r["slsqp"]["rel_cost_vs_clarabel_max"] <= 1e-2
-        if all(_meets_step_targets(s) for s in r["scenarios"]):
+        if all(_meets_step_targets(s) for s in r["scenarios"]) and _compensation_within_target(r):
             break
     _each_scenario_met_the_targets(runs)
+    assert any(_compensation_within_target(r) for r in runs), [r["compensated"] for r in runs]
     assert any(r["slsqp"]["over_controller_step_p50"] >= 10.0 for r in runs)
 
 

@@ -15,6 +15,11 @@ WITHOUT_CLARABEL = (
 )
 
 
+# OSQP's one unsuccessful solve: the foreign-world flight's step 7 (just after the start, far
+# from the path), "solved inaccurate" at its 4000 iterations; DAQP solves it (Clarabel agrees).
+FALLBACKS = {("foreign-world flight", "osqp"): 1}
+
+
 def _bench(code: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [sys.executable, "-c", code, "bench", "--steps", "40"],
@@ -32,10 +37,11 @@ def test_bench_without_clarabel_says_what_to_install_in_one_line_and_runs_the_re
     assert "pip install clarabel" in result.stderr
     report = json.loads(result.stdout)
     assert report["clarabel"] == "not installed: comparisons skipped"
-    assert [s["steps"] for s in report["scenarios"]] == [40, 40, 1200]
+    assert [s["steps"] for s in report["scenarios"]] == [40, 40, 1200, 600]
     for scenario in report["scenarios"]:
         for solver in ("daqp", "osqp"):
-            assert scenario["solvers"][solver]["fallback_steps"] == 0
+            expected = FALLBACKS.get((scenario["scenario"], solver), 0)
+            assert scenario["solvers"][solver]["fallback_steps"] == expected
             assert "first_input_vs_clarabel_max_n" not in scenario["solvers"][solver]
     # SLSQP against DAQP instead: the same QPs, so close costs (SLSQP's own tolerance).
     assert report["slsqp"]["qp_sample_size"] == 2

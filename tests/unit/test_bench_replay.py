@@ -1,4 +1,4 @@
-"""`bench --from-log`: the shipped recorded flight replayed gives the commands that were flown."""
+"""`bench --from-log`: the shipped recorded flights replayed give the commands that were flown."""
 
 from __future__ import annotations
 
@@ -8,20 +8,22 @@ import numpy as np
 import pytest
 
 from rov_companion.control.controllers import DobMpcController
-from rov_companion.lab.bench import FLIGHT, drive, logged_flight
+from rov_companion.lab.bench import FLIGHT, FOREIGN_FLIGHT, drive, logged_flight
 from rov_companion.lab.scenario import SimError
 from rov_companion.lab.sim_mavlink import read_csv_columns
 
 
-def test_the_replayed_flight_gives_the_logged_forces() -> None:
-    """Every step of the shipped flight (the daemon's log of a MAVLink flight) replayed through
-    a fresh controller: the forces equal the logged ones within 1e-4 N (the log keeps forces to
-    4 decimals and states to 6; measured 7.4e-5 N). Fails when the controller has changed since
-    the flight was recorded: then re-record it (docs/results/benchmark.md)."""
-    replay = logged_flight(*FLIGHT)
-    cols = read_csv_columns(FLIGHT[0])
+@pytest.mark.parametrize(("flight", "steps"), [(FLIGHT, 1200), (FOREIGN_FLIGHT, 600)])
+def test_the_replayed_flight_gives_the_logged_forces(flight: tuple[Path, Path], steps: int) -> None:
+    """Every step of a shipped flight (the daemon's log of a MAVLink flight: the BlueROV2 world,
+    120 s; the foreign world, its first 60 s) replayed through a fresh controller: the forces
+    equal the logged ones within 1e-4 N (the log keeps forces to 4 decimals and states to 6;
+    measured 7.4e-5 N and 7.5e-5 N). Fails when the controller has changed since the flight was recorded:
+    then re-record it (docs/results/benchmark.md)."""
+    replay = logged_flight(*flight)
+    cols = read_csv_columns(flight[0])
     logged = np.column_stack([cols[f"f{i}_n"] for i in range(1, 5)])
-    assert replay.steps == len(logged) == 1200
+    assert replay.steps == len(logged) == steps
     forces = np.array([step.forces_n for _, step in drive(replay, DobMpcController(replay.params))])
     assert np.max(np.abs(forces - logged)) <= 1e-4
 
