@@ -18,8 +18,8 @@ def test_the_replayed_flight_gives_the_logged_forces(flight: tuple[Path, Path], 
     """Every step of a shipped flight (the daemon's log of a MAVLink flight: the BlueROV2 world,
     120 s; the foreign world, its first 60 s) replayed through a fresh controller: the forces
     equal the logged ones within 1e-4 N (the log keeps forces to 4 decimals and states to 6;
-    measured 7.4e-5 N and 7.5e-5 N). Fails when the controller has changed since the flight was recorded:
-    then re-record it (docs/results/benchmark.md)."""
+    measured 7.4e-5 N and 7.5e-5 N). Fails when the controller has changed since the flight
+    was recorded: then re-record it (docs/results/benchmark.md)."""
     replay = logged_flight(*flight)
     cols = read_csv_columns(flight[0])
     logged = np.column_stack([cols[f"f{i}_n"] for i in range(1, 5)])
