@@ -385,16 +385,24 @@ def run_bench(
         "dt_s": 0.1,
         "horizon": 10,
     }
-    per_solver: list[dict[str, dict[str, object]]] = [
-        {s: replay_solver(r, s, sample_every, clarabel) for s in SOLVERS} for r in replays
-    ]
+    default_set = from_log is None and world is None and vehicle is None
+    per_solver: list[dict[str, dict[str, object]]] = []
+    compensated: dict[str, object] = {}
+    for k, r in enumerate(replays):
+        per_solver.append({})
+        for solver in SOLVERS:
+            per_solver[k][solver] = replay_solver(r, solver, sample_every, clarabel)
+            if default_set and k == 0 and solver == SOLVERS[0]:
+                # Right after the plain step it is compared with: the machine's load (shared)
+                # drifts over the minutes the whole benchmark takes.
+                compensated = _compensated(steps, per_solver[0][solver])
     report["scenarios"] = [
         bench_replay(r, solvers) for r, solvers in zip(replays, per_solver, strict=True)
     ]
     if reference_solvers and not clarabel:
         report["clarabel"] = "not installed: comparisons skipped"
-    if from_log is None and world is None and vehicle is None:
-        report["compensated"] = _compensated(steps, per_solver[0][SOLVERS[0]])
+    if default_set:
+        report["compensated"] = compensated
         if reference_solvers:
             report["slsqp"] = _slsqp(replays[0], sample_every, clarabel)
     return report
