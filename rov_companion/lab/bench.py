@@ -10,8 +10,8 @@ replayed into each. Each step is timed: the whole controller step (observer + FB
 QP solve, the iterations. A sample of each solver's QPs is solved again by Clarabel
 (interior point, tolerance 1e-10) on the sparse QP, and the first inputs compared. On the
 paper's circle scipy's SLSQP (the SQP family the paper used) is compared too, and the step with
-delay compensation (`compensated_step_times`) is timed and printed beside the plain step of
-the same run (the paper's circle on the default solver). Prints JSON.
+delay compensation (`compensated_step_times`) is timed and printed beside the plain step
+timed in the same loop. Prints JSON.
 
 Clarabel is not a dependency of the base install (`pip install -e '.[bench]'` adds it):
 without it the Clarabel comparisons are skipped and one line on stderr says what to install.
@@ -29,7 +29,6 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -132,16 +131,33 @@ def clarabel_available() -> bool:
     return importlib.util.find_spec("clarabel") is not None
 
 
-def compensated_step_times(steps: int) -> tuple[FloatArray, FloatArray, NDArray[np.int64]]:
+@dataclass(frozen=True)
+class CompensatedTimes:
+    """`compensated_step_times`: per step [s] the compensated step, the controller's own step
+    within it (`ControlStep.step_time_s`), the plain step of the same loop, and the QP
+    iterations of the compensated step."""
+
+    compensated_s: FloatArray
+    controller_s: FloatArray
+    plain_s: FloatArray
+    iterations: NDArray[np.int64]
+
+
+def compensated_step_times(steps: int) -> CompensatedTimes:
     """Seconds per control step of DOBMPC (default solver) with delay compensation (pairing +
     prediction), position reports 150 ms late every 0.1 s, attitude on time: what the
     compensation adds to each period (its filter and paired observer fed with the new samples,
     the prediction, the input history) and the controller step. The daemon's own estimator,
-    which runs without compensation too, is not timed. Returns the times, the controller's own
-    step time within each (`ControlStep.step_time_s`) and the QP iterations of each step."""
+    which runs without compensation too, is not timed.
+
+    In the same loop a second DOBMPC takes the plain step on the daemon's estimate (its own
+    observer, no compensation; its command is not flown), timed the same way, the two in
+    alternating order: on a shared machine the load drifts between separate runs, and a
+    difference of 0.1 ms needs both under the same load."""
     nav = NavigationConfig(True, StreamTiming(rate_hz=10.0, latency_s=0.15), StreamTiming())
     scenario = Scenario(duration_s=steps * 0.1)
     controller = DobMpcController(scenario.controller, use_observer=True)
+    plain = DobMpcController(scenario.controller, use_observer=True)
     c = scenario.controller
     compensator = DelayCompensator(
         HorizontalModel(c.rigid_body, c.geometry),
@@ -154,7 +170,7 @@ def compensated_step_times(steps: int) -> tuple[FloatArray, FloatArray, NDArray[
     plant = TruthPlant(scenario.truth, np.array(scenario.eta0), seed=scenario.seed)
     truth = plant.state()
     sensors = Sensors(SensorNoise(), np.random.default_rng(1), depth_m=0.0)
-    times, controller_s, iterations = [], [], []
+    times, controller_s, plain_s, iterations = [], [], [], []
     for k in range(steps):
         t_ms = 100 * k
         reports.record(t_ms * 1000, sensors.measure(truth))
@@ -163,6 +179,8 @@ def compensated_step_times(steps: int) -> tuple[FloatArray, FloatArray, NDArray[
             estimator.update(sample)
         est = estimator.estimate(t_ms)
         reference = scenario.trajectory.sample(t_ms * 1e-3)  # not timed: as in the plain step
+        if k % 2:
+            plain_s.append(_plain_step_s(plain, t_ms, est.eta, est.eta_dot, reference))
         started = time.perf_counter()
         for sample in samples:
             compensator.observe(sample)
@@ -171,10 +189,28 @@ def compensated_step_times(steps: int) -> tuple[FloatArray, FloatArray, NDArray[
         step = controller.step(state, reference)
         compensator.applied(t_ms, step.forces_n)
         times.append(time.perf_counter() - started)
+        if not k % 2:
+            plain_s.append(_plain_step_s(plain, t_ms, est.eta, est.eta_dot, reference))
         controller_s.append(step.step_time_s)
         iterations.append(step.iterations)
         truth = plant.step(step.forces_n, scenario.dt_s)
-    return np.array(times), np.array(controller_s), np.array(iterations, dtype=np.int64)
+    return CompensatedTimes(
+        np.array(times), np.array(controller_s), np.array(plain_s),
+        np.array(iterations, dtype=np.int64),
+    )  # fmt: skip
+
+
+def _plain_step_s(
+    controller: DobMpcController,
+    t_ms: int,
+    eta: FloatArray,
+    eta_dot: FloatArray,
+    reference: ReferencePoint,
+) -> float:
+    """Seconds of one plain controller step on the estimate, timed as the compensated one."""
+    started = time.perf_counter()
+    controller.step(VehicleState(t_ms * 1e-3, eta, eta_dot), reference)
+    return time.perf_counter() - started
 
 
 REPO = Path(__file__).resolve().parents[2]
@@ -385,46 +421,37 @@ def run_bench(
         "dt_s": 0.1,
         "horizon": 10,
     }
-    default_set = from_log is None and world is None and vehicle is None
-    per_solver: list[dict[str, dict[str, object]]] = []
-    compensated: dict[str, object] = {}
-    for k, r in enumerate(replays):
-        per_solver.append({})
-        for solver in SOLVERS:
-            per_solver[k][solver] = replay_solver(r, solver, sample_every, clarabel)
-            if default_set and k == 0 and solver == SOLVERS[0]:
-                # Right after the plain step it is compared with: the machine's load (shared)
-                # drifts over the minutes the whole benchmark takes.
-                compensated = _compensated(steps, per_solver[0][solver])
+    per_solver: list[dict[str, dict[str, object]]] = [
+        {s: replay_solver(r, s, sample_every, clarabel) for s in SOLVERS} for r in replays
+    ]
     report["scenarios"] = [
         bench_replay(r, solvers) for r, solvers in zip(replays, per_solver, strict=True)
     ]
     if reference_solvers and not clarabel:
         report["clarabel"] = "not installed: comparisons skipped"
-    if default_set:
-        report["compensated"] = compensated
+    if from_log is None and world is None and vehicle is None:
+        report["compensated"] = _compensated(steps)
         if reference_solvers:
             report["slsqp"] = _slsqp(replays[0], sample_every, clarabel)
     return report
 
 
-def _compensated(steps: int, plain: dict[str, object]) -> dict[str, object]:
-    """The compensated step's figures beside the plain step's of the same run (the paper's
-    circle on the default solver): their p50s and p99s and the differences, and the
+def _compensated(steps: int) -> dict[str, object]:
+    """The compensated step's figures beside the plain step's of the same loop
+    (`compensated_step_times`): their p50s and p99s and the differences, and the
     compensation's own work per step (the compensated step less its controller step)."""
-    ct, controller_s, iterations = compensated_step_times(steps)
+    t = compensated_step_times(steps)
     out: dict[str, object] = {
         "scenario": "paper circle, position 150 ms late every 0.1 s, pairing + prediction",
         "solver": SOLVERS[0],
-        **_percentiles("step_time_ms", ct, 1e3),
-        **_percentiles("compensation_ms", ct - controller_s, 1e3),
-        **_percentiles("iterations", iterations),
+        **_percentiles("step_time_ms", t.compensated_s, 1e3),
+        **_percentiles("plain_step_time_ms", t.plain_s, 1e3),
+        **_percentiles("compensation_ms", t.compensated_s - t.controller_s, 1e3),
+        **_percentiles("iterations", t.iterations),
     }
-    for q in ("p50", "p99"):
-        compensated_ms = float(np.percentile(ct, int(q[1:])) * 1e3)
-        plain_ms = cast(float, plain[f"step_time_ms_{q}"])
-        out[f"plain_step_time_ms_{q}"] = plain_ms
-        out[f"over_plain_ms_{q}"] = compensated_ms - plain_ms
+    for q in (50, 99):
+        over = np.percentile(t.compensated_s, q) - np.percentile(t.plain_s, q)
+        out[f"over_plain_ms_p{q}"] = float(over * 1e3)
     return out
 
 

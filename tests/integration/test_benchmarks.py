@@ -93,7 +93,8 @@ def _counts_hold(
 
 def _compensation_within_target(r: dict[str, Any]) -> bool:
     """The compensated step (late position) within COMPENSATED_OVER_PLAIN_MS of the plain
-    step, at the p50 (the README's target; measured 0.03-0.05 ms)."""
+    step of the same loop, at the p50 (the README's target; measured 0.04-0.06 ms at load
+    averages 8-10)."""
     return bool(r["compensated"]["over_plain_ms_p50"] <= COMPENSATED_OVER_PLAIN_MS)
 
 
