@@ -9,6 +9,8 @@ one block per README section.
 
 from __future__ import annotations
 
+import math
+
 from tests.readme_bands import Band
 from tests.readme_figures import Figure, held, name
 
@@ -86,6 +88,7 @@ CLARABEL_OSQP = Band(
     reason="OSQP stops at its 1e-5 tolerance; its polish does not always succeed",
 )
 PERCENT = 100.0  # a figure in % of a test's bound as a fraction
+PAPER_REL = Band("<= 10", "abs(m['pos_err_rms_m'] * 1e3 / rms_mm - 1)", PERCENT)
 FOREIGN_RMS = Band("2.7-5.1", "dob['pos_err_rms_m']", MM)
 FOREIGN_YAW = Band("0.08-0.16", "np.degrees(dob['yaw_err_rms_rad'])")
 FOREIGN_MPC = Band("260-390", "mpc['pos_err_rms_m']", MM)
@@ -116,6 +119,7 @@ UPLOAD = Band(
     reason="a timing on loopback on the shared machine (2.7-8.9 s as its load varied), on the"
     " best of three uploads",
 )
+LATENCY_TARGET = Band("= 5", "result['target_p99_ms']")
 SITL_WALL = Band("<= 4", "best['wall_s']")
 SITL_FACTOR = Band(">= 30", "best['real_time_factor']")
 GUARD_LIMIT = Band("<= 10", "(t_ms[-1] - t_ms[0]) * 1e-3")
@@ -151,7 +155,8 @@ IDENTIFIED_YAW = Band(
     "np.degrees(dob['yaw_err_rms_rad'])",
     reason="the two worlds share one bound (light_yaw 0.030 deg); the requirement is 0.1 deg",
 )
-IDENTIFIED_MPC = "MPC >= 5x DOBMPC and >= 120 mm (a bound on a ratio: not read)"
+IDENTIFIED_MPC = Band(">= 120", "mpc['pos_err_rms_m']", MM)
+IDENTIFIED_RATIO = Band(">= 5", "mpc['pos_err_rms_m'] / dob['pos_err_rms_m']")
 GUARD_STOP = Band(
     "<= 10",
     "(t_ms[-1] - t_ms[0]) * 1e-3",
@@ -159,6 +164,48 @@ GUARD_STOP = Band(
     " earliest the limit-cycle symptom can fire",
 )
 CONFIG = "= the shipped configuration"
+# Each end of OSQP's iteration bands (p50, p99) per scenario, as the bench paragraph lists them.
+OSQP_BANDS = tuple(
+    (scenario, i, j, f"= {v}")
+    for scenario, bands in (
+        ("paper's model", ((23, 27), (30, 40))),
+        ("BlueROV2 model", ((23, 27), (80, 90))),
+        ("recorded flight", ((28, 32), (180, 220))),
+    )
+    for i, band in enumerate(bands)
+    for j, v in enumerate(band)
+)
+ENVELOPE_SCALE = Band("= 30", "[round(100 * (s - 1.0)) for s in axes['mass_scale']][2]")
+NAV_DURATION = Band("= 60", "spec.settings.duration_s")
+NO_FALLBACK = Band("= 0", "m['fallbacks']")  # a solver failure is a fallback step
+ONE_CM = Band("= 1", "pos_std_m=", 100.0)  # the test's noise
+FIVE_HZ = "the test's rate (sample_every=2 of the 10 Hz log: a quotient, not read)"
+ZERO_TERM = (
+    "a figure the test prints; it holds it under 1e-5 of the quadratic term's force (a bound"
+    " computed from the world: not a number)"
+)
+CELL = "a cell of the sweep (the key or filter the test selects the rows by): not a bound"
+CELL_RULE = "the test's rule for a cell (an RMS within 1 cm, in _within_1cm_up_to): not a bound"
+HOLDS_1CM = {d: Band(f"= {v}", f"_within_1cm_up_to(rows, {d})[0]") for d, v in
+             ((0.7, 0.5), (1.0, 0.3), (1.3, 0.2))}  # fmt: skip
+ONE_CM_COUNTS = {
+    d: (
+        Band("= 3", f"_within_1cm_up_to(rows, {d})[1]"),
+        Band("= 6", f"_within_1cm_up_to(rows, {d})[2]"),
+    )
+    for d in (1.0, 1.3)
+}
+PAPER_INERTIA = Band("= 2", "vehicle['controller']['rigid_body']['inertia_z_kg_m2']")
+ALTERNATION_WINDOW = Band("= 3", "g.alternation_window_s")
+WITHIN_FACTOR = Band("= 3", "navigation.WITHIN_FACTOR")
+START = (
+    Band("= 0.2", "s.eta0[0]"),
+    Band("= 0.5", "s.eta0[1]", scale=-1.0),
+    Band("= 10", "s.eta0[2]", scale=180.0 / math.pi),
+)
+LIGHT_YAW = Band("= 0.13", "light['inertia_z_kg_m2'] / paper['inertia_z_kg_m2']")
+LIGHT_MASS = Band("= 1.6", "light['mass_kg'] / paper['mass_kg']")
+STICK_60 = Band("= 60", "x=", scale=0.1)  # the test's stick: x=600 of 1000
 PILOT_60 = (1380, 1380, 1620, 1620)  # ArduSub 4.7's outputs 1-4 at 60 % forward stick
 
 FIGURES: tuple[Figure, ...] = (
@@ -166,14 +213,18 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "circle of radius {5} m, start [{0.2} m, -{0.5} m, {10} deg]",
         SCENARIO,
-        (RADIUS, *(("= Scenario().eta0, approx",) * 3)),
+        (RADIUS, *START),
     ),
     held(
         "dt = {0.1} s, N = {10}, currents {0}..{0.1} m/s, {120} s)",
         SCENARIO,
         (DT, HORIZON, CURRENT_MIN, CURRENT_MAX, DURATION),
     ),
-    held("or flies for more than {60} s.", CLAIMS + "test_ci_runs_the_quick_start", "= .ci/run"),
+    held(
+        "or flies for more than {60} s.",
+        CLAIMS + "test_ci_runs_the_quick_start",
+        (Band("= 60", "float(limit.group(1))"),),
+    ),
     name("von Benzon et al. {2022}, Table A1", "a publication year"),
     held(
         "m = {13.5} kg, I_z = {0.37} kg m^{2}, added mass {6.36} / {7.12} kg / {0.222} kg m^{2},"
@@ -192,7 +243,7 @@ FIGURES: tuple[Figure, ...] = (
             *(Band("= 1.5", "blue['N_rr']", scale=-1.0), None),
         ),
     ),
-    held("with {0.13}x yaw inertia, {1.6}x mass, no added mass", WORLDS, CONFIG),
+    held("with {0.13}x yaw inertia, {1.6}x mass, no added mass", WORLDS, (LIGHT_YAW, LIGHT_MASS)),
     held(
         "| bluerov2, in-process | bluerov2 | {3.15} |",
         BLUEROV2 + "test_dobmpc_with_the_bluerov2_file_tracks_the_bluerov2_world",
@@ -266,12 +317,14 @@ FIGURES: tuple[Figure, ...] = (
     ),
     held(
         "over MAVLink DOBMPC {2.7}-{5.1} mm and {0.08}-{0.16} deg, MPC {260}-{390} mm (the max is"
-        " printed, not held); in process each figure within {10} %",
+        " printed, not held); in process each figure within 10 %",
         FOREIGN_MAV,
-        (
-            *(FOREIGN_RMS, FOREIGN_RMS, FOREIGN_YAW, FOREIGN_YAW, FOREIGN_MPC, FOREIGN_MPC),
-            "rel 0.1 (test_the_bluerov2_file_uncommissioned_on_each_foreign_world_in_process)",
-        ),
+        (*(FOREIGN_RMS, FOREIGN_RMS, FOREIGN_YAW, FOREIGN_YAW, FOREIGN_MPC, FOREIGN_MPC),),
+    ),
+    held(
+        "in process each figure within {10} %",
+        FOREIGN_IN_PROCESS,
+        (Band("<= 10", "abs(m['dobmpc']['pos_err_rms_m'] / dob_rms - 1)", PERCENT),),
     ),
     held(
         "the daemon's loop guard, {3.1}-{3.3} s after the start in both worlds)",
@@ -279,9 +332,14 @@ FIGURES: tuple[Figure, ...] = (
         (GUARD_STOP, GUARD_STOP),
     ),
     held(
-        "(<= {3.5} mm; >= {0.1} m and saturated",
+        "(<= {3.5} mm; >= 0.1 m and saturated",
+        BLUEROV2 + "test_dobmpc_with_the_bluerov2_file_tracks_the_bluerov2_world",
+        (Band("<= 3.5", "m['pos_err_rms_m']", MM),),
+    ),
+    held(
+        "(<= 3.5 mm; >= {0.1} m and saturated",
         BLUEROV2 + "test_dobmpc_with_the_paper_file_loses_the_bluerov2_world",
-        "= the tests' bounds",
+        (Band(">= 0.1", "m['pos_err_rms_m']"),),
     ),
     held("`tests/integration/test_guard.py` in both worlds (<= {10} s)", GUARD_MAV, (GUARD_LIMIT,)),
     held(
@@ -289,13 +347,13 @@ FIGURES: tuple[Figure, ...] = (
         " in bluerov2: {1.40}-{1.44} mm, {0.017}-{0.018} deg, MPC {145}-{149} mm).)",
         SIM_IDENTIFY_MAV,
         (
-            *(IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC, IDENTIFIED_MPC),
+            *(IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_RATIO, IDENTIFIED_MPC),
             *(IDENTIFIED_RMS, IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_YAW),
             *(IDENTIFIED_MPC, IDENTIFIED_MPC),
         ),
     ),
     # Results
-    held("## Results (seed {1})", SCENARIO, "the default seed"),
+    held("## Results (seed {1})", SCENARIO, (SEED,)),
     held("over t in [{30} s, {120} s] of trajectory time", SCENARIO, WINDOW),
     held("| position RMS [mm] | {0.55} |", DOB_MAV, (DOB_RMS,)),
     held(
@@ -326,8 +384,13 @@ FIGURES: tuple[Figure, ...] = (
         PAPER,
         tuple(Band(f"= {v}", f"figures['{c}'][2]") for c, v in IN_PROCESS_YAW),
     ),
-    held("| solver failures | {0} | {0} |", MPC_MAV, "= 0 (both runs)"),
-    held("| solver failures | 0 | 0 | {0} | {0} | - |", PAPER, "= 0"),
+    held("| solver failures | {0} | 0 |", DOB_MAV, (NO_FALLBACK,)),
+    held("| solver failures | 0 | {0} |", MPC_MAV, (NO_FALLBACK,)),
+    held(
+        "| solver failures | 0 | 0 | {0} | {0} | - |",
+        PAPER,
+        (Band("= 0", "m['solver_failures']"),) * 2,
+    ),
     name("As in the paper's Fig. {4}b", EQ),
     name("the paper's Fig. {4}a-c and {5};", EQ),
     held(
@@ -336,9 +399,11 @@ FIGURES: tuple[Figure, ...] = (
         (Band("= 1.29", "np.degrees(runs['mpc', 1]['yaw_err_mean_rad'])", scale=-1.0),),
     ),
     held(
-        "the T200 curve at {1} us resolution", CLAIMS + "test_pulse_widths_are_whole_us", "= 1 us"
+        "the T200 curve at {1} us resolution",
+        CLAIMS + "test_pulse_widths_are_whole_us",
+        (Band("= 1", "resolution_us"),),
     ),
-    held("holds each in-process figure within {10} %", PAPER, "rel 0.1"),
+    held("holds each in-process figure within {10} %", PAPER, (PAPER_REL,)),
     held(
         "(DOBMPC: RMS <= {0.8} mm, max <= {2.5} mm, yaw RMS <= {0.005} deg;",
         DOB_MAV,
@@ -377,13 +442,13 @@ FIGURES: tuple[Figure, ...] = (
     *(
         held(
             f"| {scenario} | osqp | {{{p50}}} / {{{p99}}} / {{{mx}}} | {{{q50}}} / {{{q99}}} |"
-            f" {{{i50}}} / {{{i99}}} / {{{imax}}} |",
+            f" {{{i50}}} / {{{i99}}} / {imax} |",
             BENCH,
             (
                 *("printed: the test's timing targets are DAQP's",) * 5,
-                f"{band50} (the test's band, passed to _counts_hold: not read)",
-                f"{band99} (the test's band, passed to _counts_hold: not read)",
-                held_max,
+                Band(band50, f"OSQP_ITERATIONS[{scenario!r}][0]"),
+                Band(band99, f"OSQP_ITERATIONS[{scenario!r}][1]"),
+                *held_max,
             ),
         )
         for scenario, p50, p99, mx, q50, q99, i50, i99, imax, band50, band99, held_max in (
@@ -396,10 +461,10 @@ FIGURES: tuple[Figure, ...] = (
                 "0.423",
                 "25",
                 "35",
-                "740",
+                "{740}",
                 "23-27",
                 "30-40",
-                "printed, not held",
+                ("printed, not held",),
             ),
             (
                 "BlueROV2 model",
@@ -410,10 +475,10 @@ FIGURES: tuple[Figure, ...] = (
                 "0.715",
                 "25",
                 "85",
-                "875",
+                "{875}",
                 "23-27",
                 "80-90",
-                "printed, not held",
+                ("printed, not held",),
             ),
             (
                 "recorded flight",
@@ -424,10 +489,10 @@ FIGURES: tuple[Figure, ...] = (
                 "1.805",
                 "30",
                 "200",
-                "1405",
+                "1405",  # held by test_bench_from_log_on_the_shipped_flight (below)
                 "28-32",
                 "180-220",
-                ">= 1000 (test_bench_from_log_on_the_shipped_flight)",
+                (),
             ),
         )
     ),
@@ -447,17 +512,25 @@ FIGURES: tuple[Figure, ...] = (
             Band("= 1200", "s['steps']"),
             Band("<= 2", "daqp['iterations_p50']"),
             Band("<= 5", "daqp['iterations_p99']"),
-            *("= the test's bands (passed to _counts_hold: not read)",) * 12,
+            *(
+                Band(stated, f"OSQP_ITERATIONS[{scenario!r}][{i}][{j}]")
+                for scenario, i, j, stated in OSQP_BANDS
+            ),
             STEP_P50_TARGET,
             STEP_P99_TARGET,
             STEP_MAX_TARGET,
         ),
     ),
     held(
+        "| 30 / 200 / {1405} |",
+        "tests/integration/test_benchmarks.py::test_bench_from_log_on_the_shipped_flight",
+        (Band(">= 1000", "s['solvers']['osqp']['iterations_max']"),),
+    ),
+    held(
         "({60} QPs per scenario and solver): DAQP's first input within {9.3e-8} N (paper's model),"
         " {1.5e-9} N (BlueROV2 model) and {4.9e-9} N (recorded flight) of Clarabel's, OSQP's within"
         " {9.2e-8} N, {1.5e-3} N (one BlueROV2 QP where OSQP stops at its tolerance) and {5.0e-9}"
-        " N; the test requires {1e-6} N for DAQP, {1e-2} N for OSQP (whose tolerance is {1e-5}",
+        " N; the test requires {1e-6} N for DAQP, {1e-2} N for OSQP (whose tolerance is 1e-5",
         BENCH,
         (
             QP_SAMPLE,
@@ -465,8 +538,12 @@ FIGURES: tuple[Figure, ...] = (
             *(CLARABEL_OSQP,) * 3,
             Band("<= 1e-6", "daqp['first_input_vs_clarabel_max_n']"),
             Band("<= 1e-2", "osqp['first_input_vs_clarabel_max_n']"),
-            "= the solver's setting (osqp_eps_abs, osqp_eps_rel)",
         ),
+    ),
+    held(
+        "OSQP (whose tolerance is {1e-5}",
+        CONTROLLER,
+        (Band("= 1e-5", "MpcParams.osqp_eps_abs"),),
     ),
     held(
         "SLSQP: {44} of the {60} paper's QPs without success (the test: {40}-{46}), its solve many"
@@ -477,13 +554,13 @@ FIGURES: tuple[Figure, ...] = (
             QP_SAMPLE,
             None,
             None,
-            ">= 10 (slsqp over_controller_step_p50, inside any(): not read)",
+            Band(">= 10", "r['slsqp']['over_controller_step_p50']"),
         ),
     ),
     held(
         "figures equal to {1e-6}). How",
         "tests/unit/test_solver_closed_loop.py::test_daqp_and_osqp_give_the_papers_figures_alike",
-        "abs 1e-6",
+        (Band("<= 1e-6", "abs(daqp - osqp)"),),
     ),
     held(
         "DAQP's iterations (p50 <= {2}, held by the same test)",
@@ -512,10 +589,10 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "(within {1e-4} N, the log's rounding)",
         "tests/unit/test_bench_replay.py::test_the_replayed_flight_gives_the_logged_forces",
-        "1e-4 N",
+        (Band("<= 1e-4", "np.max(np.abs(forces - logged))"),),
     ),
-    held("a steady p99 of {5} ms or less", LATENCY, "= the benchmark's target"),
-    held("of up to three {20} s runs", LATENCY, "= the test's runs"),
+    held("a steady p99 of {5} ms or less", LATENCY, (LATENCY_TARGET,)),
+    held("of up to three {20} s runs", LATENCY, (Band("= 20", "LATENCY_RUN_S"),)),
     # The web page
     held(
         "random, mode {600})",
@@ -525,7 +602,7 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "the answer is {401} and nothing",
         "tests/integration/test_web.py::test_command_without_token_is_refused_and_changes_nothing",
-        "= 401",
+        (Band("= 401", "status"),),
     ),
     held(
         "daemon's mode within {1} s:",
@@ -534,7 +611,7 @@ FIGURES: tuple[Figure, ...] = (
     ),
     name("page open in {5} headless Chromium browsers", "the command's option"),
     name("at nice {19} (`--browser-nice`)", "the command's option"),
-    held("a steady p99 of {5} ms or less. The benchmark", LATENCY, "= the benchmark's target"),
+    held("a steady p99 of {5} ms or less. The benchmark", LATENCY, (LATENCY_TARGET,)),
     name("in real time on the machine's {2} cores", "the machine"),
     name("shared with other work (load average {8}-{10}): with the page open in {5}", "the load"),
     held(
@@ -562,10 +639,10 @@ FIGURES: tuple[Figure, ...] = (
         " (ArduSub {4.7} gives the same) | within {5} % of ArduSub's offset per thruster |",
         PILOT_IDLE,
         (
-            "= the test's stick (x=600 of 1000)",
+            STICK_60,
             *(None, None),
             *(Band(f"= {v}", f"ARDUSUB_60_FORWARD[{i}]") for i, v in enumerate(PILOT_60)),
-            *(None, "0.05 x the offset from 1500 us (a product: not read)"),
+            *(None, Band("<= 5", "abs(got - ardusub) / abs(ardusub - 1500)", PERCENT)),
         ),
     ),
     held(
@@ -574,16 +651,16 @@ FIGURES: tuple[Figure, ...] = (
         PILOT_IDLE,
         (
             Band("> 0.3", "along", reason="the test's requirement that the vehicle went forward"),
-            "= the test's window",
-            "abs(across) < 0.3 x along (a product: not read)",
+            Band("= 3", "STICK_HELD_S"),
+            Band("< 0.3", "abs(across) / along", reason="the test's requirement of a straight run"),
             Band("> 0.3", "along"),
-            "= the test's factor (not read)",
+            Band("< 0.3", "abs(across) / along"),
         ),
     ),
     held(
         "| stick released: neutral | {200} ms after the last RC_CHANNELS with the stick |",
         PILOT_IDLE,
-        "<= 2 x PERIOD_MS (a product: not read)",
+        (Band("<= 200", "neutral - last_held"),),
     ),
     held(
         "the stick's outputs {100} ms after the first RC_CHANNELS with it",
@@ -593,14 +670,14 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "| RC_CHANNELS lost in manual | neutral {500} ms after the loss |",
         PILOT + "test_rc_channels_lost_while_manual_is_neutral_within_the_stale_periods",
-        "<= stale_periods x PERIOD_MS after the first missed period (a product: not read)",
+        (Band("<= 500", "neutral - (last + PERIOD_MS)"),),
     ),
     held(
         "| position error RMS {0.43} mm over {10} s | <= {5} mm |",
         PILOT + "test_hold_here_after_manual_keeps_the_pose_within_5_mm",
         (
             Band("<= 5", "rms", MM, reason="the test's requirement; 0.35-0.43 mm measured"),
-            "= the test's window (10 s to 20 s)",
+            Band("= 10", "HOLD_TO_S - HOLD_FROM_S"),
             Band("<= 5", "rms", MM),
         ),
     ),
@@ -609,7 +686,7 @@ FIGURES: tuple[Figure, ...] = (
         " mixer |",
         PILOT_RESTORE,
         (
-            "= the test's stick (x=600 of 1000)",
+            STICK_60,
             *(Band(f"= {v}", f"ARDUSUB_60_FORWARD[{i}]") for i, v in enumerate(PILOT_60)),
         ),
     ),
@@ -625,46 +702,90 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "telemetry every {0.5} s and the step log on",
         "tests/unit/test_blueos.py::test_default_config_serves_the_page_and_persists_in_config",
-        "= 0.5 s",
+        (Band("= 0.5", "config.telemetry.period_s"),),
     ),
     name("`RC_OVERRIDE_TIME` <= {1} s).", "advice"),
     name("(removed in {3.13})", "a version"),
     # Robustness sweeps: configs/sweeps/results/*/results.csv
     name("a SHA-{256} prefix over the sources", "a hash's name"),
-    held("({200} runs of {120} s, random current", MONTE_CARLO, "= the sweep file"),
-    held("RMS {0.60} / {0.76} mm, MPC {56} / {88} mm.", MONTE_CARLO, "rounded, shipped results"),
-    held("currents {0} to {1} m/s, mass and damping +-{30} %", ENVELOPE, "= the sweep file"),
-    held("delete it to recompute, {540} runs)", ENVELOPE, "= the sweep file"),
+    held(
+        "({200} runs of {120} s, random current",
+        MONTE_CARLO,
+        (Band("= 200", "len(expand(spec))"), Band("= 120", "spec.settings.duration_s")),
+    ),
+    held(
+        "RMS {0.60} / {0.76} mm, MPC {56} / {88} mm.",
+        MONTE_CARLO,
+        (
+            Band("= 0.60", "[round(v, 2) for v in stats('dobmpc')][0]"),
+            Band("= 0.76", "[round(v, 2) for v in stats('dobmpc')][1]"),
+            Band("= 56", "[round(v) for v in stats('mpc')][0]"),
+            Band("= 88", "[round(v) for v in stats('mpc')][1]"),
+        ),
+    ),
+    held(
+        "currents {0} to {1} m/s, mass and damping +-{30} %",
+        ENVELOPE,
+        (Band("= 0", "min(speeds_m_s)"), Band("= 1", "max(speeds_m_s)"), ENVELOPE_SCALE),
+    ),
+    held("delete it to recompute, {540} runs)", ENVELOPE, (Band("= 540", "len(expand(spec))"),)),
     held(
         "DOBMPC holds {1} cm in every run ({6} per damping and speed) up to {0.5} m/s",
         ENVELOPE,
-        "the shipped results",
+        (CELL_RULE, Band("= 6", "_within_1cm_up_to(rows, 0.7)[2]"), HOLDS_1CM[0.7]),
     ),
     held(
         "damping is {30} % below the model's, up to {0.3} m/s with nominal damping ({3} of {6}"
         " runs at {0.4} m/s, none at {0.5} m/s) and up to {0.2} m/s with +{30} % damping "
         "({3} of {6} at {0.3} m/s). From {0.6} m/s",
         ENVELOPE,
-        "the shipped results",
+        (
+            *(CELL, HOLDS_1CM[1.0], *ONE_CM_COUNTS[1.0], CELL, CELL),
+            *(HOLDS_1CM[1.3], CELL, *ONE_CM_COUNTS[1.3], CELL, CELL),
+        ),
     ),
     held(
         "(in {1.5} % of the steps or more in the worst run of each cell; never up to {0.3} m/s)",
         ENVELOPE,
-        ">= 1.45 %; = 0",
+        (Band(">= 1.45", "f", PERCENT), CELL),
     ),
     held(
         "from {0.6} m/s (+{30} %), {0.7} m/s (nominal) or {1} m/s (-{30} %). +-{30} % mass",
         ENVELOPE,
-        "the shipped results",
+        (
+            *(Band("= 0.6", "metres_from_m_s[1.3]"), CELL, Band("= 0.7", "metres_from_m_s[1.0]")),
+            *(Band("= 1", "metres_from_m_s[0.7]"), CELL, ENVELOPE_SCALE),
+        ),
     ),
-    held("by less than {3} % up to {0.3} m/s.", ENVELOPE, "rtol 3 %"),
-    held("(about {10} N of drag at the circle's {0.26} m/s)", ENVELOPE, "+-0.5 N, +-0.005 m/s"),
+    held(
+        "by less than {3} % up to {0.3} m/s.",
+        ENVELOPE,
+        (
+            Band(
+                "<= 3", "max(abs(o / b - 1.0) for o, b in zip(other, base, strict=True))", PERCENT
+            ),
+            CELL,
+        ),
+    ),
+    held(
+        "(about {10} N of drag at the circle's {0.26} m/s)",
+        ENVELOPE,
+        (Band("= 10", "-world['X_uu'] * speed ** 2"), Band("= 0.26", "speed")),
+    ),
     held(
         "reaches {1} cm, even in still water (their best runs: {198} mm and {314} mm)",
         ENVELOPE,
-        "rounded to the mm",
+        (
+            Band("> 1", "min(_rms_mm(rows, 'mpc') + _rms_mm(rows, 'pid'))", 0.1),
+            Band("= 198", "round(min(_rms_mm(rows, 'mpc', current_speed_m_s=0.0)))"),
+            Band("= 314", "round(min(_rms_mm(rows, 'pid', current_speed_m_s=0.0)))"),
+        ),
     ),
-    held("({108} runs of {60} s, DOBMPC", MISMATCH, "= the sweep file"),
+    held(
+        "({108} runs of {60} s, DOBMPC",
+        MISMATCH,
+        (Band("= 108", "len(expand(spec))"), Band("= 60", "spec.settings.duration_s")),
+    ),
     held(
         "with the yaw inertia at {0.3}x or {0.1}x and no added mass the loop breaks whatever the"
         " mass ({0.5}-{2}x): {77} mm to {5.2} m RMS with the thrusters saturated on {74}-{100} % of"
@@ -674,12 +795,29 @@ FIGURES: tuple[Figure, ...] = (
         " else DOBMPC holds within {11.8} mm, the runs above {10} mm being those with {3}x"
         " damping.",
         MISMATCH,
-        "the shipped results, rounded as written",
+        (
+            *(CELL, CELL, CELL, CELL),
+            Band("= 77", "round(min(rms_mm))"),
+            Band("= 5.2", "round(max(rms_mm) / 1e3, 1)"),
+            Band("= 74", "round(100 * min(sat))"),
+            Band("= 100", "round(100 * max(sat))"),
+            *(Band("= 15", "len(breaking)"), Band("= 18", "len(light)")),
+            *(Band("= 0.3", "inertia_scale="), Band("= 3", "damping_scale=")),
+            *(Band(">= 11.5", "min(held_mm)"), Band("< 14.5", "max(held_mm)")),
+            Band("= 1.1", "round(y, 1)"),
+            *(Band(">= 4.5", "min(sat_held)", PERCENT), Band("< 10.5", "max(sat_held)", PERCENT)),
+            Band("= 11.8", "round(max(others_mm), 1)"),
+            CELL,
+            Band("= 3", "float(r['damping_scale'])"),
+        ),
     ),
     held(
         "inertia ({2} x {0.1} + {3.3} kg m^{2}) stays above the nominal {2} kg m^{2},",
         MISMATCH,
-        CONFIG,
+        (
+            *(PAPER_INERTIA, CELL, Band("= 3.3", "TruthParams().N_rdot", scale=-1.0), None),
+            *(PAPER_INERTIA, None),
+        ),
     ),
     held(
         "The guard stops all {18} breaking runs, all at {3.1} s after the start ({3.1} s is the"
@@ -690,22 +828,64 @@ FIGURES: tuple[Figure, ...] = (
         " thrust: {0.5}x mass with no added mass ({5} kg against the model's {10} kg) at {0.3}x"
         " or {1}x damping and {1}x or {3}x inertia,",
         MISMATCH_GUARD,
-        "the shipped results' guard columns, rounded as written; the sweep's files",
+        (
+            Band("= 18", "len(light)"),
+            Band("= 3.1", "round(min(float(r['guard_stop_s']) for r in light), 1)"),
+            Band("= 3.1", "round(first * 0.1, 1)"),
+            ALTERNATION_WINDOW,
+            Band("= 86", "len(others) - len(stopped)"),
+            Band("= 90", "len(others)"),
+            Band("= 4", "len(stopped)"),
+            *(Band("= 2.7", "round(min(rms_mm), 1)"), Band("= 3.0", "round(max(rms_mm), 1)")),
+            Band("= 0.5", "mass="),
+            Band("= 5", "settings.world.scaled(mass=0.5, added_mass=0.0).mass_kg"),
+            Band("= 10", "model.mass_kg"),
+            *(CELL, CELL, CELL, CELL),
+        ),
     ),
     held(
         "where a thruster force flips by {10} N or more from one step to the next on {80}-{100} %"
         " of the steps of {3} s; the guard stops them {3.1}-{7.3} s after the start.",
         MISMATCH_GUARD,
-        "= the guard's defaults and reasons; rounded as written",
+        (
+            Band("= 10", "g.alternation_thrust_n"),
+            *(Band("= 80", "min(shares)"), Band("= 100", "max(shares)")),
+            ALTERNATION_WINDOW,
+            *(Band("= 3.1", "round(min(times), 1)"), Band("= 7.3", "round(max(times), 1)")),
+        ),
     ),
     held(
         "with one {100} ms step of measurement delay its error rises from {0.6} mm to {35} mm,"
         " worse than the plain MPC's {24} mm, and at two steps to {255}-{261} mm",
         NAVIGATION,
-        "per seed, rounded",
+        (
+            CELL,
+            Band("= 0.6", "[round(e, 1) for e in rms('dobmpc', 0)][0]"),
+            Band("= 35", "[round(e) for e in rms('dobmpc', 1)][0]"),
+            Band("= 24", "[round(e) for e in rms('mpc', 1)][0]"),
+            Band(">= 255", "min(rms('dobmpc', 2))"),
+            Band("<= 261", "round(max(rms('dobmpc', 2)))"),
+        ),
     ),
-    held("is at {9}-{10} mm, {25}-{29} times better", NAVIGATION, "rounded; ratio 24.5-29.5"),
-    held("error is {22} mm (MPC {51}-{55} mm)", NAVIGATION, "rounded"),
+    held(
+        "is at {9}-{10} mm, {25}-{29} times better",
+        NAVIGATION,
+        (
+            Band("= 9", "sorted(round(e) for e in rms('mpc', 2))[0]"),
+            Band("= 10", "sorted(round(e) for e in rms('mpc', 2))[1]"),
+            Band(">= 24.5", "min(ratios)"),
+            Band("< 29.5", "max(ratios)"),
+        ),
+    ),
+    held(
+        "error is {22} mm (MPC {51}-{55} mm)",
+        NAVIGATION,
+        (
+            Band("= 22", "[round(e) for e in rms('dobmpc', 0, 1.0)][0]"),
+            Band(">= 50.5", "min(rms('mpc', 0, 1.0))"),
+            Band("< 55.5", "max(rms('mpc', 0, 1.0))"),
+        ),
+    ),
     # Identification by the daemon
     name("(HEARTBEAT `custom_mode` {4})", "a protocol value (ground.Mode.IDENTIFYING)"),
     name("and exits {0} only when the fit is accepted. The service", "an exit code"),
@@ -714,13 +894,13 @@ FIGURES: tuple[Figure, ...] = (
     ),
     held(
         "beyond `abort_factor` ({1.5}) x its limit",
-        IDENTIFY_MODE + "test_speed_beyond_its_bound_stops_the_run_with_which_bound",
-        "= the default, read from the stop text",
+        IDENT,
+        (Band("= 1.5", "IdentifyConfig().abort_factor"),),
     ),
     held(
         "the world's {16} kg as the weighed rigid mass, a {60} s programme",
         IDENTIFY_DAEMON,
-        "= the world file and the test's settings",
+        (Band("= 16", "WEIGHED_MASS_KG"), Band("= 60", "DURATION_S")),
     ),
     held(
         "within {1.2} % of the truth's, the damping within {5.5} % to {9.1} % from run to run",
@@ -732,15 +912,16 @@ FIGURES: tuple[Figure, ...] = (
         ),
     ),
     held(
-        "DOBMPC {1.8} mm position RMS and {0.031} deg yaw RMS over [{30} s, {120} s], the MPC"
+        "DOBMPC {1.8} mm position RMS and {0.031} deg yaw RMS over [30 s, 120 s], the MPC"
         " baseline {170} mm (`tests/integration/test_sim_cli.py`; three runs: {1.77}-{1.82} mm,"
         " {169}-{173} mm)",
         SIM_IDENTIFY_MAV + "[light_yaw]",
         (
-            *(IDENTIFIED_RMS, IDENTIFIED_YAW, "= the scenario's window", "= the scenario's window"),
+            *(IDENTIFIED_RMS, IDENTIFIED_YAW),
             *(IDENTIFIED_MPC, IDENTIFIED_RMS, IDENTIFIED_RMS, IDENTIFIED_MPC, IDENTIFIED_MPC),
         ),
     ),
+    held("yaw RMS over [{30} s, {120} s], the MPC", SCENARIO, WINDOW),
     held(
         "DOBMPC {1.4} mm and {0.017} deg, the MPC baseline {147} mm (the same test; five runs:"
         " {1.40}-{1.44} mm, {145}-{149} mm)",
@@ -784,8 +965,8 @@ FIGURES: tuple[Figure, ...] = (
         (
             Band("< 0.1", "abs(error)", PERCENT),
             EXACT_FIT,
-            "= the test's bound (an `or`: not read)",
-            "= the test's bound (an `or`: not read)",
+            Band("> 30", "error", PERCENT, either=True),
+            Band("> 3", "result.pos_residual_rms_m", MM, either=True),
         ),
     ),
     # Navigation sweeps
@@ -795,10 +976,25 @@ FIGURES: tuple[Figure, ...] = (
         "position reports at {10} Hz that are {100} ms late take DOBMPC from {0.5} mm to {60} mm"
         " and {200} ms late to {290} mm",
         NAV_SWEEP,
-        "the shipped results, to 0.1 mm / 10 mm",
+        (
+            *(CELL, CELL, Band("= 0.5", "round(e[0, 10.0, 0, 'dobmpc', 0], 1)")),
+            Band("= 60", "round(e[100, 10.0, 0, 'dobmpc', 0], -1)"),
+            *(CELL, Band("= 290", "round(e[200, 10.0, 0, 'dobmpc', 0], -1)")),
+        ),
     ),
-    held("keeps it at {1}-{2} mm (table below)", NAV_SWEEP, "0.95-2.05 mm"),
-    held("({216} runs of {60} s in-process:", NAV_SWEEP, "= the sweep file"),
+    held(
+        "keeps it at {1}-{2} mm (table below)",
+        NAV_SWEEP,
+        (
+            Band(">= 0.95", "e[t, 10.0, 0, 'dobmpc', 3]"),
+            Band("< 2.05", "e[t, 10.0, 0, 'dobmpc', 3]"),
+        ),
+    ),
+    held(
+        "({216} runs of {60} s in-process:",
+        NAV_SWEEP,
+        (Band("= 216", "runs_of['navigation']"), NAV_DURATION),
+    ),
     held(
         '("within {3}x of its zero-latency error and below every MPC and PID variant") holds in'
         " every cell up to {200} ms except one: at {10} Hz without noise, {200} ms late,"
@@ -807,23 +1003,43 @@ FIGURES: tuple[Figure, ...] = (
         " bound is the first to go; with {1}-{2} cm of noise it holds up to {300} ms at every"
         " rate.",
         NAV_SWEEP,
-        "the shipped results; ratio to 0.1, 25-26x",
+        (
+            *(WITHIN_FACTOR, CELL, CELL, CELL),
+            *(Band("= 1.9", "round(late, 1)"), Band("= 0.5", "round(on_time, 1)")),
+            Band("= 3.7", "round(late / on_time, 1)"),
+            Band("25-26", "e[200, 10.0, 0, 'mpc', 0] / late"),
+            *(WITHIN_FACTOR, CELL, CELL, CELL),
+        ),
     ),
     held(
-        "`--out configs/sweeps/results/navigation_parts`; {64} runs)", NAV_SWEEP, "= the sweep file"
+        "`--out configs/sweeps/results/navigation_parts`; {64} runs)",
+        NAV_SWEEP,
+        (Band("= 64", "runs_of['navigation_parts']"),),
     ),
     held(
         "present force: {16}-{97} mm), both together are best ({1.4}-{3.8} mm at {150} ms).",
         NAV_SWEEP,
-        ">= 15.5 mm, 97-98 mm; to 0.1 mm",
+        (
+            *(Band(">= 15.5", "min(alone)"), Band("97-98", "max(alone)")),
+            *(Band("= 1.4", "round(min(both), 1)"), Band("= 3.8", "round(max(both), 1)")),
+            CELL,
+        ),
     ),
-    held("On time at {5} Hz the pairing costs a little ({0.7} -> {1.2} mm", NAV_SWEEP, "to 0.1 mm"),
+    held(
+        "On time at {5} Hz the pairing costs a little ({0.7} -> {1.2} mm",
+        NAV_SWEEP,
+        (
+            CELL,
+            Band("= 0.7", "round(p[0, 5.0, 0, 'dobmpc', 0], 1)"),
+            Band("= 1.2", "round(p[0, 5.0, 0, 'dobmpc', 1], 1)"),
+        ),
+    ),
     # Identification
     name("and the residual; exit {0} only when", "an exit code"),
     held(
         "the pose's spread within {3}x both the noise assumed",
         IDENT,
-        "= motionless(still_factor)",
+        (Band("= 3", "inspect.signature(identify.motionless).parameters['still_factor'].default"),),
     ),
     name("in one line saying which (exit {2};", "an exit code"),
     name("Fossen's {3}-DOF form", "a model's name"),
@@ -855,8 +1071,8 @@ FIGURES: tuple[Figure, ...] = (
     held("duration <= {120} s. `rov", IDENT, (Band("= 120", "lim.duration_s"),)),
     held(
         "(`tests/unit/test_identify.py`, {120} s programme,",
-        "tests/unit/test_identify.py::test_noise_free_every_parameter_within_a_hundredth_of_a_percent",
-        "ExcitationLimits().duration_s = 120 s",
+        IDENT,
+        (Band("= 120", "lim.duration_s"),),
     ),
     held(
         "| every step, noise-free | {0.005} % | {0.005} % | <= {0.01} % |",
@@ -868,7 +1084,7 @@ FIGURES: tuple[Figure, ...] = (
         "tests/unit/test_identify.py::"
         "test_one_centimetre_noise_at_5_hz_masses_within_1_and_damping_within_20_percent",
         (
-            *("= the test's rate", "= the test's noise"),
+            *(FIVE_HZ, ONE_CM),
             *(
                 Band("<= 1", "max((errors[n] for n in ('m_x', 'm_y', 'I_z')))", PERCENT),
                 Band("<= 20", "max(errors.values())", PERCENT),
@@ -887,44 +1103,48 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "| bluerov2 | every step, noise-free | {0.0002} % | {0.002} % (d_u, d_uu, d_vv, d_rr); d_v,"
         " d_r ({0} in Table A1) at {6.4e-4} N s/m and {3.0e-6} N m s/rad | <= {0.01} %; d_v, d_r"
-        " under {1e-5} of the quadratic term at {0.5} m/s, {1.2} rad/s |",
+        " under {1e-5} of the quadratic term at 0.5 m/s, 1.2 rad/s |",
         "tests/unit/test_identify.py::test_bluerov2_world_noise_free_within_a_hundredth_of_a_percent",
         (
-            *(NOISE_FREE, NOISE_FREE, "= Table A1", "d_v, d_r <= 1e-5 x the quadratic term"),
-            *("d_v, d_r <= 1e-5 x the quadratic term", NOISE_FREE, "= the test's factor"),
-            *("= ExcitationLimits", "= ExcitationLimits"),
+            *(NOISE_FREE, NOISE_FREE, "= Table A1", ZERO_TERM, ZERO_TERM, NOISE_FREE),
+            Band("<= 1e-5", "zero['d_v'] / (-truth.Y_vv * limits.max_speed_m_s)"),
         ),
+    ),
+    held(
+        "quadratic term at {0.5} m/s, {1.2} rad/s |",
+        IDENT,
+        (Band("= 0.5", "lim.max_speed_m_s"), Band("= 1.2", "lim.max_yaw_rate_rad_s")),
     ),
     held(
         "| bluerov2 | {5} Hz, {1} cm white noise | {0.91} % | {3.1} % (d_u, d_uu, d_vv, d_rr);"
         " d_v, d_r ({0} in Table A1) refused | <= {4.5} % |",
         "tests/unit/test_identify.py::test_bluerov2_world_with_noise_and_its_zero_damping_terms_refused",
         (
-            *("= the test's rate", "= the test's noise", NOISY_BLUEROV2, NOISY_BLUEROV2),
+            *(FIVE_HZ, ONE_CM, NOISY_BLUEROV2, NOISY_BLUEROV2),
             *("= Table A1", NOISY_BLUEROV2),
         ),
     ),
     held(
         "| light_yaw, surge-only programme | {5} Hz, {1} cm |",
         "tests/unit/test_identify.py::test_surge_only_excitation_is_refused_with_the_reason",
-        "refusal at 5 Hz, 1 cm",
+        (FIVE_HZ, ONE_CM),
     ),
-    held("in the world's {0}-{0.1} m/s current", WORLDS, CONFIG),
+    held("in the world's {0}-{0.1} m/s current", WORLDS, (CURRENT_MIN, CURRENT_MAX)),
     held("over [{30} s, {120} s] and the MPC", SCENARIO, WINDOW),
-    held("against the world's {16} kg, and", WORLDS, CONFIG),
+    held("against the world's {16} kg, and", WORLDS, (Band("= 16", "light['mass_kg']"),)),
     held(
         "baseline's: {1.91} mm, {0.030} deg, MPC {175} mm; with `configs/worlds/bluerov2.yaml`"
         " {1.54} mm, {0.015} deg, MPC {152} mm (held by `tests/integration/test_sim_cli.py` in"
         " both worlds: <= {2.5} mm, <= {0.05} deg, MPC >= {5}x DOBMPC and >= {120} mm)",
         SIM_IDENTIFY,
         (IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC) * 2
-        + (IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC, IDENTIFIED_MPC),
+        + (IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_RATIO, IDENTIFIED_MPC),
     ),
     # Architecture
     held(
         "that no module is over {600} lines and no class over {400}",
         "tests/unit/test_layout.py::test_module_and_class_sizes",
-        "= MAX_MODULE_LINES, MAX_CLASS_LINES",
+        (Band("<= 600", "lines"), Band("<= 400", "size")),
     ),
     # The controller, as implemented
     name("step of eq. {7}-{8} at", EQ),
@@ -938,7 +1158,7 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "varying at {0.02} m/s^{3} its error stays below {2e-3} m/s^{2}",
         OBSERVER + "follows_a_slowly_varying_disturbance",
-        ("= the test's disturbance", None, Band("<= 2e-3", "np.max(np.abs(late[:, :2]))"), None),
+        (Band("= 0.02", "amp * w"), None, Band("<= 2e-3", "np.max(np.abs(late[:, :2]))"), None),
     ),
     name("J(psi) M_hRB^-{1} B_h", "a formula"),
     name("(cos {2}psi, sin {2}psi)", "a formula"),
@@ -954,7 +1174,11 @@ FIGURES: tuple[Figure, ...] = (
         ),
     ),
     name("The discs of eq. {14} and {16} are", EQ),
-    held("at most {7.6} % smaller in radius", CONTROLLER, "1 - cos(pi/8)"),
+    held(
+        "at most {7.6} % smaller in radius",
+        CONTROLLER,
+        (Band("= 7.6", "1.0 - math.cos(math.pi / mpc.polygon_sides)", PERCENT),),
+    ),
     name("over stages {1}..N-{1}", "a formula"),
     held(
         "penalised by {100} s + {100} s^{2}:",
@@ -999,7 +1223,7 @@ FIGURES: tuple[Figure, ...] = (
         " its load varied (the upload test requires under {10} s",
         "tests/integration/test_upload.py::"
         "test_10000_points_upload_in_a_few_seconds_and_arrive_exactly",
-        ("= the test's points", "= the test's points", UPLOAD, UPLOAD, UPLOAD),
+        (Band("= 10", "got['time_s'].shape[0]", 1e-3), None, UPLOAD, UPLOAD, UPLOAD),
     ),
     held(
         "(default {255}). With",
@@ -1015,20 +1239,20 @@ FIGURES: tuple[Figure, ...] = (
     name("the STA observer (eq. {7}-{9}) runs on", EQ),
     name("each update integrating eq. {7} with the forces", EQ),
     name("`compensation.actuation_latency_s` with eq. {6} under", EQ),
-    held("On time at {10} Hz they change nothing", NAV_SWEEP, "equal to 0.1 mm"),
+    held("On time at {10} Hz they change nothing", NAV_SWEEP, (CELL,)),
     held(
         "in the fault flight with {50} ms (+-{20} ms) of UDP delay each way",
         "tests/integration/test_faults.py::test_udp_delay_50_ms_each_way_stays_stable",
         "= the flight's delay_s=0.05, jitter_s=0.02",
     ),
-    held("applied one step ({100} ms) later", SCENARIO, "dt = 0.1 s"),
+    held("applied one step ({100} ms) later", SCENARIO, (Band("= 100", "s.dt_s", 1e3),)),
     held(
         "(defaults {500} ms and {5} periods; for the `dvl` preset {1000} ms).",
         CLAIMS + "test_navigation_facts",
         (
             Band("= 500", "EstimatorParams().max_age_ms"),
             Band("= 5", "SafetyConfig().stale_periods"),
-            "= SLOW_POSITION",
+            Band("= 1000", "SLOW_POSITION['estimator']['max_age_ms']"),
         ),
     ),
     held("the paper's circle, truth over [{30} s, {120} s]),", SCENARIO, WINDOW),
@@ -1043,10 +1267,14 @@ FIGURES: tuple[Figure, ...] = (
         "the 5 Hz flights",
     ),
     held(
-        "the `dvl` flights skip one tick in {1199}:",
+        "the `dvl` flights skip one tick in {1199} (printed by the test, which holds at least"
+        " {99} % of the ticks on time):",
         NAV_FLIGHTS + "test_dvl_preset_steps_every_100_ms",
-        ">= 99 % at 100 ms: up to 11 of 1199 ticks off, not 1 (the first steps follow the"
-        " arming overrides' phase); not yet one source with the test",
+        (
+            "printed by the test (its count of steps off 100 ms), not held: the test's bound is"
+            " the one after it",
+            Band(">= 99", "np.mean(periods_ms == 100.0)", PERCENT),
+        ),
     ),
     # Safety model
     held(
@@ -1057,7 +1285,7 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "forever at -{1})",
         AUTOPILOT + "test_override_time_minus_one_holds_forever_and_zero_disables",
-        "held for 600 s",
+        (Band("= 1", "RC_OVERRIDE_TIME=", scale=-1.0),),
     ),
     held("ends in neutral ({1500} us for", DAEMON, (NEUTRAL,)),
     held(
@@ -1086,12 +1314,12 @@ FIGURES: tuple[Figure, ...] = (
             *(Band("= 1", "g.error_limit_m"), Band("= 0.5", "g.error_limit_rad")),
         ),
     ),
-    held("(yaw inertia {0.13}x, mass {1.6}x, no added mass,", WORLDS, CONFIG),
+    held("(yaw inertia {0.13}x, mass {1.6}x, no added mass,", WORLDS, (LIGHT_YAW, LIGHT_MASS)),
     held(
         "it stopped the daemon within {10} s of the start",
         "tests/unit/test_guard.py::"
         "test_guard_fires_within_10_s_on_the_paper_file_in_a_world_light_in_yaw",
-        "fires at t <= 10 s",
+        (Band("<= 10", "hit[0]"),),
     ),
     held(
         "(`tests/integration/test_guard.py`, both worlds, limit {10} s).",
@@ -1101,17 +1329,17 @@ FIGURES: tuple[Figure, ...] = (
     held(
         "with {10} % loss each way",
         "tests/integration/test_faults.py::test_loss_10_percent_each_way_in_process",
-        "10 % each way",
+        (Band("= 10", "LOSS_EACH_WAY", PERCENT),),
     ),
     held(
         "and with {50} +- {20} ms delay (the in-process fault tests,",
         "tests/integration/test_faults.py::test_delay_50_ms_each_way_in_process",
-        "50 +- 20 ms each way",
+        (Band("= 50", "delay_s=", 1e3), Band("= 20", "jitter_s=", 1e3)),
     ),
     held(
         "corner at {0.5} m/s of current with mass and damping +-{30} % ({9} runs,",
         "tests/unit/test_guard.py::test_guard_is_silent_in_the_envelope_at_half_a_metre_per_second",
-        "0.5 m/s, 3 x 3 cases",
+        (Band("= 0.5", "current_speed_m_s="), "the test's parameters (+-30 %, 3 x 3 cases)", None),
     ),
     # Running on a vehicle
     held(
@@ -1196,7 +1424,7 @@ FIGURES: tuple[Figure, ...] = (
         "an autopilot rebooted {1} s after its boot",
         "tests/integration/test_power_on.py::"
         "test_autopilot_rebooted_1_s_after_boot_is_seen_and_set_up_again",
-        "rebooted 1 s after boot",
+        (Band("0.8-2.0", "uptimes[0]"),),
     ),
     # The SITL
     held(
@@ -1213,7 +1441,9 @@ FIGURES: tuple[Figure, ...] = (
         (Band("= 0.1", "load_sitl_config(None).clock.lockstep_step_s"),),
     ),
     held(
-        "runs the paper's {120} s scenario with a {10} Hz companion", SITL_BENCH, "= 120 s, 10 Hz"
+        "runs the paper's {120} s scenario with a {10} Hz companion",
+        SITL_BENCH,
+        (Band("= 120", "report['simulated_s']"), "the companion's rate (1200 overrides in 120 s)"),
     ),
     held("is {4} s (a real-time factor of {30})", SITL_BENCH, (SITL_WALL, SITL_FACTOR)),
     held(
@@ -1247,8 +1477,8 @@ FIGURES: tuple[Figure, ...] = (
         "the controller's curve between {1200} and {1800} us, within {0.17} N of it",
         WORLD_TESTS + "test_the_default_thrusters_are_the_controllers_curve_away_from_its_ends",
         (
-            "= the test's interval, where it asserts a difference under 1e-9 N",
-            "= the test's interval, where it asserts a difference under 1e-9 N",
+            Band("= 1200", "INNER_US[0]"),
+            Band("= 1800", "INNER_US[1]"),
             Band("< 0.2", "np.max(np.abs(diff))"),
         ),
     ),
