@@ -37,14 +37,9 @@ OSQP_ITERATIONS = {
     "paper's model": ((23, 27), (30, 40)),
     "BlueROV2 model": ((23, 27), (80, 90)),
     "recorded flight": ((28, 32), (180, 220)),
-    "foreign-world flight": ((23, 27), (290, 340)),
 }
-# Where a scenario's other counts differ from `_counts_hold`'s: the foreign-world flight's 600
-# steps, DAQP's longer active-set searches there (p99 measured 5.01) and OSQP's one
-# unsuccessful solve (its step 7, "solved inaccurate" at 4000 iterations).
-OTHER_COUNTS: dict[str, dict[str, int]] = {
-    "foreign-world flight": {"steps": 600, "daqp_p99": 6, "osqp_fallbacks": 1},
-}
+# The same on the foreign-world flight (`_foreign_counts_hold`).
+FOREIGN_OSQP_ITERATIONS = ((23, 27), (290, 340))
 
 
 def _bench(*args: str) -> dict[str, Any]:
@@ -77,32 +72,42 @@ def _each_scenario_met_the_targets(runs: list[dict[str, Any]]) -> None:
         assert any(met), (name, [_scenario(r, name)["solvers"]["daqp"] for r in runs])
 
 
-def _counts_hold(
-    s: dict[str, Any],
-    osqp_p50: tuple[int, int],
-    osqp_p99: tuple[int, int],
-    *,
-    steps: int = 1200,
-    daqp_p99: int = 5,
-    osqp_fallbacks: int = 0,
-) -> None:
-    """A scenario's deterministic figures: its steps, no DAQP fallback, DAQP's 1-2 active-set
-    changes (p99 <= 5; 6 on the foreign-world flight, measured 5.01), OSQP's iterations in
-    their bands and its unsuccessful solves (none; one on the foreign-world flight), and,
-    where Clarabel ran, every sampled QP's first input within 1e-6 N of Clarabel's for DAQP
-    (1e-2 N for OSQP, whose tolerance is 1e-5 and whose polish does not always succeed)."""
+def _counts_hold(s: dict[str, Any], osqp_p50: tuple[int, int], osqp_p99: tuple[int, int]) -> None:
+    """A scenario's deterministic figures: 1200 steps, no fallback, DAQP's 1-2 active-set
+    changes (p99 <= 5), OSQP's iterations in their bands, and, where Clarabel ran, every
+    sampled QP's first input within 1e-6 N of Clarabel's for DAQP (1e-2 N for OSQP, whose
+    tolerance is 1e-5 and whose polish does not always succeed)."""
     daqp, osqp = s["solvers"]["daqp"], s["solvers"]["osqp"]
-    assert s["steps"] == steps
-    assert daqp["fallback_steps"] == 0
-    assert osqp["fallback_steps"] == osqp_fallbacks
-    assert daqp["iterations_p50"] <= 2 and daqp["iterations_p99"] <= daqp_p99
+    assert s["steps"] == 1200
+    assert daqp["fallback_steps"] == osqp["fallback_steps"] == 0
+    assert daqp["iterations_p50"] <= 2 and daqp["iterations_p99"] <= 5
     assert osqp_p50[0] <= osqp["iterations_p50"] <= osqp_p50[1]
     assert osqp_p99[0] <= osqp["iterations_p99"] <= osqp_p99[1]
     if "first_input_vs_clarabel_max_n" in daqp:
-        assert daqp["qp_sample_size"] == osqp["qp_sample_size"] == steps // 20
+        assert daqp["qp_sample_size"] == osqp["qp_sample_size"] == 60
         assert daqp["clarabel_failures"] == 0
         assert daqp["first_input_vs_clarabel_max_n"] <= 1e-6
         assert osqp["first_input_vs_clarabel_max_n"] <= 1e-2
+
+
+def _foreign_counts_hold(flight: dict[str, Any]) -> None:
+    """The foreign-world flight's deterministic figures, as `_counts_hold` with what differs
+    there: 600 steps (a sample of 30 QPs), DAQP's longer active-set searches (p99 <= 6,
+    measured 5.01), OSQP's iterations in FOREIGN_OSQP_ITERATIONS and its one unsuccessful
+    solve (step 7, just after the start: "solved inaccurate" at its 4000 iterations, which
+    DAQP and Clarabel solve)."""
+    f_daqp, f_osqp = flight["solvers"]["daqp"], flight["solvers"]["osqp"]
+    (p50_low, p50_high), (p99_low, p99_high) = FOREIGN_OSQP_ITERATIONS
+    assert flight["steps"] == 600
+    assert f_daqp["fallback_steps"] == 0 and f_osqp["fallback_steps"] == 1
+    assert f_daqp["iterations_p50"] <= 2 and f_daqp["iterations_p99"] <= 6
+    assert p50_low <= f_osqp["iterations_p50"] <= p50_high
+    assert p99_low <= f_osqp["iterations_p99"] <= p99_high
+    if "first_input_vs_clarabel_max_n" in f_daqp:
+        assert f_daqp["qp_sample_size"] == f_osqp["qp_sample_size"] == 30
+        assert f_daqp["clarabel_failures"] == 0
+        assert f_daqp["first_input_vs_clarabel_max_n"] <= 1e-6
+        assert f_osqp["first_input_vs_clarabel_max_n"] <= 1e-2
 
 
 def _compensation_within_target(r: dict[str, Any]) -> bool:
@@ -124,7 +129,8 @@ def test_bench_meets_its_targets() -> None:
         runs.append(r)
         assert len(r["scenarios"]) == 4
         for name, (osqp_p50, osqp_p99) in OSQP_ITERATIONS.items():
-            _counts_hold(_scenario(r, name), osqp_p50, osqp_p99, **OTHER_COUNTS.get(name, {}))
+            _counts_hold(_scenario(r, name), osqp_p50, osqp_p99)
+        _foreign_counts_hold(_scenario(r, "foreign-world flight"))
         assert r["compensated"]["iterations_p50"] <= 2
         assert 40 <= r["slsqp"]["failures"] <= 46
         assert r["slsqp"]["rel_cost_vs_clarabel_max"] <= 1e-2
