@@ -240,6 +240,35 @@ class SafetyConfig:
 
 
 @dataclass(frozen=True)
+class MarginConfig:
+    """The loop's delay margin (`rov_companion.daemon.margin_watch`)."""
+
+    enabled: bool = True
+    """Compute the margin at start-up and at each start; off: not computed, never refused."""
+    on_outside: Literal["refuse", "warn"] = "refuse"
+    """A start whose loop is outside its delay margin: `refuse` it with the reason and the
+    settings that would keep it inside, or `warn` and fly."""
+    actuation_delay_s: float | None = None
+    """The actuation delay the margin assumes (override sent to thrust) [s]; null: the
+    compensation's actuation_latency_s."""
+    thruster_lag_s: float = 0.0
+    """The thrusters' first-order time constant the margin assumes [s]."""
+    recompute_threshold_s: float = 0.01
+    """At a start, recompute when the position's age moved by more than this [s]."""
+
+    def __post_init__(self) -> None:
+        d = self.actuation_delay_s
+        if d is not None and not 0.0 <= d <= 1.0:
+            raise ValueError("actuation_delay_s: must be in [0, 1] s")
+        if not 0.0 <= self.thruster_lag_s <= 1.0:
+            raise ValueError("thruster_lag_s: must be in [0, 1] s")
+        if not self.recompute_threshold_s > 0.0:
+            raise ValueError("recompute_threshold_s: must be > 0")
+        if self.on_outside not in ("refuse", "warn"):
+            raise ValueError("on_outside: must be 'refuse' or 'warn'")
+
+
+@dataclass(frozen=True)
 class ManualConfig:
     """Manual flight through the daemon (`rov_companion.daemon.manual`)."""
 
@@ -392,6 +421,9 @@ class ServiceConfig:
     """Manual flight from the pilot's sticks, and the pilot's takeover."""
     guard: GuardConfig = field(default_factory=GuardConfig)
     """The loop guard: stops a loop that is not tracking (rov_companion/control/guard.py)."""
+    margin: MarginConfig = field(default_factory=MarginConfig)
+    """The loop's delay margin: computed at start-up and at each start; a loop outside it is
+    refused."""
     identify: IdentifyConfig = field(default_factory=IdentifyConfig)
     """The identification programme and fit (`rov-companion identify`)."""
     estimator: EstimatorParams = field(default_factory=EstimatorParams)

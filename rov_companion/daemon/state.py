@@ -19,6 +19,7 @@ from rov_companion.control.guard import LoopGuard
 from rov_companion.control.model import HorizontalModel
 from rov_companion.daemon import identify_mode
 from rov_companion.daemon.config import ServiceConfig
+from rov_companion.daemon.margin_watch import MarginWatch
 from rov_companion.daemon.outputs import (
     CoreOutput,
     Destination,
@@ -114,6 +115,10 @@ class CoreState:
         )
         self.estimator = StateEstimator(c.estimator)
         self.compensator = make_compensator(c, self.controller)
+        # The loop's delay margin (computed here, off the control step) and the position's
+        # age on the vehicle's clock, newest attitude minus newest position [s].
+        self.margin = MarginWatch(c)
+        self.position_age_s = 0.0
         self.session = VehicleSession(_session_config(c))
         self.now_s = 0.0
         self.trajectory: Trajectory | None = trajectory

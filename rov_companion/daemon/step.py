@@ -63,6 +63,9 @@ class ControlLoop:
             return
         s.compensator.observe(sample)
         self._last_pos_ms = sample.time_boot_ms
+        if self._last_att_ms is not None:
+            # The age on arrival (the source's latency), for the loop's margin.
+            s.position_age_s = max(0, self._last_att_ms - sample.time_boot_ms) * 1e-3
         self._cadence.position(sample.time_boot_ms, self._last_att_ms)
         if s.link_return is not None:
             # Fresh since the loss, without a gap as long as half the stale limit.

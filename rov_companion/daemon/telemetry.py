@@ -70,6 +70,8 @@ class Telemetry:
         values["rx_errors"] = float(st.rx_errors)
         values["refused"] = float(st.refusals.total)
         values["pilot"] = 1.0 if self._pilot_seen() else 0.0
+        values["margin_ms"] = st.margin.margin_ms
+        values["loop_dly"] = st.margin.delay_ms
         s = st.last_step
         if s is not None:
             e = s.step.error
@@ -113,6 +115,8 @@ class Telemetry:
             f"armed={'yes' if s.session.armed else 'no'}",
             f"pilot={'seen' if self._pilot_seen() else 'none'}",
         ]
+        if s.margin.result is not None:
+            parts.append(f"margin={s.margin.margin_ms:.0f}ms@{s.margin.delay_ms:.0f}ms")
         if s.session.refusal:
             parts.append(f"refused={s.session.refusal}")
         if s.stop_reason:

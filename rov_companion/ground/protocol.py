@@ -57,6 +57,8 @@ TELEMETRY_NAMES = (
     "fails",  # consecutive solver fallbacks
     "fallbacks",  # solver fallbacks since start
     "state_age",  # age of the position sample at the last step [ms]
+    "margin_ms",  # delay the loop still takes before it goes unstable [ms] (-1: not computed)
+    "loop_dly",  # total loop delay the margin was computed for [ms] (-1: not computed)
     "hb_age",  # seconds since the autopilot's last heartbeat
     "rejects",  # state samples rejected since start
     "rx_errors",  # undecodable bytes on the links since start

@@ -1,0 +1,105 @@
+"""The loop's delay margin as the daemon keeps it (`rov_companion.control.margin`).
+
+Computed when the daemon starts (with the configured delays) and again at a start command
+when the position's age then differs from the one computed by more than
+`margin.recompute_threshold_s`; never in the control step (a computation takes tens to
+hundreds of milliseconds). A loop outside its margin is refused before it is flown (or, with
+`margin.on_outside: warn`, flown with a warning), with the settings that would keep it
+inside: the DOBMPC's finite-difference observer loop cannot be slowed by the MPC's weights
+(`control.margin`), so the remedies are the delay compensation or the MPC baseline.
+"""
+
+from __future__ import annotations
+
+from rov_companion.control.estimator import EstimatorParams
+from rov_companion.control.margin import LoopDelays, MarginResult, loop_margin
+from rov_companion.control.model import HorizontalModel
+from rov_companion.daemon.config import ServiceConfig
+
+# The daemon looks for the margin up to this much more delay [s] (the cost grows with it).
+DAEMON_MAX_ADDED_S = 0.5
+
+
+def margin_for(config: ServiceConfig, position_age_s: float) -> MarginResult | None:
+    """The margin of the configured loop with the position `position_age_s` old (None for
+    the PID controller or with `margin.enabled` off)."""
+    if not config.margin.enabled or config.loop.controller == "pid":
+        return None
+    return _margin(config, config.loop.controller == "dobmpc", _compensated(config),
+                   position_age_s)  # fmt: skip
+
+
+def _compensated(config: ServiceConfig) -> bool:
+    c = config.compensation
+    return c.pairing and c.prediction
+
+
+def _margin(config: ServiceConfig, observer: bool, compensated: bool,
+            position_age_s: float) -> MarginResult:  # fmt: skip
+    cp = config.vehicle.controller
+    m = config.margin
+    actuation = m.actuation_delay_s
+    if actuation is None:
+        actuation = config.compensation.actuation_latency_s
+    delays = LoopDelays(
+        measurement_s=(position_age_s, position_age_s, 0.0),
+        actuation_s=actuation,
+        thruster_lag_s=m.thruster_lag_s,
+        compensated_s=config.compensation.actuation_latency_s if compensated else None,
+    )
+    estimator: EstimatorParams = config.estimator
+    return loop_margin(HorizontalModel(cp.rigid_body, cp.geometry), cp.mpc, estimator, delays,
+                       observer=observer, max_added_s=DAEMON_MAX_ADDED_S)  # fmt: skip
+
+
+def remedies(config: ServiceConfig, position_age_s: float) -> str:
+    """What would keep the loop inside its margin at this delay, as a sentence ("" if none)."""
+    found = []
+    if config.loop.controller == "dobmpc" and not _compensated(config):
+        r = _margin(config, True, True, position_age_s)
+        if r.stable:
+            ms = r.margin_s * 1e3
+            found.append(f"compensation.pairing and prediction on (margin {ms:.0f} ms)")
+    if config.loop.controller != "mpc":
+        r = _margin(config, False, False, position_age_s)
+        if r.stable:
+            found.append(f"loop.controller mpc (margin {r.margin_s * 1e3:.0f} ms)")
+    return "; ".join(found)
+
+
+class MarginWatch:
+    """The margin computed last, for which position age, and the start's verdict."""
+
+    def __init__(self, config: ServiceConfig) -> None:
+        self.config = config
+        self.position_age_s = 0.0
+        self.result = margin_for(config, 0.0)
+
+    def update(self, position_age_s: float) -> MarginResult | None:
+        """Recompute when the position's age moved by more than the threshold."""
+        threshold = self.config.margin.recompute_threshold_s
+        if abs(position_age_s - self.position_age_s) > threshold:
+            self.position_age_s = position_age_s
+            self.result = margin_for(self.config, position_age_s)
+        return self.result
+
+    def refusal(self, position_age_s: float) -> str:
+        """Why the loop must not be flown at this delay ("" when it may)."""
+        result = self.update(position_age_s)
+        if result is None or result.stable:
+            return ""
+        fix = remedies(self.config, position_age_s)
+        return f"loop outside its delay margin: {result.text()}" + (f"; try {fix}" if fix else "")
+
+    @property
+    def margin_ms(self) -> float:
+        """The added delay the loop takes [ms] (-1: not computed)."""
+        return -1.0 if self.result is None else self.result.margin_s * 1e3
+
+    @property
+    def delay_ms(self) -> float:
+        """The total delay the margin was computed for [ms] (-1: not computed)."""
+        return -1.0 if self.result is None else self.result.binding.total_delay_s * 1e3
+
+    def text(self) -> str:
+        return "not computed" if self.result is None else self.result.text()
