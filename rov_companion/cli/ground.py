@@ -24,6 +24,8 @@ from rov_companion.cli.common import (
 
 if TYPE_CHECKING:
     from rov_companion.cli.common import Subparsers
+    from rov_companion.daemon.config import ServiceConfig
+    from rov_companion.ground import check
 
 
 def add_status(sub: Subparsers) -> Handler:
@@ -274,6 +276,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
         ),
     )
     items = check.evaluate(obs, expected)
+    items.append(_margin_item(config, obs))
     if args.json:
         print(json.dumps(check.as_json(items, args.connect), indent=2))
     else:
@@ -283,6 +286,20 @@ def _cmd_check(args: argparse.Namespace) -> int:
         )
         print(check.format_text(items, header))
     return check.exit_code(items)
+
+
+def _margin_item(config: ServiceConfig, obs: check.Observation) -> check.Item:
+    """The loop margin at the position age the check saw (0 when it saw none)."""
+    from rov_companion.daemon.margin_watch import margin_for, remedies
+
+    age_s = (obs.position_age_ms or 0.0) * 1e-3
+    seen = "seen" if obs.position_age_ms is not None else "none seen: 0 assumed"
+    result = margin_for(config, age_s)
+    if result is None:
+        return check.margin_item(None, "not computed (margin.enabled off, or the pid controller)")
+    text = f"{result.text()}; position age {age_s * 1e3:.0f} ms ({seen})"
+    fix = remedies(config, age_s) if not result.stable else ""
+    return check.margin_item(result.stable, text, f"try {fix}" if fix else "")
 
 
 def add_identify(sub: Subparsers) -> Handler:

@@ -17,6 +17,8 @@ nothing: no parameter writes, no arming, no overrides, no rate requests) into an
     signing          MAVLink 2 signing on the autopilot link, against the configuration
     pilot input      the sticks in RC_CHANNELS (channels 4-6): a joystick that can take over
     daemon           the daemon's mode, from its HEARTBEAT on this link, if it is heard
+    loop margin      the delay the configured loop still takes at the position age seen
+                     (`margin_item`, computed by the caller: this module does no control math)
 
 FAIL is what makes the daemon refuse, or its overrides go nowhere; WARN is what it works
 around (it asks for the rates and waits for a position) or a risk to know of; pilot input and
@@ -125,6 +127,8 @@ class Observation:
     frames_refused: int = 0  # refused by the signing checks (wrong key, replay)
     pilot_rc_us: tuple[int, int, int] | None = None  # last RC_CHANNELS ch 4, 5, 6 [us]
     daemon_mode: int | None = None  # the daemon's HEARTBEAT custom_mode, if heard
+    # Median age of LOCAL_POSITION_NED on arrival against the newest ATTITUDE [ms].
+    position_age_ms: float | None = None
 
 
 def expectations(config: ServiceConfig) -> Expectations:
@@ -175,6 +179,17 @@ def evaluate(obs: Observation, exp: Expectations) -> list[Item]:
         _daemon(obs.daemon_mode),
     ]
     return items
+
+
+def margin_item(stable: bool | None, text: str, remedy: str = "") -> Item:
+    """The loop's delay margin (`rov_companion.control.margin`), computed by the caller for
+    the configured loop at the position age seen (`Observation.position_age_ms`): FAIL when
+    the loop is outside it (the daemon refuses a start), OK with the margin otherwise."""
+    if stable is None:
+        return Item("loop margin", Level.OK, text)
+    if not stable:
+        return Item("loop margin", Level.FAIL, text, remedy or "shorten the delays")
+    return Item("loop margin", Level.OK, text)
 
 
 def _pilot(rc_us: tuple[int, int, int] | None) -> Item:

@@ -11,6 +11,7 @@ at the rates the autopilot sends now. The verdicts are `rov_companion.ground.che
 from __future__ import annotations
 
 import asyncio
+import statistics
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -40,6 +41,8 @@ class _Seen:
     verified: int = 0
     pilot_rc_us: tuple[int, int, int] | None = None
     daemon_mode: int | None = None
+    attitude_ms: int | None = None  # the newest ATTITUDE's time_boot_ms
+    position_ages_ms: list[int] = field(default_factory=list)
 
 
 def _stream(arrivals_s: list[float], since_s: float, end_s: float) -> Stream:
@@ -105,6 +108,12 @@ async def observe(
             seen.version = int(m.flight_sw_version)
         elif kind == "RC_CHANNELS":
             seen.pilot_rc_us = (int(m.chan4_raw), int(m.chan5_raw), int(m.chan6_raw))
+        elif kind == "ATTITUDE":
+            seen.attitude_ms = int(m.time_boot_ms)
+        elif kind == "LOCAL_POSITION_NED" and seen.attitude_ms is not None:
+            # On arrival, against the newest attitude (stamped with the present, as the daemon
+            # takes it): the position source's latency.
+            seen.position_ages_ms.append(max(0, seen.attitude_ms - int(m.time_boot_ms)))
 
     signing = None if signing_key is None else LinkSigning(signing_key, 0, require_signed=False)
     codec = MavlinkCodec(*source, signing=signing)
@@ -150,4 +159,7 @@ async def observe(
         frames_refused=codec.refused,
         pilot_rc_us=seen.pilot_rc_us,
         daemon_mode=seen.daemon_mode,
+        position_age_ms=(
+            float(statistics.median(seen.position_ages_ms)) if seen.position_ages_ms else None
+        ),
     )
