@@ -264,7 +264,8 @@ class AxisLoop:
         # Yaw: the paired observer reads the attitude at the position's instant.
         lag_obs = max(0.0, delays.measurement_s[0] - tau_meas) if not self.position_axis else 0.0
         n_obs = math.floor(lag_obs / dt + 1e-12)
-        L = max(m + 1, (math.ceil(tau_hat / dt) + 2) if comp else 1)
+        # The history reaches back over the prediction and the paired observer's window.
+        L = max(m + 1, (math.ceil((tau_hat + lag_obs) / dt) + 2) if comp else 1)
         n_v = n_obs + 2 if comp and not self.position_axis else 0
         # State: plant | u_(k-1..k-L) | main filter (p, v) | horizon filter (p, v) | raw v history
         i_u, i_f = n_p, n_p + L

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -119,3 +120,17 @@ def test_paper_loop_margins_and_the_compensation() -> None:
     assert mpc.margin_s > 3 * dob.margin_s
     assert dob.cross_coupling < 0.01
     assert "ms" in compensated.text()
+
+
+@pytest.mark.parametrize("age_s", [0.05, 0.15, 0.2, 0.35])
+def test_compensation_told_the_exact_delay_keeps_the_own_model_loop_stable(age_s: float) -> None:
+    """Plant = the controller's model and the compensation knows every delay: the paired
+    observer's D_hat is identically 0 and the prediction exact, so the loop stays stable at
+    any position age, where the uncompensated one is unstable beyond ~66 ms."""
+    model = HorizontalModel(RigidBodyParams(), ThrusterGeometry())
+    delays = LoopDelays((age_s, age_s, 0.0), 0.05, compensated_s=0.05)
+    result = loop_margin(model, MpcParams(), EstimatorParams(), delays, max_added_s=0.02)
+    assert result.stable, result.text()
+    bare = loop_margin(model, MpcParams(), EstimatorParams(), replace(delays, compensated_s=None),
+                       max_added_s=0.02)  # fmt: skip
+    assert not bare.stable
