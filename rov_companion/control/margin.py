@@ -40,6 +40,7 @@ throughout, found on a grid of `GRID_STEP_S` and refined by bisection.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 from typing import Literal
@@ -185,15 +186,39 @@ def unconstrained_gain(model: HorizontalModel, mpc: MpcParams, yaw_rad: float = 
     return result
 
 
-def kalman_gain(dt_s: float, pos_std: float, vel_std: float, accel_std: float) -> FloatArray:
-    """Steady-state gain (2x2) of the estimator's constant-velocity filter on one axis,
-    measuring position and velocity once per `dt_s` (`control.estimator`)."""
+@functools.lru_cache(maxsize=16)
+def _kalman_gain(
+    dt_s: float, pos_std: float, vel_std: float, accel_std: float
+) -> tuple[float, float, float, float]:
     F = np.array([[1.0, dt_s], [0.0, 1.0]])
     q = accel_std**2
     Q = q * np.array([[dt_s**3 / 3.0, dt_s**2 / 2.0], [dt_s**2 / 2.0, dt_s]])
     R = np.diag([pos_std**2, vel_std**2])
     P_prior = scipy.linalg.solve_discrete_are(F.T, np.eye(2), Q, R)
-    result: FloatArray = P_prior @ np.linalg.inv(P_prior + R)
+    K = P_prior @ np.linalg.inv(P_prior + R)
+    return float(K[0, 0]), float(K[0, 1]), float(K[1, 0]), float(K[1, 1])
+
+
+def kalman_gain(dt_s: float, pos_std: float, vel_std: float, accel_std: float) -> FloatArray:
+    """Steady-state gain (2x2) of the estimator's constant-velocity filter on one axis,
+    measuring position and velocity once per `dt_s` (`control.estimator`); kept per set of
+    noise figures (the Riccati solve costs more than the rest of a margin)."""
+    return np.array(_kalman_gain(dt_s, pos_std, vel_std, accel_std)).reshape(2, 2)
+
+
+def expm_small(M: FloatArray) -> FloatArray:
+    """e^M of a small matrix: scaling and squaring with a 16-term Taylor series (to ~1e-15
+    relative; scipy's expm costs ~1 ms a call in this size, most of a margin's time)."""
+    norm = float(np.max(np.sum(np.abs(M), axis=1)))
+    squarings = max(0, math.ceil(math.log2(norm / 0.25))) if norm > 0.25 else 0
+    A = M / (2.0**squarings)
+    term = np.eye(M.shape[0])
+    result = term.copy()
+    for k in range(1, 17):
+        term = term @ A / k
+        result = result + term
+    for _ in range(squarings):
+        result = result @ result
     return result
 
 
@@ -229,7 +254,7 @@ def _plant_discrete(
     def flow(h: float) -> tuple[FloatArray, FloatArray]:
         M = np.zeros((n + 1, n + 1))
         M[:n, :n], M[:n, n:] = Ac, Bc
-        E = scipy.linalg.expm(M * h)
+        E = expm_small(M * h)
         return E[:n, :n], E[:n, n:]
 
     Phi, _ = flow(dt_s)

@@ -8,12 +8,15 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+import scipy.linalg
 
 from rov_companion.control.estimator import EstimatorParams
 from rov_companion.control.margin import (
     AxisLoop,
     AxisPlant,
     LoopDelays,
+    expm_small,
+    kalman_gain,
     loop_margin,
     unconstrained_gain,
 )
@@ -134,3 +137,27 @@ def test_compensation_told_the_exact_delay_keeps_the_own_model_loop_stable(age_s
     bare = loop_margin(model, MpcParams(), EstimatorParams(), replace(delays, compensated_s=None),
                        max_added_s=0.02)  # fmt: skip
     assert not bare.stable
+
+
+def test_expm_small_is_scipys() -> None:
+    rng = np.random.default_rng(5)
+    for scale in (0.01, 1.0, 20.0):
+        M = rng.normal(0.0, scale, (4, 4))
+        np.testing.assert_allclose(expm_small(M), scipy.linalg.expm(M), rtol=1e-11, atol=1e-13)
+
+
+def test_kalman_gain_is_the_estimators_filter_after_it_settles() -> None:
+    """The steady-state gain against filterpy's recursion (the estimator's filter) run long."""
+    from filterpy.kalman import KalmanFilter
+
+    dt, est = 0.1, EstimatorParams()
+    kf = KalmanFilter(dim_x=2, dim_z=2)
+    kf.F = np.array([[1.0, dt], [0.0, 1.0]])
+    q = est.accel_std_m_s2**2
+    kf.Q = q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
+    kf.H, kf.R = np.eye(2), np.diag([est.pos_std_m**2, est.vel_std_m_s**2])
+    for _ in range(500):
+        kf.predict()
+        kf.update(np.zeros((2, 1)))
+    got = kalman_gain(dt, est.pos_std_m, est.vel_std_m_s, est.accel_std_m_s2)
+    np.testing.assert_allclose(got, kf.K, atol=1e-9)
