@@ -14,7 +14,7 @@ an unstable one's by tens: the STA's and the thrust limits' saturation then boun
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -24,6 +24,7 @@ from rov_companion.control.model import HorizontalModel
 from rov_companion.lab.in_process import run_in_process
 from rov_companion.lab.scenario import Scenario
 from rov_companion.lab.sweep.navigation import compensation_params, navigation_config
+from sitl.dynamics import TruthParams
 
 WINDOW_S = (30.0, 60.0)
 UNSTABLE_RATIO = 5.0
@@ -33,11 +34,14 @@ UNSTABLE_RATIO = 5.0
 class Case:
     controller: str  # dobmpc | mpc
     compensation: int  # 0 none, 3 pairing and prediction (`lab.sweep.navigation`)
+    thruster_lag_s: float = 0.0  # the world's thrusters' time constant
 
 
 def scenario(case: Case, latency_s: float) -> Scenario:
     """The paper's circle, 60 s, positions at 10 Hz `latency_s` late, attitude on time."""
+    truth = replace(TruthParams(), thruster_time_constant_s=case.thruster_lag_s)
     return Scenario(
+        truth=truth,
         duration_s=WINDOW_S[1],
         steady_window_s=WINDOW_S,
         navigation=navigation_config(10.0, latency_s),
@@ -54,7 +58,9 @@ def predicted_s(case: Case, own_model: bool = False) -> float:
         [t.mass_kg - t.X_udot, t.mass_kg - t.Y_vdot, t.inertia_z_kg_m2 - t.N_rdot]
     )
     plants = None if own_model else axis_plants(model, truth_mass, -np.array([t.X_u, t.Y_v, t.N_r]))
-    delays = LoopDelays(compensated_s=0.0 if case.compensation else None)
+    delays = LoopDelays(
+        thruster_lag_s=case.thruster_lag_s, compensated_s=0.0 if case.compensation else None
+    )
     observer = case.controller == "dobmpc"
     result = loop_margin(model, c.mpc, EstimatorParams(), delays, observer=observer,
                          plants=plants, vary="position")  # fmt: skip
@@ -76,10 +82,13 @@ def position_rms_m(case: Case, latency_s: float) -> float:
 
 
 def main() -> int:
-    for case in (Case("dobmpc", 0), Case("mpc", 0), Case("dobmpc", 3)):
+    cases = (Case("dobmpc", 0), Case("mpc", 0), Case("dobmpc", 3), Case("dobmpc", 0, 0.05),
+             Case("mpc", 0, 0.05))  # fmt: skip
+    for case in cases:
         base, base_df = flown(case, 0.0)
         p, own = predicted_s(case), predicted_s(case, own_model=True)
-        print(f"{case.controller} compensation {case.compensation}: predicted {p * 1e3:.0f} ms "
+        print(f"{case.controller} compensation {case.compensation} thruster lag "
+              f"{case.thruster_lag_s * 1e3:.0f} ms: predicted {p * 1e3:.0f} ms "
               f"(own model {own * 1e3:.0f} ms); at 0: RMS {base * 1e3:.2f} mm, "
               f"force step {base_df:.3f} N")  # fmt: skip
         for d in (-0.04, -0.02, -0.01, 0.0, 0.01, 0.02, 0.04, 0.06, 0.08, 0.1):

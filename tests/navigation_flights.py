@@ -50,15 +50,24 @@ DVL_NOISY = ("--navigation", "dvl", "--noise-pos-m", "0.01")
 # (estimator.max_age_ms, safety.stale_periods). The stale limit also runs on the wall clock,
 # and a lockstep flight on a loaded machine runs slower than real time: 3 s here.
 SLOW_POSITION: dict[str, Any] = {"safety": {"stale_periods": 30}, "estimator": {"max_age_ms": 1000}}
+# The daemon refuses to start a loop outside its delay margin (`rov_companion.daemon.margin_watch`):
+# the uncompensated DOBMPC with a 150 ms late position is; these rows fly it to show why.
+FLY_ANYWAY: dict[str, Any] = {"margin": {"on_outside": "warn"}}
 CASES = (
     Case("on time, 10 Hz", "dobmpc", (), COMPENSATION),
     Case("150 ms late, 10 Hz", "dobmpc", LATE_10HZ, COMPENSATION),
-    Case("150 ms late, 10 Hz, no compensation", "dobmpc", LATE_10HZ, NO_COMPENSATION),
+    Case("150 ms late, 10 Hz, no compensation", "dobmpc", LATE_10HZ, NO_COMPENSATION, FLY_ANYWAY),
     # One time-out was seen once in the 5 Hz DOBMPC flight beside stress-ng --cpu 2 (0 in the
     # other runs): a state the daemon left unanswered, or a reply later than 1 s; not yet
     # told apart (the run's folder was lost). One is allowed until it is.
     Case("150 ms late, 5 Hz, 1 cm", "dobmpc", LATE_5HZ_NOISY, COMPENSATION, None, 1),
-    Case("150 ms late, 5 Hz, 1 cm, no compensation", "dobmpc", LATE_5HZ_NOISY, NO_COMPENSATION),
+    Case(
+        "150 ms late, 5 Hz, 1 cm, no compensation",
+        "dobmpc",
+        LATE_5HZ_NOISY,
+        NO_COMPENSATION,
+        FLY_ANYWAY,
+    ),
     Case("150 ms late, 5 Hz, 1 cm", "mpc", LATE_5HZ_NOISY, NO_COMPENSATION, None, 1),
     Case("150 ms late, 5 Hz, 1 cm, prediction", "mpc", LATE_5HZ_NOISY, COMPENSATION),
     # Two states of the dvl flight go unanswered (the same two, 37.4 s and 37.8 s after

@@ -1,5 +1,6 @@
 """The predicted delay margin against flown ones (`tests.margin_flights`): in-process flights
-of the paper's circle with the SITL's truth plant and navigation model, the position late by
+of the paper's circle with the SITL's truth plant (its thrusters without and with a 50 ms
+first-order lag) and navigation model, the position late by
 the predicted critical latency minus and plus a band. Stable below: the commanded force
 changes step to step by well under a newton (RMS); unstable above: by newtons (a limit
 cycle, bounded by the STA's and the thrust limits' saturation)."""
@@ -17,8 +18,13 @@ OSCILLATING_N = 2.0
 @pytest.mark.slow
 @pytest.mark.parametrize(
     ("case", "band_s"),
-    [(Case("dobmpc", 0), 0.015), (Case("mpc", 0), 0.02)],
-    ids=["dobmpc", "mpc"],
+    [
+        (Case("dobmpc", 0), 0.015),
+        (Case("mpc", 0), 0.02),
+        (Case("dobmpc", 0, thruster_lag_s=0.05), 0.015),
+        (Case("mpc", 0, thruster_lag_s=0.05), 0.015),
+    ],
+    ids=["dobmpc", "mpc", "dobmpc-lag-50ms", "mpc-lag-50ms"],
 )
 def test_the_loop_goes_unstable_within_the_band_of_the_predicted_latency(
     case: Case, band_s: float
