@@ -25,7 +25,7 @@ from rov_companion.cli.common import (
 if TYPE_CHECKING:
     from rov_companion.cli.common import Subparsers
     from rov_companion.daemon.config import ServiceConfig
-    from rov_companion.ground import check
+    from rov_companion.ground.check import Item, Observation
 
 
 def add_status(sub: Subparsers) -> Handler:
@@ -276,7 +276,8 @@ def _cmd_check(args: argparse.Namespace) -> int:
         ),
     )
     items = check.evaluate(obs, expected)
-    items.append(_margin_item(config, obs))
+    if obs.heartbeat is not None:
+        items.append(_margin_item(config, obs))
     if args.json:
         print(json.dumps(check.as_json(items, args.connect), indent=2))
     else:
@@ -288,9 +289,10 @@ def _cmd_check(args: argparse.Namespace) -> int:
     return check.exit_code(items)
 
 
-def _margin_item(config: ServiceConfig, obs: check.Observation) -> check.Item:
+def _margin_item(config: ServiceConfig, obs: Observation) -> Item:
     """The loop margin at the position age the check saw (0 when it saw none)."""
     from rov_companion.daemon.margin_watch import margin_for, remedies
+    from rov_companion.ground import check
 
     age_s = (obs.position_age_ms or 0.0) * 1e-3
     seen = "seen" if obs.position_age_ms is not None else "none seen: 0 assumed"

@@ -148,8 +148,8 @@ class MarginResult:
         how = "compensated" if self.compensated else "uncompensated"
         if not b.stable:
             return (
-                f"unstable now: {b.axis} loop (spectral radius {b.spectral_radius:.3f}) at "
-                f"{b.total_delay_s * 1e3:.0f} ms total delay ({how})"
+                f"unstable now: {b.axis} loop (radius {b.spectral_radius:.2f}) at "
+                f"{b.total_delay_s * 1e3:.0f} ms delay ({how})"
             )
         more = "+" if b.margin_s >= MAX_ADDED_DELAY_S else ""
         return (

@@ -59,12 +59,12 @@ def remedies(config: ServiceConfig, position_age_s: float) -> str:
         r = _margin(config, True, True, position_age_s)
         if r.stable:
             ms = r.margin_s * 1e3
-            found.append(f"compensation.pairing and prediction on (margin {ms:.0f} ms)")
+            found.append(f"compensation pairing+prediction ({ms:.0f} ms margin)")
     if config.loop.controller != "mpc":
         r = _margin(config, False, False, position_age_s)
         if r.stable:
-            found.append(f"loop.controller mpc (margin {r.margin_s * 1e3:.0f} ms)")
-    return "; ".join(found)
+            found.append(f"controller mpc ({r.margin_s * 1e3:.0f} ms margin)")
+    return " or ".join(found)
 
 
 class MarginWatch:
@@ -89,7 +89,7 @@ class MarginWatch:
         if result is None or result.stable:
             return ""
         fix = remedies(self.config, position_age_s)
-        return f"loop outside its delay margin: {result.text()}" + (f"; try {fix}" if fix else "")
+        return f"outside the delay margin: {result.text()}" + (f"; try {fix}" if fix else "")
 
     @property
     def margin_ms(self) -> float:

@@ -41,6 +41,7 @@ class ControlLoop:
         self._last_pos_ms: int | None = None
         self._last_att_ms: int | None = None
         self._cadence = PositionCadence(self._period_ms)
+        self._last_att_rx_s = 0.0
 
     def forget_clock(self) -> None:
         """A new autopilot clock (a reboot): forget the old one's samples."""
@@ -64,8 +65,11 @@ class ControlLoop:
         s.compensator.observe(sample)
         self._last_pos_ms = sample.time_boot_ms
         if self._last_att_ms is not None:
-            # The age on arrival (the source's latency), for the loop's margin.
-            s.position_age_s = max(0, self._last_att_ms - sample.time_boot_ms) * 1e-3
+            # The position's age on arrival: the vehicle's present is the newest attitude's
+            # stamp plus the time since it came (at most a period), for the loop's margin.
+            since_ms = min(max(0.0, (now_s - self._last_att_rx_s) * 1e3), self._period_ms)
+            present_ms = self._last_att_ms + since_ms
+            s.position_age_s = max(0.0, present_ms - sample.time_boot_ms) * 1e-3
         self._cadence.position(sample.time_boot_ms, self._last_att_ms)
         if s.link_return is not None:
             # Fresh since the loss, without a gap as long as half the stale limit.
@@ -94,6 +98,7 @@ class ControlLoop:
             return
         s.compensator.observe(sample)
         self._last_att_ms = sample.time_boot_ms
+        self._last_att_rx_s = now_s
         if s.start_deadline_s is not None and not s.active:
             self._maybe_step(rx_ns, out)
             return

@@ -127,7 +127,8 @@ class Observation:
     frames_refused: int = 0  # refused by the signing checks (wrong key, replay)
     pilot_rc_us: tuple[int, int, int] | None = None  # last RC_CHANNELS ch 4, 5, 6 [us]
     daemon_mode: int | None = None  # the daemon's HEARTBEAT custom_mode, if heard
-    # Median age of LOCAL_POSITION_NED on arrival against the newest ATTITUDE [ms].
+    # Median age of LOCAL_POSITION_NED on arrival (the newest ATTITUDE's stamp plus the time
+    # since it came) [ms].
     position_age_ms: float | None = None
 
 

@@ -41,8 +41,8 @@ class _Seen:
     verified: int = 0
     pilot_rc_us: tuple[int, int, int] | None = None
     daemon_mode: int | None = None
-    attitude_ms: int | None = None  # the newest ATTITUDE's time_boot_ms
-    position_ages_ms: list[int] = field(default_factory=list)
+    attitude: tuple[int, float] | None = None  # the newest ATTITUDE: time_boot_ms, arrival [s]
+    position_ages_ms: list[float] = field(default_factory=list)
 
 
 def _stream(arrivals_s: list[float], since_s: float, end_s: float) -> Stream:
@@ -109,11 +109,13 @@ async def observe(
         elif kind == "RC_CHANNELS":
             seen.pilot_rc_us = (int(m.chan4_raw), int(m.chan5_raw), int(m.chan6_raw))
         elif kind == "ATTITUDE":
-            seen.attitude_ms = int(m.time_boot_ms)
-        elif kind == "LOCAL_POSITION_NED" and seen.attitude_ms is not None:
-            # On arrival, against the newest attitude (stamped with the present, as the daemon
-            # takes it): the position source's latency.
-            seen.position_ages_ms.append(max(0, seen.attitude_ms - int(m.time_boot_ms)))
+            seen.attitude = (int(m.time_boot_ms), clock())
+        elif kind == "LOCAL_POSITION_NED" and seen.attitude is not None:
+            # On arrival, as the daemon takes it: the present is the newest attitude's stamp
+            # plus the time since it came (at most 0.1 s, the period it is asked for at).
+            stamp_ms, rx_s = seen.attitude
+            present_ms = stamp_ms + min(max(0.0, clock() - rx_s), 0.1) * 1e3
+            seen.position_ages_ms.append(max(0.0, present_ms - int(m.time_boot_ms)))
 
     signing = None if signing_key is None else LinkSigning(signing_key, 0, require_signed=False)
     codec = MavlinkCodec(*source, signing=signing)

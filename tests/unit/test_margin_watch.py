@@ -26,8 +26,8 @@ def test_a_late_position_without_compensation_is_refused_with_the_remedy() -> No
     loop = late_loop()
     result, texts = loop.command(CMD_START)
     assert result == mav.MAV_RESULT_DENIED
-    assert len(texts) == 1 and "loop outside its delay margin: unstable now" in texts[0], texts
-    assert "compensation.pairing and prediction on" in texts[0]
+    assert len(texts) == 1 and "outside the delay margin: unstable now" in texts[0], texts
+    assert "compensation pairing+prediction" in texts[0]
     loop.run(1.0)
     assert loop.core.mode is Mode.IDLE and loop.overrides() == []
     assert abs(loop.core.telemetry_values(loop.now_s)["loop_dly"] - LATE_MS) <= 1.0
@@ -45,7 +45,7 @@ def test_warn_flies_and_says_why() -> None:
     mark = len(loop.to_ground)
     assert loop.command(CMD_START)[0] == mav.MAV_RESULT_ACCEPTED
     said = status_texts([m for _, m in loop.to_ground[mark:]])
-    assert any(t.startswith("loop outside its delay margin") for t in said), said
+    assert any(t.startswith("outside the delay margin") for t in said), said
 
 
 def test_an_actuation_delay_beyond_the_margin_is_refused_on_time_navigation() -> None:
@@ -53,7 +53,7 @@ def test_an_actuation_delay_beyond_the_margin_is_refused_on_time_navigation() ->
     loop.position_lag_ms = 0
     loop.run(0.5)
     result, texts = loop.command(CMD_START)
-    assert result == mav.MAV_RESULT_DENIED and "100 ms total delay" in texts[0], texts
+    assert result == mav.MAV_RESULT_DENIED and "100 ms delay" in texts[0], texts
 
 
 def test_status_and_telemetry_show_the_margin() -> None:
