@@ -161,3 +161,18 @@ def test_kalman_gain_is_the_estimators_filter_after_it_settles() -> None:
         kf.update(np.zeros((2, 1)))
     got = kalman_gain(dt, est.pos_std_m, est.vel_std_m_s, est.accel_std_m_s2)
     np.testing.assert_allclose(got, kf.K, atol=1e-9)
+
+
+def test_slower_mpc_weights_do_not_restore_the_dobmpc_margin() -> None:
+    """Why the daemon refuses rather than retunes: the unstable part is the finite-difference
+    observer's loop through the delay (z^(m+1) - z^m + 1 for the observer alone), which the
+    MPC's weights do not reach: R 64 times heavier leaves the spectral radius at 100 ms."""
+    model = HorizontalModel(RigidBodyParams(), ThrusterGeometry())
+    late = LoopDelays(measurement_s=(0.1, 0.1, 0.0))
+    radii = []
+    for scale in (1.0, 8.0, 64.0):
+        mpc = replace(MpcParams(), R_diag=tuple(2.0 * scale for _ in range(4)))
+        result = loop_margin(model, mpc, EstimatorParams(), late, max_added_s=0.02)
+        radii.append(max(a.spectral_radius for a in result.axes))
+    assert min(radii) > 1.15
+    assert max(radii) - min(radii) < 0.02
