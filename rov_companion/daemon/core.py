@@ -244,6 +244,8 @@ class ServiceCore:
             s.log(out, "info", "autostart", f"autostart: {text}", result=result)
         if s.active:
             self._safety.check_wall_staleness(now_s, out)
+        if s.active and s.mode is not Mode.IDENTIFYING:
+            self._watch_margin(now_s, out)
         self._manual.tick(now_s, out)
         if s.link_return is not None and s.mode is Mode.IDLE:
             self._safety.try_link_return(now_s, out)
@@ -254,6 +256,17 @@ class ServiceCore:
         elif s.shutdown:
             s.finished = True
         return out
+
+    def _watch_margin(self, now_s: float, out: CoreOutput) -> None:
+        """A delay that grew while flying and took the loop outside its margin: stop (or warn)."""
+        s = self._s
+        why = s.margin.watch(now_s, s.position_ages_s)
+        if not why:
+            return
+        if s.config.margin.on_outside == "refuse":
+            self._safety.begin_stop(out, why, now_s, fault=True)
+        else:
+            s.say(out, Severity.WARNING, "margin", why)
 
     # -- the vehicle session's events ------------------------------------------------------
 

@@ -1,15 +1,20 @@
 """The loop's delay margin as the daemon keeps it (`rov_companion.control.margin`).
 
-Computed when the daemon starts (with the configured delays) and again at a start command
-when the position's age then differs from the one computed by more than
-`margin.recompute_threshold_s`; never in the control step (a computation takes tens to
-hundreds of milliseconds). A loop outside its margin is refused before it is flown (or, with
-`margin.on_outside: warn`, flown with a warning), with the settings that would keep it
-inside: the DOBMPC's finite-difference observer loop cannot be slowed by the MPC's weights
-(`control.margin`), so the remedies are the delay compensation or the MPC baseline.
+Computed when the daemon starts (with the configured delays), again at a start command and,
+while flying, once a second (`watch`) when the median position age differs from the one
+computed by more than `margin.recompute_threshold_s`; never in the control step (a
+computation takes 15-60 ms). A loop outside its margin is refused before it is flown, and
+stopped (neutral) with the reason when a delay that grew takes it outside while flying, before
+the loop guard would see it oscillate (or, with `margin.on_outside: warn`, flown with a
+warning); the refusal names the settings that would keep it inside: the DOBMPC's
+finite-difference observer loop cannot be slowed by the MPC's weights (`control.margin`), so
+the remedies are the delay compensation or the MPC baseline.
 """
 
 from __future__ import annotations
+
+import statistics
+from collections.abc import Sequence
 
 from rov_companion.control.estimator import EstimatorParams
 from rov_companion.control.margin import LoopDelays, MarginResult, loop_margin
@@ -18,6 +23,8 @@ from rov_companion.daemon.config import ServiceConfig
 
 # The daemon looks for the margin up to this much more delay [s] (the cost grows with it).
 DAEMON_MAX_ADDED_S = 0.5
+# While flying, the position's age is looked at this often [s] (monotonic clock).
+WATCH_PERIOD_S = 1.0
 
 
 def margin_for(config: ServiceConfig, position_age_s: float) -> MarginResult | None:
@@ -74,6 +81,26 @@ class MarginWatch:
         self.config = config
         self.position_age_s = 0.0
         self.result = margin_for(config, 0.0)
+        self._next_watch_s = 0.0
+
+    @staticmethod
+    def median_age_s(ages_s: Sequence[float]) -> float:
+        """The position age the margin is computed for: the median of the recent ones [s]."""
+        return statistics.median(ages_s) if ages_s else 0.0
+
+    def watch(self, now_s: float, ages_s: Sequence[float]) -> str:
+        """While flying, once per WATCH_PERIOD_S: the margin again if the median position age
+        moved by more than the threshold; why the loop is now outside it, or ""."""
+        if now_s < self._next_watch_s:
+            return ""
+        self._next_watch_s = now_s + WATCH_PERIOD_S
+        age_s = self.median_age_s(ages_s)
+        if abs(age_s - self.position_age_s) <= self.config.margin.recompute_threshold_s:
+            return ""
+        result = self.update(age_s)
+        if result is None or result.stable:
+            return ""
+        return f"delay margin lost: {result.text()}"
 
     def update(self, position_age_s: float) -> MarginResult | None:
         """Recompute when the position's age moved by more than the threshold."""

@@ -8,6 +8,7 @@ is the monotonic time [s] of the call into the core that is under way.
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -35,6 +36,8 @@ from rov_companion.mavlink.session_types import Passthrough, SessionConfig, Sess
 from rov_companion.mavlink.signing import RefusalReport
 from rov_companion.trajectory.base import ReferencePoint, Trajectory
 
+# The margin reads the median of this many position ages (one sample's jitter moves it little).
+POSITION_AGES = 20
 # At most one STATUSTEXT about refused frames per this many seconds: a flood costs one text.
 REFUSAL_REPORT_S = 5.0
 
@@ -115,10 +118,10 @@ class CoreState:
         )
         self.estimator = StateEstimator(c.estimator)
         self.compensator = make_compensator(c, self.controller)
-        # The loop's delay margin (computed here, off the control step) and the position's
-        # age on the vehicle's clock, newest attitude minus newest position [s].
+        # The loop's delay margin (computed here, off the control step) and the positions'
+        # ages on arrival, on the vehicle's clock [s] (`ControlLoop.on_position`).
         self.margin = MarginWatch(c)
-        self.position_age_s = 0.0
+        self.position_ages_s: deque[float] = deque(maxlen=POSITION_AGES)
         self.session = VehicleSession(_session_config(c))
         self.now_s = 0.0
         self.trajectory: Trajectory | None = trajectory

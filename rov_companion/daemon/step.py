@@ -69,7 +69,7 @@ class ControlLoop:
             # stamp plus the time since it came (at most a period), for the loop's margin.
             since_ms = min(max(0.0, (now_s - self._last_att_rx_s) * 1e3), self._period_ms)
             present_ms = self._last_att_ms + since_ms
-            s.position_age_s = max(0.0, present_ms - sample.time_boot_ms) * 1e-3
+            s.position_ages_s.append(max(0.0, present_ms - sample.time_boot_ms) * 1e-3)
         self._cadence.position(sample.time_boot_ms, self._last_att_ms)
         if s.link_return is not None:
             # Fresh since the loss, without a gap as long as half the stale limit.

@@ -7,16 +7,22 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from rov_companion.daemon.core import initial_trajectory
 from rov_companion.ground.protocol import CMD_START, Mode
-from tests.unit.test_service_core import ARMING, Loop, service_config, status_texts
+from tests.unit.test_service_core import (
+    ARMING,
+    Loop,
+    assert_neutral_then_released,
+    service_config,
+    status_texts,
+)
 
 LATE_MS = 150
 BOTH = {"pairing": True, "prediction": True}
 
 
-def late_loop(**sections: object) -> Loop:
+def late_loop(late_ms: int = LATE_MS, **sections: object) -> Loop:
     config = service_config(**sections)
     loop = Loop(config, initial_trajectory(config))
-    loop.position_lag_ms = -LATE_MS  # positions describe an instant 150 ms back
+    loop.position_lag_ms = -late_ms  # positions describe an instant late_ms back
     loop.ready()
     loop.run(1.0)
     return loop
@@ -49,9 +55,7 @@ def test_warn_flies_and_says_why() -> None:
 
 
 def test_an_actuation_delay_beyond_the_margin_is_refused_on_time_navigation() -> None:
-    loop = late_loop(margin={"actuation_delay_s": 0.1})
-    loop.position_lag_ms = 0
-    loop.run(0.5)
+    loop = late_loop(0, margin={"actuation_delay_s": 0.1})
     result, texts = loop.command(CMD_START)
     assert result == mav.MAV_RESULT_DENIED and "100 ms delay" in texts[0], texts
 
@@ -64,3 +68,36 @@ def test_status_and_telemetry_show_the_margin() -> None:
     assert 0.0 < values["margin_ms"] < 500.0
     ms = f"margin={values['margin_ms']:.0f}ms@{values['loop_dly']:.0f}ms"
     assert ms in loop.core.status_text()
+
+
+def test_a_delay_that_grows_while_tracking_stops_the_loop_with_the_reason() -> None:
+    """On time at the start (inside the margin), then the positions fall 150 ms behind: within
+    the median's window and a watch period the daemon stops with the reason, neutral."""
+    config = service_config()
+    loop = Loop(config, initial_trajectory(config))
+    loop.ready()
+    assert loop.command(CMD_START)[0] == mav.MAV_RESULT_ACCEPTED
+    loop.until(lambda: loop.core.mode is Mode.TRACKING, 1.5, "tracking")
+    loop.run(2.0)
+    assert loop.core.mode is Mode.TRACKING
+    loop.position_lag_ms = -LATE_MS
+    loop.until(lambda: loop.core.mode is not Mode.TRACKING, 4.0, "the margin's stop")
+    assert loop.core.stop_reason.startswith("delay margin lost: unstable now"), (
+        loop.core.stop_reason
+    )
+    loop.run(1.5)
+    assert_neutral_then_released(loop)
+
+
+def test_a_delay_that_grows_while_tracking_is_told_with_warn() -> None:
+    config = service_config(margin={"on_outside": "warn"})
+    loop = Loop(config, initial_trajectory(config))
+    loop.ready()
+    loop.command(CMD_START)
+    loop.until(lambda: loop.core.mode is Mode.TRACKING, 1.5, "tracking")
+    mark = len(loop.to_ground)
+    loop.position_lag_ms = -LATE_MS
+    loop.run(4.0)
+    assert loop.core.mode is Mode.TRACKING
+    said = status_texts([m for _, m in loop.to_ground[mark:]])
+    assert any(t.startswith("delay margin lost") for t in said), said
