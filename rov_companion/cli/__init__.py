@@ -15,6 +15,7 @@ from rov_companion.cli.common import CliError, Handler
 from rov_companion.cli.daemon import add_neutral, add_run, add_web
 from rov_companion.cli.ground import (
     add_check,
+    add_commission,
     add_control,
     add_identify,
     add_restore,
@@ -42,6 +43,7 @@ def build_parser() -> tuple[argparse.ArgumentParser, dict[str, Handler]]:
         add_sweep,
         add_web,
         add_identify,
+        add_commission,
         add_restore,
     ):
         handlers[add.__name__.removeprefix("add_")] = add(sub)

@@ -1,5 +1,5 @@
 """The ground tools' subcommands: `status`, `start` / `hold` / `stop`, `upload`, `check`,
-`identify`; each talks to the daemon (or, `check`, to the autopilot) over MAVLink."""
+`identify`, `commission`; each talks to the daemon (or, `check`, to the autopilot) over MAVLink."""
 
 from __future__ import annotations
 
@@ -248,6 +248,18 @@ def add_check(sub: Subparsers) -> Handler:
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
+    return _check(args, args.connect, args.listen_s, args.timeout, as_json=args.json)
+
+
+def _check(
+    args: argparse.Namespace,
+    connect: str,
+    listen_s: float = 3.0,
+    timeout_s: float = 5.0,
+    *,
+    as_json: bool = False,
+) -> int:
+    """The preflight check of the autopilot at `connect` against `args.config`; its exit code."""
     import json
 
     from rov_companion.daemon.config_files import load_service_config
@@ -265,20 +277,20 @@ def _cmd_check(args: argparse.Namespace) -> int:
     obs = run_async(
         "check",
         observe(
-            args.connect,
+            connect,
             expected,
             target=target,
-            listen_s=args.listen_s,
-            timeout_s=args.timeout,
+            listen_s=listen_s,
+            timeout_s=timeout_s,
             signing_key=key,
         ),
     )
     items = check.evaluate(obs, expected)
-    if args.json:
-        print(json.dumps(check.as_json(items, args.connect), indent=2))
+    if as_json:
+        print(json.dumps(check.as_json(items, connect), indent=2))
     else:
         header = (
-            f"autopilot {target[0]}/{target[1]} at {args.connect}, listened {obs.listen_s:g} s "
+            f"autopilot {target[0]}/{target[1]} at {connect}, listened {obs.listen_s:g} s "
             f"(expected by {args.config})"
         )
         print(check.format_text(items, header))
@@ -360,6 +372,102 @@ def _identify_connect(args: argparse.Namespace) -> int:
     if not result.accepted:
         print(f"rov-companion: {result.text}", file=sys.stderr)
         return 1
+    return 0
+
+
+# `commission`'s exit code for a failed step (2 is argparse's: the command line).
+COMMISSION_EXIT = {"preflight": 3, "identify": 4, "validate": 5, "store": 6}
+
+
+def add_commission(sub: Subparsers) -> Handler:
+    p = sub.add_parser(
+        "commission",
+        help="preflight, identification, validation flight, stored model: one command",
+        description="Against a running daemon: (1) preflight: the daemon is idle with its "
+        "vehicle set up and can commission (identify.output and commission.vehicle_file set); "
+        "with --autopilot also `check` of the autopilot; (2) the identification programme and "
+        "fit; (3) the identified file loaded, a hold and a small circle flown with it, the "
+        "daemon's report of tracking error and predicted against measured motion held against "
+        "the bounds; (4) the file stored as commission.vehicle_file, which the daemon then "
+        "flies at every start. Each step's outcome is printed, and what to do when one fails. "
+        "Exit code: 0 all passed; 3 preflight, 4 identify, 5 validate, 6 store failed.",
+    )
+    add_daemon_target(p)
+    add_signing_key(p)
+    p.add_argument("--autopilot", metavar="EP", help="also run `check` against the autopilot at EP")
+    p.add_argument(
+        "--config",
+        default=str(SHIPPED_SERVICE),
+        help="with --autopilot: the service file the check expects (the shipped one)",
+    )
+    p.add_argument(
+        "--ready-timeout", type=float, default=90.0,
+        help="seconds to wait for the daemon's vehicle to be set up (90)",
+    )  # fmt: skip
+    p.add_argument(
+        "--identify-timeout", type=float, default=600.0,
+        help="seconds to wait for the identification's result (600)",
+    )  # fmt: skip
+    p.add_argument("--radius", type=float, default=1.0, help="validation circle radius [m] (1)")
+    p.add_argument(
+        "--circle-s", type=float, default=40.0, help="validation circle duration [s] (40)"
+    )
+    p.add_argument(
+        "--max-tracking-mm", type=float, default=20.0,
+        help="validation: tracking RMS bound after 10 s [mm] (20)",
+    )  # fmt: skip
+    p.add_argument(
+        "--max-yaw-deg", type=float, default=0.5, help="validation: yaw RMS bound [deg] (0.5)"
+    )
+    p.add_argument(
+        "--max-prediction-mm", type=float, default=20.0,
+        help="validation: RMS bound of the model's 1 s predictions [mm] (20)",
+    )  # fmt: skip
+    return _cmd_commission
+
+
+def _cmd_commission(args: argparse.Namespace) -> int:
+    import math
+
+    from rov_companion.ground import commission as c
+
+    try:
+        options = c.Options(
+            endpoint=args.connect,
+            target=(args.target_system, args.target_component),
+            signing_key=signing_key(args, "commission"),
+            ready_s=args.ready_timeout,
+            identify_timeout_s=args.identify_timeout,
+            radius_m=args.radius,
+            circle_s=args.circle_s,
+            bounds=c.Bounds(
+                args.max_tracking_mm * 1e-3,
+                math.radians(args.max_yaw_deg),
+                args.max_prediction_mm * 1e-3,
+            ),
+        )
+        c.validation_circle(0.0, 0.0, 0.0, radius_m=args.radius, duration_s=args.circle_s)
+    except ValueError as exc:
+        raise CliError(f"commission: {exc}") from None
+    if args.autopilot is not None:
+        code = _check(args, args.autopilot)
+        if code == 3:
+            print("rov-companion: commission: FAILED at preflight: the autopilot check has a "
+                  "FAIL (above): put it right and run again", file=sys.stderr)  # fmt: skip
+            return COMMISSION_EXIT["preflight"]
+    run = c.Commissioning(options, say=lambda text: print(text, flush=True))
+    try:
+        outcome = run_async("commission", run.run())
+    except c.CommissionError as exc:
+        print(f"rov-companion: commission: FAILED at {exc.step}: {exc}", file=sys.stderr)
+        return COMMISSION_EXIT[exc.step]
+    v = outcome.validation
+    print(
+        f"commission: passed in {outcome.duration_s:.0f} s: tracking RMS "
+        f"{v.tracking_rms_m * 1e3:.2f} mm, yaw {math.degrees(v.yaw_rms_rad):.3f} deg, "
+        f"prediction RMS {v.prediction_rms_m * 1e3:.2f} mm; identified {outcome.identified_path}"
+        f", stored {outcome.stored_path} (commission.vehicle_file: flown at every start)"
+    )
     return 0
 
 

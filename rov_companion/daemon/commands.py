@@ -1,6 +1,7 @@
 """Commands and trajectory uploads from ground tools, on either link.
 
-COMMAND_LONG to this component (start, identify, hold, hold here, continue, stop, status; see
+COMMAND_LONG to this component (start, identify, hold, hold here, continue, stop, status,
+vehicle; see
 `rov_companion.ground.protocol`) is answered with COMMAND_ACK; uploads use the mission protocol
 (`rov_companion.mavlink.mission`) and are checked against this vehicle's limits. Both are accepted
 only from `ground.allowed_system_ids` and, with a signing key, only when signed with it; a
@@ -24,6 +25,7 @@ from rov_companion.ground.protocol import (
     CMD_START,
     CMD_STATUS,
     CMD_STOP,
+    CMD_VEHICLE,
     HOLD_HERE,
     Mode,
 )
@@ -50,6 +52,7 @@ class GroundCommands:
     """The ground tools' side of the core: who may command, commands, uploads.
 
     status_text: the one-line status a CMD_STATUS request is answered with.
+    vehicle: the `vehicle` command's handler (`rov_companion.daemon.vehicle_files`).
     """
 
     def __init__(
@@ -59,14 +62,15 @@ class GroundCommands:
         safety: Safety,
         status_text: Callable[[], str],
         hold_here: Callable[[CoreOutput, float], tuple[int, str]],
+        vehicle: Callable[[float, CoreOutput], tuple[int, str]],
     ) -> None:
         self.s = s
+        self._vehicle = vehicle
         self._hold_here = hold_here
         self.modes = modes
         self.safety = safety
         self._status_text = status_text
         c = s.config
-        self._limits = feasibility_limits(c)
         self.mission = MissionReceiver(
             c.identity.system_id,
             c.identity.component_id,
@@ -150,6 +154,8 @@ class GroundCommands:
                 text = "idle"
             else:
                 self.safety.begin_stop(out, "stop command", now_s, fault=False)
+        elif cmd == CMD_VEHICLE:
+            result, text = self._vehicle(float(msg.param1), out)
         elif cmd == CMD_STATUS and msg.param1 == float(mav.MAVLINK_MSG_ID_STATUSTEXT):
             result = mav.MAV_RESULT_ACCEPTED
             s.text_id = s.text_id % 65535 + 1
@@ -182,7 +188,8 @@ class GroundCommands:
         s.log(out, "info", "command", f"command {cmd}: result {result}", command=cmd, result=result)
 
     def _validate_upload(self, trajectory: SampledTrajectory) -> None:
-        validate_trajectory(trajectory, self._limits)
+        # The vehicle flown may have changed since (`vehicle load`): its limits.
+        validate_trajectory(trajectory, feasibility_limits(self.s.config))
 
     def _take_upload(self, out: CoreOutput) -> None:
         s = self.s

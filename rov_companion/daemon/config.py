@@ -358,6 +358,18 @@ class IdentifyConfig:
 
 
 @dataclass(frozen=True)
+class CommissionConfig:
+    """The `commission` section of the service file: where a commissioning stores its vehicle."""
+
+    vehicle_file: str | None = None
+    """The vehicle file a validated commissioning stores (`rov-companion commission`), relative to
+    the service file; when it exists the daemon flies it at every start in place of `vehicle`
+    (which stays the file to go back to: delete this one). It must be writable by the daemon
+    (e.g. /var/lib/rov-companion/commissioned.yaml under systemd); null: a commissioning can
+    validate a model but not store it."""
+
+
+@dataclass(frozen=True)
 class LogConfig:
     """Per-step CSV log (path relative to the service file's folder; none: no file), level."""
 
@@ -394,6 +406,8 @@ class ServiceConfig:
     """The loop guard: stops a loop that is not tracking (rov_companion/control/guard.py)."""
     identify: IdentifyConfig = field(default_factory=IdentifyConfig)
     """The identification programme and fit (`rov-companion identify`)."""
+    commission: CommissionConfig = field(default_factory=CommissionConfig)
+    """Where `rov-companion commission` stores the validated vehicle file."""
     estimator: EstimatorParams = field(default_factory=EstimatorParams)
     """The state estimator's noise model and acceptance limits."""
     compensation: CompensationParams = field(default_factory=CompensationParams)

@@ -261,12 +261,26 @@ def identified_note(text: str) -> str:
     return first[len(IDENTIFIED_HEADER) : -len(IDENTIFIED_BY)]
 
 
+def commissioned_vehicle(raw: Mapping[str, Any], base_dir: Path) -> Path | None:
+    """The path of `commission.vehicle_file` in a parsed service file, or None when unset
+    (its key errors are the strict load's, later)."""
+    section = raw.get("commission")
+    name = section.get("vehicle_file") if isinstance(section, Mapping) else None
+    if not isinstance(name, str) or not name:
+        return None
+    p = Path(name)
+    return p if p.is_absolute() else base_dir / p
+
+
 def parse_service_config(data: Any, base_dir: Path) -> ServiceConfig:
     """Build and check a ServiceConfig from parsed YAML (paths relative to `base_dir`)."""
     if not isinstance(data, Mapping):
         raise ConfigError("", "the service file must be a mapping")
     raw = dict(data)
     vehicle_data = raw.get("vehicle")
+    commissioned = commissioned_vehicle(raw, base_dir)
+    if commissioned is not None and commissioned.exists():
+        vehicle_data = str(commissioned)
     vehicle_dir = base_dir
     vehicle_file = identified = ""
     if isinstance(vehicle_data, str):

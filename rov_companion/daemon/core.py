@@ -5,8 +5,9 @@ telemetry, without I/O.
 record (`CoreOutput`); it never touches a socket or reads a clock. The asyncio shell around it
 is `rov_companion.daemon.service`. The core composes one part per concern, over one shared
 `CoreState`: `Modes` (start, track, hold, identify), `ControlLoop` (samples and the step),
-`Safety` (stops, stale state, link loss), `GroundCommands` (commands and uploads) and
-`Telemetry`; here the vehicle session's events are routed to them and the housekeeping is paced.
+`Safety` (stops, stale state, link loss), `GroundCommands` (commands and uploads),
+`VehicleFiles` (the vehicle file flown, its validation flight) and `Telemetry`; here the
+vehicle session's events are routed to them and the housekeeping is paced.
 
 Modes (also the HEARTBEAT custom_mode of this component):
 
@@ -47,6 +48,7 @@ from rov_companion.daemon.safety import Safety
 from rov_companion.daemon.state import CoreState
 from rov_companion.daemon.step import ControlLoop
 from rov_companion.daemon.telemetry import Telemetry
+from rov_companion.daemon.vehicle_files import VehicleFiles
 from rov_companion.ground.protocol import Mode
 from rov_companion.mavlink.link import MavMessage
 from rov_companion.mavlink.mission import MissionReceiver
@@ -74,9 +76,11 @@ class ServiceCore:
         self._loop = ControlLoop(s, self._safety, self._apply_session)
         self._manual = Manual(s, self._modes, self._safety, self._apply_session)
         self._telemetry = Telemetry(s, lambda: self._manual.pilot_seen)
+        self._vehicles = VehicleFiles(s)
         self._commands = GroundCommands(
-            s, self._modes, self._safety, self._telemetry.status_text, self._manual.hold_here
-        )
+            s, self._modes, self._safety, self._telemetry.status_text, self._manual.hold_here,
+            self._vehicles.command,
+        )  # fmt: skip
         self._autostart_pending = config.tracking.autostart
 
     # -- what the shell and the tests read -----------------------------------------------
@@ -173,8 +177,10 @@ class ServiceCore:
                       reason=reason)  # fmt: skip
             elif kind == "LOCAL_POSITION_NED":
                 self._loop.on_position(msg, rx_ns, now_s, out)
+                self._vehicles.after_step(out)
             elif kind == "ATTITUDE":
                 self._loop.on_attitude(msg, rx_ns, now_s, out)
+                self._vehicles.after_step(out)
             elif kind == "RC_CHANNELS":
                 self._manual.on_rc_channels(msg, now_s, out)
         else:
@@ -249,6 +255,8 @@ class ServiceCore:
             self._safety.try_link_return(now_s, out)
         if s.fit_job is not None:
             self._modes.poll_fit(out)
+        if s.mode is not Mode.TRACKING:
+            self._vehicles.report(out)
         if s.mode is Mode.STOPPING:
             self._safety.stopping(now_s, out)
         elif s.shutdown:

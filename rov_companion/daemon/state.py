@@ -154,6 +154,22 @@ class CoreState:
         self.identify_run: identify_mode.IdentifyRun | None = None
         self.fit_job: identify_mode.FitJob | None = None
 
+    def use_vehicle(self, config: ServiceConfig) -> None:
+        """Fly `config` (another vehicle file, the same outputs) from the next start: its
+        controller, guard, thrust curve and compensation replace the present ones. Only while
+        idle (`rov_companion.daemon.vehicle_files` refuses otherwise)."""
+        self.config = c = config
+        self.curve = c.thrust_curve()
+        self.controller = make_controller(c.loop.controller, c.vehicle.controller)
+        mpc = c.vehicle.controller.mpc
+        self.guard = LoopGuard(
+            c.guard,
+            thrust_min_n=mpc.thrust_min_n,
+            thrust_max_n=mpc.thrust_max_n,
+            period_s=c.loop.period_s,
+        )
+        self.compensator = make_compensator(c, self.controller)
+
     @property
     def active(self) -> bool:
         return self.mode in (Mode.TRACKING, Mode.HOLDING, Mode.IDENTIFYING)

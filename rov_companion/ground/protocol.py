@@ -13,6 +13,9 @@ Commands, COMMAND_LONG to the daemon's component, answered with COMMAND_ACK:
     stop      MAV_CMD_DO_FLIGHTTERMINATION (185), p1=1  neutral, release (also when broadcast)
     identify  MAV_CMD_USER_1 (31010)                fly the identification programme, then fit
     status    MAV_CMD_REQUEST_MESSAGE (512), p1=253  a STATUSTEXT summary in reply
+    vehicle   MAV_CMD_USER_2 (31011), p1 = VEHICLE_*  the vehicle file the daemon flies:
+              load the one its identification wrote, store it (commission.vehicle_file),
+              go back to the one it started with, or ask whether it can commission
 
 Telemetry: HEARTBEAT at 1 Hz (type ONBOARD_CONTROLLER, custom_mode = `Mode`), STATUSTEXT on
 every change, NAMED_VALUE_FLOAT for each of `TELEMETRY_NAMES`.
@@ -34,6 +37,12 @@ CMD_HOLD = mav.MAV_CMD_DO_PAUSE_CONTINUE
 CMD_STOP = mav.MAV_CMD_DO_FLIGHTTERMINATION
 CMD_STATUS = mav.MAV_CMD_REQUEST_MESSAGE
 CMD_IDENTIFY = mav.MAV_CMD_USER_1
+CMD_VEHICLE = mav.MAV_CMD_USER_2
+# CMD_VEHICLE's param1 (`rov_companion.daemon.vehicle_files`).
+VEHICLE_LOAD = 0.0  # load identify.output: checked, flown from the next start
+VEHICLE_STORE = 1.0  # write the loaded file to commission.vehicle_file: flown at every start
+VEHICLE_REVERT = 2.0  # fly the vehicle file the daemon started with again
+VEHICLE_CHECK = 3.0  # accepted when a commissioning can run (idle, both files configured)
 # CMD_HOLD's param1: 0 hold the reference, 1 continue, HOLD_HERE hold the present pose.
 HOLD_HERE = 2.0
 # How long a start waits for a refused vehicle's parameters to be read again and found
@@ -99,6 +108,10 @@ CONTROL_COMMANDS: dict[str, tuple[int, float]] = {
     "hold-here": (CMD_HOLD, HOLD_HERE),
     "stop": (CMD_STOP, 1.0),
     "identify": (CMD_IDENTIFY, 0.0),
+    "vehicle-load": (CMD_VEHICLE, VEHICLE_LOAD),
+    "vehicle-store": (CMD_VEHICLE, VEHICLE_STORE),
+    "vehicle-revert": (CMD_VEHICLE, VEHICLE_REVERT),
+    "vehicle-check": (CMD_VEHICLE, VEHICLE_CHECK),
 }
 
 

@@ -1,0 +1,102 @@
+"""`rov-companion commission --connect`: preflight, identification, validation flight, store.
+
+Real processes on 127.0.0.1: the lockstep SITL with configs/worlds/light_yaw.yaml in still
+water, the daemon (the shipped BlueROV2 vehicle file, its rigid-body mass the world's, as
+weighed), the CLI. One commissioning that passes: every step printed, the stored file the one
+the fit wrote, and a daemon started again on the same service file flies it. One that fails
+at the identification (a distance bound the programme cannot keep): the step named in the
+exit code and on stderr, neutral then released on the SITL's truth log, the daemon still
+running and answering, nothing stored.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from pathlib import Path
+
+import pytest
+
+from rov_companion.daemon.config_files import load_service_config
+from rov_companion.ground.protocol import read_status
+from rov_companion.lab.sim_mavlink import daemon_process, read_csv_columns, run_cli, sitl_process
+from tests.integration.test_service_e2e import PASSTHROUGH_PARAMS, service_config
+from tests.integration.test_service_safety import (
+    PERIOD_MS,
+    _assert_ends_released,
+    _first_neutral_ms,
+)
+
+pytestmark = pytest.mark.integration
+
+STILL = ("--config", "configs/worlds/light_yaw.yaml", "--current-max", "0",
+         "--current-initial", "0")  # fmt: skip
+WEIGHED_MASS_KG = 16.0
+DURATION_S = 40.0
+
+
+def _config(tmp_path: Path, port: int, **identify: float) -> Path:
+    return service_config(
+        tmp_path,
+        port,
+        vehicle={"controller": {"rigid_body": {"mass_kg": WEIGHED_MASS_KG}}},
+        setup={"set_params": True, "allow_reboot": True, "retry_s": 0.5},
+        tracking={"trajectory": None, "autostart": False},
+        identify={"output": str(tmp_path / "identified.yaml"), "duration_s": DURATION_S,
+                  **identify},
+        commission={"vehicle_file": str(tmp_path / "commissioned.yaml")},
+    )  # fmt: skip
+
+
+def test_commission_passes_and_the_daemon_flies_the_stored_file(tmp_path: Path) -> None:
+    started = time.monotonic()
+    with sitl_process(tmp_path, params=PASSTHROUGH_PARAMS, extra_args=STILL) as sim:
+        cfg = _config(tmp_path, sim.port)
+        with daemon_process(cfg) as daemon:
+            connect = f"udpout:127.0.0.1:{daemon.ground_port}"
+            result = run_cli("commission", "--connect", connect, timeout_s=300.0)
+            print(result.stdout, result.stderr)
+            events = daemon.events()
+    wall_s = time.monotonic() - started
+    print(f"commission flight: {wall_s:.1f} s wall")
+    assert result.returncode == 0, result.stderr
+    for step in ("preflight: OK", "identify: OK", "validate: OK", "store: OK"):
+        assert step in result.stdout
+    stored = tmp_path / "commissioned.yaml"
+    assert stored.read_text() == (tmp_path / "identified.yaml").read_text()
+    assert any(e.get("event") == "validation" for e in events)
+    # The daemon's next start flies the stored file (commission.vehicle_file).
+    config = load_service_config(cfg)
+    assert Path(config.vehicle_file) == stored
+    assert config.vehicle_identified
+    # The validation's figures as the CLI printed them, within the default bounds.
+    line = next(x for x in result.stdout.splitlines() if x.startswith("commission: passed"))
+    assert "tracking RMS" in line
+
+
+def test_commission_failing_identification_is_named_neutral_and_daemon_runs(
+    tmp_path: Path,
+) -> None:
+    with sitl_process(tmp_path, params=PASSTHROUGH_PARAMS, extra_args=STILL) as sim:
+        # 5 cm: the programme's first seconds take the vehicle beyond it.
+        cfg = _config(tmp_path, sim.port, max_distance_m=0.05)
+        with daemon_process(cfg) as daemon:
+            connect = f"udpout:127.0.0.1:{daemon.ground_port}"
+            result = run_cli("commission", "--connect", connect, timeout_s=300.0)
+            print(result.stdout, result.stderr)
+            daemon.wait_mode("idle", 30.0)
+            time.sleep(0.3)
+            status = asyncio.run(read_status(connect))
+            alive = daemon.proc.poll() is None
+        truth = sim.truth()
+    assert result.returncode == 4, result.stderr
+    assert "FAILED at identify" in result.stderr
+    assert "identify stopped" in result.stderr or "programme was stopped" in result.stderr
+    assert "preflight: OK" in result.stdout
+    assert alive and status is not None and status.mode == "idle"
+    assert not (tmp_path / "commissioned.yaml").exists()
+    steps = read_csv_columns(tmp_path / "steps.csv")
+    last_cmd_ms = float(steps["time_boot_ms"][-1])
+    neutral_ms = _first_neutral_ms(truth, last_cmd_ms)
+    assert neutral_ms - last_cmd_ms <= 2 * PERIOD_MS
+    _assert_ends_released(truth, neutral_ms)
