@@ -49,6 +49,13 @@ def add_sim(sub: Subparsers) -> Handler:
         "OUT/identified_vehicle.yaml (base: --vehicle) and track with that file",
     )
     p.add_argument(
+        "--commission",
+        action="store_true",
+        help="first run `rov-companion commission --connect` against the world (SITL + daemon: "
+        "preflight, identification, validation flight, store; base: --vehicle), then track "
+        "with the file it stored and print the table row",
+    )
+    p.add_argument(
         "--current-max",
         type=float,
         default=None,

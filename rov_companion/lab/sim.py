@@ -168,6 +168,22 @@ def main_sim(args: argparse.Namespace, started_s: float | None = None) -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     names = [n.strip() for n in str(args.controllers).split(",") if n.strip()]
     scenario = scenario_from_args(args)
+    commissioned = None
+    if args.commission:
+        if args.in_process or args.identify:
+            raise SimError("--commission runs over MAVLink: without --in-process, --identify")
+        from rov_companion.lab.sim_commission import commission
+
+        print("commissioning: SITL + daemon + rov-companion commission --connect ...", flush=True)
+        base = Path(args.vehicle) if args.vehicle is not None else None
+        commissioned = commission(
+            out_dir / "commission", scenario.seed, _sitl_world_args(args), vehicle_file=base
+        )
+        print(f"commissioning: passed in {commissioned.duration_s:.0f} s simulated "
+              f"({commissioned.wall_s:.0f} s wall), at most {commissioned.max_distance_m:.2f} m "
+              "from the programme's start")  # fmt: skip
+        scenario = replace(scenario, controller=load_vehicle(commissioned.vehicle_file))
+        args.vehicle = str(commissioned.vehicle_file)
     if args.identify and not args.in_process:
         print("identification programme: SITL + daemon + identify --connect ...", flush=True)
         base = Path(args.vehicle) if args.vehicle is not None else None
@@ -216,10 +232,22 @@ def main_sim(args: argparse.Namespace, started_s: float | None = None) -> int:
                     "not answer within clock.lockstep_reply_s (late, or waiting for a later "
                     "sample); their steps ran on its previous answer"
                 )
-    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     if logs:
         write_plots(logs, out_dir)
     print(format_table(metrics))
+    if commissioned is not None:
+        from rov_companion.lab.sim_commission import TABLE_HEADER, table_row
+
+        metrics["commission"] = {
+            "duration_s": commissioned.duration_s,
+            "wall_s": commissioned.wall_s,
+            "max_distance_m": commissioned.max_distance_m,
+            "vehicle_file": str(commissioned.vehicle_file),
+        }
+        world = Path(args.world).stem if args.world is not None else "paper"
+        print(TABLE_HEADER)
+        print(table_row(world, metrics, commissioned))
+    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     print(f"wrote {out_dir}/metrics.json, per-controller logs and plots")
     print(f"took {time.monotonic() - started_s:.1f} s")
     return 0

@@ -18,6 +18,9 @@ Routes (relative to the page, so that it also works behind BlueOS's /extension/<
     POST /api/command/NAME   start | hold | hold-here | continue | stop  (token required)
     POST /api/restore        ArduSub's motor functions back, reboot (token required;
                              `rov_companion.ground.restore`, on the autopilot endpoint)
+    POST /api/commission     `rov-companion commission` from here (token required;
+                             `rov_companion.ground.commission`): answered at once, its
+                             progress is the state's "commission" (lines, running, verdict)
     POST /api/upload         multipart field "file": a trajectory  (token required)
 
 Commands and uploads need ``Authorization: Bearer TOKEN``; without it, or with another one,
@@ -40,6 +43,7 @@ from typing import Any
 from aiohttp import BodyPartReader, web
 
 from rov_companion.ground import upload
+from rov_companion.ground.commission import CommissionError, Commissioning, Options
 from rov_companion.ground.protocol import CONTROL_COMMANDS, control_command, tool_signing
 from rov_companion.ground.restore import RestoreError, restore
 from rov_companion.mavlink.link import parse_endpoint
@@ -61,6 +65,8 @@ ROUTES = {
     "GET /api/events": "the same, as server-sent events",
     "POST /api/command/{start|hold|continue|stop}": "a command (Authorization: Bearer TOKEN)",
     "POST /api/upload": "a trajectory file, multipart field 'file' (Authorization: Bearer TOKEN)",
+    "POST /api/commission": "preflight, identification, validation, store (Authorization: "
+    "Bearer TOKEN); progress in the state's 'commission'",
 }
 
 
@@ -105,6 +111,9 @@ class WebPage:
         self._changed = asyncio.Event()
         self.link = DaemonLink(daemon_endpoint, daemon, signing_key, self._notify, clock)
         self._busy = asyncio.Lock()
+        # The commissioning started from the page: its printed lines, and its verdict.
+        self._commission: dict[str, Any] = {"running": False, "lines": [], "ok": None}
+        self._commission_task: asyncio.Task[None] | None = None
 
     def _notify(self) -> None:
         self._changed.set()
@@ -121,17 +130,21 @@ class WebPage:
         app.router.add_post("/api/command/{action}", self._command)
         app.router.add_post("/api/upload", self._upload)
         app.router.add_post("/api/restore", self._restore)
+        app.router.add_post("/api/commission", self._start_commission)
         app.cleanup_ctx.append(self._link_task)
         return app
 
     async def _link_task(self, app: web.Application) -> Any:
         task = asyncio.create_task(self.link.run())
         yield
-        task.cancel()
-        try:
-            await task
-        except asyncio.CancelledError:
-            pass
+        for running in (task, self._commission_task):
+            if running is None:
+                continue
+            running.cancel()
+            try:
+                await running
+            except asyncio.CancelledError:
+                pass
 
     # -- reading -------------------------------------------------------------------------
 
@@ -151,6 +164,7 @@ class WebPage:
         snap = self.link.view.snapshot(self._clock(), rounds_from, messages_from)
         snap["daemon"] = {"endpoint": self.endpoint, "ids": list(self.daemon)}
         snap["signed"] = self._key is not None
+        snap["commission"] = dict(self._commission, lines=list(self._commission["lines"]))
         return snap
 
     async def _events(self, request: web.Request) -> web.StreamResponse:
@@ -217,6 +231,41 @@ class WebPage:
             )
 
         return await self._guarded(request, work)
+
+    async def _start_commission(self, request: web.Request) -> web.Response:
+        """Start the commissioning (not under the command lock: stop stays possible while
+        it flies); its progress comes with the state."""
+
+        async def work() -> tuple[bool, str]:
+            if self._commission["running"]:
+                return False, "commission: already under way"
+            self._commission = {"running": True, "lines": [], "ok": None}
+            self._commission_task = asyncio.create_task(self._commissioning())
+            return True, "commission: started (progress below)"
+
+        return await self._guarded(request, work)
+
+    async def _commissioning(self) -> None:
+        state = self._commission
+
+        def say(text: str) -> None:
+            state["lines"].append(text)
+            self._notify()
+
+        options = Options(self.endpoint, self.daemon, self._key)
+        try:
+            outcome = await Commissioning(options, say).run()
+            say(f"commission: passed; the daemon flies {outcome.stored_path} at every start")
+            state["ok"] = True
+        except CommissionError as exc:
+            say(f"commission: FAILED at {exc.step}: {exc}")
+            state["ok"] = False
+        except (OSError, ValueError) as exc:
+            say(f"commission: FAILED: {exc}")
+            state["ok"] = False
+        finally:
+            state["running"] = False
+            self._notify()
 
     async def _restore(self, request: web.Request) -> web.Response:
         async def work() -> tuple[bool, str]:

@@ -321,3 +321,34 @@ def test_web_latency_benchmark_runs_and_reports(tmp_path: Path) -> None:
     assert result["path_plot_draws_per_browser"][0] > 0
     assert result["realtime_priority"] == 20
     assert result["meets_target"], steady
+
+
+def test_commission_from_the_page_needs_the_token_and_shows_its_progress(tmp_path: Path) -> None:
+    # No commission.vehicle_file: the commissioning fails at its preflight, before the vehicle
+    # moves, and the page's state carries the lines it printed and the verdict.
+    overrides = {"identify": {"output": str(tmp_path / "identified.yaml")}}
+    with web_stack(tmp_path / "stack", lockstep=True, overrides=overrides) as stack:
+        status, answer = stack.http("POST", "api/commission", token=stack.token + "x")
+        assert status == 401 and not answer["ok"]
+        time.sleep(1.0)
+        assert _commands_seen(stack, 31011) == 0  # nothing reached the daemon
+        assert stack.http("GET", "api/state")[1]["commission"]["lines"] == []
+        status, answer = stack.http("POST", "api/commission", token=stack.token)
+        assert status == 200 and answer == {
+            "ok": True,
+            "text": "commission: started (progress below)",
+        }
+
+        def done() -> bool:
+            c = stack.http("GET", "api/state")[1]["commission"]
+            return not c["running"] and c["ok"] is not None
+
+        wait_until(done, 120, "the commissioning's verdict")
+        c = stack.http("GET", "api/state")[1]["commission"]
+        assert c["ok"] is False
+        assert c["lines"][0].startswith("preflight: the daemon is idle")
+        assert c["lines"][-1].startswith("commission: FAILED at preflight: the daemon cannot "
+                                         "commission")  # fmt: skip
+        assert "commission.vehicle_file not set" in c["lines"][-1]
+        assert _commands_seen(stack, 31011) == 1
+        assert stack.daemon.proc.poll() is None

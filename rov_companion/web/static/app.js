@@ -155,10 +155,19 @@ function apply(snap) {
   showTrajectory(snap);
   showHealth(snap.values);
   showMessages(snap.messages);
+  showCommission(snap.commission);
   if (snap.rounds.length) {
     rounds = rounds.concat(snap.rounds).slice(-HISTORY);
     drawPlots();
   }
+}
+
+function showCommission(c) {
+  if (!c) return;
+  const el = $("commission-progress");
+  el.textContent = c.lines.join("\n");
+  el.className = "result" + (c.ok === true ? " ok" : c.ok === false ? " error" : "");
+  $("commission").disabled = c.running;
 }
 
 function say(ok, text) {
@@ -185,6 +194,11 @@ function initCommands() {
   $("restore").addEventListener("click", () => {
     if (window.confirm("Give ArduSub its motor functions back and reboot the autopilot?")) {
       post("api/restore", null);
+    }
+  });
+  $("commission").addEventListener("click", () => {
+    if (window.confirm("Commission: the vehicle flies the identification programme and a small circle. Clear water around it?")) {
+      post("api/commission", null);
     }
   });
   $("upload").addEventListener("click", () => {
