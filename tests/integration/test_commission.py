@@ -1,12 +1,13 @@
 """`rov-companion commission --connect`: preflight, identification, validation flight, store.
 
 Real processes on 127.0.0.1: the lockstep SITL with configs/worlds/light_yaw.yaml in still
-water, the daemon (the shipped BlueROV2 vehicle file, its rigid-body mass the world's, as
-weighed), the CLI. One commissioning that passes: every step printed, the stored file the one
+water, the daemon (the paper's vehicle file with the world's rigid-body mass, as weighed, and a
+40 s programme), the CLI. One commissioning that passes: every step printed, the stored file the one
 the fit wrote, and a daemon started again on the same service file flies it. One that fails
 at the identification (a distance bound the programme cannot keep): the step named in the
 exit code and on stderr, neutral then released on the SITL's truth log, the daemon still
-running and answering, nothing stored.
+running and answering, nothing stored. One that fails at the validation (a prediction bound
+no model meets): the flight flown and stopped, the daemon back on the vehicle it started with.
 """
 
 from __future__ import annotations
@@ -96,6 +97,38 @@ def test_commission_failing_identification_is_named_neutral_and_daemon_runs(
     assert alive and status is not None and status.mode == "idle"
     assert not (tmp_path / "commissioned.yaml").exists()
     steps = read_csv_columns(tmp_path / "steps.csv")
+    last_cmd_ms = float(steps["time_boot_ms"][-1])
+    neutral_ms = _first_neutral_ms(truth, last_cmd_ms)
+    assert neutral_ms - last_cmd_ms <= 2 * PERIOD_MS
+    _assert_ends_released(truth, neutral_ms)
+
+
+def test_commission_failing_validation_stops_reverts_and_stores_nothing(tmp_path: Path) -> None:
+    # A prediction bound no model meets (0.01 mm): the validation flight is flown and judged.
+    with sitl_process(tmp_path, params=PASSTHROUGH_PARAMS, extra_args=STILL) as sim:
+        cfg = _config(tmp_path, sim.port)
+        with daemon_process(cfg) as daemon:
+            connect = f"udpout:127.0.0.1:{daemon.ground_port}"
+            result = run_cli("commission", "--connect", connect, "--max-prediction-mm", "0.01",
+                             timeout_s=300.0)  # fmt: skip
+            print(result.stdout, result.stderr)
+            daemon.wait_mode("idle", 30.0)
+            time.sleep(0.3)
+            status = asyncio.run(read_status(connect))
+            events = daemon.events()
+            alive = daemon.proc.poll() is None
+        truth = sim.truth()
+    assert result.returncode == 5, result.stderr
+    assert "FAILED at validate: the model did not hold: prediction RMS" in result.stderr
+    assert "validate: stopped; the daemon flies its previous vehicle file again" in result.stdout
+    assert alive and status is not None and status.mode == "idle"
+    assert not (tmp_path / "commissioned.yaml").exists()
+    loaded = [e["msg"] for e in events if e.get("event") == "vehicle_loaded"]
+    assert loaded[0].startswith("vehicle loaded: vehicle identified.yaml: identified")
+    assert loaded[-1].startswith("vehicle back: vehicle inline in the service file")
+    # The validation flight ended in its hold; the stop then went to neutral and released.
+    steps = read_csv_columns(tmp_path / "steps.csv")
+    assert "tracking" in set(steps["mode"])
     last_cmd_ms = float(steps["time_boot_ms"][-1])
     neutral_ms = _first_neutral_ms(truth, last_cmd_ms)
     assert neutral_ms - last_cmd_ms <= 2 * PERIOD_MS
