@@ -451,9 +451,10 @@ def _cmd_commission(args: argparse.Namespace) -> int:
         raise CliError(f"commission: {exc}") from None
     if args.autopilot is not None:
         code = _check(args, args.autopilot)
-        if code == 3:
-            print("rov-companion: commission: FAILED at preflight: the autopilot check has a "
-                  "FAIL (above): put it right and run again", file=sys.stderr)  # fmt: skip
+        if code not in (0, 1):  # 1: warnings only
+            why = "has a FAIL (above): put it right" if code == 3 else "could not run"
+            print(f"rov-companion: commission: FAILED at preflight: the autopilot check {why}"
+                  " and run again", file=sys.stderr)  # fmt: skip
             return COMMISSION_EXIT["preflight"]
     run = c.Commissioning(options, say=lambda text: print(text, flush=True))
     try:

@@ -194,10 +194,18 @@ class Commissioning:
         )
 
     async def run(self) -> Outcome:
+        """The four steps; interrupted (Ctrl-C, the page's server stopping) after the
+        preflight, the daemon is told to stop, so that nothing it was asked to fly goes on
+        without this tool, and the vehicle it started with is put back."""
         started = time.monotonic()
         await self.preflight()
-        identified = await self.identify()
-        validation = await self.validate()
+        try:
+            identified = await self.identify()
+            validation = await self.validate()
+        except asyncio.CancelledError:
+            self.say("commission: interrupted: stopping the daemon's flight")
+            await self._back("commission")
+            raise
         stored = await self.store()
         return Outcome(identified, stored, validation, time.monotonic() - started)
 
@@ -269,6 +277,7 @@ class Commissioning:
         except CommissionError:
             await self._back()
             raise
+        # (Cancelled: `run` stops the flight and goes back.)
         failed = v.failures(self.o.bounds)
         if failed:
             await self._back()
@@ -282,16 +291,18 @@ class Commissioning:
         self.say("validate: OK")
         return v
 
-    async def _back(self) -> None:
-        """After a failed validation: neutral, and the vehicle file the daemon started with."""
+    async def _back(self, step: str = "validate") -> None:
+        """After a failed or interrupted flight: neutral, and the vehicle file the daemon
+        started with (refused while it is still stopping: asked again for up to 10 s)."""
         await self._command("stop")
+        text = ""
         for _ in range(20):
             ok, text = await self._command("vehicle-revert")
             if ok:
-                self.say("validate: stopped; the daemon flies its previous vehicle file again")
+                self.say(f"{step}: stopped; the daemon flies its previous vehicle file again")
                 return
             await asyncio.sleep(0.5)  # stopping: neutral for a moment, then idle
-        self.say(f"validate: stopped; {text}")
+        self.say(f"{step}: stopped; {text}")
 
     async def _fly(self) -> Validation:
         o = self.o

@@ -8,11 +8,15 @@ at the identification (a distance bound the programme cannot keep): the step nam
 exit code and on stderr, neutral then released on the SITL's truth log, the daemon still
 running and answering, nothing stored. One that fails at the validation (a prediction bound
 no model meets): the flight flown and stopped, the daemon back on the vehicle it started with.
+One interrupted (Ctrl-C) during the programme: the tool stops the daemon's flight.
 """
 
 from __future__ import annotations
 
 import asyncio
+import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -34,6 +38,7 @@ STILL = ("--config", "configs/worlds/light_yaw.yaml", "--current-max", "0",
          "--current-initial", "0")  # fmt: skip
 WEIGHED_MASS_KG = 16.0
 DURATION_S = 40.0
+REPO = Path(__file__).resolve().parents[2]
 
 
 def _config(tmp_path: Path, port: int, **identify: float) -> Path:
@@ -129,6 +134,41 @@ def test_commission_failing_validation_stops_reverts_and_stores_nothing(tmp_path
     # The validation flight ended in its hold; the stop then went to neutral and released.
     steps = read_csv_columns(tmp_path / "steps.csv")
     assert "tracking" in set(steps["mode"])
+    last_cmd_ms = float(steps["time_boot_ms"][-1])
+    neutral_ms = _first_neutral_ms(truth, last_cmd_ms)
+    assert neutral_ms - last_cmd_ms <= 2 * PERIOD_MS
+    _assert_ends_released(truth, neutral_ms)
+
+
+def test_an_interrupted_commissioning_stops_the_daemons_flight(tmp_path: Path) -> None:
+    with sitl_process(tmp_path, params=PASSTHROUGH_PARAMS, extra_args=STILL) as sim:
+        cfg = _config(tmp_path, sim.port)
+        with daemon_process(cfg) as daemon:
+            connect = f"udpout:127.0.0.1:{daemon.ground_port}"
+            tool = subprocess.Popen(
+                [sys.executable, "-m", "rov_companion", "commission", "--connect", connect],
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
+            )  # fmt: skip
+            try:
+                daemon.wait_mode("identifying", 60.0)
+                tool.send_signal(signal.SIGINT)  # Ctrl-C
+                out, err = tool.communicate(timeout=30.0)
+            finally:
+                if tool.poll() is None:
+                    tool.kill()
+                    tool.wait()
+            daemon.wait_mode("idle", 30.0)
+            time.sleep(0.3)
+            events = daemon.events()
+            alive = daemon.proc.poll() is None
+        truth = sim.truth()
+    print(out, err)
+    assert tool.returncode == 130
+    assert "commission: interrupted: stopping the daemon's flight" in out
+    assert any(e.get("msg") == "mode stopping: stop command" for e in events)
+    assert not any(e.get("event") == "identify_fit" for e in events)  # cut short: no fit
+    assert alive and not (tmp_path / "commissioned.yaml").exists()
+    steps = read_csv_columns(tmp_path / "steps.csv")
     last_cmd_ms = float(steps["time_boot_ms"][-1])
     neutral_ms = _first_neutral_ms(truth, last_cmd_ms)
     assert neutral_ms - last_cmd_ms <= 2 * PERIOD_MS
