@@ -44,15 +44,36 @@ from numpy.typing import NDArray
 from rov_companion.control.model import ThrusterGeometry
 
 FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+IntArray = NDArray[np.intp]
 
 PARAMETERS = ("m_x", "m_y", "I_z", "d_u", "d_v", "d_r", "d_uu", "d_vv", "d_rr")
 UNITS = ("kg", "kg", "kg m^2", "N s/m", "N s/m", "N m s/rad", "N s^2/m^2", "N s^2/m^2",
          "N m s^2/rad^2")  # fmt: skip
+# What the vehicle has and the controller's model takes as known: the thrust scale k (true
+# thrust over commanded), the thrusters' first-order lag, the current's bias (north, east
+# force in commanded newtons, and a yaw moment). Fitted, reported, never required.
+EXTRA_PARAMETERS = ("thrust_scale", "lag_s", "bias_north_n", "bias_east_n", "bias_yaw_n_m",
+                    "m_vr", "d_vr", "d_rv", "d_rvv", "dead_band_n",
+                    "current_north_m_s", "current_east_m_s")  # fmt: skip
+EXTRA_UNITS = ("-", "s", "N", "N", "N m", "kg m", "N s/rad", "N s", "N s^2/m", "N", "m/s", "m/s")
+ALL_PARAMETERS = PARAMETERS + EXTRA_PARAMETERS
+AXES = ("surge", "sway", "yaw")
 # The controller needs these; without them the fit is not accepted.
 REQUIRED = ("m_x", "m_y", "I_z")
-_LOWER = np.array([0.5, 0.5, 0.01, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-_UPPER = np.array([500.0, 500.0, 50.0, 1e3, 1e3, 1e2, 1e4, 1e4, 1e3])
-_INITIAL = np.array([15.0, 15.0, 0.5, 5.0, 5.0, 1.0, 50.0, 50.0, 1.0])
+_P = len(ALL_PARAMETERS)
+_LOWER = np.array([0.5, 0.5, 0.01, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                   0.2, 0.0, -100.0, -100.0, -10.0, -5.0, -50.0, -50.0, -100.0, 0.0,
+                   -1.0, -1.0])  # fmt: skip
+_UPPER = np.array([500.0, 500.0, 50.0, 1e3, 1e3, 1e2, 1e4, 1e4, 1e3,
+                   5.0, 1.0, 100.0, 100.0, 10.0, 5.0, 50.0, 50.0, 100.0, 10.0,
+                   1.0, 1.0])  # fmt: skip
+_INITIAL = np.array([15.0, 15.0, 0.5, 5.0, 5.0, 1.0, 50.0, 50.0, 1.0,
+                     1.0, 0.05, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.1, 0.0, 0.0])  # fmt: skip
+# The size of each parameter that relative standard deviations of a value near 0 (the
+# biases and couplings, which may well be 0) are taken against.
+_TYPICAL = np.array([15.0, 15.0, 0.5, 5.0, 5.0, 1.0, 50.0, 50.0, 1.0,
+                     1.0, 0.05, 1.0, 1.0, 0.1, 0.1, 0.5, 0.5, 1.0, 0.5, 0.05, 0.05])  # fmt: skip
 _SUBSTEPS = 2  # RK4 steps per control step
 
 
@@ -93,8 +114,10 @@ class Estimate:
 
 @dataclass(frozen=True)
 class FitResult:
-    """The fit: estimates by name, the weighted residual RMS, the pose residual RMS in metres
-    and radians, the condition number of the scaled information matrix, and the verdict."""
+    """The fit: estimates by name (`ALL_PARAMETERS`), the weighted residual RMS, the pose
+    residual RMS in metres and radians on the fitted segments, the condition number of the
+    scaled information matrix, and the held-out validation: per axis (`AXES`) the share of
+    the held-out motion the model explains (`explained_motion`), against `min_explained`."""
 
     estimates: dict[str, Estimate]
     residual_rms: float
@@ -102,11 +125,41 @@ class FitResult:
     yaw_residual_rms_rad: float
     condition_number: float
     samples: int
-    thrust_scale_refused: str
+    validation: dict[str, float]
+    min_explained: float
+    held_out_segments: int
+
+    @property
+    def identified(self) -> bool:
+        """The parameters the controller needs are identified (their uncertainty is small)."""
+        return all(self.estimates[n].accepted for n in REQUIRED)
+
+    @property
+    def refusal(self) -> str:
+        """Why the model is refused ("" when accepted): parameters not identified, or the
+        first axis whose held-out motion it does not explain."""
+        missing = [n for n in REQUIRED if not self.estimates[n].accepted]
+        if missing:
+            why = ", ".join(
+                f"{n} ({self.estimates[n].refused.split(': ', 1)[-1]})" for n in missing
+            )
+            return f"not identified: {why}"
+        for axis in AXES:
+            share = self.validation[axis]
+            if not share >= self.min_explained:
+                return (
+                    f"{axis} explains {max(share, -9.99) * 100:.0f} % of held-out motion "
+                    f"(needs {self.min_explained * 100:.0f} %)"
+                )
+        return ""
 
     @property
     def accepted(self) -> bool:
-        return all(self.estimates[n].accepted for n in REQUIRED)
+        return not self.refusal
+
+    def validation_text(self) -> str:
+        """ "surge 97 %, sway 95 %, yaw 91 %": the held-out shares, as the daemon says them."""
+        return ", ".join(f"{a} {max(self.validation[a], -9.99) * 100:.0f} %" for a in AXES)
 
     def value(self, name: str) -> float:
         return self.estimates[name].value
@@ -123,21 +176,30 @@ class KnownRigidBody:
 def _derivative(
     x: FloatArray, tau: FloatArray, th: FloatArray, known: KnownRigidBody, M_inv: FloatArray
 ) -> FloatArray:
-    """d/dt of states x (S, 6) = [x, y, psi, u, v, r] under body wrenches tau (S, 3), with
-    each row's parameters th (S, 9) and inverse mass matrix M_inv (S, 3, 3)."""
-    m_x, m_y, _, d_u, d_v, d_r, d_uu, d_vv, d_rr = th.T
-    m = known.mass_kg
+    """d/dt of states x (S, 6) = [x, y, psi, u, v, r] under the lagged commanded body wrenches
+    tau (S, 3), with each row's parameters th (S, 21) and inverse mass matrix M_inv (S, 3, 3);
+    the model of the module docstring divided by the thrust scale k (commanded newtons)."""
+    m_x, m_y, _, d_u, d_v, d_r, d_uu, d_vv, d_rr, k, _, b_n, b_e, b_r = th.T[:14]
+    _, d_vr, d_rv, d_rvv, _, c_n, c_e = th.T[14:]
+    m = known.mass_kg / k
     xg, yg = known.cg_body_m
     psi, u, v, r = x[:, 2], x[:, 3], x[:, 4], x[:, 5]
     c, s = np.cos(psi), np.sin(psi)
+    # Damping acts on the velocity through the water: the current (north, east) turned
+    # into the body frame taken off.
+    u_r, v_r = u - (c * c_n + s * c_e), v - (-s * c_n + c * c_e)
     rhs = np.empty((x.shape[0], 3))
-    rhs[:, 0] = tau[:, 0] + m_y * v * r + m * xg * r * r - (d_u + d_uu * np.abs(u)) * u
-    rhs[:, 1] = tau[:, 1] - m_x * u * r + m * yg * r * r - (d_v + d_vv * np.abs(v)) * v
+    rhs[:, 0] = tau[:, 0] + c * b_n + s * b_e + m_y * v * r + m * xg * r * r
+    rhs[:, 0] -= (d_u + d_uu * np.abs(u_r)) * u_r
+    rhs[:, 1] = tau[:, 1] - s * b_n + c * b_e - m_x * u * r + m * yg * r * r
+    rhs[:, 1] -= (d_v + d_vv * np.abs(v_r)) * v_r + d_vr * r
     rhs[:, 2] = (
         tau[:, 2]
+        + b_r
         - m * (xg * u * r + yg * v * r)
         - (m_y - m_x) * u * v
         - (d_r + d_rr * np.abs(r)) * r
+        - (d_rv + d_rvv * np.abs(v_r)) * v_r
     )
     out = np.empty_like(x)
     out[:, 0] = c * u - s * v
@@ -148,36 +210,68 @@ def _derivative(
 
 
 def mass_matrix(th: FloatArray, known: KnownRigidBody) -> FloatArray:
-    """M of the module docstring from the parameters `th` and the known rigid body."""
-    m = known.mass_kg
+    """M / k of the module docstring from the parameters `th` and the known rigid body."""
+    m = known.mass_kg / th[9]
     xg, yg = known.cg_body_m
-    return np.array([[th[0], 0.0, -m * yg], [0.0, th[1], m * xg], [-m * yg, m * xg, th[2]]])
+    m_vr = m * xg + th[14]
+    return np.array([[th[0], 0.0, -m * yg], [0.0, th[1], m_vr], [-m * yg, m_vr, th[2]]])
+
+
+def dead_zone(forces_n: FloatArray, dead_band_n: FloatArray) -> FloatArray:
+    """What a thruster with a dead band makes of commanded forces: nothing within
+    +-dead_band_n, the command less the band beyond it (continuous; per row, the band
+    broadcast over the trailing axes)."""
+    out: FloatArray = np.sign(forces_n) * np.maximum(np.abs(forces_n) - dead_band_n, 0.0)
+    return out
 
 
 def simulate_segments(
-    x0: FloatArray, tau: FloatArray, th: FloatArray, dt_s: float, known: KnownRigidBody
+    x0: FloatArray,
+    forces: FloatArray,
+    th: FloatArray,
+    dt_s: float,
+    known: KnownRigidBody,
+    B_h: FloatArray,
+    f0: FloatArray | None = None,
 ) -> FloatArray:
-    """Poses (S, L, 3) of S segments from states x0 (S, 6) under wrenches tau (S, L, 3) held
-    over each of the L steps; row 0 is the initial pose. th: the parameters (9,), or each
-    segment's (S, 9)."""
+    """Poses (S, L, 3) of S segments from states x0 (S, 6) under commanded thruster forces
+    (S, L, n) held over each of the L steps, the wrench B_h (3, n) of their dead-zoned thrust
+    (`dead_zone`, band th[18]); row 0 is the initial pose. th: the parameters (21,), or each
+    segment's (S, 21). The thrust follows the command with the first-order lag th[10] [s],
+    exactly within a step (w = c + (w0 - c) exp(-t / T)), from the thrust of the forces f0
+    (S, n) at the segment's start (the first command, unless given); over each RK4 substep
+    the thrust is its exact mean there."""
+    th = np.broadcast_to(th, (forces.shape[0], _P))
+    band = th[:, 18][:, None, None]
+    tau = dead_zone(forces, band) @ B_h.T
+    first = forces[:, 0] if f0 is None else f0
+    w0 = dead_zone(first, band[:, :, 0]) @ B_h.T
     n_seg, n_steps = tau.shape[0], tau.shape[1]
     poses = np.empty((n_seg, n_steps, 3))
-    th = np.broadcast_to(th, (n_seg, len(PARAMETERS)))
     unique, which = np.unique(th, axis=0, return_inverse=True)
     M_inv: FloatArray = np.linalg.inv(np.array([mass_matrix(t, known) for t in unique]))[
         which.ravel()
     ]
-    x = x0.copy()
     h = dt_s / _SUBSTEPS
+    lag = np.maximum(th[:, 10:11], 1e-9)
+    # The lag's mean over each substep j (gap fraction), and what is left at the step's end:
+    # smooth in the lag down to 0, so the fit can tell a short lag from none.
+    mean = [lag / h * (np.exp(-j * h / lag) - np.exp(-(j + 1) * h / lag)) for j in range(_SUBSTEPS)]
+    left = np.exp(-dt_s / lag)
+    x = x0.copy()
+    w = w0
     for k in range(n_steps):
         poses[:, k] = x[:, :3]
-        w = tau[:, k]
-        for _ in range(_SUBSTEPS):
-            k1 = _derivative(x, w, th, known, M_inv)
-            k2 = _derivative(x + 0.5 * h * k1, w, th, known, M_inv)
-            k3 = _derivative(x + 0.5 * h * k2, w, th, known, M_inv)
-            k4 = _derivative(x + h * k3, w, th, known, M_inv)
+        cmd = tau[:, k]
+        gap = w - cmd
+        for j in range(_SUBSTEPS):
+            w_j = cmd + gap * mean[j]
+            k1 = _derivative(x, w_j, th, known, M_inv)
+            k2 = _derivative(x + 0.5 * h * k1, w_j, th, known, M_inv)
+            k3 = _derivative(x + 0.5 * h * k2, w_j, th, known, M_inv)
+            k4 = _derivative(x + h * k3, w_j, th, known, M_inv)
             x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        w = cmd + gap * left
     return poses
 
 
@@ -239,6 +333,133 @@ def motionless(
     return f"{why}: nothing to identify"
 
 
+def _segments(
+    log: StepLog, seg_len: int, n_seg: int
+) -> tuple[FloatArray, FloatArray, BoolArray, FloatArray]:
+    """The log cut into `n_seg` segments of `seg_len` steps: commanded forces (S, L, n),
+    measured poses (S, L, 3, yaw continuous within a segment), their mask (S, L), and each
+    segment's starting forces (the command of the step before it)."""
+    used = n_seg * seg_len
+    forces = log.forces_n[:used]
+    tau = forces.reshape(n_seg, seg_len, forces.shape[1])
+    meas = log.pose[:used].reshape(n_seg, seg_len, 3).copy()
+    mask = np.all(np.isfinite(meas), axis=2)
+    if np.any(mask.sum(axis=1) < 3):
+        raise IdentificationError("a segment has fewer than 3 measured poses")
+    # Keep each segment's yaw continuous so that a wrap never counts as an error.
+    for s in range(n_seg):
+        ok = mask[s]
+        meas[s, ok, 2] = np.unwrap(meas[s, ok, 2])
+    f0 = np.vstack([forces[:1], forces[seg_len - 1 : used - 1 : seg_len]])
+    return tau, meas, mask, f0
+
+
+def _state_jacobian_sim(
+    z_states: FloatArray,
+    h_states: FloatArray,
+    tau: FloatArray,
+    th_cases: FloatArray,
+    dt: float,
+    known: KnownRigidBody,
+    B: FloatArray,
+    w0: FloatArray,
+    n_extra: int,
+) -> FloatArray:
+    """One batched simulation: `n_extra` leading cases with the parameters `th_cases`
+    (n_extra, S, 21) from the states, then the six cases each with one state component
+    moved by `h_states` (S, 6) in every segment at once, with th_cases[0]. (n_extra + 6, S,
+    L, 3) poses."""
+    n_seg = z_states.shape[0]
+    state_cases = np.tile(z_states, (n_extra + 6, 1, 1))
+    for c in range(6):
+        state_cases[n_extra + c, :, c] += h_states[:, c]
+    ths = np.concatenate([th_cases, np.tile(th_cases[0], (6, 1, 1))])
+    n = n_extra + 6
+    return simulate_segments(
+        state_cases.reshape(-1, 6), np.tile(tau, (n, 1, 1)), ths.reshape(-1, _P), dt, known, B,
+        np.tile(w0, (n, 1)),
+    ).reshape(n, n_seg, tau.shape[1], 3)  # fmt: skip
+
+
+def _state_columns(
+    diff: FloatArray, dx_states: FloatArray, row_segment: IntArray, first_col: int
+) -> tuple[list[FloatArray], list[IntArray], list[IntArray]]:
+    """The sparse Jacobian entries (data, rows, columns) of the segments' six states."""
+    rows = np.arange(diff.shape[1])
+    data: list[FloatArray] = []
+    row_idx: list[IntArray] = []
+    col_idx: list[IntArray] = []
+    for c in range(6):
+        data.append(diff[c] / dx_states[row_segment, c])
+        row_idx.append(rows)
+        col_idx.append(first_col + 6 * row_segment + c)
+    return data, row_idx, col_idx
+
+
+def _fit_states(
+    th: FloatArray,
+    tau: FloatArray,
+    meas: FloatArray,
+    mask: BoolArray,
+    w0: FloatArray,
+    dt: float,
+    known: KnownRigidBody,
+    B: FloatArray,
+    weights: FloatArray,
+) -> FloatArray:
+    """The segments' initial states that fit their measured poses best, parameters `th`
+    held: the held-out segments' states, which belong to no model."""
+    n_seg = tau.shape[0]
+    x0 = np.array([_initial_states(meas[s], dt) for s in range(n_seg)])
+    row_segment = np.repeat(np.nonzero(mask)[0], 3)
+
+    def residuals(z: FloatArray) -> FloatArray:
+        sim = simulate_segments(z.reshape(n_seg, 6), tau, th, dt, known, B, w0)
+        return (((sim - meas) * weights)[mask, :]).ravel()
+
+    def jacobian(z: FloatArray) -> scipy.sparse.csr_matrix:
+        h = _forward_steps(z, np.full(z.size, -np.inf), np.full(z.size, np.inf)).reshape(-1, 6)
+        states = z.reshape(n_seg, 6)
+        sim = _state_jacobian_sim(states, h, tau, np.tile(th, (1, n_seg, 1)), dt, known, B, w0, 1)
+        r = ((sim - meas) * weights)[:, mask, :].reshape(7, -1)
+        data, rows, cols = _state_columns(r[1:] - r[0], (states + h) - states, row_segment, 0)
+        return scipy.sparse.csr_matrix(
+            (np.concatenate(data), (np.concatenate(rows), np.concatenate(cols))),
+            shape=(r.shape[1], 6 * n_seg),
+        )
+
+    sol = scipy.optimize.least_squares(residuals, x0.ravel(), jac=jacobian, x_scale="jac",
+                                       method="trf", max_nfev=50)  # fmt: skip
+    states: FloatArray = sol.x.reshape(n_seg, 6)
+    return states
+
+
+def explained_motion(sim: FloatArray, meas: FloatArray, mask: BoolArray) -> dict[str, float]:
+    """Per axis (surge, sway, yaw), the share of the measured motion a model explains:
+    1 - SSE(model) / SSE(line), where the line is each coordinate's best straight line over
+    its segment (a vehicle coasting at constant velocity: what no force explains) and the
+    position errors are turned into the body frame at the measured yaw. 1: every measured
+    pose; 0: no better than coasting; below 0: worse."""
+    t = np.arange(meas.shape[1], dtype=float)
+    line = np.empty_like(meas)
+    for s in range(meas.shape[0]):
+        ok = mask[s]
+        coef = np.polyfit(t[ok], meas[s, ok], 1)
+        line[s] = np.outer(t, coef[0]) + coef[1]
+    psi = meas[..., 2]
+    c, s_ = np.cos(psi), np.sin(psi)
+
+    def body_sse(err: FloatArray) -> FloatArray:
+        surge = c * err[..., 0] + s_ * err[..., 1]
+        sway = -s_ * err[..., 0] + c * err[..., 1]
+        body = np.stack([surge, sway, err[..., 2]], axis=-1)[mask]
+        out: FloatArray = np.sum(body**2, axis=0)
+        return out
+
+    model, coast = body_sse(sim - meas), body_sse(line - meas)
+    return {a: float(1.0 - model[i] / max(coast[i], 1e-300)) for i, a in enumerate(AXES)}
+
+
 def fit(
     log: StepLog,
     geometry: ThrusterGeometry,
@@ -248,31 +469,33 @@ def fit(
     yaw_std_rad: float = 0.005,
     segment_s: float = 5.0,
     max_relative_std: float = 0.1,
+    holdout_every: int = 4,
+    min_explained: float = 0.6,
 ) -> FitResult:
-    """Fit the nine parameters to `log` (see the module docstring); never raises on a poor
-    fit (it refuses parameters), only on a log that cannot be fitted at all (too short, a
-    force not finite, `motionless`)."""
+    """Fit the parameters to `log` (see the module docstring) on all segments but every
+    `holdout_every`-th, and validate on those (`explained_motion`, each axis at least
+    `min_explained`); never raises on a poor fit (it refuses parameters or the model), only on
+    a log that cannot be fitted at all (too short, a force not finite, `motionless`)."""
     dt = log.dt_s
     n = len(log.time_s)
     seg_len = max(5, round(segment_s / dt))
-    n_seg = n // seg_len
-    if n_seg < 2:
-        raise IdentificationError(f"log too short: {n} steps, need 2 segments of {seg_len}")
-    used = n_seg * seg_len
-    tau = (geometry.B_h() @ log.forces_n[:used].T).T.reshape(n_seg, seg_len, 3)
-    meas = log.pose[:used].reshape(n_seg, seg_len, 3).copy()
-    mask = np.all(np.isfinite(meas), axis=2)
-    if np.any(mask.sum(axis=1) < 3):
-        raise IdentificationError("a segment has fewer than 3 measured poses")
+    n_all = n // seg_len
+    if n_all < 3:
+        raise IdentificationError(f"log too short: {n} steps, need 3 segments of {seg_len}")
     if not np.all(np.isfinite(log.forces_n)):
         raise IdentificationError("a thruster force in the log is not finite")
+    tau_all, meas_all, mask_all, w0_all = _segments(log, seg_len, n_all)
+    B = geometry.B_h()
     why = motionless(log, pos_std_m, yaw_std_rad)
     if why:
         raise IdentificationError(why)
-    # Keep each segment's yaw continuous so that a wrap never counts as an error.
-    for s in range(n_seg):
-        ok = mask[s]
-        meas[s, ok, 2] = np.unwrap(meas[s, ok, 2])
+    held = np.zeros(n_all, dtype=bool)
+    held[holdout_every // 2 :: holdout_every] = True
+    if held.all() or not held.any():
+        held[:] = False
+        held[-1] = True
+    tau, meas, mask, w0 = tau_all[~held], meas_all[~held], mask_all[~held], w0_all[~held]
+    n_seg = tau.shape[0]
     x0 = np.array([_initial_states(meas[s], dt) for s in range(n_seg)])
     weights = np.array([1.0 / pos_std_m, 1.0 / pos_std_m, 1.0 / yaw_std_rad])
 
@@ -282,78 +505,71 @@ def fit(
         return err
 
     def residuals(z: FloatArray) -> FloatArray:
-        return weighted_errors(
-            simulate_segments(z[9:].reshape(n_seg, 6), tau, z[:9], dt, known)
-        ).ravel()
+        sim = simulate_segments(z[_P:].reshape(n_seg, 6), tau, z[:_P], dt, known, B, w0)
+        return weighted_errors(sim).ravel()
 
     lower = np.concatenate([_LOWER, np.full(6 * n_seg, -np.inf)])
     upper = np.concatenate([_UPPER, np.full(6 * n_seg, np.inf)])
     # Each residual's segment, in the order `residuals` ravels them.
     row_segment = np.repeat(np.nonzero(mask)[0], 3)
-    n_rows, n_cols = row_segment.size, 9 + 6 * n_seg
+    n_rows, n_cols = row_segment.size, _P + 6 * n_seg
 
     def jacobian(z: FloatArray) -> scipy.sparse.csr_matrix:
         """Forward differences of `residuals`, in one batched simulation: the base case,
-        each of the nine parameters perturbed in every segment, and each of the six state
-        components perturbed in every segment at once (a segment's state moves its own
-        residuals only). Steps as scipy's '2-point' takes them (`_forward_steps`)."""
+        each parameter perturbed in every segment, and each of the six state components
+        perturbed in every segment at once (a segment's state moves its own residuals
+        only). Steps as scipy's '2-point' takes them (`_forward_steps`)."""
         h = _forward_steps(z, lower, upper)
-        th, states = z[:9], z[9:].reshape(n_seg, 6)
-        h_states = h[9:].reshape(n_seg, 6)
-        th_cases = np.tile(th, (16, n_seg, 1))
-        state_cases = np.tile(states, (16, 1, 1))
-        for i in range(9):
+        th, states = z[:_P], z[_P:].reshape(n_seg, 6)
+        h_states = h[_P:].reshape(n_seg, 6)
+        th_cases = np.tile(th, (1 + _P, n_seg, 1))
+        for i in range(_P):
             th_cases[1 + i, :, i] += h[i]
-        for c in range(6):
-            state_cases[10 + c, :, c] += h_states[:, c]
-        dx_th = (th + h[:9]) - th
-        dx_states = (states + h_states) - states
-        sim = simulate_segments(
-            state_cases.reshape(-1, 6),
-            np.tile(tau, (16, 1, 1)),
-            th_cases.reshape(-1, 9),
-            dt,
-            known,
-        ).reshape(16, n_seg, seg_len, 3)
-        r = weighted_errors(sim).reshape(16, n_rows)
+        sim = _state_jacobian_sim(states, h_states, tau, th_cases, dt, known, B, w0, 1 + _P)
+        r = weighted_errors(sim).reshape(1 + _P + 6, n_rows)
         diff = r[1:] - r[0]
+        dx_th = (th + h[:_P]) - th
         rows = np.arange(n_rows)
-        data = [(diff[:9] / dx_th[:, None]).T.ravel()]
-        row_idx, col_idx = [np.repeat(rows, 9)], [np.tile(np.arange(9), n_rows)]
-        for c in range(6):
-            data.append(diff[9 + c] / dx_states[row_segment, c])
-            row_idx.append(rows)
-            col_idx.append(9 + 6 * row_segment + c)
+        data = [(diff[:_P] / dx_th[:, None]).T.ravel()]
+        row_idx, col_idx = [np.repeat(rows, _P)], [np.tile(np.arange(_P), n_rows)]
+        d, ri, ci = _state_columns(diff[_P:], (states + h_states) - states, row_segment, _P)
         return scipy.sparse.csr_matrix(
-            (np.concatenate(data), (np.concatenate(row_idx), np.concatenate(col_idx))),
+            (
+                np.concatenate(data + d),
+                (np.concatenate(row_idx + ri), np.concatenate(col_idx + ci)),
+            ),
             shape=(n_rows, n_cols),
         )
 
     z0 = np.concatenate([_INITIAL, x0.ravel()])
     sol = scipy.optimize.least_squares(
         residuals, z0, jac=jacobian, bounds=(lower, upper), x_scale="jac", method="trf",
-        max_nfev=200,
+        max_nfev=100,
     )  # fmt: skip
     r = sol.fun
     dof = max(1, r.size - sol.x.size)
     s2 = float(r @ r) / dof
     jac = sol.jac.toarray() if scipy.sparse.issparse(sol.jac) else np.asarray(sol.jac)
-    info = jac.T @ jac
-    theta = sol.x[:9]
-    try:
-        cov = np.linalg.inv(info) * s2
-        std = np.sqrt(np.clip(np.diag(cov)[:9], 0.0, None))
-    except np.linalg.LinAlgError:
-        std = np.full(9, np.inf)
-    # Parameters at a bound of 0 are scaled by a typical size, not by their value.
-    typical = np.maximum(np.abs(theta), 0.01 * _INITIAL)
+    theta = sol.x[:_P]
+    # Parameters near 0 are scaled by a typical size, not by their value. A direction the
+    # log says nothing of (the thrust scale with r_g = 0: every term divides by it alike)
+    # is an eigenvalue of the scaled information at rounding level; a parameter with a
+    # share of it has no standard deviation (infinite: refused), the others keep theirs.
+    typical = np.maximum(np.abs(theta), 0.01 * _TYPICAL)
     scale = np.concatenate([typical, np.ones(6 * n_seg)])
-    scaled = info * np.outer(scale, scale)
-    eig = np.linalg.eigvalsh(scaled)
-    cond = float(eig[-1] / max(eig[0], 1e-300))
+    scaled = (jac.T @ jac) * np.outer(scale, scale)
+    eig, vec = np.linalg.eigh(scaled)
+    blind = eig <= 1e-10 * eig[-1]
+    cond = float(eig[-1] / max(eig[~blind][0] if (~blind).any() else 0.0, 1e-300))
+    seen = vec[:, ~blind]
+    var = (seen**2 / eig[~blind]) @ np.ones(int((~blind).sum()))
+    var = var * scale**2 * s2
+    unseen = np.sum(vec[:, blind] ** 2, axis=1) > 1e-6
+    std = np.where(unseen, np.inf, np.sqrt(np.clip(var, 0.0, None)))[:_P]
     estimates = {}
-    for i, name in enumerate(PARAMETERS):
-        rel = std[i] / abs(theta[i]) if theta[i] != 0.0 else math.inf
+    for i, name in enumerate(ALL_PARAMETERS):
+        rel = std[i] / max(abs(theta[i]), 0.01 * _TYPICAL[i]) if i >= 11 else (
+            std[i] / abs(theta[i]) if theta[i] != 0.0 else math.inf)  # fmt: skip
         refused = ""
         if not rel <= max_relative_std:
             shown = f"{rel:.0%}" if rel < 10.0 else "over 1000%"
@@ -362,8 +578,11 @@ def fit(
                 f"{shown} > {max_relative_std:.0%}"
             )
         estimates[name] = Estimate(name, float(theta[i]), float(std[i]), refused)
-    fitted = simulate_segments(sol.x[9:].reshape(n_seg, 6), tau, theta, dt, known)
+    fitted = simulate_segments(sol.x[_P:].reshape(n_seg, 6), tau, theta, dt, known, B, w0)
     pose_err = (fitted - meas)[mask]
+    h_tau, h_meas, h_mask, h_w0 = tau_all[held], meas_all[held], mask_all[held], w0_all[held]
+    h_states = _fit_states(theta, h_tau, h_meas, h_mask, h_w0, dt, known, B, weights)
+    h_sim = simulate_segments(h_states, h_tau, theta, dt, known, B, h_w0)
     return FitResult(
         estimates=estimates,
         residual_rms=float(np.sqrt(np.mean(r**2))),
@@ -371,10 +590,9 @@ def fit(
         yaw_residual_rms_rad=float(np.sqrt(np.mean(pose_err[:, 2] ** 2))),
         condition_number=cond,
         samples=int(mask.sum()),
-        thrust_scale_refused=(
-            "not identifiable from forces and motion: every term scales with it, so only "
-            "the parameters divided by it are; the thrust curve is kept"
-        ),
+        validation=explained_motion(h_sim, h_meas, h_mask),
+        min_explained=min_explained,
+        held_out_segments=int(held.sum()),
     )
 
 

@@ -24,6 +24,9 @@ from typing import Any
 import yaml
 
 from rov_companion.control.identify import (
+    ALL_PARAMETERS,
+    EXTRA_PARAMETERS,
+    EXTRA_UNITS,
     PARAMETERS,
     UNITS,
     FitResult,
@@ -37,18 +40,22 @@ from rov_companion.daemon.strict_yaml import ConfigError
 
 
 def format_result(result: FitResult) -> str:
-    """The fit as a table: value, standard deviation, accepted or why refused."""
-    lines = [f"{'parameter':10s} {'value':>12s} {'std':>10s}  unit            verdict"]
-    for name, unit in zip(PARAMETERS, UNITS, strict=True):
+    """The fit as a table: value, standard deviation, accepted or why refused; then the
+    residual and the held-out validation per axis."""
+    lines = [f"{'parameter':12s} {'value':>12s} {'std':>10s}  unit            verdict"]
+    for name, unit in zip(ALL_PARAMETERS, UNITS + EXTRA_UNITS, strict=True):
         e = result.estimates[name]
         verdict = "identified" if e.accepted else f"refused: {e.refused}"
-        lines.append(f"{name:10s} {e.value:12.4f} {e.std:10.4f}  {unit:15s} {verdict}")
-    lines.append(f"{'thrust':10s} {'1':>12s} {'-':>10s}  {'-':15s} refused: "
-                 f"{result.thrust_scale_refused}")  # fmt: skip
+        lines.append(f"{name:12s} {e.value:12.4f} {e.std:10.4f}  {unit:15s} {verdict}")
     lines.append(
         f"residual: position {result.pos_residual_rms_m * 1e3:.2f} mm RMS, yaw "
         f"{result.yaw_residual_rms_rad * 1e3:.2f} mrad RMS over {result.samples} poses; "
         f"condition number {result.condition_number:.3g}"
+    )
+    lines.append(
+        f"validation on {result.held_out_segments} held-out segments: "
+        f"{result.validation_text()} of the motion explained (needs "
+        f"{result.min_explained * 100:.0f} %)"
     )
     return "\n".join(lines)
 
@@ -79,9 +86,15 @@ def vehicle_text(
         f"# Fit residual: position {result.pos_residual_rms_m * 1e3:.2f} mm RMS, yaw "
         f"{result.yaw_residual_rms_rad * 1e3:.2f} mrad RMS; condition number "
         f"{result.condition_number:.3g}.",
-        "# Identified damping (not used by the controller; for reference):",
+        f"# Held-out validation ({result.held_out_segments} segments): "
+        f"{result.validation_text()} of the motion explained.",
+        "# Masses, damping and biases are per commanded newton (the thrust curve below): the",
+        "# thrust scale k (true thrust / commanded) divides them all, so the controller needs",
+        "# no k of its own; k itself is told apart only through the known m x_g, m y_g terms.",
+        "# Identified damping, thruster and current terms (not used by the controller):",
     ]
-    for name, unit in zip(PARAMETERS[3:], UNITS[3:], strict=True):
+    for name, unit in zip(PARAMETERS[3:] + EXTRA_PARAMETERS,
+                          UNITS[3:] + EXTRA_UNITS, strict=True):  # fmt: skip
         e = result.estimates[name]
         note = "" if e.accepted else f" (refused: {e.refused})"
         head.append(f"#   {name} = {e.value:.4g} +- {e.std:.2g} {unit}{note}")
@@ -125,8 +138,7 @@ def main_identify(args: argparse.Namespace) -> int:
     )
     print(format_result(result))
     if not result.accepted:
-        refused = [n for n in ("m_x", "m_y", "I_z") if not result.estimates[n].accepted]
-        print(f"fit refused: {', '.join(refused)} not identified; no file written")
+        print(f"fit refused: {result.refusal}; no file written")
         return 1
     out = Path(args.out)
     text = identified_vehicle_text(base, result, known, str(args.from_log))

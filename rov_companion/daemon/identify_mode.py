@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 import multiprocessing
 import multiprocessing.connection
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -29,13 +29,15 @@ from numpy.typing import NDArray
 
 from rov_companion.control.excitation import ExcitationProgramme
 from rov_companion.control.identify import (
+    ALL_PARAMETERS,
+    EXTRA_PARAMETERS,
     PARAMETERS,
     IdentificationError,
     KnownRigidBody,
     StepLog,
     fit,
 )
-from rov_companion.control.model import ThrusterGeometry, rotation_J
+from rov_companion.control.model import RigidBodyParams, ThrusterGeometry, rotation_J
 from rov_companion.daemon.config import IdentifyConfig
 
 FloatArray = NDArray[np.float64]
@@ -44,9 +46,12 @@ FloatArray = NDArray[np.float64]
 class IdentifyRun:
     """One flight of the programme from the pose of its first step; the step log it flew."""
 
-    def __init__(self, config: IdentifyConfig, geometry: ThrusterGeometry) -> None:
+    def __init__(
+        self, config: IdentifyConfig, geometry: ThrusterGeometry, rigid_body: RigidBodyParams
+    ) -> None:
         self.config = config
         self._geometry = geometry
+        self._rigid_body = rigid_body
         self._programme: ExcitationProgramme | None = None
         self.start_pose = np.zeros(3)
         self._t0_ms: int | None = None
@@ -61,7 +66,10 @@ class IdentifyRun:
         the run ended ("" while it flies; then the forces are zero and `complete` says
         whether the programme was flown to its end)."""
         if self._programme is None:
-            self._programme = ExcitationProgramme(self.config.limits(), self._geometry, eta)
+            rb = self._rigid_body
+            self._programme = ExcitationProgramme(
+                self.config.limits(), self._geometry, eta, rb.mass_kg, rb.inertia_z_kg_m2
+            )
             self.start_pose = np.asarray(eta, dtype=float).copy()
             self._t0_ms = t_ms
         assert self._t0_ms is not None
@@ -109,12 +117,19 @@ class FitRequest:
 @dataclass(frozen=True)
 class FitReport:
     """The fit's verdict: accepted (the file written at `path`) or refused; its texts, the
-    last one the verdict ("identify accepted: ... wrote PATH" / "identify refused: ...")."""
+    last one the verdict, and the held-out share of the motion explained per axis.
+
+    The texts, each a STATUSTEXT (the interface `rov_companion.ground.identify` reads):
+    three "identify fit: NAME VALUE[?], ..." (every parameter of `ALL_PARAMETERS`, "?"
+    where not identified; the first ends "; residual R mm"), "identify validation: surge S
+    %, sway W %, yaw Y % of held-out motion explained (needs N %)", then "identify accepted: held-out surge S %, sway W %, yaw Y %;
+    wrote PATH" or "identify refused: WHY"."""
 
     accepted: bool
     texts: tuple[str, ...]
     values: dict[str, float]
     path: str = ""
+    validation: dict[str, float] = field(default_factory=dict)
 
 
 def plain(value: Any) -> Any:
@@ -145,21 +160,28 @@ def run_fit(request: FitRequest) -> FitReport:
         )
     except IdentificationError as exc:
         return FitReport(False, (f"identify refused: {exc}",), {})
-    values = {n: result.value(n) for n in PARAMETERS}
-    fitted = (
-        "identify fit: "
-        + ", ".join(
-            f"{n} {values[n]:.4g}" + ("" if result.estimates[n].accepted else "?")
-            for n in PARAMETERS
+    values = {n: result.value(n) for n in ALL_PARAMETERS}
+
+    def listed(names: tuple[str, ...]) -> str:
+        return "identify fit: " + ", ".join(
+            f"{n} {values[n]:.4g}" + ("" if result.estimates[n].accepted else "?") for n in names
         )
-        + f"; residual {result.pos_residual_rms_m * 1e3:.2f} mm"
+
+    # One STATUSTEXT each, under 200 characters: the model's, the thrusters' and current's,
+    # the biases and couplings.
+    fits = (
+        listed(PARAMETERS) + f"; residual {result.pos_residual_rms_m * 1e3:.2f} mm",
+        listed(EXTRA_PARAMETERS[:2] + EXTRA_PARAMETERS[9:]),
+        listed(EXTRA_PARAMETERS[2:9]),
     )
+    checked = (
+        f"identify validation: {result.validation_text()} of held-out motion explained "
+        f"(needs {result.min_explained * 100:.0f} %)"
+    )
+    shares = dict(result.validation)
     if not result.accepted:
-        why = ", ".join(
-            f"{n} ({result.estimates[n].refused.split(': ', 1)[-1]})" for n in PARAMETERS[:3]
-            if not result.estimates[n].accepted
-        )  # fmt: skip
-        return FitReport(False, (fitted, f"identify refused: not identified: {why}"), values)
+        return FitReport(False, (*fits, checked, f"identify refused: {result.refusal}"), values,
+                         validation=shares)  # fmt: skip
     out = Path(r.output)
     text = vehicle_text(r.base_vehicle, "the daemon's vehicle", result, r.known,
                         "the daemon's identification programme")  # fmt: skip
@@ -168,9 +190,11 @@ def run_fit(request: FitRequest) -> FitReport:
         out.write_text(text)
         load_vehicle_config(out)
     except (OSError, ConfigError) as exc:
-        return FitReport(False, (fitted, f"identify refused: cannot write {out}: {exc}"), values)
+        why = f"identify refused: cannot write {out}: {exc}"
+        return FitReport(False, (*fits, checked, why), values, validation=shares)
     path = str(out.resolve())
-    return FitReport(True, (fitted, f"identify accepted: wrote {path}"), values, path)
+    verdict = f"identify accepted: held-out {result.validation_text()}; wrote {path}"
+    return FitReport(True, (*fits, checked, verdict), values, path, shares)
 
 
 def _child(request: FitRequest, conn: multiprocessing.connection.Connection) -> None:

@@ -122,8 +122,10 @@ class Modes:
             return "identify.output not set: nowhere to write the vehicle file"
         if s.fit_job is not None:
             return "the last programme's fit is still running"
-        geometry = s.config.vehicle.controller.geometry
-        s.identify_run = identify_mode.IdentifyRun(s.config.identify, geometry)
+        controller = s.config.vehicle.controller
+        s.identify_run = identify_mode.IdentifyRun(
+            s.config.identify, controller.geometry, controller.rigid_body
+        )
         return ""
 
     def _begin_identify(self, out: CoreOutput, why: str) -> None:

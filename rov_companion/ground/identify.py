@@ -5,16 +5,19 @@ while the
 daemon answers "temporarily rejected" (the vehicle is being set up) for up to `ready_s`, then
 listens, with a HEARTBEAT a second so the daemon keeps answering it, and prints the
 programme's progress (its time, from the daemon's `traj_t`) and the daemon's texts about it.
-The daemon's texts are the result (`rov_companion.daemon.identify_mode`): "identify accepted: ...
-wrote PATH" (exit 0), "identify refused: ..." or any stop of the programme before its end
-(exit 1).
+The daemon's texts are the result (`rov_companion.daemon.identify_mode.FitReport`):
+"identify fit: ..." (the values), "identify validation: surge S %, sway W %, yaw Y % of
+held-out motion explained (needs N %)", then "identify accepted: held-out ...; wrote PATH"
+(exit 0), "identify refused: ..." or any stop of the programme before its end (exit 1).
+`RemoteResult` carries them parsed, for a caller (the commissioning) to act on.
 """
 
 from __future__ import annotations
 
 import asyncio
+import re
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -26,16 +29,39 @@ PROGRESS_EVERY_S = 10.0
 
 @dataclass(frozen=True)
 class RemoteResult:
-    """The last word of the daemon on this identification, and whether it was accepted."""
+    """The last word of the daemon on this identification, and whether it was accepted; from
+    its texts (`rov_companion.daemon.identify_mode.FitReport`): the vehicle file written
+    (`path`, "" unless accepted), the held-out share of the motion explained per axis
+    (`validation`, "surge"/"sway"/"yaw" -> 0..1) and the fitted values by name (`fitted`)."""
 
     accepted: bool
     text: str
+    path: str = ""
+    validation: dict[str, float] = field(default_factory=dict)
+    fitted: dict[str, float] = field(default_factory=dict)
+
+
+_SHARE = re.compile(r"(surge|sway|yaw) (-?[\d.]+) %")
+_VALUE = re.compile(r"(\w+) ([-\d.e+]+|nan|inf)\??(?:,|;|$)")
+
+
+def parse_validation(text: str) -> dict[str, float]:
+    """{"surge": 0.97, ...} from "... surge 97 %, sway 95 %, yaw 91 % ..." (the daemon's
+    "identify validation:" and "identify accepted:" texts)."""
+    return {axis: float(v) / 100.0 for axis, v in _SHARE.findall(text)}
+
+
+def parse_fitted(text: str) -> dict[str, float]:
+    """The values of an "identify fit: m_x 19.9, ...; residual 2.1 mm" text, by name."""
+    body = text.split(": ", 1)[-1].split("; residual", 1)[0]
+    return {k: float(v) for k, v in _VALUE.findall(body)}
 
 
 def _verdict(text: str) -> RemoteResult | None:
     """The result a daemon's text gives, if it ends the identification."""
     if text.startswith("identify accepted:"):
-        return RemoteResult(True, text)
+        path = text.rsplit("wrote ", 1)[1] if "wrote " in text else ""
+        return RemoteResult(True, text, path, parse_validation(text))
     if text.startswith("identify refused:"):
         return RemoteResult(False, text)
     if text.startswith("mode stopping:") and "identify: programme complete" not in text:
@@ -97,6 +123,8 @@ async def identify_remote(
         show(text)
         end = loop.time() + timeout_s
         chunks: dict[int, str] = {}
+        fitted: dict[str, float] = {}
+        shares: dict[str, float] = {}
         next_beat = next_progress = 0.0
         while loop.time() < end:
             if loop.time() >= next_beat:
@@ -130,9 +158,13 @@ async def identify_remote(
             whole = chunks.pop(key, piece)
             if whole.startswith(("identify", "mode ")):
                 show(whole)
+            if whole.startswith("identify fit: "):
+                fitted |= parse_fitted(whole)
+            if whole.startswith("identify validation: "):
+                shares = parse_validation(whole)
             verdict = _verdict(whole)
             if verdict is not None:
-                return verdict
+                return replace(verdict, validation=verdict.validation or shares, fitted=fitted)
         why = "no result" if heard else f"no answer ({signing_hint(signing_key)})"
         return RemoteResult(False, f"identify: {why} within {timeout_s:g} s")
     finally:

@@ -252,7 +252,9 @@ def identification_log(
     eta0 = np.zeros(3)
     plant = TruthPlant(truth, eta0, seed=seed)
     actuators = WorldActuators(thrusters)
-    programme = ExcitationProgramme(limits or ExcitationLimits(), geometry, eta0)
+    programme = ExcitationProgramme(
+        limits or ExcitationLimits(), geometry, eta0, truth.mass_kg, truth.inertia_z_kg_m2
+    )
     rng = np.random.default_rng([seed, 2])
     times, forces, poses = [], [], []
     state = plant.state()

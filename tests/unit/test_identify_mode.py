@@ -14,11 +14,12 @@ import numpy as np
 import pytest
 
 from rov_companion.control.identify import KnownRigidBody, StepLog
-from rov_companion.control.model import rotation_J
+from rov_companion.control.model import RigidBodyParams, rotation_J
 from rov_companion.daemon.config import IdentifyConfig
 from rov_companion.daemon.config_files import load_vehicle_config, parse_service_config
 from rov_companion.daemon.identify_mode import FitRequest, IdentifyRun, run_fit, vehicle_mapping
 from rov_companion.daemon.strict_yaml import ConfigError
+from rov_companion.ground.identify import parse_validation
 from sitl.dynamics import TruthParams, TruthPlant
 from tests.unit.test_identify import _calm, _geometry, _truth_values
 
@@ -32,7 +33,8 @@ def _fly(
     every thruster (a wrong output mapping, say) that drives the vehicle past its bounds."""
     eta0 = np.array([3.0, -2.0, 0.5])
     plant = TruthPlant(truth, eta0, seed=1)
-    run = IdentifyRun(config, _geometry(truth))
+    rigid = RigidBodyParams(mass_kg=truth.mass_kg, inertia_z_kg_m2=truth.inertia_z_kg_m2)
+    run = IdentifyRun(config, _geometry(truth), rigid)
     forces_flown: list[np.ndarray] = []
     for k in range(2000):
         s = plant.state()
@@ -60,7 +62,10 @@ def test_complete_run_is_fitted_and_written(tmp_path: Path) -> None:
     out = tmp_path / "vehicle.yaml"
     report = run_fit(_request(log, truth, out))
     assert report.accepted, report.texts
-    assert report.texts[-1] == f"identify accepted: wrote {out.resolve()}"
+    assert report.texts[-1].startswith("identify accepted: held-out surge ")
+    assert report.texts[-1].endswith(f"; wrote {out.resolve()}")
+    assert parse_validation(report.texts[-1]) == pytest.approx(report.validation, abs=0.01)
+    assert min(report.validation.values()) >= 0.99  # noise-free, the fitted form
     assert report.texts[0].startswith("identify fit: m_x ")
     assert all(len(t) <= 200 for t in report.texts)  # one STATUSTEXT each
     errors = {n: abs(report.values[n] - v) / v for n, v in _truth_values(truth).items() if v}

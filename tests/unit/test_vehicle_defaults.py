@@ -7,7 +7,13 @@ from pathlib import Path
 
 import yaml
 
-from rov_companion.control.identify import PARAMETERS, Estimate, FitResult, KnownRigidBody
+from rov_companion.control.identify import (
+    EXTRA_PARAMETERS,
+    PARAMETERS,
+    Estimate,
+    FitResult,
+    KnownRigidBody,
+)
 from rov_companion.daemon.config_files import load_service_config, parse_service_config
 from rov_companion.daemon.core import initial_trajectory
 from rov_companion.daemon.identified_file import identified_vehicle_text
@@ -49,7 +55,7 @@ def test_a_file_written_by_the_identification_is_said_to_be_identified(tmp_path:
     # written by the same code `rov-companion identify` uses.
     values = dict(
         zip(PARAMETERS, (20.0, 21.0, 0.6, 13.7, 5.0, 1.0, 141.0, 217.0, 1.5), strict=True)
-    )
+    ) | dict(zip(EXTRA_PARAMETERS, (1.0, 0.05, 0.1, -0.1, 0.01, 0.1, 0.2, -0.1, 0.5), strict=True))
     result = FitResult(
         estimates={n: Estimate(n, v, 0.01 * v, "") for n, v in values.items()},
         residual_rms=1.0,
@@ -57,7 +63,9 @@ def test_a_file_written_by_the_identification_is_said_to_be_identified(tmp_path:
         yaw_residual_rms_rad=0.001,
         condition_number=1e3,
         samples=1000,
-        thrust_scale_refused="not fitted",
+        validation={"surge": 0.97, "sway": 0.95, "yaw": 0.91},
+        min_explained=0.6,
+        held_out_segments=6,
     )
     base = CONFIGS / "vehicles" / "bluerov2.yaml"
     vehicle = tmp_path / "identified.yaml"
