@@ -261,8 +261,12 @@ class Commissioning:
                 "room and calm water (identify.max_distance_m, its bounds) "
                 "and run again",
             )
-        path = result.text.rsplit("wrote ", 1)[-1]
-        self.say(f"identify: OK, {path}")
+        path = result.path or result.text.rsplit("wrote ", 1)[-1]
+        shares = ", ".join(
+            f"{axis} {share * 100:.0f} %" for axis, share in result.validation.items()
+        )
+        held_out = f" (held-out motion explained: {shares})" if shares else ""
+        self.say(f"identify: OK, {path}{held_out}")
         return path
 
     async def validate(self) -> Validation:
