@@ -420,8 +420,8 @@ def add_commission(sub: Subparsers) -> Handler:
         "--max-yaw-deg", type=float, default=0.5, help="validation: yaw RMS bound [deg] (0.5)"
     )
     p.add_argument(
-        "--max-prediction-mm", type=float, default=20.0,
-        help="validation: RMS bound of the model's 1 s predictions [mm] (20)",
+        "--max-prediction-mm", type=float, default=100.0,
+        help="validation: RMS bound of the model's 1 s predictions (D_hat held) [mm] (100)",
     )  # fmt: skip
     return _cmd_commission
 

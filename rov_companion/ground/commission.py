@@ -58,11 +58,20 @@ class CommissionError(Exception):
 @dataclass(frozen=True)
 class Bounds:
     """What the validation flight must show: tracking RMS [m] and yaw RMS [rad] after the
-    settling time, and the model's prediction RMS over the horizon [m]."""
+    settling time, and the model's prediction RMS over the horizon [m].
+
+    The prediction is the DOBMPC's own (the file's model with D_hat held over the MPC's
+    horizon, 10 steps of 0.1 s): its error is floored by what D_hat carries that changes
+    within a second (damping the controller's model leaves out, thruster lag), 6-30 mm on
+    the 1 m validation circle of the SITL's worlds with a model that tracks to 1-2 mm. The
+    default bound refuses gross errors (a model off by 10 cm within its own horizon), not
+    that floor; the figure is printed either way. It cannot judge the masses alone: the
+    observer's D_hat is relative to the model flown, and predictions with the masses scaled
+    by 0.8 or 1.25 were worse for every model tried, right or wrong."""
 
     tracking_rms_m: float = 0.02
     yaw_rms_rad: float = math.radians(0.5)
-    prediction_rms_m: float = 0.02
+    prediction_rms_m: float = 0.1
 
     def __post_init__(self) -> None:
         for key in ("tracking_rms_m", "yaw_rms_rad", "prediction_rms_m"):
