@@ -106,6 +106,10 @@ class VehicleFiles:
         path = c.resolve(c.identify.output)
         try:
             text = path.read_text()
+            if text == self._loaded_text and c.vehicle_file == str(path):
+                # A tool sending again (it resends until the ACK): loaded already, and the
+                # checks (they build the MPC: tenths of a second) are not run twice.
+                return mav.MAV_RESULT_ACCEPTED, "loaded"
             config = checked_config(self._started_with, path, text)
         except OSError as exc:
             return mav.MAV_RESULT_DENIED, f"cannot read {path}: {exc.strerror or exc}"
@@ -152,6 +156,8 @@ class VehicleFiles:
         why = self._busy()
         if why:
             return mav.MAV_RESULT_TEMPORARILY_REJECTED, why
+        if self.s.config is self._started_with:
+            return mav.MAV_RESULT_ACCEPTED, "flying the vehicle it started with"
         self.s.use_vehicle(self._started_with)
         self._loaded_text = None
         self._armed_validation = False

@@ -325,9 +325,13 @@ class Commissioning:
             await _next_texts(link, inbox, o.target, asyncio.get_running_loop().time() + 0.3, {})
             # The pose of the daemon's last step: where the programme ended (the vehicle may
             # have drifted since; the settling time of the report covers the pull back).
-            status = await read_status(o.endpoint, o.target, 3.0, signing_key=o.signing_key)
+            status = None
+            for _ in range(3):  # a daemon busy a moment (the load builds the MPC) answers later
+                status = await read_status(o.endpoint, o.target, 3.0, signing_key=o.signing_key)
+                if status is not None:
+                    break
             if status is None or status.mode != "idle":
-                mode = status.mode if status is not None else "silent"
+                mode = status.mode if status is not None else "silent for 9 s"
                 raise CommissionError("validate", f"the daemon is not idle ({mode})")
             v = status.values
             circle = validation_circle(

@@ -151,3 +151,19 @@ def test_a_missing_file_and_an_unwritable_store_say_so(tmp_path: Path) -> None:
     result, texts = loop.command(CMD_VEHICLE, VEHICLE_STORE)
     assert result == mav.MAV_RESULT_FAILED and "cannot write" in texts[0]
     assert loop.core.mode is Mode.IDLE
+
+
+def test_a_load_sent_again_is_answered_without_loading_again(tmp_path: Path) -> None:
+    loop = _loop(tmp_path)
+    _identified(tmp_path / "identified.yaml")
+    assert loop.command(CMD_VEHICLE, VEHICLE_LOAD)[0] == mav.MAV_RESULT_ACCEPTED
+    controller = loop.core.controller
+    mark = len(loop.to_ground)
+    assert loop.command(CMD_VEHICLE, VEHICLE_LOAD)[0] == mav.MAV_RESULT_ACCEPTED
+    said = status_texts([m for _, m in loop.to_ground[mark:]])
+    assert not any(t.startswith("vehicle loaded") for t in said)
+    assert loop.core.controller is controller  # not built again
+    # A changed file is a new load.
+    _identified(tmp_path / "identified.yaml", controller={"rigid_body": {"mass_kg": 15.0}})
+    assert loop.command(CMD_VEHICLE, VEHICLE_LOAD)[0] == mav.MAV_RESULT_ACCEPTED
+    assert loop.core.config.vehicle.controller.rigid_body.mass_kg == 15.0
