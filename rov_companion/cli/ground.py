@@ -410,7 +410,7 @@ def add_commission(sub: Subparsers) -> Handler:
     )  # fmt: skip
     p.add_argument("--radius", type=float, default=1.0, help="validation circle radius [m] (1)")
     p.add_argument(
-        "--circle-s", type=float, default=40.0, help="validation circle duration [s] (40)"
+        "--circle-s", type=float, default=30.0, help="validation circle duration [s] (30)"
     )
     p.add_argument(
         "--max-tracking-mm", type=float, default=20.0,

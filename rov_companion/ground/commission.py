@@ -172,7 +172,7 @@ class Options:
     ready_s: float = 90.0
     identify_timeout_s: float = 600.0
     radius_m: float = 1.0
-    circle_s: float = 40.0
+    circle_s: float = 30.0
     bounds: Bounds = Bounds()
 
 
