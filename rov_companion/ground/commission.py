@@ -144,7 +144,7 @@ def parse_validation(text: str) -> Validation | None:
 
 
 def validation_circle(
-    x_m: float, y_m: float, yaw_rad: float, *, radius_m: float = 1.0, duration_s: float = 40.0
+    x_m: float, y_m: float, yaw_rad: float, *, radius_m: float = 1.0, duration_s: float = 30.0
 ) -> Circle:
     """One lap of a circle of `radius_m` in `duration_s` that starts at the NED pose (x, y,
     yaw), heading along it (eq. 24 turned and moved: phi0 = yaw - pi/2)."""
