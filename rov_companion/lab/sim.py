@@ -179,7 +179,8 @@ def main_sim(args: argparse.Namespace, started_s: float | None = None) -> int:
         commissioned = commission(
             out_dir / "commission", scenario.seed, _sitl_world_args(args), vehicle_file=base
         )
-        print(f"commissioning: passed in {commissioned.duration_s:.0f} s simulated "
+        print(f"commissioning: passed in {commissioned.duration_s:.0f} s simulated, "
+              f"{commissioned.waiting_s:.0f} s of it for the fit, the load and the upload "
               f"({commissioned.wall_s:.0f} s wall), at most {commissioned.max_distance_m:.2f} m "
               "from the programme's start")  # fmt: skip
         scenario = replace(scenario, controller=load_vehicle(commissioned.vehicle_file))
@@ -242,6 +243,7 @@ def main_sim(args: argparse.Namespace, started_s: float | None = None) -> int:
             "duration_s": commissioned.duration_s,
             "wall_s": commissioned.wall_s,
             "max_distance_m": commissioned.max_distance_m,
+            "waiting_s": commissioned.waiting_s,
             "vehicle_file": str(commissioned.vehicle_file),
         }
         world = Path(args.world).stem if args.world is not None else "paper"

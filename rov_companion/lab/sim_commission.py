@@ -38,13 +38,16 @@ COMMISSION_TIMEOUT_S = 900.0
 @dataclass(frozen=True)
 class CommissionRun:
     """A commissioning that passed: the stored file, its duration [s] on the simulated clock
-    and in wall time, the largest distance from the programme's start [m], the CLI's output."""
+    and in wall time, the largest distance from the programme's start [m], the CLI's output,
+    and how much of the duration [s] passed between the programme and the validation flight
+    (the fit, the load, the upload: the fit's share depends on the machine's load)."""
 
     vehicle_file: Path
     duration_s: float
     wall_s: float
     max_distance_m: float
     output: str
+    waiting_s: float = 0.0
 
 
 def commission(
@@ -89,22 +92,24 @@ def commission(
         raise SimError(f"commissioning failed: {result.stderr.strip()}")
     truth = read_truth_log(sim.truth_path)
     steps = read_csv_columns(work_dir / "steps.csv")
-    duration_s, distance_m = commission_figures(truth, steps)
-    return CommissionRun(stored, duration_s, wall_s, distance_m, result.stdout)
+    duration_s, distance_m, waiting_s = commission_figures(truth, steps)
+    return CommissionRun(stored, duration_s, wall_s, distance_m, result.stdout, waiting_s)
 
 
 def commission_figures(
     truth: Mapping[str, NDArray[Any]], steps: Mapping[str, NDArray[Any]]
-) -> tuple[float, float]:
-    """(duration [s], max distance [m]) of a commissioning: from the programme's first step
-    to the validation flight's last, on the SITL's clock after its last reboot, and the
-    largest horizontal distance of the true position from where the programme started."""
+) -> tuple[float, float, float]:
+    """(duration [s], max distance [m], waiting [s]) of a commissioning: from the programme's
+    first step to the validation flight's last, on the SITL's clock after its last reboot;
+    the largest horizontal distance of the true position from where the programme started;
+    the time from the programme's last step to the validation flight's first."""
     mode = np.asarray(steps["mode"])
     t_steps = np.asarray(steps["time_boot_ms"], dtype=float)
     flown = np.nonzero(np.isin(mode, ("identifying", "tracking")))[0]
     if not np.any(mode == "identifying") or not np.any(mode == "tracking"):
         raise SimError("the step log has no programme or no validation flight")
     t0, t1 = t_steps[flown[0]], t_steps[flown[-1]]
+    waiting_s = (t_steps[mode == "tracking"][0] - t_steps[mode == "identifying"][-1]) * 1e-3
     tb = np.asarray(truth["time_boot_ms"], dtype=float)
     back = np.nonzero(np.diff(tb) < 0)[0]
     first = int(back[-1] + 1) if len(back) else 0
@@ -115,7 +120,7 @@ def commission_figures(
     x = np.asarray(truth["x_m"], dtype=float)[rows]
     y = np.asarray(truth["y_m"], dtype=float)[rows]
     distance = float(np.max(np.hypot(x - x[0], y - y[0])))
-    return (t1 - t0) * 1e-3, distance
+    return (t1 - t0) * 1e-3, distance, float(waiting_s)
 
 
 def table_row(world: str, metrics: Mapping[str, Mapping[str, object]], run: CommissionRun) -> str:
@@ -136,11 +141,12 @@ def table_row(world: str, metrics: Mapping[str, Mapping[str, object]], run: Comm
         f"| {world} | {cell('dobmpc', 'pos_err_rms_m', 1e3, '{:.2f}')} | "
         f"{cell('mpc', 'pos_err_rms_m', 1e3, '{:.2f}')} | {ratio} | "
         f"{cell('dobmpc', 'yaw_err_rms_rad', 180 / np.pi, '{:.4f}')} | "
-        f"{run.duration_s:.0f} | {run.max_distance_m:.2f} |"
+        f"{run.duration_s:.0f} ({run.waiting_s:.0f}) | {run.max_distance_m:.2f} |"
     )
 
 
 TABLE_HEADER = (
     "| world | DOBMPC RMS [mm] | MPC RMS [mm] | MPC / DOBMPC | DOBMPC yaw RMS [deg] "
-    "| commissioning [s] | max distance [m] |\n|---|---|---|---|---|---|---|"
+    "| commissioning (of it waiting for the fit) [s] | max distance [m] |\n"
+    "|---|---|---|---|---|---|---|"
 )

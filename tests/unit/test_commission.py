@@ -130,8 +130,9 @@ def test_commission_figures_from_the_logs() -> None:
         "time_boot_ms": np.array([1000.0, 2000.0, 15000.0, 16000.0]),
         "mode": np.array(["identifying", "identifying", "tracking", "holding"]),
     }
-    duration_s, distance_m = commission_figures(truth, steps)
+    duration_s, distance_m, waiting_s = commission_figures(truth, steps)
     assert duration_s == pytest.approx(14.0)
+    assert waiting_s == pytest.approx(13.0)
     expected = float(np.max(3.0 * np.sin(np.linspace(0.0, np.pi, 200))[10:151]) - x[60])
     assert distance_m == pytest.approx(expected, rel=1e-9)
     with pytest.raises(SimError, match="no programme"):
