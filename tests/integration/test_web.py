@@ -352,3 +352,33 @@ def test_commission_from_the_page_needs_the_token_and_shows_its_progress(tmp_pat
         assert "commission.vehicle_file not set" in c["lines"][-1]
         assert _commands_seen(stack, 31011) == 1
         assert stack.daemon.proc.poll() is None
+
+
+def test_commission_button_in_chromium_shows_progress_and_verdict(tmp_path: Path) -> None:
+    needs_chromium()
+    # As the HTTP test above: no commission.vehicle_file, so the run ends at its preflight.
+    overrides = {"identify": {"output": str(tmp_path / "identified.yaml")}}
+    with web_stack(tmp_path / "stack", lockstep=True, overrides=overrides) as stack:
+        driver = chromium(tmp_path / "chromium")
+        try:
+            driver.get(stack.url)
+            token = driver.find_element("id", "token")
+            token.send_keys(stack.token)
+            driver.execute_script("arguments[0].dispatchEvent(new Event('change'))", token)
+            wait_until(lambda: "vehicle=ready" in _text(driver, "status"), 30, "vehicle ready")
+            driver.find_element("id", "commission").click()
+            driver.switch_to.alert.accept()  # "the vehicle flies ...: clear water?"
+            wait_until(
+                lambda: "FAILED at preflight" in _text(driver, "commission-progress"),
+                60,
+                "the commissioning's verdict on the page",
+            )
+            progress = _text(driver, "commission-progress")
+            classes = str(driver.find_element("id", "commission-progress").get_attribute("class"))
+            enabled = driver.find_element("id", "commission").is_enabled()
+            _shot(driver, tmp_path, "web_commission.png")
+        finally:
+            driver.quit()
+    assert progress.splitlines()[0].startswith("preflight: the daemon is idle")
+    assert "commission.vehicle_file not set" in progress
+    assert "error" in classes and enabled  # the button is usable again once it ended
