@@ -1,31 +1,44 @@
 """Identification of the horizontal-plane model from a step log: a pure output-error fit.
 
-The model is Fossen's (2011) 3-DOF form with effective (rigid-body + added) masses m_x, m_y
-and yaw inertia I_z on the diagonal, the rigid-body mass m and centre of gravity (x_g, y_g)
-known from the vehicle file (weighed), diagonal linear and quadratic damping and no current,
-in the body frame:
+The model is Fossen's (2011) 3-DOF form (the paper's eq. 1-6) with effective (rigid-body +
+added) masses m_x, m_y and yaw inertia I_z on the diagonal, the rigid-body mass m and centre
+of gravity (x_g, y_g) known from the vehicle file (weighed), diagonal linear and quadratic
+damping on the velocity through the water, in the body frame, and what a vehicle has that the
+controller's model takes as known (`EXTRA_PARAMETERS`):
 
-    M nu_dot = tau - c(nu) - D(nu) nu,   eta_dot = J(psi) nu,   tau = B_h F
-    M = [[m_x, 0, -m y_g], [0, m_y, m x_g], [-m y_g, m x_g, I_z]]
+    M nu_dot = k tau_T - c(nu) - D(nu_r) nu_r - D_c(nu_r) + k b(psi),   eta_dot = J(psi) nu
+    M = [[m_x, 0, -m y_g], [0, m_y, m x_g + m_vr], [-m y_g, m x_g + m_vr, I_z]]
     c = [-m_y v r - m x_g r^2,  m_x u r - m y_g r^2,  m x_g u r + m y_g v r + (m_y - m_x) u v]
-    D(nu) = diag(d_u + d_uu |u|, d_v + d_vv |v|, d_r + d_rr |r|)
+    D(nu_r) = diag(d_u + d_uu |u_r|, d_v + d_vv |v_r|, d_r + d_rr |r|)
+    D_c = [0, d_vr r, (d_rv + d_rvv |v_r|) v_r]           (sway-yaw coupling)
+    nu_r = nu - J(psi)^T [c_north, c_east, 0]   (the current, steady over each segment)
+    b = J(psi)^T [bias_north, bias_east, 0] + [0, 0, bias_yaw]  (a steady push, world frame)
+    tau_T = B_h lag(dead_zone(F))   (first-order lag `lag_s`, dead band `dead_band_n`)
 
 with F the logged thruster forces (held over each control step) and B_h the vehicle file's
-geometry. The log is cut into segments of `segment_s`; each segment is simulated (RK4) from its
-own initial pose and body velocity, which are fitted with the nine model parameters (multiple
-shooting: an error in one segment does not carry into the next). The residuals are the
-measured pose minus the simulated one, weighted by the measurement's standard deviations, and
-scipy's trust-region least squares (`least_squares`, method "trf", with bounds; the sparse
-Jacobian by forward differences in one batched simulation) minimises them. Output error, not
+geometry. The thrust scale k (true thrust over commanded) divides every term but the weighed
+m x_g, m y_g ones, so the fit works per commanded newton (masses, damping and biases divided
+by k: what the controller, which commands newtons through its own thrust curve, needs) and k
+is seen only through m x_g, m y_g: with the CG at the origin it is refused (not identifiable)
+and nothing else suffers. The log is cut into segments of `segment_s`; every
+`holdout_every`-th is held out, the others are each simulated (RK4, the lag exact within a
+step) from their own initial pose and body velocity, which are fitted with the parameters
+(multiple shooting: an error in one segment does not carry into the next), and the current
+through each (a real current drifts over a run: a disturbance state, not a parameter). The
+residuals are the measured pose minus the simulated one, weighted by the measurement's
+standard deviations, and scipy's trust-region least squares (`least_squares`, method "trf",
+with bounds; the sparse Jacobian by forward differences in one batched simulation) minimises
+them. Output error, not
 equation error: the noise is on the measured pose only, no derivative of a noisy signal
 enters the fit.
 
 Uncertainty: the covariance s^2 (J^T J)^-1 at the solution (s^2 the residual variance per
 degree of freedom), marginal over the segments' states. A parameter whose relative standard
 deviation exceeds `max_relative_std` is refused: the excitation did not identify it (its
-column of J is too weak or too close to a combination of others). The thrust scale is refused
-by structure: every term of the model scales with it, so a log of forces and motion fixes only
-the parameters divided by it; the file keeps the thrust curve as it is.
+column of J is too weak or too close to a combination of others). The model is refused when
+m_x, m_y or I_z is, or when on the held-out segments (their initial states and currents
+fitted, the parameters held) an axis explains less than `min_explained` of the motion
+(`explained_motion`): "yaw explains 12 % of held-out motion (needs 60 %)".
 """
 
 from __future__ import annotations
@@ -54,27 +67,27 @@ UNITS = ("kg", "kg", "kg m^2", "N s/m", "N s/m", "N m s/rad", "N s^2/m^2", "N s^
 # thrust over commanded), the thrusters' first-order lag, the current's bias (north, east
 # force in commanded newtons, and a yaw moment). Fitted, reported, never required.
 EXTRA_PARAMETERS = ("thrust_scale", "lag_s", "bias_north_n", "bias_east_n", "bias_yaw_n_m",
-                    "m_vr", "d_vr", "d_rv", "d_rvv", "dead_band_n",
-                    "current_north_m_s", "current_east_m_s")  # fmt: skip
-EXTRA_UNITS = ("-", "s", "N", "N", "N m", "kg m", "N s/rad", "N s", "N s^2/m", "N", "m/s", "m/s")
+                    "m_vr", "d_vr", "d_rv", "d_rvv", "dead_band_n")  # fmt: skip
+EXTRA_UNITS = ("-", "s", "N", "N", "N m", "kg m", "N s/rad", "N s", "N s^2/m", "N")
 ALL_PARAMETERS = PARAMETERS + EXTRA_PARAMETERS
 AXES = ("surge", "sway", "yaw")
 # The controller needs these; without them the fit is not accepted.
 REQUIRED = ("m_x", "m_y", "I_z")
 _P = len(ALL_PARAMETERS)
 _LOWER = np.array([0.5, 0.5, 0.01, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                   0.2, 0.0, -100.0, -100.0, -10.0, -5.0, -50.0, -50.0, -100.0, 0.0,
-                   -1.0, -1.0])  # fmt: skip
+                   0.2, 0.0, -100.0, -100.0, -10.0, -5.0, -50.0, -50.0, -100.0, 0.0])  # fmt: skip
 _UPPER = np.array([500.0, 500.0, 50.0, 1e3, 1e3, 1e2, 1e4, 1e4, 1e3,
-                   5.0, 1.0, 100.0, 100.0, 10.0, 5.0, 50.0, 50.0, 100.0, 10.0,
-                   1.0, 1.0])  # fmt: skip
+                   5.0, 1.0, 100.0, 100.0, 10.0, 5.0, 50.0, 50.0, 100.0, 10.0])  # fmt: skip
 _INITIAL = np.array([15.0, 15.0, 0.5, 5.0, 5.0, 1.0, 50.0, 50.0, 1.0,
-                     1.0, 0.05, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.1, 0.0, 0.0])  # fmt: skip
+                     1.0, 0.05, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.1])  # fmt: skip
 # The size of each parameter that relative standard deviations of a value near 0 (the
 # biases and couplings, which may well be 0) are taken against.
 _TYPICAL = np.array([15.0, 15.0, 0.5, 5.0, 5.0, 1.0, 50.0, 50.0, 1.0,
-                     1.0, 0.05, 1.0, 1.0, 0.1, 0.1, 0.5, 0.5, 1.0, 0.5, 0.05, 0.05])  # fmt: skip
+                     1.0, 0.05, 1.0, 1.0, 0.1, 0.1, 0.5, 0.5, 1.0, 0.5])  # fmt: skip
 _SUBSTEPS = 2  # RK4 steps per control step
+# A segment's state: pose, body velocity, and the current through it (north, east [m/s]),
+# which a real current changes from segment to segment (the SITL's, eq. 22-23).
+_NX = 8
 
 
 class IdentificationError(ValueError):
@@ -128,6 +141,8 @@ class FitResult:
     validation: dict[str, float]
     min_explained: float
     held_out_segments: int
+    current_ned_m_s: tuple[float, float] = (0.0, 0.0)
+    """The current through the water (north, east), mean over the fitted segments."""
 
     @property
     def identified(self) -> bool:
@@ -176,11 +191,13 @@ class KnownRigidBody:
 def _derivative(
     x: FloatArray, tau: FloatArray, th: FloatArray, known: KnownRigidBody, M_inv: FloatArray
 ) -> FloatArray:
-    """d/dt of states x (S, 6) = [x, y, psi, u, v, r] under the lagged commanded body wrenches
-    tau (S, 3), with each row's parameters th (S, 21) and inverse mass matrix M_inv (S, 3, 3);
-    the model of the module docstring divided by the thrust scale k (commanded newtons)."""
+    """d/dt of states x (S, 8) = [x, y, psi, u, v, r, current_north, current_east] under
+    the lagged commanded body wrenches tau (S, 3), with each row's parameters th (S, 19) and
+    inverse mass matrix M_inv (S, 3, 3); the model of the module docstring divided by the
+    thrust scale k (commanded newtons)."""
     m_x, m_y, _, d_u, d_v, d_r, d_uu, d_vv, d_rr, k, _, b_n, b_e, b_r = th.T[:14]
-    _, d_vr, d_rv, d_rvv, _, c_n, c_e = th.T[14:]
+    _, d_vr, d_rv, d_rvv, _ = th.T[14:]
+    c_n, c_e = x[:, 6], x[:, 7]
     m = known.mass_kg / k
     xg, yg = known.cg_body_m
     psi, u, v, r = x[:, 2], x[:, 3], x[:, 4], x[:, 5]
@@ -205,7 +222,8 @@ def _derivative(
     out[:, 0] = c * u - s * v
     out[:, 1] = s * u + c * v
     out[:, 2] = r
-    out[:, 3:] = np.matmul(M_inv, rhs[:, :, None])[:, :, 0]
+    out[:, 3:6] = np.matmul(M_inv, rhs[:, :, None])[:, :, 0]
+    out[:, 6:] = 0.0  # the segment's current is steady
     return out
 
 
@@ -234,10 +252,10 @@ def simulate_segments(
     B_h: FloatArray,
     f0: FloatArray | None = None,
 ) -> FloatArray:
-    """Poses (S, L, 3) of S segments from states x0 (S, 6) under commanded thruster forces
+    """Poses (S, L, 3) of S segments from states x0 (S, 8) under commanded thruster forces
     (S, L, n) held over each of the L steps, the wrench B_h (3, n) of their dead-zoned thrust
-    (`dead_zone`, band th[18]); row 0 is the initial pose. th: the parameters (21,), or each
-    segment's (S, 21). The thrust follows the command with the first-order lag th[10] [s],
+    (`dead_zone`, band th[18]); row 0 is the initial pose. th: the parameters (19,), or each
+    segment's (S, 19). The thrust follows the command with the first-order lag th[10] [s],
     exactly within a step (w = c + (w0 - c) exp(-t / T)), from the thrust of the forces f0
     (S, n) at the segment's start (the first command, unless given); over each RK4 substep
     the thrust is its exact mean there."""
@@ -286,7 +304,7 @@ def _initial_states(pose: FloatArray, dt_s: float) -> FloatArray:
     psi = p[0, 2]
     c, s = math.cos(psi), math.sin(psi)
     u, v = c * slope[0] + s * slope[1], -s * slope[0] + c * slope[1]
-    return np.array([p[0, 0], p[0, 1], psi, u, v, slope[2]])
+    return np.array([p[0, 0], p[0, 1], psi, u, v, slope[2], 0.0, 0.0])
 
 
 def _forward_steps(x0: FloatArray, lower: FloatArray, upper: FloatArray) -> FloatArray:
@@ -366,17 +384,17 @@ def _state_jacobian_sim(
     n_extra: int,
 ) -> FloatArray:
     """One batched simulation: `n_extra` leading cases with the parameters `th_cases`
-    (n_extra, S, 21) from the states, then the six cases each with one state component
-    moved by `h_states` (S, 6) in every segment at once, with th_cases[0]. (n_extra + 6, S,
+    (n_extra, S, 19) from the states, then the six cases each with one state component
+    moved by `h_states` (S, 8) in every segment at once, with th_cases[0]. (n_extra + 8, S,
     L, 3) poses."""
     n_seg = z_states.shape[0]
-    state_cases = np.tile(z_states, (n_extra + 6, 1, 1))
-    for c in range(6):
+    state_cases = np.tile(z_states, (n_extra + _NX, 1, 1))
+    for c in range(_NX):
         state_cases[n_extra + c, :, c] += h_states[:, c]
-    ths = np.concatenate([th_cases, np.tile(th_cases[0], (6, 1, 1))])
-    n = n_extra + 6
+    ths = np.concatenate([th_cases, np.tile(th_cases[0], (_NX, 1, 1))])
+    n = n_extra + _NX
     return simulate_segments(
-        state_cases.reshape(-1, 6), np.tile(tau, (n, 1, 1)), ths.reshape(-1, _P), dt, known, B,
+        state_cases.reshape(-1, _NX), np.tile(tau, (n, 1, 1)), ths.reshape(-1, _P), dt, known, B,
         np.tile(w0, (n, 1)),
     ).reshape(n, n_seg, tau.shape[1], 3)  # fmt: skip
 
@@ -389,10 +407,10 @@ def _state_columns(
     data: list[FloatArray] = []
     row_idx: list[IntArray] = []
     col_idx: list[IntArray] = []
-    for c in range(6):
+    for c in range(_NX):
         data.append(diff[c] / dx_states[row_segment, c])
         row_idx.append(rows)
-        col_idx.append(first_col + 6 * row_segment + c)
+        col_idx.append(first_col + _NX * row_segment + c)
     return data, row_idx, col_idx
 
 
@@ -414,23 +432,23 @@ def _fit_states(
     row_segment = np.repeat(np.nonzero(mask)[0], 3)
 
     def residuals(z: FloatArray) -> FloatArray:
-        sim = simulate_segments(z.reshape(n_seg, 6), tau, th, dt, known, B, w0)
+        sim = simulate_segments(z.reshape(n_seg, _NX), tau, th, dt, known, B, w0)
         return (((sim - meas) * weights)[mask, :]).ravel()
 
     def jacobian(z: FloatArray) -> scipy.sparse.csr_matrix:
-        h = _forward_steps(z, np.full(z.size, -np.inf), np.full(z.size, np.inf)).reshape(-1, 6)
-        states = z.reshape(n_seg, 6)
+        h = _forward_steps(z, np.full(z.size, -np.inf), np.full(z.size, np.inf)).reshape(-1, _NX)
+        states = z.reshape(n_seg, _NX)
         sim = _state_jacobian_sim(states, h, tau, np.tile(th, (1, n_seg, 1)), dt, known, B, w0, 1)
-        r = ((sim - meas) * weights)[:, mask, :].reshape(7, -1)
+        r = ((sim - meas) * weights)[:, mask, :].reshape(1 + _NX, -1)
         data, rows, cols = _state_columns(r[1:] - r[0], (states + h) - states, row_segment, 0)
         return scipy.sparse.csr_matrix(
             (np.concatenate(data), (np.concatenate(rows), np.concatenate(cols))),
-            shape=(r.shape[1], 6 * n_seg),
+            shape=(r.shape[1], _NX * n_seg),
         )
 
     sol = scipy.optimize.least_squares(residuals, x0.ravel(), jac=jacobian, x_scale="jac",
                                        method="trf", max_nfev=50)  # fmt: skip
-    states: FloatArray = sol.x.reshape(n_seg, 6)
+    states: FloatArray = sol.x.reshape(n_seg, _NX)
     return states
 
 
@@ -505,14 +523,14 @@ def fit(
         return err
 
     def residuals(z: FloatArray) -> FloatArray:
-        sim = simulate_segments(z[_P:].reshape(n_seg, 6), tau, z[:_P], dt, known, B, w0)
+        sim = simulate_segments(z[_P:].reshape(n_seg, _NX), tau, z[:_P], dt, known, B, w0)
         return weighted_errors(sim).ravel()
 
-    lower = np.concatenate([_LOWER, np.full(6 * n_seg, -np.inf)])
-    upper = np.concatenate([_UPPER, np.full(6 * n_seg, np.inf)])
+    lower = np.concatenate([_LOWER, np.full(_NX * n_seg, -np.inf)])
+    upper = np.concatenate([_UPPER, np.full(_NX * n_seg, np.inf)])
     # Each residual's segment, in the order `residuals` ravels them.
     row_segment = np.repeat(np.nonzero(mask)[0], 3)
-    n_rows, n_cols = row_segment.size, _P + 6 * n_seg
+    n_rows, n_cols = row_segment.size, _P + _NX * n_seg
 
     def jacobian(z: FloatArray) -> scipy.sparse.csr_matrix:
         """Forward differences of `residuals`, in one batched simulation: the base case,
@@ -520,13 +538,13 @@ def fit(
         perturbed in every segment at once (a segment's state moves its own residuals
         only). Steps as scipy's '2-point' takes them (`_forward_steps`)."""
         h = _forward_steps(z, lower, upper)
-        th, states = z[:_P], z[_P:].reshape(n_seg, 6)
-        h_states = h[_P:].reshape(n_seg, 6)
+        th, states = z[:_P], z[_P:].reshape(n_seg, _NX)
+        h_states = h[_P:].reshape(n_seg, _NX)
         th_cases = np.tile(th, (1 + _P, n_seg, 1))
         for i in range(_P):
             th_cases[1 + i, :, i] += h[i]
         sim = _state_jacobian_sim(states, h_states, tau, th_cases, dt, known, B, w0, 1 + _P)
-        r = weighted_errors(sim).reshape(1 + _P + 6, n_rows)
+        r = weighted_errors(sim).reshape(1 + _P + _NX, n_rows)
         diff = r[1:] - r[0]
         dx_th = (th + h[:_P]) - th
         rows = np.arange(n_rows)
@@ -556,7 +574,7 @@ def fit(
     # is an eigenvalue of the scaled information at rounding level; a parameter with a
     # share of it has no standard deviation (infinite: refused), the others keep theirs.
     typical = np.maximum(np.abs(theta), 0.01 * _TYPICAL)
-    scale = np.concatenate([typical, np.ones(6 * n_seg)])
+    scale = np.concatenate([typical, np.ones(_NX * n_seg)])
     scaled = (jac.T @ jac) * np.outer(scale, scale)
     eig, vec = np.linalg.eigh(scaled)
     blind = eig <= 1e-10 * eig[-1]
@@ -578,7 +596,8 @@ def fit(
                 f"{shown} > {max_relative_std:.0%}"
             )
         estimates[name] = Estimate(name, float(theta[i]), float(std[i]), refused)
-    fitted = simulate_segments(sol.x[_P:].reshape(n_seg, 6), tau, theta, dt, known, B, w0)
+    segment_states = sol.x[_P:].reshape(n_seg, _NX)
+    fitted = simulate_segments(segment_states, tau, theta, dt, known, B, w0)
     pose_err = (fitted - meas)[mask]
     h_tau, h_meas, h_mask, h_w0 = tau_all[held], meas_all[held], mask_all[held], w0_all[held]
     h_states = _fit_states(theta, h_tau, h_meas, h_mask, h_w0, dt, known, B, weights)
@@ -593,6 +612,7 @@ def fit(
         validation=explained_motion(h_sim, h_meas, h_mask),
         min_explained=min_explained,
         held_out_segments=int(held.sum()),
+        current_ned_m_s=(float(segment_states[:, 6].mean()), float(segment_states[:, 7].mean())),
     )
 
 

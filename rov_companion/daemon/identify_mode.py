@@ -122,8 +122,9 @@ class FitReport:
     The texts, each a STATUSTEXT (the interface `rov_companion.ground.identify` reads):
     three "identify fit: NAME VALUE[?], ..." (every parameter of `ALL_PARAMETERS`, "?"
     where not identified; the first ends "; residual R mm"), "identify validation: surge S
-    %, sway W %, yaw Y % of held-out motion explained (needs N %)", then "identify accepted: held-out surge S %, sway W %, yaw Y %;
-    wrote PATH" or "identify refused: WHY"."""
+    %, sway W %, yaw Y % of held-out motion explained (needs N %)", then "identify
+    accepted: held-out surge S %, sway W %, yaw Y %; wrote PATH" or "identify refused:
+    WHY"."""
 
     accepted: bool
     texts: tuple[str, ...]
@@ -171,7 +172,8 @@ def run_fit(request: FitRequest) -> FitReport:
     # the biases and couplings.
     fits = (
         listed(PARAMETERS) + f"; residual {result.pos_residual_rms_m * 1e3:.2f} mm",
-        listed(EXTRA_PARAMETERS[:2] + EXTRA_PARAMETERS[9:]),
+        listed(EXTRA_PARAMETERS[:2] + EXTRA_PARAMETERS[9:])
+        + ", current_north_m_s {:.3g}, current_east_m_s {:.3g}".format(*result.current_ned_m_s),
         listed(EXTRA_PARAMETERS[2:9]),
     )
     checked = (
