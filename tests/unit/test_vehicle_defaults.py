@@ -55,7 +55,9 @@ def test_a_file_written_by_the_identification_is_said_to_be_identified(tmp_path:
     # written by the same code `rov-companion identify` uses.
     values = dict(
         zip(PARAMETERS, (20.0, 21.0, 0.6, 13.7, 5.0, 1.0, 141.0, 217.0, 1.5), strict=True)
-    ) | dict(zip(EXTRA_PARAMETERS, (1.0, 0.05, 0.1, -0.1, 0.01, 0.1, 0.2, -0.1, 0.5), strict=True))
+    ) | dict(
+        zip(EXTRA_PARAMETERS, (1.0, 0.05, 0.1, -0.1, 0.01, 0.1, 0.2, -0.1, 0.5, 0.3), strict=True)
+    )
     result = FitResult(
         estimates={n: Estimate(n, v, 0.01 * v, "") for n, v in values.items()},
         residual_rms=1.0,
