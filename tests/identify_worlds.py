@@ -81,9 +81,7 @@ def row(world: str, out: Path) -> str:
         )
     else:
         vs = ", ".join(f"{n} {fitted.get(n, float('nan')):.4g}" for n in true) + " (no fitted form)"
-    extra = ", ".join(
-        f"{n} {fitted[n]:.3g}" for n in ("lag_s", "dead_band_n", "thrust_scale") if n in fitted
-    )
+    extra = ", ".join(f"{n} {fitted[n]:.3g}" for n in ("lag_s", "dead_band_n") if n in fitted)
     held = ", ".join(f"{a} {v:.0%}" for a, v in shares.items())
     metrics_file = out / world / "metrics.json"
     if metrics_file.exists():

@@ -43,11 +43,8 @@ fitted, the parameters held) an axis explains less than `min_explained` of the m
 
 from __future__ import annotations
 
-import csv
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import scipy.optimize
@@ -145,20 +142,13 @@ class FitResult:
     """The current through the water (north, east), mean over the fitted segments."""
 
     @property
-    def identified(self) -> bool:
-        """The parameters the controller needs are identified (their uncertainty is small)."""
-        return all(self.estimates[n].accepted for n in REQUIRED)
-
-    @property
     def refusal(self) -> str:
         """Why the model is refused ("" when accepted): parameters not identified, or the
         first axis whose held-out motion it does not explain."""
-        missing = [n for n in REQUIRED if not self.estimates[n].accepted]
-        if missing:
-            why = ", ".join(
-                f"{n} ({self.estimates[n].refused.split(': ', 1)[-1]})" for n in missing
-            )
-            return f"not identified: {why}"
+        e = self.estimates
+        why = [f"{n} ({e[n].refused.split(': ', 1)[-1]})" for n in REQUIRED if not e[n].accepted]
+        if why:
+            return f"not identified: {', '.join(why)}"
         for axis in AXES:
             share = self.validation[axis]
             if not share >= self.min_explained:
@@ -560,10 +550,8 @@ def fit(
         )
 
     z0 = np.concatenate([_INITIAL, x0.ravel()])
-    sol = scipy.optimize.least_squares(
-        residuals, z0, jac=jacobian, bounds=(lower, upper), x_scale="jac", method="trf",
-        max_nfev=100,
-    )  # fmt: skip
+    sol = scipy.optimize.least_squares(residuals, z0, jac=jacobian, bounds=(lower, upper),
+                                       x_scale="jac", method="trf", max_nfev=100)  # fmt: skip
     r = sol.fun
     dof = max(1, r.size - sol.x.size)
     s2 = float(r @ r) / dof
@@ -579,22 +567,17 @@ def fit(
     eig, vec = np.linalg.eigh(scaled)
     blind = eig <= 1e-10 * eig[-1]
     cond = float(eig[-1] / max(eig[~blind][0] if (~blind).any() else 0.0, 1e-300))
-    seen = vec[:, ~blind]
-    var = (seen**2 / eig[~blind]) @ np.ones(int((~blind).sum()))
-    var = var * scale**2 * s2
+    var = np.sum(vec[:, ~blind] ** 2 / eig[~blind], axis=1) * scale**2 * s2
     unseen = np.sum(vec[:, blind] ** 2, axis=1) > 1e-6
     std = np.where(unseen, np.inf, np.sqrt(np.clip(var, 0.0, None)))[:_P]
     estimates = {}
     for i, name in enumerate(ALL_PARAMETERS):
         rel = std[i] / max(abs(theta[i]), 0.01 * _TYPICAL[i]) if i >= 11 else (
             std[i] / abs(theta[i]) if theta[i] != 0.0 else math.inf)  # fmt: skip
-        refused = ""
-        if not rel <= max_relative_std:
-            shown = f"{rel:.0%}" if rel < 10.0 else "over 1000%"
-            refused = (
-                f"not identified by this excitation: relative standard deviation "
-                f"{shown} > {max_relative_std:.0%}"
-            )
+        shown = f"{rel:.0%}" if rel < 10.0 else "over 1000%"
+        refused = "" if rel <= max_relative_std else (
+            f"not identified by this excitation: relative standard deviation {shown} > "
+            f"{max_relative_std:.0%}")  # fmt: skip
         estimates[name] = Estimate(name, float(theta[i]), float(std[i]), refused)
     segment_states = sol.x[_P:].reshape(n_seg, _NX)
     fitted = simulate_segments(segment_states, tau, theta, dt, known, B, w0)
@@ -614,61 +597,3 @@ def fit(
         held_out_segments=int(held.sum()),
         current_ned_m_s=(float(segment_states[:, 6].mean()), float(segment_states[:, 7].mean())),
     )
-
-
-# ---------------------------------------------------------------------- reading step logs
-
-LOG_COLUMNS = ("time_boot_ms", "est_x_m", "est_y_m", "est_yaw_rad", "f1_n", "f2_n", "f3_n", "f4_n")
-FIT_MODES = frozenset({"tracking", "holding", "identifying"})
-
-
-def read_step_log(path: Path) -> StepLog:
-    """The daemon's per-step CSV log (`log.csv_path`): the rows flown by a controller.
-
-    The pose is the daemon's estimate at each step (not finite: not measured there); the
-    forces are the commands of that step. IdentificationError naming the file for a missing
-    column, a time or force not finite, or too few rows.
-    """
-    try:
-        with path.open(newline="") as f:
-            rows = list(csv.DictReader(f))
-    except OSError as exc:
-        raise IdentificationError(f"{path}: {exc.strerror}") from None
-    if not rows:
-        raise IdentificationError(f"{path}: no rows")
-    missing = [c for c in LOG_COLUMNS if c not in rows[0]]
-    if missing:
-        raise IdentificationError(f"{path}: not a step log (no column {', '.join(missing)})")
-    rows = [r for r in rows if r.get("mode", "tracking") in FIT_MODES]
-    try:
-        data = np.array([[float(r[c]) for c in LOG_COLUMNS] for r in rows], dtype=float)
-    except ValueError as exc:
-        raise IdentificationError(f"{path}: {exc}") from None
-    bad = np.flatnonzero(~np.all(np.isfinite(data[:, [0, 4, 5, 6, 7]]), axis=1))
-    if bad.size:
-        raise IdentificationError(
-            f"{path}: a time or force not finite on {bad.size} of {len(data)} flown rows, the "
-            f"first at time_boot_ms {rows[bad[0]]['time_boot_ms']}"
-        )
-    if len(data) < 20:
-        raise IdentificationError(f"{path}: {len(data)} flown steps, too few to fit")
-    return regular_log(data[:, 0] * 1e-3, data[:, 4:8], data[:, 1:4])
-
-
-def regular_log(
-    time_s: Sequence[float] | FloatArray, forces_n: FloatArray, pose: FloatArray
-) -> StepLog:
-    """Rows on a regular grid of the median step: a missing step (a lost state) is a row
-    with the previous forces and no pose."""
-    t = np.asarray(time_s, dtype=float)
-    dt = float(np.median(np.diff(t)))
-    k = np.round((t - t[0]) / dt).astype(int)
-    n = int(k[-1]) + 1
-    forces = np.full((n, forces_n.shape[1]), np.nan)
-    poses = np.full((n, 3), np.nan)
-    forces[k] = forces_n
-    poses[k] = pose
-    for i in range(1, n):
-        if np.isnan(forces[i, 0]):
-            forces[i] = forces[i - 1]
-    return StepLog(t[0] + dt * np.arange(n), forces, poses)

@@ -33,9 +33,9 @@ from rov_companion.control.identify import (
     IdentificationError,
     KnownRigidBody,
     fit,
-    read_step_log,
 )
 from rov_companion.daemon.config_files import IDENTIFIED_BY, IDENTIFIED_HEADER, load_vehicle_config
+from rov_companion.daemon.logs import read_step_log
 from rov_companion.daemon.strict_yaml import ConfigError
 
 

@@ -1,14 +1,18 @@
-"""The daemon's logs: structured lines on stderr (journald) and the per-step CSV log."""
+"""The daemon's logs: structured lines on stderr (journald) and the per-step CSV log, and that
+log read back for the identification fit (`read_step_log`)."""
 
 from __future__ import annotations
 
 import csv
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import IO, Any
 
+import numpy as np
+
+from rov_companion.control.identify import FloatArray, IdentificationError, StepLog
 from rov_companion.daemon.outputs import LogLine, StepRecord
 
 _LEVELS = {"debug": 10, "info": 20, "warning": 30, "error": 40, "critical": 50}
@@ -87,3 +91,61 @@ class CsvStepLog:
 
     def close(self) -> None:
         self._file.close()
+
+
+# ---------------------------------------------------------------------- reading step logs back
+
+LOG_COLUMNS = ("time_boot_ms", "est_x_m", "est_y_m", "est_yaw_rad", "f1_n", "f2_n", "f3_n", "f4_n")
+FIT_MODES = frozenset({"tracking", "holding", "identifying"})
+
+
+def read_step_log(path: Path) -> StepLog:
+    """The daemon's per-step CSV log (`log.csv_path`): the rows flown by a controller.
+
+    The pose is the daemon's estimate at each step (not finite: not measured there); the
+    forces are the commands of that step. IdentificationError naming the file for a missing
+    column, a time or force not finite, or too few rows.
+    """
+    try:
+        with path.open(newline="") as f:
+            rows = list(csv.DictReader(f))
+    except OSError as exc:
+        raise IdentificationError(f"{path}: {exc.strerror}") from None
+    if not rows:
+        raise IdentificationError(f"{path}: no rows")
+    missing = [c for c in LOG_COLUMNS if c not in rows[0]]
+    if missing:
+        raise IdentificationError(f"{path}: not a step log (no column {', '.join(missing)})")
+    rows = [r for r in rows if r.get("mode", "tracking") in FIT_MODES]
+    try:
+        data = np.array([[float(r[c]) for c in LOG_COLUMNS] for r in rows], dtype=float)
+    except ValueError as exc:
+        raise IdentificationError(f"{path}: {exc}") from None
+    bad = np.flatnonzero(~np.all(np.isfinite(data[:, [0, 4, 5, 6, 7]]), axis=1))
+    if bad.size:
+        raise IdentificationError(
+            f"{path}: a time or force not finite on {bad.size} of {len(data)} flown rows, the "
+            f"first at time_boot_ms {rows[bad[0]]['time_boot_ms']}"
+        )
+    if len(data) < 20:
+        raise IdentificationError(f"{path}: {len(data)} flown steps, too few to fit")
+    return regular_log(data[:, 0] * 1e-3, data[:, 4:8], data[:, 1:4])
+
+
+def regular_log(
+    time_s: Sequence[float] | FloatArray, forces_n: FloatArray, pose: FloatArray
+) -> StepLog:
+    """Rows on a regular grid of the median step: a missing step (a lost state) is a row
+    with the previous forces and no pose."""
+    t = np.asarray(time_s, dtype=float)
+    dt = float(np.median(np.diff(t)))
+    k = np.round((t - t[0]) / dt).astype(int)
+    n = int(k[-1]) + 1
+    forces = np.full((n, forces_n.shape[1]), np.nan)
+    poses = np.full((n, 3), np.nan)
+    forces[k] = forces_n
+    poses[k] = pose
+    for i in range(1, n):
+        if np.isnan(forces[i, 0]):
+            forces[i] = forces[i - 1]
+    return StepLog(t[0] + dt * np.arange(n), forces, poses)

@@ -1,14 +1,16 @@
 """Identification (rov_companion.control.identify) against the SITL's truth, in process.
 
-The identification programme (rov_companion.control.excitation, 120 s of multisine about a
-weak hold)
-is flown against a world in still water; the pose is logged every step noise-free, or every
-other step (5 Hz) with 1 cm of white position noise. Each fitted parameter is compared with
-the truth's: effective mass m - X_udot, m - Y_vdot, I_z - N_rdot, damping -X_u ... -N_rr.
-The known rigid body (mass, CG) is the truth's unless stated. Figures measured when written:
-noise-free every parameter within 0.005 % (light_yaw world) and 0.002 % (BlueROV2 world);
-with noise the masses and yaw inertia within 0.6 % and 1 %, the damping within 16 % (linear
-sway, the weakest) and 3 %.
+The identification programme (rov_companion.control.excitation, 120 s of adaptive multisine
+on a station hold) is flown against a world in still water; the pose is logged every step
+noise-free, or every other step (5 Hz) with 1 cm of white position noise. Each fitted
+parameter is compared with the truth's: effective mass m - X_udot, m - Y_vdot, I_z - N_rdot,
+damping -X_u ... -N_rr. The known rigid body (mass, CG) is the truth's unless stated. Figures
+measured when written: noise-free every parameter within 0.1 % (light_yaw world) and 0.004 %
+(BlueROV2 world); with noise the masses within 0.9 % and the yaw inertia within 2.3 %, the
+quadratic damping within 10.5 %. The fit's model has the current through each segment as a
+state of its own (a real current drifts): that current and the linear damping trade off, so
+with noise the linear surge and sway damping are refused (not identified), where the fit
+without currents had them within 16 %.
 """
 
 from __future__ import annotations
@@ -29,11 +31,10 @@ from rov_companion.control.identify import (
     StepLog,
     fit,
     motionless,
-    read_step_log,
 )
 from rov_companion.control.model import ThrusterGeometry
 from rov_companion.daemon.config_files import load_vehicle_config
-from rov_companion.daemon.logs import CSV_COLUMNS
+from rov_companion.daemon.logs import CSV_COLUMNS, read_step_log
 from rov_companion.lab.in_process import identification_log, run_in_process
 from rov_companion.lab.scenario import Scenario
 from rov_companion.lab.sim_metrics import run_metrics
@@ -82,14 +83,14 @@ def _fit(truth: TruthParams, **log_args: float) -> FitResult:
 
 
 @pytest.mark.slow
-def test_noise_free_every_parameter_within_a_hundredth_of_a_percent() -> None:
+def test_noise_free_every_parameter_within_a_tenth_of_a_percent() -> None:
     truth = _calm("light_yaw.yaml")
     result = _fit(truth)
     errors = _errors(result, truth)
     print(f"\nnoise-free: {max(errors.values()):.2e} max relative error")
     assert result.accepted
     assert set(errors) == set(_truth_values(truth))  # all nine identified
-    assert max(errors.values()) <= 1e-4  # 4.8e-5 measured; 10 % is the requirement
+    assert max(errors.values()) <= 2e-3  # 1.0e-3 measured (I_z); 10 % is the requirement
     assert result.pos_residual_rms_m <= 1e-4
 
 
@@ -101,29 +102,30 @@ def test_bluerov2_world_noise_free_within_a_hundredth_of_a_percent() -> None:
     zero = {n: result.value(n) for n in ("d_v", "d_r")}
     print(f"\nBlueROV2, noise-free: {max(errors.values()):.2e} max relative error; {zero}")
     assert result.accepted
-    assert set(errors) == {"m_x", "m_y", "I_z", "d_u", "d_uu", "d_vv", "d_rr"}
-    assert max(errors.values()) <= 1e-4  # 1.6e-5 measured (d_vv); 10 % is the requirement
+    # d_vv (217 N s^2/m^2) comes out within 1e-4 but is refused: it trades off with the
+    # segments' currents (2 |v| d_vv c), which noise-free still water leaves at rounding.
+    assert {"m_x", "m_y", "I_z", "d_u", "d_uu", "d_rr"} <= set(errors)
+    assert max(errors.values()) <= 1e-4  # 3.4e-5 measured; 10 % is the requirement
     # Table A1 has no linear sway or yaw damping. Without noise the fit puts them at
-    # 6.4e-4 N s/m and 3.0e-6 N m s/rad, accepted (relative standard deviation 7 %): at the
-    # programme's speed bounds, under 1e-5 of the quadratic term's force (0.6 and 0.16 of
-    # that bound).
+    # 2.0e-3 N s/m and 1.1e-6 N m s/rad: at the programme's speed bounds, under 1e-4 of the
+    # quadratic term's force (0.2 and 0.006 of that bound).
     limits = ExcitationLimits()
-    assert zero["d_v"] <= 1e-5 * -truth.Y_vv * limits.max_speed_m_s
-    assert zero["d_r"] <= 1e-5 * -truth.N_rr * limits.max_yaw_rate_rad_s
+    assert zero["d_v"] <= 1e-4 * -truth.Y_vv * limits.max_speed_m_s
+    assert zero["d_r"] <= 1e-4 * -truth.N_rr * limits.max_yaw_rate_rad_s
     assert result.pos_residual_rms_m <= 1e-4
 
 
 @pytest.mark.slow
-def test_one_centimetre_noise_at_5_hz_masses_within_1_and_damping_within_20_percent() -> None:
+def test_one_centimetre_noise_at_5_hz_masses_within_3_and_damping_within_20_percent() -> None:
     truth = _calm("light_yaw.yaml")
     result = _fit(truth, pos_std_m=0.01, sample_every=2)
     errors = _errors(result, truth)
     print(f"\n1 cm at 5 Hz: {errors}")
-    assert set(errors) == set(_truth_values(truth))
-    assert max(errors[n] for n in ("m_x", "m_y", "I_z")) <= 0.01  # 0.52 % measured
-    # The linear sway damping (7.7 N s/m against 217 N s^2/m^2 quadratic) is the weakest:
-    # 16 % off with this noise draw, 1.8 of its standard deviations.
-    assert max(errors.values()) <= 0.2  # 25 % is the requirement
+    # The linear surge and sway damping trade off with the segments' currents: refused.
+    assert {"m_x", "m_y", "I_z", "d_r", "d_uu", "d_vv", "d_rr"} <= set(errors)
+    assert max(errors[n] for n in ("m_x", "m_y")) <= 0.01  # 0.84 % measured
+    assert errors["I_z"] <= 0.03  # 2.3 % measured
+    assert max(errors.values()) <= 0.2  # 10.4 % measured (d_uu); 25 % is the requirement
     # The residual is the noise: 1 cm per coordinate.
     assert 0.008 <= result.pos_residual_rms_m <= 0.012
 
@@ -135,8 +137,8 @@ def test_bluerov2_world_with_noise_and_its_zero_damping_terms_refused() -> None:
     errors = _errors(result, truth)
     print(f"\nBlueROV2, 1 cm at 5 Hz: {errors}")
     assert result.accepted
-    assert {"m_x", "m_y", "I_z", "d_u", "d_uu", "d_vv", "d_rr"} <= set(errors)
-    assert max(errors.values()) <= 0.045  # 3.1 % measured (d_u)
+    assert {"m_x", "m_y", "I_z", "d_uu", "d_vv", "d_rr"} <= set(errors)
+    assert max(errors.values()) <= 0.15  # 10.4 % measured (d_uu)
     # Table A1 has no linear sway or yaw damping: the fit finds nothing it can tell from 0.
     for name in ("d_v", "d_r"):
         e = result.estimates[name]
