@@ -20,7 +20,9 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
+from numpy.typing import NDArray
 
 from rov_companion.daemon.config_files import load_service_config
 from rov_companion.ground.protocol import read_status
@@ -39,6 +41,19 @@ STILL = ("--config", "configs/worlds/light_yaw.yaml", "--current-max", "0",
 WEIGHED_MASS_KG = 16.0
 DURATION_S = 40.0
 REPO = Path(__file__).resolve().parents[2]
+
+
+def _assert_neutral_then_released(truth: dict[str, NDArray[np.float64]], last_ms: float) -> None:
+    """Neutral within two periods of the daemon's last step (plus one period for each
+    lockstep time-out in between: the SITL stepped on its own with the previous command,
+    seen on a loaded machine), then released."""
+    neutral_ms = _first_neutral_ms(truth, last_ms)
+    tb, counts = truth["time_boot_ms"], truth["lockstep_timeouts"]
+    after = tb >= last_ms
+    between = (tb >= last_ms) & (tb <= neutral_ms)
+    timeouts = float(counts[between][-1] - counts[after][0]) if np.any(between) else 0.0
+    assert neutral_ms - last_ms <= (2 + timeouts) * PERIOD_MS, (neutral_ms - last_ms, timeouts)
+    _assert_ends_released(truth, neutral_ms)
 
 
 def _config(tmp_path: Path, port: int, **identify: float) -> Path:
@@ -102,10 +117,7 @@ def test_commission_failing_identification_is_named_neutral_and_daemon_runs(
     assert alive and status is not None and status.mode == "idle"
     assert not (tmp_path / "commissioned.yaml").exists()
     steps = read_csv_columns(tmp_path / "steps.csv")
-    last_cmd_ms = float(steps["time_boot_ms"][-1])
-    neutral_ms = _first_neutral_ms(truth, last_cmd_ms)
-    assert neutral_ms - last_cmd_ms <= 2 * PERIOD_MS
-    _assert_ends_released(truth, neutral_ms)
+    _assert_neutral_then_released(truth, float(steps["time_boot_ms"][-1]))
 
 
 def test_commission_failing_validation_stops_reverts_and_stores_nothing(tmp_path: Path) -> None:
@@ -134,10 +146,7 @@ def test_commission_failing_validation_stops_reverts_and_stores_nothing(tmp_path
     # The validation flight ended in its hold; the stop then went to neutral and released.
     steps = read_csv_columns(tmp_path / "steps.csv")
     assert "tracking" in set(steps["mode"])
-    last_cmd_ms = float(steps["time_boot_ms"][-1])
-    neutral_ms = _first_neutral_ms(truth, last_cmd_ms)
-    assert neutral_ms - last_cmd_ms <= 2 * PERIOD_MS
-    _assert_ends_released(truth, neutral_ms)
+    _assert_neutral_then_released(truth, float(steps["time_boot_ms"][-1]))
 
 
 def test_an_interrupted_commissioning_stops_the_daemons_flight(tmp_path: Path) -> None:
@@ -169,7 +178,4 @@ def test_an_interrupted_commissioning_stops_the_daemons_flight(tmp_path: Path) -
     assert not any(e.get("event") == "identify_fit" for e in events)  # cut short: no fit
     assert alive and not (tmp_path / "commissioned.yaml").exists()
     steps = read_csv_columns(tmp_path / "steps.csv")
-    last_cmd_ms = float(steps["time_boot_ms"][-1])
-    neutral_ms = _first_neutral_ms(truth, last_cmd_ms)
-    assert neutral_ms - last_cmd_ms <= 2 * PERIOD_MS
-    _assert_ends_released(truth, neutral_ms)
+    _assert_neutral_then_released(truth, float(steps["time_boot_ms"][-1]))
