@@ -386,7 +386,7 @@ def add_commission(sub: Subparsers) -> Handler:
         description="Against a running daemon: (1) preflight: the daemon is idle with its "
         "vehicle set up and can commission (identify.output and commission.vehicle_file set); "
         "with --autopilot also `check` of the autopilot; (2) the identification programme and "
-        "fit; (3) the identified file loaded, a hold and a small circle flown with it, the "
+        "fit; (3) the identified file loaded and a small circle flown with it, the "
         "daemon's report of tracking error and predicted against measured motion held against "
         "the bounds; (4) the file stored as commission.vehicle_file, which the daemon then "
         "flies at every start. Each step's outcome is printed, and what to do when one fails. "
