@@ -189,8 +189,8 @@ def assert_tracks(metrics: dict[str, dict[str, Any]], label: str) -> None:
 def test_sim_identify_in_process_then_tracks_the_circle(tmp_path: Path, world: str) -> None:
     """`sim --in-process --identify`: the programme flown in process in the world (with its
     current), the fitted file written and then flown. Measured when written (in process the
-    runs repeat to the digit): light_yaw DOBMPC 1.91 mm and 0.030 deg, the MPC baseline
-    175 mm; bluerov2 1.54 mm and 0.015 deg, 152 mm."""
+    runs repeat to the digit): light_yaw DOBMPC 2.28 mm and 0.033 deg, the MPC baseline
+    204 mm; bluerov2 1.99 mm and 0.019 deg, 191 mm."""
     metrics, _, _ = identify_and_track(tmp_path / "out", world, "--in-process")
     assert metrics["dobmpc"]["mode"] == "in-process"
     assert_tracks(metrics, f"{world}, identified in process")

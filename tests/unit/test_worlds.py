@@ -238,13 +238,15 @@ def test_each_foreign_world_loads_and_differs_from_the_controllers_image(name: s
 # ---------------------------------------------------------------------- outside the fitted form
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["bluerov2", *FOREIGN_WORLDS])
-def test_the_foreign_worlds_are_outside_what_the_present_fit_can_represent(name: str) -> None:
+def test_the_fit_explains_each_foreign_worlds_held_out_motion(name: str) -> None:
     """The identification programme flown in process (still water, the world's thrusters),
     fitted with the BlueROV2 file's rigid body as known. On `bluerov2` (hydrodynamics of the
-    fitted form, the controller's thrust curve) the fit is exact; on each foreign world it is
-    not: measured m_x 28.8 / 49.1 / 90.3 / 195.5 kg against the truth's 19.86 kg, position
-    residual 3.9 / 17.2 / 138.5 / 120.4 mm (t200_12v, sim_thrusters, bluff_body, foreign),
-    and the present fit accepts every one of them (what issue 25's identification must fix)."""
+    fitted form, the controller's thrust curve) the fit is exact; on each foreign world the
+    per-commanded-newton model with lag, dead band, coupling and current explains the
+    held-out motion. Measured when written: m_x 25.2 / 32.4 / 19.5 / 29.9 kg per commanded
+    newton (truth 19.86 kg true), position residual 1.9 / 10.5 / 6.6 / 7.7 mm (t200_12v,
+    sim_thrusters, bluff_body, foreign), every axis over 60 % of the held-out motion; the fit
+    before issue 25 had 3.9 / 17.2 / 138.5 / 120.4 mm and m_x up to 195.5 kg."""
     from rov_companion.control.identify import KnownRigidBody, fit
     from rov_companion.lab.in_process import identification_log
     from rov_companion.lab.scenario import load_vehicle
@@ -261,8 +263,11 @@ def test_the_foreign_worlds_are_outside_what_the_present_fit_can_represent(name:
     m_x_truth = truth.mass_kg - truth.X_udot
     error = result.value("m_x") / m_x_truth - 1.0
     print(f"\n{name}: m_x {result.value('m_x'):.2f} kg (truth {m_x_truth:.2f}), residual "
-          f"{result.pos_residual_rms_m * 1e3:.2f} mm, accepted {result.accepted}")  # fmt: skip
+          f"{result.pos_residual_rms_m * 1e3:.2f} mm, held-out {result.validation_text()}, "
+          f"{result.refusal or 'accepted'}")  # fmt: skip
+    assert result.accepted, result.refusal
+    assert min(result.validation.values()) >= 0.6
     if name == "bluerov2":
         assert abs(error) < 1e-3 and result.pos_residual_rms_m < 1e-4
     else:
-        assert error > 0.3 or result.pos_residual_rms_m > 3e-3
+        assert result.pos_residual_rms_m < 0.02
