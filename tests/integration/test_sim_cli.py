@@ -206,7 +206,9 @@ def test_sim_identify_through_the_daemon_then_tracks_the_circle(tmp_path: Path, 
     out = tmp_path / "out"
     metrics, stdout, text = identify_and_track(out, world)
     assert "SITL + daemon + identify --connect" in stdout
-    assert f"identify accepted: wrote {(out / 'identified_vehicle.yaml').resolve()}" in stdout
+    verdict = next(x for x in stdout.splitlines() if x.startswith("identify accepted: "))
+    assert verdict.startswith("identify accepted: held-out surge ")
+    assert verdict.endswith(f"; wrote {(out / 'identified_vehicle.yaml').resolve()}")
     assert "the daemon's identification programme" in text
     assert metrics["dobmpc"]["mode"] == "sitl+daemon over UDP"
     assert_tracks(metrics, f"{world}, identified by the daemon")
