@@ -201,8 +201,8 @@ def test_sim_identify_through_the_daemon_then_tracks_the_circle(tmp_path: Path, 
     """`sim --identify` over MAVLink: the programme flown by a daemon against the lockstep
     SITL in the world (its current in), the file the daemon wrote taken as
     OUT/identified_vehicle.yaml and flown over MAVLink. Measured when written: light_yaw
-    DOBMPC 1.77-1.82 mm and 0.028-0.031 deg, the MPC baseline 169-173 mm; bluerov2 DOBMPC
-    1.40-1.44 mm and 0.017-0.018 deg, the MPC baseline 145-149 mm."""
+    DOBMPC 2.17 mm and 0.033 deg, the MPC baseline 201 mm; bluerov2 DOBMPC 1.87 mm and
+    0.021 deg, the MPC baseline 186 mm."""
     out = tmp_path / "out"
     metrics, stdout, text = identify_and_track(out, world)
     assert "SITL + daemon + identify --connect" in stdout
