@@ -314,8 +314,8 @@ class IdentifyConfig:
 
     output: the vehicle file the fit writes (relative to the service file; none: the
     identify command is refused). The bounds are those of `ExcitationLimits`; abort_factor:
-    a speed or yaw rate this many times its limit stops the programme. pos_std_m and
-    max_relative_std: the fit's (`rov_companion.control.identify.fit`).
+    a speed or yaw rate this many times its limit stops the programme. pos_std_m,
+    max_relative_std and min_explained: the fit's (`rov_companion.control.identify.fit`).
     """
 
     output: str | None = None
@@ -337,9 +337,14 @@ class IdentifyConfig:
     """Position noise the fit assumes [m]."""
     max_relative_std: float = 0.1
     """The fit is refused when a parameter's relative standard deviation exceeds this."""
+    min_explained: float = 0.6
+    """The fit is refused when on an axis (surge, sway, yaw) the model explains less than this
+    share of the held-out segments' motion (`rov_companion.control.identify.explained_motion`)."""
 
     def __post_init__(self) -> None:
         self.limits()  # ValueError naming the key
+        if not 0.0 <= self.min_explained < 1.0:
+            raise ValueError("min_explained: must be in [0, 1)")
         if not self.abort_factor >= 1.0:
             raise ValueError("abort_factor: must be >= 1")
         if not self.pos_std_m > 0.0:

@@ -112,6 +112,7 @@ class FitRequest:
     output: str
     pos_std_m: float
     max_relative_std: float
+    min_explained: float = 0.6
 
 
 @dataclass(frozen=True)
@@ -157,7 +158,12 @@ def run_fit(request: FitRequest) -> FitReport:
     r = request
     try:
         result = fit(
-            r.log, r.geometry, r.known, pos_std_m=r.pos_std_m, max_relative_std=r.max_relative_std
+            r.log,
+            r.geometry,
+            r.known,
+            pos_std_m=r.pos_std_m,
+            max_relative_std=r.max_relative_std,
+            min_explained=r.min_explained,
         )
     except IdentificationError as exc:
         return FitReport(False, (f"identify refused: {exc}",), {})

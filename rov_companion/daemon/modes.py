@@ -151,6 +151,7 @@ class Modes:
             run.log(), c.vehicle.controller.geometry,
             KnownRigidBody(rb.mass_kg, rb.cg_body_m), identify_mode.vehicle_mapping(c.vehicle),
             str(c.resolve(output)), c.identify.pos_std_m, c.identify.max_relative_std,
+            c.identify.min_explained,
         )  # fmt: skip
         s.fit_job = identify_mode.FitJob(request)
         s.say(out, Severity.NOTICE, "identify_fit", "identify: fitting the flown log")

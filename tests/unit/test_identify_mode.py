@@ -110,7 +110,9 @@ def test_identify_section_is_strict() -> None:
     data["vehicle"] = str(CONFIGS / "vehicles" / "paper.yaml")
     config = parse_service_config({**data, "identify": {"output": "v.yaml"}}, CONFIGS)
     assert config.identify.output == "v.yaml" and config.identify.duration_s == 120.0
-    for bad, key in (({"duration_s": 150.0}, "duration_s"), ({"outpt": "v.yaml"}, "outpt")):
+    assert config.identify.min_explained == 0.6
+    for bad, key in (({"duration_s": 150.0}, "duration_s"), ({"outpt": "v.yaml"}, "outpt"),
+                     ({"min_explained": 1.0}, "min_explained")):  # fmt: skip
         with pytest.raises(ConfigError, match=f"identify.*{key}"):
             parse_service_config({**data, "identify": bad}, CONFIGS)
     assert replace(IdentifyConfig(), duration_s=30.0).limits().duration_s == 30.0
