@@ -343,8 +343,8 @@ class IdentifyConfig:
 
     output: the vehicle file the fit writes (relative to the service file; none: the
     identify command is refused). The bounds are those of `ExcitationLimits`; abort_factor:
-    a speed or yaw rate this many times its limit stops the programme. pos_std_m and
-    max_relative_std: the fit's (`rov_companion.control.identify.fit`).
+    a speed or yaw rate this many times its limit stops the programme. pos_std_m,
+    max_relative_std and min_explained: the fit's (`rov_companion.control.identify.fit`).
     """
 
     output: str | None = None
@@ -366,9 +366,14 @@ class IdentifyConfig:
     """Position noise the fit assumes [m]."""
     max_relative_std: float = 0.1
     """The fit is refused when a parameter's relative standard deviation exceeds this."""
+    min_explained: float = 0.6
+    """The fit is refused when on an axis (surge, sway, yaw) the model explains less than this
+    share of the held-out segments' motion (`rov_companion.control.identify.explained_motion`)."""
 
     def __post_init__(self) -> None:
         self.limits()  # ValueError naming the key
+        if not 0.0 <= self.min_explained < 1.0:
+            raise ValueError("min_explained: must be in [0, 1)")
         if not self.abort_factor >= 1.0:
             raise ValueError("abort_factor: must be >= 1")
         if not self.pos_std_m > 0.0:
@@ -384,6 +389,18 @@ class IdentifyConfig:
             max_yaw_rate_rad_s=self.max_yaw_rate_rad_s,
             max_distance_m=self.max_distance_m,
         )
+
+
+@dataclass(frozen=True)
+class CommissionConfig:
+    """The `commission` section of the service file: where a commissioning stores its vehicle."""
+
+    vehicle_file: str | None = None
+    """The vehicle file a validated commissioning stores (`rov-companion commission`), relative to
+    the service file; when it exists the daemon flies it at every start in place of `vehicle`
+    (which stays the file to go back to: delete this one). It must be writable by the daemon
+    (e.g. /var/lib/rov-companion/commissioned.yaml under systemd); null: a commissioning can
+    validate a model but not store it."""
 
 
 @dataclass(frozen=True)
@@ -426,6 +443,8 @@ class ServiceConfig:
     refused."""
     identify: IdentifyConfig = field(default_factory=IdentifyConfig)
     """The identification programme and fit (`rov-companion identify`)."""
+    commission: CommissionConfig = field(default_factory=CommissionConfig)
+    """Where `rov-companion commission` stores the validated vehicle file."""
     estimator: EstimatorParams = field(default_factory=EstimatorParams)
     """The state estimator's noise model and acceptance limits."""
     compensation: CompensationParams = field(default_factory=CompensationParams)

@@ -127,8 +127,10 @@ class Modes:
             return "identify.output not set: nowhere to write the vehicle file"
         if s.fit_job is not None:
             return "the last programme's fit is still running"
-        geometry = s.config.vehicle.controller.geometry
-        s.identify_run = identify_mode.IdentifyRun(s.config.identify, geometry)
+        controller = s.config.vehicle.controller
+        s.identify_run = identify_mode.IdentifyRun(
+            s.config.identify, controller.geometry, controller.rigid_body
+        )
         return ""
 
     def _begin_identify(self, out: CoreOutput, why: str) -> None:
@@ -154,6 +156,7 @@ class Modes:
             run.log(), c.vehicle.controller.geometry,
             KnownRigidBody(rb.mass_kg, rb.cg_body_m), identify_mode.vehicle_mapping(c.vehicle),
             str(c.resolve(output)), c.identify.pos_std_m, c.identify.max_relative_std,
+            c.identify.min_explained,
         )  # fmt: skip
         s.fit_job = identify_mode.FitJob(request)
         s.say(out, Severity.NOTICE, "identify_fit", "identify: fitting the flown log")

@@ -189,8 +189,8 @@ def assert_tracks(metrics: dict[str, dict[str, Any]], label: str) -> None:
 def test_sim_identify_in_process_then_tracks_the_circle(tmp_path: Path, world: str) -> None:
     """`sim --in-process --identify`: the programme flown in process in the world (with its
     current), the fitted file written and then flown. Measured when written (in process the
-    runs repeat to the digit): light_yaw DOBMPC 1.91 mm and 0.030 deg, the MPC baseline
-    175 mm; bluerov2 1.54 mm and 0.015 deg, 152 mm."""
+    runs repeat to the digit): light_yaw DOBMPC 2.28 mm and 0.033 deg, the MPC baseline
+    204 mm; bluerov2 1.99 mm and 0.019 deg, 191 mm."""
     metrics, _, _ = identify_and_track(tmp_path / "out", world, "--in-process")
     assert metrics["dobmpc"]["mode"] == "in-process"
     assert_tracks(metrics, f"{world}, identified in process")
@@ -201,12 +201,14 @@ def test_sim_identify_through_the_daemon_then_tracks_the_circle(tmp_path: Path, 
     """`sim --identify` over MAVLink: the programme flown by a daemon against the lockstep
     SITL in the world (its current in), the file the daemon wrote taken as
     OUT/identified_vehicle.yaml and flown over MAVLink. Measured when written: light_yaw
-    DOBMPC 1.77-1.82 mm and 0.028-0.031 deg, the MPC baseline 169-173 mm; bluerov2 DOBMPC
-    1.40-1.44 mm and 0.017-0.018 deg, the MPC baseline 145-149 mm."""
+    DOBMPC 2.17 mm and 0.033 deg, the MPC baseline 201 mm; bluerov2 DOBMPC 1.87 mm and
+    0.021 deg, the MPC baseline 186 mm."""
     out = tmp_path / "out"
     metrics, stdout, text = identify_and_track(out, world)
     assert "SITL + daemon + identify --connect" in stdout
-    assert f"identify accepted: wrote {(out / 'identified_vehicle.yaml').resolve()}" in stdout
+    verdict = next(x for x in stdout.splitlines() if x.startswith("identify accepted: "))
+    assert verdict.startswith("identify accepted: held-out surge ")
+    assert verdict.endswith(f"; wrote {(out / 'identified_vehicle.yaml').resolve()}")
     assert "the daemon's identification programme" in text
     assert metrics["dobmpc"]["mode"] == "sitl+daemon over UDP"
     assert_tracks(metrics, f"{world}, identified by the daemon")
