@@ -324,7 +324,9 @@ class IdentifyConfig:
     duration_s: float = 120.0
     """Length of the excitation programme [s]."""
     amplitude: tuple[float, float, float] = (30.0, 30.0, 1.5)
-    """Peak wrench of the programme: surge, sway [N], yaw [N m]."""
+    """Peak wrench of the programme at scale 1: surge, sway [N], yaw [N m]; the programme
+    scales it per axis between 0.05 and 2 to stay inside the speed, yaw-rate and distance
+    bounds."""
     max_speed_m_s: float = 0.5
     """Speed bound of the programme [m/s]."""
     max_yaw_rate_rad_s: float = 1.2
