@@ -7,12 +7,15 @@ command, SIGTERM, a stale state, a silent autopilot). The run ends by itself to 
 
 - complete: the programme's duration flown: the fit starts (`FitJob`, a process of its own, so
   the control loop keeps its timing while it sends neutral) and its report comes as a
-  STATUSTEXT ("identify accepted: ... wrote PATH" or "identify refused: ...");
+  series of STATUSTEXTs (`FitReport`: the values, the held-out validation, then "identify
+  accepted: held-out ...; wrote PATH" or "identify refused: ...");
 - a bound crossed: distance from the start (`max_distance_m`), speed or yaw rate more than
-  `abort_factor` times its limit (below that the programme brakes the axis, see
-  `rov_companion.control.excitation`): "identify stopped: <which bound>", no fit.
+  `abort_factor` times its limit (nearer the bounds the programme lowers its amplitude, at
+  them it brakes the axis, see `rov_companion.control.excitation`): "identify stopped:
+  <which bound>", no fit.
 
-The thrust amplitude and the duration (<= 120 s) are bounded by the programme itself.
+The programme holds the start pose with the vehicle file's weighed rigid body (its station
+hold's M_w); the thrust amplitude and the duration (<= 120 s) are bounded by the programme.
 """
 
 from __future__ import annotations
