@@ -179,6 +179,10 @@ class ClockConfig:
     waits for a later sample (the dvl preset's late positions) costs one time-out, not the
     flight: the daemon's wall-clock limits (heartbeat 3 s, the dvl flights' stale position 3 s)
     see at most this wait plus a second of simulated time between heartbeats.
+
+    `lockstep_freeze_idle` holds the world still while no client drives: the set-up, the reboot
+    and the wait for a start leave the vehicle where it was, however long they take on the
+    wall clock, so the same seed gives the same flight on a quiet and on a loaded machine.
     """
 
     lockstep: bool = False
@@ -188,6 +192,10 @@ class ClockConfig:
     lockstep_reply_s: float = 1.0
     """While a client drives, how long (wall time) each state waits for its reply before a
     counted time-out steps on the previous answer [s]."""
+    lockstep_freeze_idle: bool = False
+    """In lockstep, hold the world still (vehicle, current, sensor noise, navigation reports) in the
+    steps taken while no client drives; the autopilot's clock runs on (false: the world moves in
+    them too)."""
     realtime_step_s: float = 0.1
     """Simulator step in real time [s]."""
     speed: float = 1.0

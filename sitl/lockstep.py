@@ -1,42 +1,43 @@
-"""When the lockstep clock takes a step: on the client's reply while it answers, on its own clock
-while it is idle.
+"""When the lockstep clock takes a step: on the client's answer to the present state while it
+drives, on its own clock while it is idle.
 
-Pure: the shell tells it the wall time of each event (its monotonic clock, seconds) and asks
-when the next step is due without a reply. The rule, for a client that answers each state
-(telemetry of a step) with one override while it drives the vehicle (the daemon tracking,
-holding, identifying, arming or stopping):
+Pure: the shell tells it the wall time of each event (its monotonic clock, seconds), which state
+an override answers when the client names it, and asks when the next step is due without a
+reply. The rule, for a client that answers each state (telemetry of a step) with one override
+while it drives the vehicle (the daemon tracking, holding, identifying, arming or stopping):
 
-1. While the client is answering, every override from the GCS id is applied at the present
-   step and takes the next step. Each state is awaited, however long its reply takes, up to
-   `timeout_s` of wall time. A reply later than that is a *time-out*: the step is taken on
-   the outputs as they are, counted, and the client is idle again. A time-out is never
-   silent: the shell logs it and writes the count into the truth log.
+1. While the client drives, every override from the GCS id is applied at the present step and
+   takes the next step, unless it names a state older than the present (rule 4). Each state is
+   awaited, however long its reply takes, up to `timeout_s` of wall time. A reply later than
+   that is a *time-out*: the step is taken on the outputs as they are, counted, and the next
+   state is awaited in the same way. A second time-out in a row makes the client idle (it has
+   stopped answering). A time-out is never silent: the shell logs it and writes the count into
+   the truth log.
 2. An override that drives no channel (each one released or ignored: the daemon's release at
    the end of a stop) takes its step and makes the client idle.
 3. While the client is idle (set-up, boot, EKF wait, no overrides at all) a step is taken when
    none came for `fallback_s` of wall time (the step divided by the speed), so those phases
-   run at `speed` x real time. A reboot of the autopilot makes the client idle (`idle`): it
-   cannot answer states that are not sent.
-4. The first driving override after idleness takes no step at once: the clock may have
-   stepped on its own while the client computed it, so it may answer the state before the
-   newest, with the newest queued (the client answers each state in order, back to back).
-   A second override within `sync_s` is that queued answer: it takes the step. When `sync_s`
-   passes without one, the first answered the newest state, and the step is taken then. From
-   then on step k runs on the answer to state k. Without this, a client slower than one idle
-   period at its first reply stays one step behind (a silent actuation delay of a step) for
-   the rest of its run. A client slower than two idle periods at its first reply is still
-   one behind: the rule catches up one step, not more, so that a client that sends overrides
-   of its own accord (`rov-companion neutral`) has each after its first take a step.
+   run at `speed` x real time. These are *idle steps*: the shell may hold the world still in
+   them (`clock.lockstep_freeze_idle`), so that how long a set-up took on the wall clock leaves
+   no trace in the flight that follows. A reboot of the autopilot makes the client idle
+   (`idle`): it cannot answer states that are not sent.
+4. A client may name the state an override answers (its time_boot_ms, `answers_ms`; the daemon
+   does with `loop.lockstep_echo`). An override that answers a state older than the present
+   one (an idle step sent a newer state while the client computed it) is applied but takes no
+   step: the answer to the newest state is still to come, and takes it (the time-out counts
+   from the latest answer). So step k runs on the
+   answer to state k from the first override of a run on, whatever the wall clock did. An
+   override that names no state is taken to answer the present one.
 
 So no wall-clock guess decides what a step runs on while the daemon drives: step k runs on the
 answer to state k, on a quiet machine and on a loaded one alike, or the run says that it did
-not (the time-out count). `sync_s` bounds the one wait at each start of driving; it only needs
-to exceed the time the client takes to answer a queued state.
+not (the time-out count).
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable
+from enum import Enum
 from typing import Final
 
 # RC_CHANNELS_OVERRIDE: 0 and UINT16_MAX leave a channel as it is; UINT16_MAX - 1 on
@@ -49,22 +50,27 @@ def drives_a_channel(channels_us: Iterable[int]) -> bool:
     return any(int(v) not in _IGNORE_OR_RELEASE for v in channels_us)
 
 
-class LockstepPacer:
-    """The lockstep rule above; `fallback_s`, `timeout_s` and `sync_s` are wall seconds (> 0)."""
+class StepKind(Enum):
+    """Why a step was taken: an answer, a time-out (rule 1), or the idle clock (rule 3)."""
 
-    def __init__(
-        self, fallback_s: float, timeout_s: float, now_s: float, sync_s: float = 0.25
-    ) -> None:
-        if not (fallback_s > 0.0 and timeout_s > 0.0 and sync_s > 0.0):
-            raise ValueError("lockstep fallback, time-out and sync wait must be > 0 s")
+    ANSWER = "answer"
+    TIMEOUT = "timeout"
+    IDLE = "idle"
+
+
+class LockstepPacer:
+    """The lockstep rule above; `fallback_s` and `timeout_s` are wall seconds (> 0)."""
+
+    def __init__(self, fallback_s: float, timeout_s: float, now_s: float) -> None:
+        if not (fallback_s > 0.0 and timeout_s > 0.0):
+            raise ValueError("lockstep fallback and time-out must be > 0 s")
         self._fallback_s = fallback_s
         self._timeout_s = timeout_s
-        self._sync_s = sync_s
-        self._last_s = now_s  # the last step, or (syncing) the last override
+        self._last_s = now_s  # the last step
         self._answering = False
-        self._syncing = False
         self._timeouts = 0
-        self._queued = 0
+        self._in_a_row = 0
+        self._stale = 0
 
     @property
     def answering(self) -> bool:
@@ -77,46 +83,52 @@ class LockstepPacer:
         return self._timeouts
 
     @property
-    def queued_answers(self) -> int:
-        """Second overrides within the sync wait at the starts of driving (rule 4)."""
-        return self._queued
+    def stale_answers(self) -> int:
+        """Overrides that answered a state older than the present (rule 4)."""
+        return self._stale
 
-    def on_override(self, now_s: float, drives: bool) -> bool:
-        """An override from the GCS id arrived and was applied; True: take the step now."""
+    def on_override(
+        self, now_s: float, drives: bool, answers_ms: int | None = None, present_ms: int = 0
+    ) -> bool:
+        """An override from the GCS id arrived and was applied; True: take the step now.
+
+        `answers_ms`: the time_boot_ms of the state it answers, if the client named it;
+        `present_ms`: the present state's (rule 4).
+        """
         if not drives:
-            self._answering = self._syncing = False
+            self._answering = False
+            self._in_a_row = 0
             self._last_s = now_s
             return True
-        if self._answering:
+        if answers_ms is not None and answers_ms < present_ms:
+            # Driving from now on: the newest state's answer is awaited, not the idle clock,
+            # and each older one answered shows the client is still catching up.
+            self._stale += 1
+            self._answering = True
             self._last_s = now_s
-            return True
-        if self._syncing:
-            self._queued += 1
-            self._syncing, self._answering = False, True
-            self._last_s = now_s
-            return True
-        self._syncing = True
+            return False
+        self._answering = True
+        self._in_a_row = 0
         self._last_s = now_s
-        return False
+        return True
 
     def deadline_s(self) -> float:
         """Wall time at which a step is due if no override takes one before."""
-        if self._syncing:
-            return self._last_s + self._sync_s
         return self._last_s + (self._timeout_s if self._answering else self._fallback_s)
 
-    def on_deadline(self, now_s: float) -> bool:
-        """The deadline has passed: the caller takes the step. True if it is a time-out."""
-        timed_out = self._answering
-        if timed_out:
-            self._timeouts += 1
-            self._answering = False
-        elif self._syncing:
-            self._syncing = False
-            self._answering = True
+    def on_deadline(self, now_s: float) -> StepKind:
+        """The deadline has passed: the caller takes the step, of the kind returned."""
         self._last_s = now_s
-        return timed_out
+        if not self._answering:
+            return StepKind.IDLE
+        self._timeouts += 1
+        self._in_a_row += 1
+        if self._in_a_row >= 2:
+            self._answering = False
+            self._in_a_row = 0
+        return StepKind.TIMEOUT
 
     def idle(self) -> None:
         """The client cannot answer (the autopilot reboots): step on the own clock (rule 3)."""
-        self._answering = self._syncing = False
+        self._answering = False
+        self._in_a_row = 0

@@ -5,8 +5,10 @@ through `sitl.link` (pymavlink's codec with ArduPilot's signing rules); the set 
 sends to (every address that sent to it, plus the configured `out` peers); and the clock:
 real time at `speed` x, or lockstep, where each RC_CHANNELS_OVERRIDE from the GCS system id
 advances one step: while the client drives the vehicle each state waits for its reply (up to
-a counted, logged time-out), while it is idle the clock runs on at `speed` x (`sitl.lockstep`
-has the rule). The vehicle itself is `sitl.vehicle.Simulator`.
+a counted, logged time-out), while it is idle the clock runs on at `speed` x, with the world
+held still in those idle steps when `clock.lockstep_freeze_idle` is on (`sitl.lockstep` has the
+rule). A client names the state an override answers with a NAMED_VALUE_INT "LOCKSTEP" just
+before it (time_boot_ms: that state's). The vehicle itself is `sitl.vehicle.Simulator`.
 
 A reboot of the autopilot is a restart of its process, as with ArduPilot: the TCP clients are
 dropped and the TCP port refuses connections until the autopilot is up again (the UDP port
@@ -26,12 +28,20 @@ from pymavlink.dialects.v20.ardupilotmega import MAVLink_message as Message
 from sitl.autopilot.messages import COMPONENT_ID, SYSTEM_ID
 from sitl.config import SitlConfig, parse_address
 from sitl.link import Decoded, MavlinkLink
-from sitl.lockstep import LockstepPacer, drives_a_channel
+from sitl.lockstep import LockstepPacer, StepKind, drives_a_channel
 from sitl.truthlog import TruthLogWriter
 from sitl.vehicle import Simulator
 
 _MAX_LEARNED_PEERS: Final = 32
 _TCP_WRITE_BUFFER_LIMIT: Final = 1 << 20
+# The name of the NAMED_VALUE_INT a lockstep client sends before an override to say which
+# state (time_boot_ms) it answers (sitl.lockstep rule 4; the daemon's `loop.lockstep_echo`).
+ANSWER_NAME: Final = "LOCKSTEP"
+
+
+def _names_answered_state(msg: Message) -> bool:
+    """NAMED_VALUE_INT "LOCKSTEP": its time_boot_ms is the state the next override answers."""
+    return msg.get_type() == "NAMED_VALUE_INT" and str(msg.name).rstrip("\x00") == ANSWER_NAME
 
 
 class _UdpProtocol(asyncio.DatagramProtocol):
@@ -72,6 +82,7 @@ class SitlServer:
         self._pacer: LockstepPacer | None = None
         self._pacer_changed = asyncio.Event()
         self._last_step_wall_s = 0.0
+        self._answers_ms: int | None = None
 
     @property
     def lockstep_timeouts(self) -> int:
@@ -113,28 +124,26 @@ class SitlServer:
 
     def _handle(self, messages: Decoded) -> None:
         for msg, mavlink2 in messages:
+            from_gcs = msg.get_srcSystem() == self._sim.autopilot.gcs_sysid
+            if self._pacer is not None and from_gcs and _names_answered_state(msg):
+                # The client names the state its next override answers (sitl.lockstep rule 4).
+                self._answers_ms = int(msg.time_boot_ms)
+                continue
+            answers_ms = self._answers_ms if from_gcs else None
+            if from_gcs:
+                self._answers_ms = None  # it names the state for the GCS's next message only
             self._send(self._sim.receive(msg, mavlink2, self._now_us()))
             self._follow_reboot()
             # A key from SETUP_SIGNING is in force from the next datagram on.
             self._link.use_key(self._sim.autopilot.signing_key)
-            if (
-                self._pacer is not None
-                and msg.get_type() == "RC_CHANNELS_OVERRIDE"
-                and msg.get_srcSystem() == self._sim.autopilot.gcs_sysid
-            ):
+            if self._pacer is not None and from_gcs and msg.get_type() == "RC_CHANNELS_OVERRIDE":
                 channels = [getattr(msg, f"chan{n}_raw", 0) for n in range(1, 19)]
                 now_s = asyncio.get_running_loop().time()
-                queued = self._pacer.queued_answers
-                if self._pacer.on_override(now_s, drives_a_channel(channels)):
-                    if self._pacer.queued_answers > queued:
-                        print(
-                            f"rov-sitl: lockstep: at {self._sim.time_us / 1e6:.3f} s the client's "
-                            "first reply answered the state before (the clock had stepped on its "
-                            "own): in step from its next",
-                            file=sys.stderr,
-                            flush=True,
-                        )
-                    self._step(self._clock.lockstep_step_s)
+                present_ms = self._sim.autopilot.time_boot_ms(self._sim.time_us)
+                if self._pacer.on_override(
+                    now_s, drives_a_channel(channels), answers_ms, present_ms
+                ):
+                    self._step(self._clock.lockstep_step_s, world=True)
                 self._pacer_changed.set()
 
     def _on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
@@ -209,9 +218,11 @@ class SitlServer:
         return self._tcp_bound
 
     # ----------------------------------------------------------------- clock
-    def _step(self, dt_s: float) -> None:
+    def _step(self, dt_s: float, world: bool = True) -> None:
+        """One step; `world` False holds the vehicle and its surroundings still (an idle step
+        with `clock.lockstep_freeze_idle`)."""
         self._last_step_wall_s = asyncio.get_running_loop().time()
-        self._send(self._sim.step(dt_s))
+        self._send(self._sim.step(dt_s, world=world))
         self._follow_reboot()
 
     def _timed_out(self) -> None:
@@ -223,7 +234,7 @@ class SitlServer:
         print(
             f"rov-sitl: lockstep time-out: no reply to the state at "
             f"{self._sim.time_us / 1e6:.3f} s within {self._clock.lockstep_reply_s:g} s "
-            f"of wall time (time-out {count}); the clock runs on its own until the next reply",
+            f"of wall time (time-out {count}); the step ran on the outputs as they were",
             file=sys.stderr,
             flush=True,
         )
@@ -252,9 +263,11 @@ class SitlServer:
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(self._pacer_changed.wait(), timeout=delay_s)
                 continue
-            if pacer.on_deadline(loop.time()):
+            kind = pacer.on_deadline(loop.time())
+            if kind is StepKind.TIMEOUT:
                 self._timed_out()
-            self._step(self._clock.lockstep_step_s)
+            frozen = kind is StepKind.IDLE and self._clock.lockstep_freeze_idle
+            self._step(self._clock.lockstep_step_s, world=not frozen)
 
     # ----------------------------------------------------------------- lifetime
     async def run(self, shutdown: asyncio.Event, on_ready: Callable[[str], None]) -> None:

@@ -19,7 +19,7 @@ from sitl.autopilot.core import ArduSubAutopilot
 from sitl.config import SitlConfig
 from sitl.dynamics import ThrusterModel, ThrusterModelConfig, TruthPlant, TruthState
 from sitl.navigation import NavigationModel
-from sitl.sensors import Sensors
+from sitl.sensors import NavMeasurement, Sensors
 from sitl.truthlog import TruthLogWriter, TruthRow
 
 
@@ -53,14 +53,17 @@ class Simulator:
         self._wiring = config.thrusters
         self._log = truth_log
         self._time_us = 0
+        self._world_us = 0  # simulated time the world has moved (less the steps held still)
+        self._held = False
         self._navigation = (
             NavigationModel(config.navigation, np.random.default_rng([config.seed, 2]))
             if config.navigation.enabled
             else None
         )
+        self._nav = self._sensors.measure(self._plant.state())
         self.autopilot = ArduSubAutopilot(
             config.autopilot,
-            self._sensors.measure(self._plant.state()),
+            self._nav,
             now_us=0,
             signing_key=config.signing.stored_key(signing_timestamp),
         )
@@ -78,16 +81,27 @@ class Simulator:
         """The first messages (boot banner, first telemetry); logs the initial state."""
         state = self._plant.state()
         out = self.autopilot.start()
-        out += self._update_autopilot(state)
+        out += self._update_autopilot(self._measure(state), world=True)
         self._write_log(state, self.autopilot.servo_outputs_us(self._time_us))
         return out
 
-    def _update_autopilot(self, state: TruthState) -> list[Message]:
-        nav = self._sensors.measure(state)
-        if self._navigation is None:
+    def _measure(self, state: TruthState) -> NavMeasurement:
+        self._nav = self._sensors.measure(state)
+        return self._nav
+
+    def _update_autopilot(self, nav: NavMeasurement, world: bool) -> list[Message]:
+        """The autopilot at the present step; with the navigation model only while the world
+        moves (held still, the autopilot reports the present at its streams' intervals)."""
+        if self._navigation is None or not world:
             return self.autopilot.update(self._time_us, nav)
-        self._navigation.record(self._time_us, nav)
-        return self.autopilot.update(self._time_us, nav, self._navigation.reports(self._time_us))
+        # The navigation model runs on the world's time; its reports go out on the autopilot's.
+        self._navigation.record(self._world_us, nav)
+        offset_us = self._time_us - self._world_us
+        reports = [
+            dataclasses.replace(r, instant_us=r.instant_us + offset_us)
+            for r in self._navigation.reports(self._world_us)
+        ]
+        return self.autopilot.update(self._time_us, nav, reports)
 
     def receive(self, msg: Message, mavlink2: bool, now_us: int | None = None) -> list[Message]:
         """Hand one decoded message to the autopilot at `now_us` (default: the present step)."""
@@ -104,12 +118,28 @@ class Simulator:
                 thrust[i] = w.direction * self._thrusters.thrust_n(i, pwm)
         return thrust
 
-    def step(self, dt_s: float) -> list[Message]:
-        """Advance by `dt_s` with the outputs held as they are now; returns the telemetry due."""
+    def step(self, dt_s: float, world: bool = True) -> list[Message]:
+        """Advance by `dt_s` with the outputs held as they are now; returns the telemetry due.
+
+        `world` False holds the world still over the step (vehicle, current, sensor noise and
+        the navigation model: a lockstep idle step, `clock.lockstep_freeze_idle`); only the
+        autopilot's clock runs on. The first step that moves the world again restarts the
+        autopilot's streams there, so what follows does not depend on how long it was held.
+        """
         outputs = self.autopilot.servo_outputs_us(self._time_us)
-        state = self._plant.step(self.thrust_from_outputs(outputs), dt_s)
-        self._time_us += round(dt_s * 1e6)
-        out = self._update_autopilot(state)
+        step_us = round(dt_s * 1e6)
+        resumed = False
+        if world:
+            state = self._plant.step(self.thrust_from_outputs(outputs), dt_s)
+            self._world_us += step_us
+            resumed, self._held = self._held, False
+        else:
+            state = self._plant.state()
+            self._held = True
+        self._time_us += step_us
+        if resumed:
+            self.autopilot.restart_streams(self._time_us)
+        out = self._update_autopilot(self._measure(state) if world else self._nav, world)
         self._write_log(state, outputs)
         return out
 

@@ -242,7 +242,7 @@ class PidController:
                 False,
             )
         if self._time_s is not None:
-            dt = state.time_s - self._time_s
+            dt = round(state.time_s - self._time_s, 6)  # as in StaObserver.update
             if 0.0 < dt <= 1.0:
                 self._integral = np.clip(self._integral + dt * error[:3], -self._limit, self._limit)
         self._time_s = state.time_s

@@ -110,7 +110,10 @@ class StaObserver:
     def update(self, time_s: float, eta_dot: FloatArray) -> FloatArray:
         """Advance to `time_s` with the measured earth-frame velocity; returns D_hat."""
         eta_dot = np.asarray(eta_dot, dtype=float)
-        dt = time_s - self._time_s
+        # Rounded to the microsecond: the interval between two samples stamped in milliseconds
+        # then does not depend on how long after boot they were taken (a difference of two
+        # large floats carries their rounding), so a flight started later flies the same.
+        dt = round(time_s - self._time_s, 6)
         if self._z is None or not 0.0 < dt <= self.params.max_gap_s:
             self._z = eta_dot.copy()
             self._w = np.zeros(3)

@@ -205,6 +205,9 @@ class LoopConfig:
     """The control period on the vehicle's clock; must equal the vehicle file's mpc.dt_s [s]."""
     realtime_priority: int | None = None
     """SCHED_FIFO priority (1-99) the control loop asks for; null: the default scheduler."""
+    lockstep_echo: bool = False
+    """Before each step's override, name the state it answers (a NAMED_VALUE_INT "LOCKSTEP" with
+    its time_boot_ms) for a lockstep simulator (`sitl`); off on a vehicle."""
 
 
 @dataclass(frozen=True)

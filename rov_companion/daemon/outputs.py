@@ -80,6 +80,18 @@ def override_message(
     )
 
 
+# NAMED_VALUE_INT sent just before an override by `loop.lockstep_echo`: its time_boot_ms is the
+# state the override answers (sitl.server reads it; ArduSub ignores it).
+LOCKSTEP_ECHO_NAME = "LOCKSTEP"
+
+
+def lockstep_echo_message(time_boot_ms: int) -> MavMessage:
+    """The NAMED_VALUE_INT naming the state [time_boot_ms] the next override answers."""
+    return mav.MAVLink_named_value_int_message(
+        time_boot_ms & 0xFFFFFFFF, LOCKSTEP_ECHO_NAME.encode(), 0
+    )
+
+
 def neutral_pwm(channels: tuple[int, ...]) -> dict[int, int]:
     return {ch: PWM_NEUTRAL_US for ch in channels}
 

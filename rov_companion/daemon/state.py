@@ -25,6 +25,7 @@ from rov_companion.daemon.outputs import (
     LogLine,
     Send,
     StepRecord,
+    lockstep_echo_message,
     override_message,
 )
 from rov_companion.ground.protocol import Mode
@@ -190,6 +191,11 @@ class CoreState:
         self.say(
             out, severity, "mode", f"mode {mode.name.lower()}: {why}", previous=old.name.lower()
         )
+
+    def echo_answered_state(self, out: CoreOutput, time_boot_ms: int) -> None:
+        """With `loop.lockstep_echo`: the next override answers the state at `time_boot_ms`."""
+        if self.config.loop.lockstep_echo:
+            out.sends.append(Send(lockstep_echo_message(time_boot_ms), "autopilot"))
 
     def send_override(self, out: CoreOutput, pwm: Mapping[int, int]) -> None:
         target_system, target_component = self.target

@@ -165,6 +165,7 @@ class ControlLoop:
             nxt += self._period_ms
         self._next_tick_ms = nxt
         self._cadence.stepped()
+        s.echo_answered_state(out, newest)
         if s.active:
             self._control_step(newest, rx_ns, out)
             return

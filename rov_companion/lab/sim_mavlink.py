@@ -51,6 +51,12 @@ CLI_TIMEOUT_S = 30.0
 # An upload of a long trajectory, or a start while the vehicle is set up, may take longer.
 SLOW_CLI_TIMEOUT_S = 60.0
 POLL_S = 0.05
+# A flight's set-up (power-on, parameters, reboot, EKF) runs on the lockstep SITL's idle clock
+# at this speed with the world held still; the start waits until the autopilot has been up
+# FLIGHT_EKF_DELAY_S + SETTLE_S of simulated time (`wait_settled`).
+SETUP_SPEED = 5.0
+FLIGHT_EKF_DELAY_S = 2.0
+SETTLE_S = 12.0
 TRACKING_MODE = "tracking"
 
 
@@ -367,7 +373,7 @@ def fly(
         {
             "setup": {"set_params": True, "allow_reboot": True, "rc_override_time_s": 0.5,
                       "retry_s": 0.5},
-            "loop": {"controller": controller},
+            "loop": {"controller": controller, "lockstep_echo": True},
             "tracking": {"trajectory": None, "autostart": False, "on_end": "neutral"},
             **(service_overrides or {}),
         },
@@ -378,8 +384,9 @@ def fly(
         sitl_process(
             work_dir,
             seed=seed,
-            ekf_delay_s=2.0,
-            extra_args=world_args,
+            ekf_delay_s=FLIGHT_EKF_DELAY_S,
+            speed=SETUP_SPEED,
+            extra_args=("--set", "clock.lockstep_freeze_idle=true", *world_args),
             stderr_path=work_dir / "sitl.log",
             listen_port=port,
         ) as sim,
@@ -393,6 +400,7 @@ def fly(
             raise SimError(f"upload failed: {upload.stderr.strip()}")
         # Not before the vehicle is set up: each refused start is a process started.
         daemon.wait_for(lambda e: e.get("event") == "vehicle_ready", SETUP_TIMEOUT_S, "ready")
+        wait_settled(sim, FLIGHT_EKF_DELAY_S + SETTLE_S)
         deadline = time.monotonic() + SETUP_TIMEOUT_S
         while True:
             # The daemon refuses `start` until the vehicle is set up: retry, as an operator.
@@ -424,6 +432,22 @@ def fly(
     )
     reason = str(stop.get("msg", "")).removeprefix("mode stopping: ")
     return log if reason.endswith(" ended") else replace(log, stop_reason=reason)
+
+
+def wait_settled(sim: SitlProcess, since_boot_s: float) -> None:
+    """Wait until the autopilot has been up `since_boot_s` of simulated time (truth log).
+
+    A lockstep flight's world is held still until the daemon drives it
+    (`clock.lockstep_freeze_idle`), but the daemon's state filter sees each idle sample: after
+    about 90 identical ones it is at its fixed point to the last bit (the same gain whatever
+    the wait), so a start after SETTLE_S flies the same however long the set-up took."""
+    deadline = time.monotonic() + SETUP_TIMEOUT_S
+    while time.monotonic() < deadline:
+        tb = read_csv_columns(sim.truth_path).get("time_boot_ms")
+        if tb is not None and len(tb) and tb[-1] >= since_boot_s * 1000.0:
+            return
+        time.sleep(POLL_S)
+    raise SimError(f"the autopilot was not up {since_boot_s:g} s within {SETUP_TIMEOUT_S:g} s")
 
 
 def lockstep_timeouts(truth: Mapping[str, NDArray[Any]]) -> int:
@@ -490,10 +514,10 @@ def _interval_disturbance(truth: dict[str, FloatArray], first: int) -> FloatArra
     u, v, r = (truth[k][first:] for k in ("u_m_s", "v_m_s", "r_rad_s"))
     eta_dot = np.column_stack([c * u - s * v, s * u + c * v, r])
     thrust = np.column_stack([truth[f"thrust{i}_n"][first:] for i in range(1, 5)])
-    t = truth["time_boot_ms"][first:] / 1000.0
-    out = np.full((len(t), 3), np.nan)
-    for k in range(1, len(t)):
-        dt = t[k] - t[k - 1]
+    t_ms = truth["time_boot_ms"][first:]
+    out = np.full((len(t_ms), 3), np.nan)
+    for k in range(1, len(t_ms)):
+        dt = (t_ms[k] - t_ms[k - 1]) * 1e-3  # whole ms: the same however long after boot
         if dt > 0.0:
             known = model.known_acceleration(float(yaw[k - 1]), eta_dot[k - 1], thrust[k])
             out[k] = (eta_dot[k] - eta_dot[k - 1]) / dt - known

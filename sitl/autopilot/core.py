@@ -168,6 +168,10 @@ class ArduSubAutopilot:
         out += self._streams.due(now_us, reports)
         return out
 
+    def restart_streams(self, now_us: int) -> None:
+        """Every telemetry stream (heartbeat included) due at `now_us`, then at its interval."""
+        self._streams.restart(now_us)
+
     # ----------------------------------------------------------------- inbound messages
     def receive(self, msg: Message, now_us: int, mavlink2: bool) -> list[Message]:
         """Act on one decoded message; `mavlink2` says whether it came in a MAVLink 2 frame."""

@@ -1,5 +1,6 @@
-"""The lockstep rule (`sitl.lockstep`): a reply is awaited while the client drives, the clock
-runs on its own while it is idle, and a time-out is counted, never silent."""
+"""The lockstep rule (`sitl.lockstep`): a reply is awaited while the client drives, an answer
+to an older state takes no step, the clock runs on its own while it is idle, and a time-out is
+counted, never silent."""
 
 from __future__ import annotations
 
@@ -12,24 +13,22 @@ from hypothesis import strategies as st
 
 from rov_companion.lab.sim_mavlink import lockstep_timeouts
 from sitl.config import ConfigError, build_config
-from sitl.lockstep import LockstepPacer, drives_a_channel
+from sitl.lockstep import LockstepPacer, StepKind, drives_a_channel
 
 FALLBACK_S = 0.01  # a 0.1 s step at speed 10
 TIMEOUT_S = 2.0
-SYNC_S = 0.25
+STEP_MS = 100
 
 
 def run_lockstep(delays_s: list[float]) -> tuple[list[tuple[int, int, bool]], int]:
-    """A client answers every state in order with a driving override, `delays_s[j]` of wall
-    time after it has both state j and sent its previous answer; it is silent once the list
-    is used up. The pacer decides the steps; the run ends at the first step the client does
-    not answer. Returns the steps, each as (state it started from, state whose answer it ran
-    on, whether an override took it), and the pacer's time-out count."""
-    pacer = LockstepPacer(FALLBACK_S, TIMEOUT_S, now_s=0.0, sync_s=SYNC_S)
-    assert not pacer.on_override(0.0, drives=True)  # a first answer: in step after SYNC_S
-    assert not pacer.on_deadline(pacer.deadline_s()) and pacer.answering
+    """A client answers every state in order with a driving override naming the state,
+    `delays_s[j]` of wall time after it has both state j and sent its previous answer; it is
+    silent once the list is used up. The pacer decides the steps; the run ends at the first
+    step the client does not answer. Returns the steps, each as (state it started from, state
+    whose answer it ran on, whether an override took it), and the pacer's time-out count."""
+    pacer = LockstepPacer(FALLBACK_S, TIMEOUT_S, now_s=0.0)
     steps: list[tuple[int, int, bool]] = []
-    sent_at_s = [SYNC_S]  # when each state went out
+    sent_at_s = [0.0]  # when each state went out
     answered, applied, busy_until_s = 0, -1, 0.0
     while True:
         answer_s = math.inf
@@ -39,86 +38,106 @@ def run_lockstep(delays_s: list[float]) -> tuple[list[tuple[int, int, bool]], in
         if answer_s <= deadline_s:
             applied, busy_until_s = answered, answer_s
             answered += 1
-            assert pacer.on_override(answer_s, drives=True)
-            steps.append((len(sent_at_s) - 1, applied, True))
-            sent_at_s.append(answer_s)
+            present = len(sent_at_s) - 1
+            if pacer.on_override(answer_s, True, applied * STEP_MS, present * STEP_MS):
+                steps.append((present, applied, True))
+                sent_at_s.append(answer_s)
         else:
-            pacer.on_deadline(deadline_s)
+            kind = pacer.on_deadline(deadline_s)
             steps.append((len(sent_at_s) - 1, applied, False))
-            return steps, pacer.timeouts
+            sent_at_s.append(deadline_s)
+            if kind is StepKind.TIMEOUT:
+                return steps, pacer.timeouts
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.lists(st.one_of(st.floats(0.0, 0.009), st.floats(0.0, 1.99)), max_size=60))
+@given(
+    st.lists(st.one_of(st.floats(0.0, 0.009), st.floats(0.0, 1.99)), min_size=1, max_size=60),
+    st.floats(0.0, 0.05),
+)
 def test_any_reply_within_the_time_out_takes_exactly_the_step_of_its_state(
-    delays_s: list[float],
+    delays_s: list[float], first_s: float
 ) -> None:
-    # However late (up to the time-out, 200 fallback periods), step k runs on the answer
-    # to state k and no step is taken without an answer, until the client goes silent.
-    steps, timeouts = run_lockstep(delays_s)
-    assert steps[:-1] == [(k, k, True) for k in range(len(delays_s))]
+    # However late (up to the time-out, 200 fallback periods), step k runs on the answer to
+    # state k and no step is taken without an answer, until the client goes silent; a first
+    # answer later than the idle period (first_s) answers a state older than the present.
+    steps, timeouts = run_lockstep([first_s, *delays_s])
+    idle = [s for s in steps if not s[2] and s[1] < 0]
+    assert steps[: len(idle)] == idle  # the idle clock only before the first answer
+    driven = steps[len(idle) : -1]
+    # The idle clock stepped while the first answer was on its way (a loaded machine): the
+    # answers to states older than the newest are applied and take no step; from the answer
+    # to the newest state on, step k runs on the answer to state k.
+    first = len(idle)
+    assert driven == [(k, k, True) for k in range(first, first + len(driven))]
+    assert len(driven) == max(0, len(delays_s) + 1 - first)
     # The step after the last answer is the client's silence: one counted time-out.
-    assert steps[-1] == (len(delays_s), len(delays_s) - 1, False) and timeouts == 1
+    last = first + len(driven)
+    assert steps[-1] == (last, len(delays_s), False) and timeouts == 1
 
 
 def answering_pacer(now_s: float) -> LockstepPacer:
-    pacer = LockstepPacer(FALLBACK_S, TIMEOUT_S, now_s=0.0, sync_s=SYNC_S)
-    pacer.on_override(now_s - SYNC_S, drives=True)
-    pacer.on_deadline(now_s)
+    pacer = LockstepPacer(FALLBACK_S, TIMEOUT_S, now_s=0.0)
+    assert pacer.on_override(now_s, drives=True)
     return pacer
 
 
-def test_a_reply_later_than_the_time_out_is_counted_and_the_clock_runs_on_its_own() -> None:
+def test_a_reply_later_than_the_time_out_is_counted_and_the_next_state_is_awaited() -> None:
     pacer = answering_pacer(1.0)
     assert pacer.answering and pacer.deadline_s() == pytest.approx(1.0 + TIMEOUT_S)
-    assert pacer.on_deadline(3.0)  # a time-out
-    assert pacer.timeouts == 1 and not pacer.answering
-    # Idle now: the own clock at the fallback pace, and those steps are no time-outs.
-    assert pacer.deadline_s() == pytest.approx(3.0 + FALLBACK_S)
-    assert not pacer.on_deadline(3.01)
-    assert pacer.timeouts == 1
-    assert not pacer.on_override(3.015, drives=True)  # the late reply: in step again
-    assert not pacer.on_deadline(pacer.deadline_s())
-    assert pacer.answering and pacer.timeouts == 1
+    assert pacer.on_deadline(3.0) is StepKind.TIMEOUT
+    # One state unanswered (the daemon waits for a later sample): the next is awaited alike.
+    assert pacer.timeouts == 1 and pacer.answering
+    assert pacer.deadline_s() == pytest.approx(3.0 + TIMEOUT_S)
+    assert pacer.on_override(3.2, drives=True)
+    assert pacer.on_deadline(5.2) is StepKind.TIMEOUT and pacer.answering
+    # Two in a row: the client has stopped answering; the own clock at the fallback pace,
+    # and those steps are no time-outs.
+    assert pacer.on_deadline(7.2) is StepKind.TIMEOUT
+    assert pacer.timeouts == 3 and not pacer.answering
+    assert pacer.deadline_s() == pytest.approx(7.2 + FALLBACK_S)
+    assert pacer.on_deadline(7.21) is StepKind.IDLE
+    assert pacer.timeouts == 3
+    assert pacer.on_override(7.215, drives=True)  # the late reply: in step again
+    assert pacer.answering
 
 
-def test_a_client_that_starts_on_the_state_before_the_newest_is_brought_in_step() -> None:
+def test_an_answer_to_a_state_older_than_the_present_takes_no_step() -> None:
     """An idle step sent state 8 while the client computed its first answer, to state 7; it
-    then answers 8 at once. The first takes no step, the second takes the step from 8 (it
-    runs on the answer to 8), and from then on every answer takes its step."""
-    pacer = LockstepPacer(FALLBACK_S, TIMEOUT_S, now_s=0.0, sync_s=SYNC_S)
+    then answers 8. The first is applied and takes no step, the second takes the step from 8
+    (it runs on the answer to 8), and from then on every answer takes its step."""
+    pacer = LockstepPacer(FALLBACK_S, TIMEOUT_S, now_s=0.0)
     now_s = 0.0
     for _ in range(8):
         now_s = pacer.deadline_s()
-        assert not pacer.on_deadline(now_s)
-    assert not pacer.on_override(now_s + 0.004, drives=True)  # the answer to 7
-    assert pacer.deadline_s() == pytest.approx(now_s + 0.004 + SYNC_S)
-    assert pacer.on_override(now_s + 0.009, drives=True)  # to 8: the step from 8
-    assert pacer.queued_answers == 1 and pacer.answering
-    assert pacer.on_override(now_s + 0.015, drives=True)  # to 9: the step from 9
+        assert pacer.on_deadline(now_s) is StepKind.IDLE
+    assert not pacer.on_override(now_s + 0.004, True, 7 * STEP_MS, 8 * STEP_MS)
+    # Driving now: the idle clock does not step past the state whose answer is awaited.
+    assert pacer.answering and pacer.deadline_s() == pytest.approx(now_s + 0.004 + TIMEOUT_S)
+    assert pacer.on_override(now_s + 0.3, True, 8 * STEP_MS, 8 * STEP_MS)  # the step from 8
+    assert pacer.on_override(now_s + 0.305, True, 9 * STEP_MS, 9 * STEP_MS)  # from 9
+    assert pacer.stale_answers == 1 and pacer.timeouts == 0
 
 
-def test_a_client_that_sends_overrides_of_its_own_accord_has_each_after_the_first_step() -> None:
-    pacer = LockstepPacer(FALLBACK_S, TIMEOUT_S, now_s=0.0, sync_s=SYNC_S)
+def test_a_client_that_names_no_state_has_each_override_step() -> None:
+    pacer = LockstepPacer(FALLBACK_S, TIMEOUT_S, now_s=0.0)
     took = [pacer.on_override(0.05 * k, drives=True) for k in range(5)]  # 20 Hz, no states
-    assert took == [False, True, True, True, True]
+    assert took == [True] * 5
 
 
 def test_an_idle_client_is_not_awaited_before_its_override_after_a_release_or_reboot() -> None:
-    pacer = LockstepPacer(FALLBACK_S, TIMEOUT_S, now_s=0.0, sync_s=SYNC_S)
+    pacer = LockstepPacer(FALLBACK_S, TIMEOUT_S, now_s=0.0)
     now_s = 0.0
     while now_s < 2.0 * TIMEOUT_S:  # set-up, boot: no override at all
         now_s = pacer.deadline_s()
-        assert not pacer.on_deadline(now_s)
-    pacer.on_override(now_s, drives=True)
-    pacer.on_deadline(now_s + SYNC_S)
+        assert pacer.on_deadline(now_s) is StepKind.IDLE
+    assert pacer.on_override(now_s, drives=True)
     assert pacer.on_override(now_s + 0.3, drives=False)  # the daemon's release ends its stop
     assert not pacer.answering and pacer.deadline_s() == pytest.approx(now_s + 0.3 + FALLBACK_S)
-    pacer.on_override(now_s + 0.31, drives=True)
-    pacer.on_deadline(now_s + 0.31 + SYNC_S)
+    assert pacer.on_override(now_s + 0.31, drives=True)
     assert pacer.answering
     pacer.idle()  # the autopilot reboots: the states it does not send are not awaited
-    assert not pacer.answering and not pacer.on_deadline(pacer.deadline_s())
+    assert not pacer.answering and pacer.on_deadline(pacer.deadline_s()) is StepKind.IDLE
     assert pacer.timeouts == 0
 
 
