@@ -163,6 +163,11 @@ class _Stream:
         return instant
 
 
+    def reported_until(self, instant_us: int) -> None:
+        last = self._last_instant_us
+        self._last_instant_us = instant_us if last is None else max(last, instant_us)
+
+
 class NavigationModel:
     """`record(time_us, nav)` at every simulator step, then `reports(now_us)` (module docstring)."""
 
@@ -196,6 +201,12 @@ class NavigationModel:
             if instant_us <= t1:
                 return interpolate(a, b, (instant_us - t0) / (t1 - t0))
         return h[-1][1]
+
+    def reported_until(self, instant_us: int) -> None:
+        """Reports up to `instant_us` went out by other means (the autopilot's own streams while
+        the world was held still): the next of each stream describes a later instant."""
+        for stream in self._streams:
+            stream.reported_until(instant_us)
 
     def reports(self, now_us: int) -> list[NavReport]:
         """The reports due at `now_us`, position first (ArduSub's stream order)."""

@@ -143,7 +143,8 @@ class SitlServer:
                 if self._pacer.on_override(
                     now_s, drives_a_channel(channels), answers_ms, present_ms
                 ):
-                    self._step(self._clock.lockstep_step_s, world=True)
+                    step_s = self._clock.lockstep_step_s
+                    self._step(step_s, world=self._sim.may_resume(step_s))
                 self._pacer_changed.set()
 
     def _on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
@@ -266,8 +267,9 @@ class SitlServer:
             kind = pacer.on_deadline(loop.time())
             if kind is StepKind.TIMEOUT:
                 self._timed_out()
-            frozen = kind is StepKind.IDLE and self._clock.lockstep_freeze_idle
-            self._step(self._clock.lockstep_step_s, world=not frozen)
+            step_s = self._clock.lockstep_step_s
+            held = kind is StepKind.IDLE and self._clock.lockstep_freeze_idle
+            self._step(step_s, world=not held and self._sim.may_resume(step_s))
 
     # ----------------------------------------------------------------- lifetime
     async def run(self, shutdown: asyncio.Event, on_ready: Callable[[str], None]) -> None:

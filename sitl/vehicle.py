@@ -18,7 +18,7 @@ from pymavlink.dialects.v20.ardupilotmega import MAVLink_message as Message
 from sitl.autopilot.core import ArduSubAutopilot
 from sitl.config import SitlConfig
 from sitl.dynamics import ThrusterModel, ThrusterModelConfig, TruthPlant, TruthState
-from sitl.navigation import NavigationModel
+from sitl.navigation import NavigationModel, NavReport
 from sitl.sensors import NavMeasurement, Sensors
 from sitl.truthlog import TruthLogWriter, TruthRow
 
@@ -55,6 +55,7 @@ class Simulator:
         self._time_us = 0
         self._world_us = 0  # simulated time the world has moved (less the steps held still)
         self._held = False
+        self._step_us = 100_000
         self._navigation = (
             NavigationModel(config.navigation, np.random.default_rng([config.seed, 2]))
             if config.navigation.enabled
@@ -91,9 +92,11 @@ class Simulator:
 
     def _update_autopilot(self, nav: NavMeasurement, world: bool) -> list[Message]:
         """The autopilot at the present step; with the navigation model only while the world
-        moves (held still, the autopilot reports the present at its streams' intervals)."""
-        if self._navigation is None or not world:
+        moves (`_held_reports` while it is held still)."""
+        if self._navigation is None:
             return self.autopilot.update(self._time_us, nav)
+        if not world:
+            return self.autopilot.update(self._time_us, nav, self._held_reports(nav))
         # The navigation model runs on the world's time; its reports go out on the autopilot's.
         self._navigation.record(self._world_us, nav)
         offset_us = self._time_us - self._world_us
@@ -118,16 +121,46 @@ class Simulator:
                 thrust[i] = w.direction * self._thrusters.thrust_n(i, pwm)
         return thrust
 
+    def _held_period_us(self, step_us: int) -> int:
+        """While the world is held, positions come every this long (`_held_reports`)."""
+        if self._navigation is None:
+            return step_us
+        interval_us = round(1e6 / self._navigation.config.position.rate_hz)
+        return step_us * max(1, -(-interval_us // step_us))
+
+    def _held_reports(self, nav: NavMeasurement) -> list[NavReport]:
+        """The held world's reports: attitude every step, position on the autopilot's clock
+        every `_held_period_us` (the navigation model's rate, in whole steps), both of the
+        present. Regular and phase-locked, so what the daemon has seen of them when the world
+        moves again is the same however long it was held (`may_resume`)."""
+        out = [NavReport("attitude", self._time_us, nav)]
+        if self.autopilot.time_boot_ms(self._time_us) * 1000 % self._held_period_us(
+            self._step_us
+        ) == 0:
+            out.insert(0, NavReport("position", self._time_us, nav))
+        return out
+
+    def may_resume(self, dt_s: float) -> bool:
+        """Whether a step of `dt_s` may move a held world now: with a navigation model only at
+        the phase of the held positions (a step after one), else always. A driven step that
+        may not is taken held (the daemon's first answers, neutral while it arms)."""
+        step_us = round(dt_s * 1e6)
+        period_us = self._held_period_us(step_us)
+        if not self._held or period_us == step_us:
+            return True
+        return self.autopilot.time_boot_ms(self._time_us) * 1000 % period_us == 0
+
     def step(self, dt_s: float, world: bool = True) -> list[Message]:
         """Advance by `dt_s` with the outputs held as they are now; returns the telemetry due.
 
         `world` False holds the world still over the step (vehicle, current, sensor noise and
         the navigation model: a lockstep idle step, `clock.lockstep_freeze_idle`); only the
         autopilot's clock runs on. The first step that moves the world again restarts the
-        autopilot's streams there, so what follows does not depend on how long it was held.
+        autopilot's streams from its start (the heartbeat a second later), so what follows
+        does not depend on how long it was held, nor on the phase the streams had.
         """
         outputs = self.autopilot.servo_outputs_us(self._time_us)
-        step_us = round(dt_s * 1e6)
+        step_us = self._step_us = round(dt_s * 1e6)
         resumed = False
         if world:
             state = self._plant.step(self.thrust_from_outputs(outputs), dt_s)
@@ -136,9 +169,13 @@ class Simulator:
         else:
             state = self._plant.state()
             self._held = True
-        self._time_us += step_us
         if resumed:
             self.autopilot.restart_streams(self._time_us)
+            if self._navigation is not None:
+                # The held world was reported at the present: no report after describes the
+                # world before it moved again.
+                self._navigation.reported_until(self._world_us - step_us)
+        self._time_us += step_us
         out = self._update_autopilot(self._measure(state) if world else self._nav, world)
         self._write_log(state, outputs)
         return out

@@ -56,7 +56,7 @@ POLL_S = 0.05
 # FLIGHT_EKF_DELAY_S + SETTLE_S of simulated time (`wait_settled`).
 SETUP_SPEED = 5.0
 FLIGHT_EKF_DELAY_S = 2.0
-SETTLE_S = 12.0
+SETTLE_S = 16.0
 TRACKING_MODE = "tracking"
 
 

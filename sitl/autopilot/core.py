@@ -168,9 +168,9 @@ class ArduSubAutopilot:
         out += self._streams.due(now_us, reports)
         return out
 
-    def restart_streams(self, now_us: int) -> None:
-        """Every telemetry stream (heartbeat included) due at `now_us`, then at its interval."""
-        self._streams.restart(now_us)
+    def restart_streams(self, since_us: int) -> None:
+        """Every telemetry stream (heartbeat included) next due one interval after `since_us`."""
+        self._streams.restart(since_us)
 
     # ----------------------------------------------------------------- inbound messages
     def receive(self, msg: Message, now_us: int, mavlink2: bool) -> list[Message]:

@@ -294,10 +294,13 @@ class Streams:
             self._next_due_us[msg_id] = due if due > now_us else now_us + interval
         return out
 
-    def restart(self, now_us: int) -> None:
-        """Every stream due at `now_us`, then at its interval from there: the streams start with
-        the world when a lockstep simulator lets it move again (`sitl.vehicle.Simulator.step`)."""
-        self._next_due_us = dict.fromkeys(self._next_due_us, now_us)
+    def restart(self, since_us: int) -> None:
+        """Every stream next due one interval after `since_us`, as if each had just been sent
+        then: the streams start with the world when a lockstep simulator lets it move again
+        (`sitl.vehicle.Simulator.step`), whatever their phase while it was held."""
+        for msg_id, interval in self._intervals_us.items():
+            if interval is not None:
+                self._next_due_us[msg_id] = since_us + interval
 
     def on_request_data_stream(self, msg: Message, now_us: int, mavlink2: bool) -> list[Message]:
         if msg.start_stop not in (0, 1):

@@ -1,29 +1,106 @@
-"""Lockstep beside CPU load: the dvl preset's flight (real SITL and daemon processes, the
-paper's circle) while two processes of this test burn a core each.
+"""Lockstep beside CPU load: the same flight alone and while two processes of this test burn a
+core each gives the same figures, to the last bit (real SITL and daemon processes).
 
-Each tracking step must run on the daemon's answer to the state it starts from (the SITL's
-truth log against the daemon's step log), whatever the load, and the lockstep time-outs are
-the two states the daemon leaves unanswered while it waits for their positions
-(`tests.navigation_flights.fly` fails the flight on more). Before the waiting
-lockstep, a loaded machine left every step on the previous answer (README, delay
-compensation: "the SITL's wall-clock fallback left every override applied one step later").
+25 s of the paper's circle, twice through `rov-companion sim` (the README's flight, its
+metrics.json compared), and twice with the dvl preset's late, irregular, lossy positions
+through `rov_companion.lab.sim_mavlink.fly` (its tracking figures and whole truth compared).
+What makes them equal: the SITL holds the world still while the daemon does not drive
+(`clock.lockstep_freeze_idle`: the set-up, the reboot and the wait for the start leave no
+trace), every state waits for the daemon's answer, and each answer names the state it answers
+(`loop.lockstep_echo`), so an idle step taken while the daemon computed its first answer
+costs no step of actuation delay. Before, a loaded machine moved the circle's RMS in its
+third digit (0.555 mm alone, 0.556 mm beside `stress-ng --cpu 2`), and left every step on the
+previous answer before the waiting lockstep (README, delay compensation).
+
+Each step of the loaded dvl flight must also run on the daemon's answer to the state it
+starts from (the SITL's truth log against the daemon's step log), but for the states the
+daemon leaves unanswered while it waits for a position (counted time-outs).
 """
 
 from __future__ import annotations
 
+import contextlib
+import json
 import subprocess
 import sys
+import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
-from rov_companion.lab.sim_mavlink import read_csv_columns
+from rov_companion.lab import sim_mavlink
+from rov_companion.lab.scenario import RunLog
+from rov_companion.lab.sim_metrics import tracking_metrics
+from rov_companion.trajectory.files import load_trajectory
 from sitl.truthlog import read_truth_log
-from tests.navigation_flights import CASES, fly
+from tests.navigation_flights import CASES, PAPER_CIRCLE
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 BURNERS = 2
+DURATION_S = 25.0
+# The figures of metrics.json that a flight determines (the wall-clock ones, step times and
+# the real-time factor, are the machine's).
+FLIGHT_FIGURES = (
+    "pos_err_rms_m",
+    "pos_err_max_m",
+    "yaw_err_rms_rad",
+    "yaw_err_mean_rad",
+    "solver_failures",
+    "solver_solved_fraction",
+    "slack_active_steps",
+    "thrust_saturated_fraction",
+    "disturbance_est_err_rms",
+    "lockstep_timeouts",
+)
+
+
+@contextlib.contextmanager
+def cpu_burners() -> Iterator[None]:
+    """Two processes that each keep a core busy until the context ends."""
+    burn = [sys.executable, "-c", "while True: pass"]
+    burners = [subprocess.Popen(burn) for _ in range(BURNERS)]
+    try:
+        yield
+    finally:
+        for b in burners:
+            b.kill()
+            b.wait()
+
+
+def short_circle(work_dir: Path) -> Path:
+    """The paper's circle cut to DURATION_S."""
+    text = PAPER_CIRCLE.read_text().replace("duration_s: 120.0", f"duration_s: {DURATION_S}")
+    assert f"duration_s: {DURATION_S}" in text
+    path = work_dir / "circle_25s.yaml"
+    path.write_text(text)
+    return path
+
+
+def sim_figures(trajectory: Path, out: Path) -> dict[str, Any]:
+    started = time.monotonic()
+    result = sim_mavlink.run_cli(
+        "sim", "--controllers", "dobmpc", "--trajectory", str(trajectory), "--out", str(out),
+        timeout_s=300.0,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stdout + result.stderr
+    metrics = json.loads((out / "metrics.json").read_text())["dobmpc"]
+    print(f"{out.name}: sim took {time.monotonic() - started:.1f} s wall")
+    return {k: metrics[k] for k in FLIGHT_FIGURES}
+
+
+def test_the_paper_circle_gives_the_same_metrics_alone_and_beside_two_cpu_burners(
+    tmp_path: Path,
+) -> None:
+    trajectory = short_circle(tmp_path)
+    alone = sim_figures(trajectory, tmp_path / "alone")
+    with cpu_burners():
+        loaded = sim_figures(trajectory, tmp_path / "loaded")
+    print(f"alone:  {alone}\nloaded: {loaded}")
+    assert alone["lockstep_timeouts"] == 0
+    assert loaded == alone  # exactly: every figure to the last bit
 
 
 def steps_on_their_answers(work_dir: Path) -> tuple[int, int, int]:
@@ -31,7 +108,7 @@ def steps_on_their_answers(work_dir: Path) -> tuple[int, int, int]:
     that state on; those it applied one step later; the others. Pulses are compared as sets
     of the four outputs (the wiring orders them differently)."""
     truth = read_truth_log(work_dir / "truth.csv")
-    steps = read_csv_columns(work_dir / "steps.csv")
+    steps = sim_mavlink.read_csv_columns(work_dir / "steps.csv")
     tb = truth["time_boot_ms"].astype(int)
     back = np.nonzero(np.diff(tb) < 0)[0]
     first = int(back[-1] + 1) if len(back) else 0
@@ -54,29 +131,38 @@ def steps_on_their_answers(work_dir: Path) -> tuple[int, int, int]:
     return own, later, other
 
 
-def test_dvl_flight_beside_two_cpu_burners_runs_every_step_on_its_own_answer(
-    tmp_path: Path,
-) -> None:
+def dvl_flight(work_dir: Path) -> RunLog:
     case = next(c for c in CASES if c.label == "dvl preset, 1 cm" and c.controller == "dobmpc")
-    burn = [sys.executable, "-c", "while True: pass"]
-    burners = [subprocess.Popen(burn) for _ in range(BURNERS)]
-    try:
-        f = fly(case, tmp_path)  # fails on more lockstep time-outs than the case's
-    finally:
-        for b in burners:
-            b.kill()
-            b.wait()
-    own, later, other = steps_on_their_answers(tmp_path)
-    print(
-        f"dvl preset beside {BURNERS} CPU burners: RMS {f.pos_rms_m * 1e3:.2f} mm; tracking "
-        f"steps on their own answer {own}, on the previous {later}, other {other}"
-    )
-    # The dvl DOBMPC flight is marginal (docs/results/navigation.md): where the load-dependent
-    # set-up leaves its start, the loop guard may stop it partway round. This test judges the
-    # lockstep over the steps that were flown: at least 20 s of them, each on its own answer
-    # but for the states the daemon answers only on a later sample (one of its two time-outs;
-    # the other it never answers), which hold its previous answer.
-    flown = own + later + other
-    print(f"stopped: {f.stopped}" if f.stopped else "flew the whole circle")
-    assert flown >= (1199 if not f.stopped else 200), flown
-    assert own >= flown - 9 and other == 0 and later <= case.lockstep_timeouts
+    trajectory = short_circle(work_dir.parent)
+    overrides = {**(case.service or {}), "compensation": case.compensation}
+    started = time.monotonic()
+    log = sim_mavlink.fly(
+        case.controller, trajectory, load_trajectory(trajectory), work_dir, 1, case.sitl_args,
+        overrides,
+    )  # fmt: skip
+    print(f"{work_dir.name}: dvl flight took {time.monotonic() - started:.1f} s wall")
+    assert not log.stop_reason, log.stop_reason
+    assert log.lockstep_timeouts is not None and log.lockstep_timeouts <= case.lockstep_timeouts
+    return log
+
+
+def test_the_dvl_flight_is_the_same_alone_and_beside_two_cpu_burners(tmp_path: Path) -> None:
+    alone = dvl_flight(tmp_path / "alone")
+    with cpu_burners():
+        loaded = dvl_flight(tmp_path / "loaded")
+    window = (DURATION_S / 4, DURATION_S)
+    figures = [tracking_metrics(f.time_s, f.eta_true, f.eta_ref, window) for f in (alone, loaded)]
+    print(f"alone:  {figures[0]}, {alone.lockstep_timeouts} time-outs")
+    print(f"loaded: {figures[1]}, {loaded.lockstep_timeouts} time-outs")
+    assert figures[1] == figures[0]
+    assert loaded.lockstep_timeouts == alone.lockstep_timeouts
+    # Not only the figures: the whole flight, step by step, to the last bit.
+    for name in ("time_s", "eta_true", "forces_n", "d_hat", "d_true", "iterations"):
+        np.testing.assert_array_equal(getattr(loaded, name), getattr(alone, name), err_msg=name)
+
+    own, later, other = steps_on_their_answers(tmp_path / "loaded")
+    print(f"loaded: steps on their own answer {own}, on the previous {later}, other {other}")
+    # Every step on its own answer, but for the states the daemon answers only on a later
+    # sample (a time-out each), which hold its previous answer.
+    assert own + later + other == len(loaded.time_s)
+    assert other == 0 and later <= (loaded.lockstep_timeouts or 0)
