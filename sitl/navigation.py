@@ -162,7 +162,6 @@ class _Stream:
         self._last_instant_us = instant
         return instant
 
-
     def reported_until(self, instant_us: int) -> None:
         last = self._last_instant_us
         self._last_instant_us = instant_us if last is None else max(last, instant_us)

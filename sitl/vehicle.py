@@ -134,21 +134,21 @@ class Simulator:
         present. Regular and phase-locked, so what the daemon has seen of them when the world
         moves again is the same however long it was held (`may_resume`)."""
         out = [NavReport("attitude", self._time_us, nav)]
-        if self.autopilot.time_boot_ms(self._time_us) * 1000 % self._held_period_us(
-            self._step_us
-        ) == 0:
+        if self._held_phase_us(self._step_us) == 0:
             out.insert(0, NavReport("position", self._time_us, nav))
         return out
+
+    def _held_phase_us(self, step_us: int) -> int:
+        """Time since the last held position's instant [us] on the autopilot's clock."""
+        boot_us = self.autopilot.time_boot_ms(self._time_us) * 1000
+        return boot_us % self._held_period_us(step_us)
 
     def may_resume(self, dt_s: float) -> bool:
         """Whether a step of `dt_s` may move a held world now: with a navigation model only at
         the phase of the held positions (a step after one), else always. A driven step that
         may not is taken held (the daemon's first answers, neutral while it arms)."""
         step_us = round(dt_s * 1e6)
-        period_us = self._held_period_us(step_us)
-        if not self._held or period_us == step_us:
-            return True
-        return self.autopilot.time_boot_ms(self._time_us) * 1000 % period_us == 0
+        return not self._held or self._held_phase_us(step_us) == 0
 
     def step(self, dt_s: float, world: bool = True) -> list[Message]:
         """Advance by `dt_s` with the outputs held as they are now; returns the telemetry due.

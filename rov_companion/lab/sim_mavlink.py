@@ -54,7 +54,7 @@ POLL_S = 0.05
 # A flight's set-up (power-on, parameters, reboot, EKF) runs on the lockstep SITL's idle clock
 # at this speed with the world held still; the start waits until the autopilot has been up
 # FLIGHT_EKF_DELAY_S + SETTLE_S of simulated time (`wait_settled`).
-SETUP_SPEED = 5.0
+SETUP_SPEED = 10.0
 FLIGHT_EKF_DELAY_S = 2.0
 SETTLE_S = 16.0
 TRACKING_MODE = "tracking"

@@ -25,6 +25,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -71,11 +72,12 @@ def cpu_burners() -> Iterator[None]:
 
 
 def short_circle(work_dir: Path) -> Path:
-    """The paper's circle cut to DURATION_S."""
+    """The paper's circle cut to DURATION_S, written into `work_dir` (once)."""
     text = PAPER_CIRCLE.read_text().replace("duration_s: 120.0", f"duration_s: {DURATION_S}")
     assert f"duration_s: {DURATION_S}" in text
     path = work_dir / "circle_25s.yaml"
-    path.write_text(text)
+    if not path.exists():
+        path.write_text(text)
     return path
 
 
@@ -89,18 +91,6 @@ def sim_figures(trajectory: Path, out: Path) -> dict[str, Any]:
     metrics = json.loads((out / "metrics.json").read_text())["dobmpc"]
     print(f"{out.name}: sim took {time.monotonic() - started:.1f} s wall")
     return {k: metrics[k] for k in FLIGHT_FIGURES}
-
-
-def test_the_paper_circle_gives_the_same_metrics_alone_and_beside_two_cpu_burners(
-    tmp_path: Path,
-) -> None:
-    trajectory = short_circle(tmp_path)
-    alone = sim_figures(trajectory, tmp_path / "alone")
-    with cpu_burners():
-        loaded = sim_figures(trajectory, tmp_path / "loaded")
-    print(f"alone:  {alone}\nloaded: {loaded}")
-    assert alone["lockstep_timeouts"] == 0
-    assert loaded == alone  # exactly: every figure to the last bit
 
 
 def steps_on_their_answers(work_dir: Path) -> tuple[int, int, int]:
@@ -131,9 +121,8 @@ def steps_on_their_answers(work_dir: Path) -> tuple[int, int, int]:
     return own, later, other
 
 
-def dvl_flight(work_dir: Path) -> RunLog:
+def dvl_flight(trajectory: Path, work_dir: Path) -> RunLog:
     case = next(c for c in CASES if c.label == "dvl preset, 1 cm" and c.controller == "dobmpc")
-    trajectory = short_circle(work_dir.parent)
     overrides = {**(case.service or {}), "compensation": case.compensation}
     started = time.monotonic()
     log = sim_mavlink.fly(
@@ -146,23 +135,49 @@ def dvl_flight(work_dir: Path) -> RunLog:
     return log
 
 
-def test_the_dvl_flight_is_the_same_alone_and_beside_two_cpu_burners(tmp_path: Path) -> None:
-    alone = dvl_flight(tmp_path / "alone")
-    with cpu_burners():
-        loaded = dvl_flight(tmp_path / "loaded")
-    window = (DURATION_S / 4, DURATION_S)
-    figures = [tracking_metrics(f.time_s, f.eta_true, f.eta_ref, window) for f in (alone, loaded)]
-    print(f"alone:  {figures[0]}, {alone.lockstep_timeouts} time-outs")
-    print(f"loaded: {figures[1]}, {loaded.lockstep_timeouts} time-outs")
-    assert figures[1] == figures[0]
-    assert loaded.lockstep_timeouts == alone.lockstep_timeouts
-    # Not only the figures: the whole flight, step by step, to the last bit.
-    for name in ("time_s", "eta_true", "forces_n", "d_hat", "d_true", "iterations"):
-        np.testing.assert_array_equal(getattr(loaded, name), getattr(alone, name), err_msg=name)
+def fly_both(work_dir: Path) -> tuple[dict[str, Any], RunLog]:
+    """The circle through `rov-companion sim` and the dvl flight, side by side."""
+    trajectory = short_circle(work_dir.parent)
+    with ThreadPoolExecutor(2) as pool:
+        circle = pool.submit(sim_figures, trajectory, work_dir / "circle")
+        dvl = pool.submit(dvl_flight, trajectory, work_dir / "dvl")
+        return circle.result(), dvl.result()
 
-    own, later, other = steps_on_their_answers(tmp_path / "loaded")
-    print(f"loaded: steps on their own answer {own}, on the previous {later}, other {other}")
+
+def test_the_same_flights_give_the_same_figures_alone_and_beside_two_cpu_burners(
+    tmp_path: Path,
+) -> None:
+    # "Alone": the two flights side by side and nothing else of this test; "loaded": the same
+    # beside two processes that each keep a core busy (two cores here), so each flight gets
+    # far less of the machine and its set-up takes another course on the wall clock.
+    started = time.monotonic()
+    circle_alone, dvl_alone = fly_both(tmp_path / "alone")
+    alone_s = time.monotonic() - started
+    with cpu_burners():
+        circle_loaded, dvl_loaded = fly_both(tmp_path / "loaded")
+    print(f"alone {alone_s:.1f} s, loaded {time.monotonic() - started - alone_s:.1f} s wall")
+
+    # The paper's circle: metrics.json's figures of the flight, exactly.
+    print(f"circle alone:  {circle_alone}\ncircle loaded: {circle_loaded}")
+    assert circle_alone["lockstep_timeouts"] == 0
+    assert circle_loaded == circle_alone
+
+    # The dvl preset: its tracking figures, exactly, and the whole flight step by step.
+    window = (DURATION_S / 4, DURATION_S)
+    figures = [
+        tracking_metrics(f.time_s, f.eta_true, f.eta_ref, window) for f in (dvl_alone, dvl_loaded)
+    ]
+    print(f"dvl alone:  {figures[0]}, {dvl_alone.lockstep_timeouts} time-outs")
+    print(f"dvl loaded: {figures[1]}, {dvl_loaded.lockstep_timeouts} time-outs")
+    assert figures[1] == figures[0]
+    assert dvl_loaded.lockstep_timeouts == dvl_alone.lockstep_timeouts
+    for name in ("time_s", "eta_true", "forces_n", "d_hat", "d_true", "iterations"):
+        got, want = getattr(dvl_loaded, name), getattr(dvl_alone, name)
+        np.testing.assert_array_equal(got, want, err_msg=name)
+
+    own, later, other = steps_on_their_answers(tmp_path / "loaded" / "dvl")
+    print(f"dvl loaded: steps on their own answer {own}, on the previous {later}, other {other}")
     # Every step on its own answer, but for the states the daemon answers only on a later
     # sample (a time-out each), which hold its previous answer.
-    assert own + later + other == len(loaded.time_s)
-    assert other == 0 and later <= (loaded.lockstep_timeouts or 0)
+    assert own + later + other == len(dvl_loaded.time_s)
+    assert other == 0 and later <= (dvl_loaded.lockstep_timeouts or 0)
