@@ -578,11 +578,12 @@ def test_watchdog_then_neutral_command(tmp_path: Path) -> None:
     assert "WATCHDOG=1" not in notify.between(t_hang + 0.1, t_abort)
     last_cmd_ms = float(_steps(tmp_path)["time_boot_ms"][-1])
     # The last command held on every output from the hang until `neutral`: the lockstep SITL
-    # waits for the hung daemon's reply up to its time-out (clock.lockstep_reply_s, 1 s), then
-    # steps on its own, so about 20 steps of the 3 s hang (15: a loaded machine's late ones).
+    # waits for the hung daemon's reply up to its time-out (clock.lockstep_reply_s, 1 s), for
+    # the next state's as long (the second time-out in a row), then steps on its own, so
+    # about 12 steps of the 3 s hang (6: a loaded machine's late ones).
     outs = servo(held)[held["time_boot_ms"] > last_cmd_ms + 2 * PERIOD_MS]
-    assert held["lockstep_timeouts"][-1] >= 1
-    assert len(outs) >= 15 and np.all(outs == outs[0]) and not np.any(np.isin(outs, (0, 1500)))
+    assert held["lockstep_timeouts"][-1] >= 2
+    assert len(outs) >= 6 and np.all(outs == outs[0]) and not np.any(np.isin(outs, (0, 1500)))
     neutral_ms = _first_neutral_ms(truth, last_cmd_ms)
     assert neutral_ms > float(held["time_boot_ms"][-1]) - PERIOD_MS
     _assert_neutral_then_released(truth, neutral_ms, hold_s=0.5)
