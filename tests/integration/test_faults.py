@@ -1174,10 +1174,11 @@ def test_fuzzed_datagrams_at_each_daemon_port(tmp_path: Path) -> None:
     assert np.sum(np.round(intervals / 100.0) - 1) <= 0.02 * len(intervals)
     for i in range(2):
         assert lower[i] <= counted[i] <= upper[i]
-    # With foreign ids the daemon only parses, and the kernel drops little: a tight bound.
-    # (With the real ids it acts on every datagram, and on a loaded machine the kernel drops
-    # a good part of them: the lower bound then says little, and the drops are reported.)
-    assert lower[0] > 0.8 * sum(b.truncated for b in foreign)
+    # How many of the datagrams the kernel drops (the socket's queue full while the daemon
+    # parses 4000 a second) is the machine's: on a quiet one few with foreign ids (the lower
+    # bound above is then tight), beside two CPU-bound processes two thirds of them (1097 of
+    # 1648 truncated ones seen). It is a figure of the run, reported above as kernel_dropped,
+    # not a bound: the counts still lie between what arrived and what was sent.
     assert truncated.sent - truncated.dropped <= counted_truncated <= truncated.sent
     assert counted_well == 0
     assert rss1 - rss0 < 30_000

@@ -475,7 +475,9 @@ def test_sigkill_then_neutral_command(tmp_path: Path) -> None:
                 daemon.proc.kill()
                 daemon.proc.wait(5.0)
             killed_ms = float(_steps(tmp_path)["time_boot_ms"][-1])
-            held = _servo_raw_seen(observer, 1.5)
+            # 3 s: the lockstep SITL awaits the killed daemon's reply for two time-outs (2 s),
+            # then steps on its own; the last three outputs seen are of those steps.
+            held = _servo_raw_seen(observer, 3.0)
             assert held, "no SERVO_OUTPUT_RAW"
             # The last command is still on every thruster: not neutral, not released.
             assert all(v not in (0, 1500) for _, outs in held[-3:] for v in outs), held[-3:]
