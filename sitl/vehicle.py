@@ -4,7 +4,9 @@ The ArduSub emulation decides the servo outputs, the world's thrusters
 (`sitl.dynamics.ThrusterModel`) turn the pulses on the wired outputs into thruster forces, the
 truth plant moves, the sensors report, and each step is written to the truth log. It runs on
 simulated time only; the shell (`sitl.server`) hands it decoded messages and decides when it
-steps.
+steps, and whether the world moves in a step: a lockstep idle step may hold it still
+(`clock.lockstep_freeze_idle`), with only the autopilot's clock running on. The world then
+keeps a clock of its own (the time it has moved); the navigation model runs on it.
 """
 
 from __future__ import annotations
