@@ -4,7 +4,9 @@ Starts the SITL as a real process (`python -m sitl --lockstep` on a free loopbac
 plays a minimal companion over UDP with pymavlink's codec: it asks for LOCAL_POSITION_NED at
 the companion rate and answers each one with an RC_CHANNELS_OVERRIDE on the passthrough
 channels of the four horizontal thrusters, as the real daemon would. Prints one JSON object:
-simulated seconds, wall seconds, the real-time factor and the state-to-override round trip.
+simulated seconds, wall seconds, the CPU seconds of the two processes (the wall time on a
+machine they have to themselves: they take turns), the real-time factor and the
+state-to-override round trip.
 
     python -m sitl.bench [--duration-s 120] [--rate-hz 10]
 """
@@ -14,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import select
 import socket
 import subprocess
@@ -34,6 +37,14 @@ _PASSTHROUGH_CHANNELS: Final = (9, 10, 11, 12)
 _GCS_SYSID: Final = 255
 _COMPANION_COMPID: Final = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
 _IGNORE: Final = 65535  # RC_CHANNELS_OVERRIDE: leave this channel alone
+
+
+def _process_cpu_s(pid: int | None) -> float:
+    """User + system CPU seconds of process `pid` so far (Linux /proc; 0 without a pid)."""
+    if pid is None:
+        return 0.0
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def start_sitl(args: Sequence[str], timeout_s: float = 10.0) -> tuple[subprocess.Popen[str], int]:
@@ -102,7 +113,9 @@ class StandInCompanion:
             m.time_boot_ms for m, _ in decode_datagram(data) if m.get_type() == "LOCAL_POSITION_NED"
         ]
 
-    def run(self, duration_s: float) -> dict[str, Any]:
+    def run(self, duration_s: float, sitl_pid: int | None = None) -> dict[str, Any]:
+        """The lockstep flight of `duration_s`; with `sitl_pid`, also the CPU seconds the two
+        processes spent on it (`cpu_s`: this one's and the SITL's, from /proc)."""
         self._heartbeat()
         interval_us = 1e6 / self._rate_hz
         self._send(
@@ -116,6 +129,7 @@ class StandInCompanion:
             states = self._states(timeout_s=10.0)
         first = states[0]
         start_wall = time.perf_counter()
+        start_cpu_s = time.process_time() + _process_cpu_s(sitl_pid)
         round_trips_s: list[float] = []
         answers = 0
         last = first
@@ -131,10 +145,12 @@ class StandInCompanion:
             round_trips_s.append(time.perf_counter() - sent_wall)
             last = states[-1]
         wall_s = time.perf_counter() - start_wall
+        cpu_s = time.process_time() + _process_cpu_s(sitl_pid) - start_cpu_s
         round_trips_s.sort()
         return {
             "simulated_s": (last - first) / 1000.0,
             "wall_s": round(wall_s, 3),
+            "cpu_s": round(cpu_s, 3),
             "real_time_factor": round((last - first) / 1000.0 / wall_s, 2),
             "overrides_sent": answers,
             "round_trip_ms_p50": round(1e3 * _percentile(round_trips_s, 0.5), 3),
@@ -165,7 +181,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         )  # fmt: skip
         companion = StandInCompanion(port, args.rate_hz)
         try:
-            result = companion.run(args.duration_s)
+            result = companion.run(args.duration_s, proc.pid)
         finally:
             companion.close()
             proc.terminate()
