@@ -45,7 +45,10 @@ from sitl.truthlog import read_truth_log
 FloatArray = NDArray[np.float64]
 
 REPO_CONFIGS = Path(__file__).resolve().parents[2] / "configs"
-START_TIMEOUT_S = 30.0
+# How long a process may take to start (imports, sockets): a failure detector, not a figure.
+# The fault flights start five SITL + daemon pairs at once; beside two CPU-bound processes on
+# two cores their daemons took more than 30 s to log their start (issue 20's load runs).
+START_TIMEOUT_S = 60.0
 SETUP_TIMEOUT_S = 90.0
 CLI_TIMEOUT_S = 30.0
 # An upload of a long trajectory, or a start while the vehicle is set up, may take longer.
