@@ -487,6 +487,7 @@ def identify(
             {
                 "setup": {"set_params": True, "allow_reboot": True, "rc_override_time_s": 0.5,
                           "retry_s": 0.5},
+                "loop": {"lockstep_echo": True},
                 "tracking": {"trajectory": None, "autostart": False},
                 "identify": {"output": str(output.resolve())},
             },
