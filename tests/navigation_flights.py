@@ -61,8 +61,9 @@ CASES = (
     Case("150 ms late, 5 Hz, 1 cm, no compensation", "dobmpc", LATE_5HZ_NOISY, NO_COMPENSATION),
     Case("150 ms late, 5 Hz, 1 cm", "mpc", LATE_5HZ_NOISY, NO_COMPENSATION, None, 1),
     Case("150 ms late, 5 Hz, 1 cm, prediction", "mpc", LATE_5HZ_NOISY, COMPENSATION),
-    # Two states of the dvl flight go unanswered (the same two, 37.4 s and 37.8 s after
-    # power-on, alone and beside two CPU burners): the daemon waits for their positions.
+    # Two states of the dvl flight go unanswered (the same two at any load, now that a flight
+    # flies the same alone and loaded: 63.8 s and 64.2 s after power-on, 36.4 s and 36.8 s into
+    # the circle): the daemon waits for their positions.
     Case("dvl preset, 1 cm", "dobmpc", DVL_NOISY, COMPENSATION, SLOW_POSITION, 2),
     Case("dvl preset, 1 cm", "mpc", DVL_NOISY, NO_COMPENSATION, SLOW_POSITION, 2),
 )
