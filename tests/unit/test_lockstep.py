@@ -5,15 +5,18 @@ counted, never silent."""
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from rov_companion.lab.sim_mavlink import lockstep_timeouts
 from sitl.config import ConfigError, build_config
 from sitl.lockstep import LockstepPacer, StepKind, drives_a_channel
+from sitl.vehicle import Simulator
 
 FALLBACK_S = 0.01  # a 0.1 s step at speed 10
 TIMEOUT_S = 2.0
@@ -166,3 +169,83 @@ def test_a_flights_time_outs_are_counted_from_the_last_reboot() -> None:
     }
     assert lockstep_timeouts(truth) == 1
     assert lockstep_timeouts({k: v[:4] for k, v in truth.items()}) == 2
+
+
+def held_simulator() -> Simulator:
+    """The dvl preset's vehicle in a current, EKF at once, positions and attitude requested."""
+    config = build_config(
+        {
+            "navigation": {"preset": "dvl"},
+            "autopilot": {"ekf_position_delay_s": 0.0},
+            "world": {"vehicle": {"current": {"speed_min_m_s": 0.1, "speed_max_m_s": 0.2}}},
+        }
+    )
+    sim = Simulator(config)
+    sim.start()
+    for msg_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE):
+        request = mavlink.MAVLink_command_long_message(
+            1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, 100_000, 0, 0, 0, 0, 0
+        )
+        request.pack(mavlink.MAVLink(None, srcSystem=255, srcComponent=190))
+        sim.receive(request, True)
+    return sim
+
+
+def of_type(messages: list[Any], name: str) -> list[Any]:
+    return [m for m in messages if m.get_type() == name]
+
+
+def test_a_held_world_stays_still_reports_on_a_fixed_phase_and_moves_again_on_it() -> None:
+    sim = held_simulator()
+    truth0 = sim.truth()
+    positions_ms = []
+    for _ in range(15):  # 1.5 s held: the clock runs, the world does not
+        out = sim.step(0.1, world=False)
+        positions_ms += [m.time_boot_ms for m in of_type(out, "LOCAL_POSITION_NED")]
+        assert len(of_type(out, "ATTITUDE")) == 1
+    held = sim.truth()
+    assert (held.eta == truth0.eta).all() and (held.nu == truth0.nu).all()
+    assert (held.current_earth_m_s == truth0.current_earth_m_s).all()
+    # Positions of the held world every 200 ms (the dvl's 1/6 s in whole steps), phase-locked
+    # to the autopilot's clock; the world may move again only just after one.
+    assert positions_ms and all(t % 200 == 0 for t in positions_ms)
+    assert positions_ms == list(range(positions_ms[0], positions_ms[-1] + 1, 200))
+    present_ms = sim.autopilot.time_boot_ms(sim.time_us)
+    assert sim.may_resume(0.1) == (present_ms % 200 == 0)
+    if not sim.may_resume(0.1):
+        sim.step(0.1, world=False)
+    last_held_ms = sim.autopilot.time_boot_ms(sim.time_us)
+    # Moving again: the streams restart there (the heartbeat one second later), and no report
+    # describes the world before it moved.
+    stamps, heartbeats = [], []
+    for k in range(1, 12):
+        out = sim.step(0.1)
+        stamps += [m.time_boot_ms for m in of_type(out, "LOCAL_POSITION_NED")]
+        heartbeats += [k] * len(of_type(out, "HEARTBEAT"))
+    assert stamps and min(stamps) > last_held_ms
+    assert heartbeats == [10]
+    assert (sim.truth().eta != held.eta).any()  # the current carries it off
+
+
+def test_the_world_held_for_any_time_moves_on_the_same_from_where_it_was() -> None:
+    # Two simulators, held for a different number of steps (a set-up that took another course
+    # on the wall clock), then driven alike: the same truth, to the last bit.
+    flights = []
+    for held_steps in (7, 30):
+        sim = held_simulator()
+        for _ in range(held_steps):
+            sim.step(0.1, world=False)
+        while not sim.may_resume(0.1):
+            sim.step(0.1, world=False)
+        reported = []
+        for _ in range(40):
+            out = sim.step(0.1)
+            start = sim.autopilot.time_boot_ms(sim.time_us)
+            reported += [
+                (start - m.time_boot_ms, m.x, m.y) for m in of_type(out, "LOCAL_POSITION_NED")
+            ]
+        truth = sim.truth()
+        flights.append((truth.eta.tolist(), truth.nu.tolist(), reported))
+    assert flights[0][:2] == flights[1][:2]
+    # What the autopilot reported of it, relative to the present: the same too.
+    assert flights[0][2] == flights[1][2]
