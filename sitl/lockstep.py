@@ -25,9 +25,10 @@ while it drives the vehicle (the daemon tracking, holding, identifying, arming o
    does with `loop.lockstep_echo`). An override that answers a state older than the present
    one (an idle step sent a newer state while the client computed it) is applied but takes no
    step: the answer to the newest state is still to come, and takes it (the time-out counts
-   from the latest answer). So step k runs on the answer to state k from the first override
-   of a run on, whatever the wall clock did. An override that names no state is taken to
-   answer the present one.
+   from the latest answer). So from the first answer to the newest state on, step k runs on
+   the answer to state k, whatever the wall clock did; the idle steps before it held the
+   world still, if the shell holds it. An override that names no state is taken to answer
+   the present one.
 
 So no wall-clock guess decides what a step runs on while the daemon drives: step k runs on the
 answer to state k, on a quiet machine and on a loaded one alike, or the run says that it did
