@@ -4,7 +4,9 @@ The ArduSub emulation decides the servo outputs, the world's thrusters
 (`sitl.dynamics.ThrusterModel`) turn the pulses on the wired outputs into thruster forces, the
 truth plant moves, the sensors report, and each step is written to the truth log. It runs on
 simulated time only; the shell (`sitl.server`) hands it decoded messages and decides when it
-steps.
+steps, and whether the world moves in a step: a lockstep idle step may hold it still
+(`clock.lockstep_freeze_idle`), with only the autopilot's clock running on. The world then
+keeps a clock of its own (the time it has moved); the navigation model runs on it.
 """
 
 from __future__ import annotations
@@ -18,8 +20,8 @@ from pymavlink.dialects.v20.ardupilotmega import MAVLink_message as Message
 from sitl.autopilot.core import ArduSubAutopilot
 from sitl.config import SitlConfig
 from sitl.dynamics import ThrusterModel, ThrusterModelConfig, TruthPlant, TruthState
-from sitl.navigation import NavigationModel
-from sitl.sensors import Sensors
+from sitl.navigation import NavigationModel, NavReport
+from sitl.sensors import NavMeasurement, Sensors
 from sitl.truthlog import TruthLogWriter, TruthRow
 
 
@@ -53,14 +55,18 @@ class Simulator:
         self._wiring = config.thrusters
         self._log = truth_log
         self._time_us = 0
+        self._world_us = 0  # simulated time the world has moved (less the steps held still)
+        self._held = False
+        self._step_us = 100_000
         self._navigation = (
             NavigationModel(config.navigation, np.random.default_rng([config.seed, 2]))
             if config.navigation.enabled
             else None
         )
+        self._nav = self._sensors.measure(self._plant.state())
         self.autopilot = ArduSubAutopilot(
             config.autopilot,
-            self._sensors.measure(self._plant.state()),
+            self._nav,
             now_us=0,
             signing_key=config.signing.stored_key(signing_timestamp),
         )
@@ -78,16 +84,29 @@ class Simulator:
         """The first messages (boot banner, first telemetry); logs the initial state."""
         state = self._plant.state()
         out = self.autopilot.start()
-        out += self._update_autopilot(state)
+        out += self._update_autopilot(self._measure(state), world=True)
         self._write_log(state, self.autopilot.servo_outputs_us(self._time_us))
         return out
 
-    def _update_autopilot(self, state: TruthState) -> list[Message]:
-        nav = self._sensors.measure(state)
+    def _measure(self, state: TruthState) -> NavMeasurement:
+        self._nav = self._sensors.measure(state)
+        return self._nav
+
+    def _update_autopilot(self, nav: NavMeasurement, world: bool) -> list[Message]:
+        """The autopilot at the present step; with the navigation model only while the world
+        moves (`_held_reports` while it is held still)."""
         if self._navigation is None:
             return self.autopilot.update(self._time_us, nav)
-        self._navigation.record(self._time_us, nav)
-        return self.autopilot.update(self._time_us, nav, self._navigation.reports(self._time_us))
+        if not world:
+            return self.autopilot.update(self._time_us, nav, self._held_reports(nav))
+        # The navigation model runs on the world's time; its reports go out on the autopilot's.
+        self._navigation.record(self._world_us, nav)
+        offset_us = self._time_us - self._world_us
+        reports = [
+            dataclasses.replace(r, instant_us=r.instant_us + offset_us)
+            for r in self._navigation.reports(self._world_us)
+        ]
+        return self.autopilot.update(self._time_us, nav, reports)
 
     def receive(self, msg: Message, mavlink2: bool, now_us: int | None = None) -> list[Message]:
         """Hand one decoded message to the autopilot at `now_us` (default: the present step)."""
@@ -104,12 +123,62 @@ class Simulator:
                 thrust[i] = w.direction * self._thrusters.thrust_n(i, pwm)
         return thrust
 
-    def step(self, dt_s: float) -> list[Message]:
-        """Advance by `dt_s` with the outputs held as they are now; returns the telemetry due."""
+    def _held_period_us(self, step_us: int) -> int:
+        """While the world is held, positions come every this long (`_held_reports`)."""
+        if self._navigation is None:
+            return step_us
+        interval_us = round(1e6 / self._navigation.config.position.rate_hz)
+        return step_us * max(1, -(-interval_us // step_us))
+
+    def _held_reports(self, nav: NavMeasurement) -> list[NavReport]:
+        """The held world's reports: attitude every step, position on the autopilot's clock
+        every `_held_period_us` (the navigation model's rate, in whole steps), both of the
+        present. Regular and phase-locked, so what the daemon has seen of them when the world
+        moves again is the same however long it was held (`may_resume`)."""
+        out = [NavReport("attitude", self._time_us, nav)]
+        if self._held_phase_us(self._step_us) == 0:
+            out.insert(0, NavReport("position", self._time_us, nav))
+        return out
+
+    def _held_phase_us(self, step_us: int) -> int:
+        """Time since the last held position's instant [us] on the autopilot's clock."""
+        boot_us = self.autopilot.time_boot_ms(self._time_us) * 1000
+        return boot_us % self._held_period_us(step_us)
+
+    def may_resume(self, dt_s: float) -> bool:
+        """Whether a step of `dt_s` may move a held world now: with a navigation model only at
+        the phase of the held positions (a step after one), else always. A driven step that
+        may not is taken held (the daemon's first answers, neutral while it arms)."""
+        step_us = round(dt_s * 1e6)
+        return not self._held or self._held_phase_us(step_us) == 0
+
+    def step(self, dt_s: float, world: bool = True) -> list[Message]:
+        """Advance by `dt_s` with the outputs held as they are now; returns the telemetry due.
+
+        `world` False holds the world still over the step (vehicle, current, sensor noise and
+        the navigation model: a lockstep idle step, `clock.lockstep_freeze_idle`); only the
+        autopilot's clock runs on. The first step that moves the world again restarts the
+        autopilot's streams from its start (the heartbeat a second later), so what follows
+        does not depend on how long it was held, nor on the phase the streams had.
+        """
         outputs = self.autopilot.servo_outputs_us(self._time_us)
-        state = self._plant.step(self.thrust_from_outputs(outputs), dt_s)
-        self._time_us += round(dt_s * 1e6)
-        out = self._update_autopilot(state)
+        step_us = self._step_us = round(dt_s * 1e6)
+        resumed = False
+        if world:
+            state = self._plant.step(self.thrust_from_outputs(outputs), dt_s)
+            self._world_us += step_us
+            resumed, self._held = self._held, False
+        else:
+            state = self._plant.state()
+            self._held = True
+        if resumed:
+            self.autopilot.restart_streams(self._time_us)
+            if self._navigation is not None:
+                # The held world was reported at the present: no report after describes the
+                # world before it moved again.
+                self._navigation.reported_until(self._world_us - step_us)
+        self._time_us += step_us
+        out = self._update_autopilot(self._measure(state) if world else self._nav, world)
         self._write_log(state, outputs)
         return out
 

@@ -475,7 +475,9 @@ def test_sigkill_then_neutral_command(tmp_path: Path) -> None:
                 daemon.proc.kill()
                 daemon.proc.wait(5.0)
             killed_ms = float(_steps(tmp_path)["time_boot_ms"][-1])
-            held = _servo_raw_seen(observer, 1.5)
+            # 3 s: the lockstep SITL awaits the killed daemon's reply for two time-outs (2 s),
+            # then steps on its own; the last three outputs seen are of those steps.
+            held = _servo_raw_seen(observer, 3.0)
             assert held, "no SERVO_OUTPUT_RAW"
             # The last command is still on every thruster: not neutral, not released.
             assert all(v not in (0, 1500) for _, outs in held[-3:] for v in outs), held[-3:]
@@ -578,11 +580,12 @@ def test_watchdog_then_neutral_command(tmp_path: Path) -> None:
     assert "WATCHDOG=1" not in notify.between(t_hang + 0.1, t_abort)
     last_cmd_ms = float(_steps(tmp_path)["time_boot_ms"][-1])
     # The last command held on every output from the hang until `neutral`: the lockstep SITL
-    # waits for the hung daemon's reply up to its time-out (clock.lockstep_reply_s, 1 s), then
-    # steps on its own, so about 20 steps of the 3 s hang (15: a loaded machine's late ones).
+    # waits for the hung daemon's reply up to its time-out (clock.lockstep_reply_s, 1 s), for
+    # the next state's as long (the second time-out in a row), then steps on its own, so
+    # about 12 steps of the 3 s hang (6: a loaded machine's late ones).
     outs = servo(held)[held["time_boot_ms"] > last_cmd_ms + 2 * PERIOD_MS]
-    assert held["lockstep_timeouts"][-1] >= 1
-    assert len(outs) >= 15 and np.all(outs == outs[0]) and not np.any(np.isin(outs, (0, 1500)))
+    assert held["lockstep_timeouts"][-1] >= 2
+    assert len(outs) >= 6 and np.all(outs == outs[0]) and not np.any(np.isin(outs, (0, 1500)))
     neutral_ms = _first_neutral_ms(truth, last_cmd_ms)
     assert neutral_ms > float(held["time_boot_ms"][-1]) - PERIOD_MS
     _assert_neutral_then_released(truth, neutral_ms, hold_s=0.5)
