@@ -14,7 +14,8 @@ Where the world's hydrodynamics have the fitted form (t200_12v: Table A1 of von 
 the truth column is per commanded newton, the truth's value over the 12 V curve's thrust scale
 (`T200_12V_SCALE`, its forward and reverse extremes over the 16 V curve's, 0.707 and 0.717):
 the controller commands newtons through the 16 V curve. Elsewhere the truth is not in the
-fitted form: the validation is the figure.
+fitted form: the validation is the figure. `--write` also writes the table between the
+``identify-worlds`` markers of docs/results/identification.md.
 """
 
 from __future__ import annotations
@@ -31,8 +32,11 @@ import numpy as np
 from rov_companion.ground.identify import parse_fitted, parse_validation
 from rov_companion.lab.sim_mavlink import read_csv_columns
 from sitl.config import load_config
+from tests.commission_worlds import replace_section
 
 REPO = Path(__file__).resolve().parents[1]
+PAGE = REPO / "docs" / "results" / "identification.md"
+SECTION = "identify-worlds"
 WORLDS = ("t200_12v", "sim_thrusters", "bluff_body", "foreign")
 FITTED_FORM = {"t200_12v"}
 T200_12V_SCALE = (36.4 / 51.48 + 28.6 / 39.91) / 2.0
@@ -107,6 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default=str(REPO / "out" / "identify_worlds"))
     parser.add_argument("--from", dest="from_dir", help="read the runs in this folder")
     parser.add_argument("--worlds", default=",".join(WORLDS))
+    parser.add_argument("--write", action="store_true", help=f"write the table into {PAGE}")
     args = parser.parse_args(argv)
     out = Path(args.from_dir or args.out)
     worlds = args.worlds.split(",")
@@ -114,13 +119,15 @@ def main(argv: list[str] | None = None) -> int:
         out.mkdir(parents=True, exist_ok=True)
         for w in worlds:
             run_world(w, out)
-    print(
+    lines = [
         "| world | identify | programme | max distance | fitted (per commanded N) | "
-        "held-out explained | DOBMPC RMS pos, yaw | MPC RMS |"
-    )
-    print("|---|---|---|---|---|---|---|---|")
-    for w in worlds:
-        print(row(w, out))
+        "held-out explained | DOBMPC RMS pos, yaw | MPC RMS |",
+        "|---|---|---|---|---|---|---|---|",
+        *(row(w, out) for w in worlds),
+    ]
+    print(*lines, sep="\n")
+    if args.write:
+        PAGE.write_text(replace_section(PAGE.read_text(), SECTION, "\n".join(lines)))
     return 0
 
 

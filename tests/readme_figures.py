@@ -52,6 +52,12 @@ GENERATED: dict[str, str] = {
     "fault-table": "python -m tests.fault_table (tests/unit/test_fault_table.py)",
     "navigation-flights": "python -m tests.navigation_flights --write "
     "(its figures held by tests/integration/test_navigation_flights.py)",
+    "identify-worlds": "python -m tests.identify_worlds --write (a run of sim --identify per"
+    " foreign world; on docs/results/identification.md)",
+    "commission-worlds": "python -m tests.commission_worlds --write (a run of sim --commission"
+    " per foreign world; the README's short table)",
+    "commission-worlds-detail": "python -m tests.commission_worlds --write (the same runs; on"
+    " docs/results/identification.md)",
     "config-reference": "python -m tests.config_reference "
     "(tests/unit/test_config_reference.py::test_the_committed_page_is_what_the_command_writes)",
     "sweep-envelope": "rov-companion sweep configs/sweeps/envelope.yaml "
