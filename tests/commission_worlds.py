@@ -63,7 +63,7 @@ def run_world(world: str, out: Path) -> None:
 
 
 def outcome(text: str) -> str:
-    """"passed", or the step the commissioning failed at and why (the CLI's stderr line)."""
+    """The verdict: passed, or the step the commissioning failed at and why (the CLI's stderr line)."""
     failed = next((x for x in text.splitlines() if x.startswith("commission: FAILED at ")), "")
     if failed:
         return failed.removeprefix("commission: ").split(";")[0]
@@ -88,11 +88,13 @@ def short_row(world: str, out: Path) -> str:
     c = m.get("commission", {})
     yaw = m.get("dobmpc", {}).get("yaw_err_rms_rad")
     return (
-        f"| {world} | {outcome(text)} | {c['duration_s']:.0f} | {c['max_distance_m']:.2f} | "
-        if c
-        else f"| {world} | {outcome(text)} | - | - | "
-    ) + f"{_mm(m, 'dobmpc')} | {_mm(m, 'mpc')} | " + (
-        f"{np.degrees(yaw):.3f} |" if isinstance(yaw, float) else "- |"
+        (
+            f"| {world} | {outcome(text)} | {c['duration_s']:.0f} | {c['max_distance_m']:.2f} | "
+            if c
+            else f"| {world} | {outcome(text)} | - | - | "
+        )
+        + f"{_mm(m, 'dobmpc')} | {_mm(m, 'mpc')} | "
+        + (f"{np.degrees(yaw):.3f} |" if isinstance(yaw, float) else "- |")
     )
 
 

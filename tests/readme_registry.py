@@ -56,11 +56,15 @@ FOREIGN_IN_PROCESS = (
     FOREIGN + "test_the_bluerov2_file_uncommissioned_on_each_foreign_world_in_process"
 )
 WORLD_TESTS = "tests/unit/test_worlds.py::"
-FOREIGN_FIT = WORLD_TESTS + "test_the_foreign_worlds_are_outside_what_the_present_fit_can_represent"
-FOREIGN_FIT_BAND = (
-    "the test's assert on each foreign world: m_x more than 30 % off the truth or a position"
-    " residual above 3 mm (an `or`: not read); the figure is printed by the test"
+FOREIGN_FIT = WORLD_TESTS + "test_the_fit_explains_each_foreign_worlds_held_out_motion"
+FOREIGN_FIT_MX = "printed by the test, not held (per commanded newton: no truth in that form)"
+FOREIGN_RESIDUAL = Band(
+    "< 20",
+    "result.pos_residual_rms_m",
+    1e3,
+    reason="one bound for the four worlds (1.9-10.5 mm): the held-out share is the check",
 )
+COMMISSIONING = CLAIMS + "test_commissioning_facts"
 T200_SHEET = "a T200 data sheet's name (its supply voltage)"
 EQ = "an equation or figure number of the paper"
 MM = 1e3  # a figure in mm of a test's bound in m
@@ -108,11 +112,14 @@ NOISE_FREE = Band(
     " is 10 %): a bound that says the fit is exact, not a band of the figure",
 )
 NOISY_BLUEROV2 = Band(
-    "<= 4.5",
+    "<= 15",
     "max(errors.values())",
     PERCENT,
-    reason="one bound for every parameter: the masses (0.91 %) fit better than the damping",
+    reason="one bound for every parameter: the masses (0.44 %) fit better than the damping",
 )
+LIGHT_NOISY_MASS = Band("<= 1", "max((errors[n] for n in ('m_x', 'm_y')))", PERCENT)
+LIGHT_NOISY_IZ = Band("<= 3", "errors['I_z']", PERCENT)
+LIGHT_NOISY_ALL = Band("<= 20", "max(errors.values())", PERCENT)
 UPLOAD = Band(
     "< 10",
     "min(elapsed)",
@@ -181,7 +188,7 @@ NO_FALLBACK = Band("= 0", "m['fallbacks']")  # a solver failure is a fallback st
 ONE_CM = Band("= 1", "pos_std_m=", 100.0)  # the test's noise
 FIVE_HZ = "the test's rate (sample_every=2 of the 10 Hz log: a quotient, not read)"
 ZERO_TERM = (
-    "a figure the test prints; it holds it under 1e-5 of the quadratic term's force (a bound"
+    "a figure the test prints; it holds it under 1e-4 of the quadratic term's force (a bound"
     " computed from the world: not a number)"
 )
 CELL = "a cell of the sweep (the key or filter the test selects the rows by): not a bound"
@@ -352,6 +359,8 @@ FIGURES: tuple[Figure, ...] = (
             *(IDENTIFIED_MPC, IDENTIFIED_MPC),
         ),
     ),
+    # Commissioning a vehicle not shaped like the controller (README)
+    held("file (truth over [{30} s, {120} s]; `python", SCENARIO, WINDOW),
     # Results
     held("## Results (seed {1})", SCENARIO, (SEED,)),
     held("over t in [{30} s, {120} s] of trajectory time", SCENARIO, WINDOW),
@@ -886,6 +895,63 @@ FIGURES: tuple[Figure, ...] = (
             Band("< 55.5", "max(rms('mpc', 0, 1.0))"),
         ),
     ),
+    # Commissioning (operator/commissioning.md)
+    held(
+        "feedback linearisation, {1} rad/s in surge and sway, {1.5} rad/s in yaw)",
+        IDENT,
+        (Band("= 1", "lim.hold_bandwidth_rad_s[0]"), Band("= 1.5", "lim.hold_bandwidth_rad_s[2]")),
+    ),
+    held(
+        "pass {60} % of their bounds",
+        IDENT,
+        (Band("= 60", "lim.high_use", PERCENT),),
+    ),
+    held("below {30} %. A light", IDENT, (Band("= 30", "lim.low_use", PERCENT),)),
+    held(
+        "a real excursion ({1.5} x a speed bound",
+        IDENT,
+        (Band("= 1.5", "IdentifyConfig().abort_factor"),),
+    ),
+    held("Every fourth {5} s segment", IDENT, (Band("= 5", "fit['segment_s'].default"),)),
+    held(
+        "refuses a model below {60} % on any axis",
+        IDENT,
+        (Band("= 60", "IdentifyConfig().min_explained", PERCENT),),
+    ),
+    held(
+        "one lap of a circle of {1} m radius in {30} s from where it ended",
+        COMMISSIONING,
+        (Band("= 1", "options.radius_m"), Band("= 30", "options.circle_s")),
+    ),
+    held(
+        "reports the tracking RMS after {10} s and how far its own {1} s prediction",
+        COMMISSIONING,
+        (
+            Band("= 10", "vehicle_files.VALIDATION_SETTLE_S"),
+            Band("= 1", "vehicle_files.VALIDATION_HORIZON_S"),
+        ),
+    ),
+    held(
+        "It passes with tracking RMS <= {20} mm, yaw RMS <= {0.5} deg and prediction RMS <="
+        " {100} mm",
+        COMMISSIONING,
+        (
+            Band("= 20", "bounds.tracking_rms_m", MM),
+            Band("= 0.5", "round(math.degrees(bounds.yaw_rms_rad), 9)"),
+            Band("= 100", "bounds.prediction_rms_m", MM),
+        ),
+    ),
+    name("Exit code {0} when all passed; {3}, {4}, {5}, {6} when", "exit codes"),
+    held(
+        "(`MAV_CMD_USER_2`, {31011}; param1",
+        COMMISSIONING,
+        (Band("= 31011", "protocol.CMD_VEHICLE"),),
+    ),
+    name(
+        "param1 {0} load `identify.output`, {1} store it as `commission.vehicle_file`, {2} back to"
+        " the file it started with, {3} can it commission)",
+        "protocol values (ground.protocol.VEHICLE_*)",
+    ),
     # Identification by the daemon
     name("(HEARTBEAT `custom_mode` {4})", "a protocol value (ground.Mode.IDENTIFYING)"),
     name("and exits {0} only when the fit is accepted. The service", "an exit code"),
@@ -903,71 +969,91 @@ FIGURES: tuple[Figure, ...] = (
         (Band("= 16", "WEIGHED_MASS_KG"), Band("= 60", "DURATION_S")),
     ),
     held(
-        "within {1.2} % of the truth's, the damping within {5.5} % to {9.1} % from run to run",
+        "the effective masses within {1.2} % and the yaw inertia within {5.5} % of the truth's, the"
+        " damping within {9.9} % (the linear sway damping, which trades off with the segments'"
+        " currents, within {19.7} %)",
         IDENTIFY_DAEMON,
         (
-            Band("<= 2", "max((errors[n] for n in ('m_x', 'm_y', 'I_z')))", PERCENT),
-            Band("<= 10", "max(errors.values())", PERCENT),
-            Band("<= 10", "max(errors.values())", PERCENT),
+            Band("<= 2", "max((errors[n] for n in ('m_x', 'm_y')))", PERCENT),
+            Band("<= 8", "errors['I_z']", PERCENT),
+            Band("<= 15", "max((v for n, v in errors.items() if n != 'd_v'))", PERCENT),
+            Band("<= 25", "errors['d_v']", PERCENT),
         ),
     ),
     held(
-        "DOBMPC {1.8} mm position RMS and {0.031} deg yaw RMS over [30 s, 120 s], the MPC"
-        " baseline {170} mm (`tests/integration/test_sim_cli.py`; three runs: {1.77}-{1.82} mm,"
-        " {169}-{173} mm)",
+        "DOBMPC {2.17} mm position RMS and {0.033} deg yaw RMS over [30 s, 120 s], the MPC"
+        " baseline {201} mm",
         SIM_IDENTIFY_MAV + "[light_yaw]",
-        (
-            *(IDENTIFIED_RMS, IDENTIFIED_YAW),
-            *(IDENTIFIED_MPC, IDENTIFIED_RMS, IDENTIFIED_RMS, IDENTIFIED_MPC, IDENTIFIED_MPC),
-        ),
+        (IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC),
     ),
     held("yaw RMS over [{30} s, {120} s], the MPC", SCENARIO, WINDOW),
     held(
-        "DOBMPC {1.4} mm and {0.017} deg, the MPC baseline {147} mm (the same test; five runs:"
-        " {1.40}-{1.44} mm, {145}-{149} mm)",
+        "DOBMPC {1.87} mm and {0.021} deg, the MPC baseline {186} mm (the same test)",
         SIM_IDENTIFY_MAV + "[bluerov2]",
-        (
-            *(IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC),
-            *(IDENTIFIED_RMS, IDENTIFIED_RMS, IDENTIFIED_MPC, IDENTIFIED_MPC),
-        ),
+        (IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC),
     ),
     # Identification: the foreign worlds
     held(
-        "| fitted m_x [kg] (truth {19.86}) |",
-        FOREIGN_FIT,
+        "(rigid + added: {19.86} kg)",
+        FOREIGN_FIT + "[bluerov2]",
         "= mass_kg - X_udot of configs/worlds/bluerov2.yaml (13.5 + 6.36 kg), as the test computes",
     ),
     held(
-        "| bluerov2 (the fitted form) | {19.86} | {0.00} | accepted |",
+        "| bluerov2 (the fitted form) | {19.86} | {0.00} | {100} %, {100} %, {100} % |",
         FOREIGN_FIT + "[bluerov2]",
         (
             "m_x within 0.1 % of the truth (abs(error) < 1e-3)",
             EXACT_FIT,
+            *(Band(">= 60", "min(result.validation.values())", PERCENT),) * 3,
         ),
     ),
     *(
         held(
-            f"| {world} | {{{m_x}}} | {{{residual}}} | accepted |",
+            f"| {world} | {{{m_x}}} | {{{residual}}} | {{{s}}} %, {{{w}}} %, {{{y}}} % |",
             FOREIGN_FIT + f"[{world}]",
-            FOREIGN_FIT_BAND,
+            (
+                FOREIGN_FIT_MX,
+                FOREIGN_RESIDUAL,
+                *(Band(">= 60", "min(result.validation.values())", PERCENT),) * 3,
+            ),
         )
-        for world, m_x, residual in (
-            ("t200_12v", "28.85", "3.91"),
-            ("sim_thrusters", "49.12", "17.22"),
-            ("bluff_body", "90.34", "138.54"),
-            ("foreign", "195.52", "120.41"),
+        for world, m_x, residual, s, w, y in (
+            ("t200_12v", "25.21", "1.88", "100", "100", "100"),
+            ("sim_thrusters", "32.41", "10.48", "94", "93", "98"),
+            ("bluff_body", "19.51", "6.56", "99", "99", "99"),
+            ("foreign", "29.86", "7.73", "99", "96", "99"),
         )
     ),
     held(
-        "(m_x within {0.1} %, residual under {0.1} mm) and each foreign row off the truth (m_x more"
-        " than {30} % off or a residual above {3} mm)",
+        "with every axis at {60} % or more of the held-out motion, the bluerov2 row exact (m_x"
+        " within {0.1} %, residual under {0.1} mm) and each foreign world's residual under {20} mm",
         FOREIGN_FIT,
         (
+            Band(">= 60", "min(result.validation.values())", PERCENT),
             Band("< 0.1", "abs(error)", PERCENT),
             EXACT_FIT,
-            Band("> 30", "error", PERCENT, either=True),
-            Band("> 3", "result.pos_residual_rms_m", MM, either=True),
+            Band("< 20", "result.pos_residual_rms_m", MM),
         ),
+    ),
+    name("on t200_12v (a {12} V battery)", T200_SHEET),
+    name("give less than the {16} V curve's thrust", T200_SHEET),
+    name("The fit before issue {25} (without", "an issue number"),
+    held(
+        "the world's drifting current, the {120} s programme,",
+        IDENT,
+        (Band("= 120", "lim.duration_s"),),
+    ),
+    held("truth RMS over [{30} s, {120} s], seed {1}) and prints", SCENARIO, (*WINDOW, SEED)),
+    held("truth over [{30} s, {120} s], seed {1}) and writes", SCENARIO, (*WINDOW, SEED)),
+    held(
+        "The validation flight's {1} s prediction error",
+        COMMISSIONING,
+        (Band("= 1", "vehicle_files.VALIDATION_HORIZON_S"),),
+    ),
+    held(
+        "DOBMPC tracks at {3.89} mm and {0.118} deg, the MPC baseline at {324} mm",
+        FOREIGN_MAV,
+        (FOREIGN_RMS, FOREIGN_YAW, FOREIGN_MPC),
     ),
     # Navigation sweeps
     name("from a DVL ({2}-{15} Hz)", "the sensors' published rates"),
@@ -1043,7 +1129,16 @@ FIGURES: tuple[Figure, ...] = (
     ),
     name("in one line saying which (exit {2};", "an exit code"),
     name("Fossen's {3}-DOF form", "a model's name"),
-    held("damping per axis ({9} parameters)", IDENT, (Band("= 9", "len(identify.PARAMETERS)"),)),
+    held(
+        "(the {9} parameters the controller's file takes)",
+        IDENT,
+        (Band("= 9", "len(identify.PARAMETERS)"),),
+    ),
+    held(
+        "Below {60} % on any axis the model is refused",
+        IDENT,
+        (Band("= 60", "fit['min_explained'].default", PERCENT),),
+    ),
     held("the log is cut into {5} s segments", IDENT, (Band("= 5", "fit['segment_s'].default"),)),
     name("Uncertainty: s^{2} (J^T J)^-{1} at the solution", "a formula"),
     held(
@@ -1068,61 +1163,51 @@ FIGURES: tuple[Figure, ...] = (
         ),
     ),
     held("exciting); {4} m from the start", IDENT, (Band("= 4", "lim.max_distance_m"),)),
-    held("duration <= {120} s. `rov", IDENT, (Band("= 120", "lim.duration_s"),)),
+    held("duration <= {120} s. The amplitude", IDENT, (Band("= 120", "lim.duration_s"),)),
+    held(
+        "adapts per axis between {0.05} and {2} x that peak: down within a second when the axis"
+        " uses more than {60} % of a speed, yaw-rate or distance bound, up over {8} s below {30} %",
+        IDENT,
+        (
+            Band("= 0.05", "lim.min_scale"),
+            Band("= 2", "lim.max_scale"),
+            Band("= 60", "lim.high_use", PERCENT),
+            Band("= 8", "lim.up_s"),
+            Band("= 30", "lim.low_use", PERCENT),
+        ),
+    ),
     held(
         "(`tests/unit/test_identify.py`, {120} s programme,",
         IDENT,
         (Band("= 120", "lim.duration_s"),),
     ),
     held(
-        "| every step, noise-free | {0.005} % | {0.005} % | <= {0.01} % |",
-        "tests/unit/test_identify.py::test_noise_free_every_parameter_within_a_hundredth_of_a_percent",
-        (NOISE_FREE, NOISE_FREE, NOISE_FREE),
+        "| every step, noise-free | {0.1} % (I_z; every parameter within it) | | <= {0.2} % |",
+        "tests/unit/test_identify.py::test_noise_free_every_parameter_within_a_tenth_of_a_percent",
+        (Band("<= 0.2", "max(errors.values())", PERCENT),) * 2,
     ),
     held(
-        "| light_yaw | {5} Hz, {1} cm white noise | {0.52} % | {16} % (linear sway;",
-        "tests/unit/test_identify.py::"
-        "test_one_centimetre_noise_at_5_hz_masses_within_1_and_damping_within_20_percent",
+        "| light_yaw | {5} Hz, {1} cm white noise | {0.84} % (m_x), {2.3} % (I_z) | {10.4} %"
+        " (d_uu; d_u, d_v refused: they trade off with the segments' currents) | <= {1} % (m_x,"
+        " m_y), <= {3} % (I_z), <= {20} % |",
+        "tests/unit/test_identify.py::test_one_centimetre_noise_at_5_hz_masses_within_3_and_damping_within_20_percent",
         (
             *(FIVE_HZ, ONE_CM),
-            *(
-                Band("<= 1", "max((errors[n] for n in ('m_x', 'm_y', 'I_z')))", PERCENT),
-                Band("<= 20", "max(errors.values())", PERCENT),
-            ),
+            *(LIGHT_NOISY_MASS, LIGHT_NOISY_IZ, LIGHT_NOISY_ALL),
+            *(LIGHT_NOISY_MASS, LIGHT_NOISY_IZ, LIGHT_NOISY_ALL),
         ),
     ),
     held(
-        "| <= {1} %, <= {20} % |",
-        "tests/unit/test_identify.py::"
-        "test_one_centimetre_noise_at_5_hz_masses_within_1_and_damping_within_20_percent",
-        (
-            Band("<= 1", "max((errors[n] for n in ('m_x', 'm_y', 'I_z')))", PERCENT),
-            Band("<= 20", "max(errors.values())", PERCENT),
-        ),
-    ),
-    held(
-        "| bluerov2 | every step, noise-free | {0.0002} % | {0.002} % (d_u, d_uu, d_vv, d_rr); d_v,"
-        " d_r ({0} in Table A1) at {6.4e-4} N s/m and {3.0e-6} N m s/rad | <= {0.01} %; d_v, d_r"
-        " under {1e-5} of the quadratic term at 0.5 m/s, 1.2 rad/s |",
+        "| bluerov2 | every step, noise-free | {0.0034} % (every parameter within it) | | <= {0.01}"
+        " %; d_v, d_r ({0} in Table A1) at {2.0e-3} N s/m and {1.1e-6} N m s/rad |",
         "tests/unit/test_identify.py::test_bluerov2_world_noise_free_within_a_hundredth_of_a_percent",
-        (
-            *(NOISE_FREE, NOISE_FREE, "= Table A1", ZERO_TERM, ZERO_TERM, NOISE_FREE),
-            Band("<= 1e-5", "zero['d_v'] / (-truth.Y_vv * limits.max_speed_m_s)"),
-        ),
+        (NOISE_FREE, NOISE_FREE, "= Table A1", ZERO_TERM, ZERO_TERM),
     ),
     held(
-        "quadratic term at {0.5} m/s, {1.2} rad/s |",
-        IDENT,
-        (Band("= 0.5", "lim.max_speed_m_s"), Band("= 1.2", "lim.max_yaw_rate_rad_s")),
-    ),
-    held(
-        "| bluerov2 | {5} Hz, {1} cm white noise | {0.91} % | {3.1} % (d_u, d_uu, d_vv, d_rr);"
-        " d_v, d_r ({0} in Table A1) refused | <= {4.5} % |",
+        "| bluerov2 | {5} Hz, {1} cm white noise | {0.44} % | {10.4} % (d_uu); d_v, d_r ({0} in"
+        " Table A1) refused | <= {15} % |",
         "tests/unit/test_identify.py::test_bluerov2_world_with_noise_and_its_zero_damping_terms_refused",
-        (
-            *(FIVE_HZ, ONE_CM, NOISY_BLUEROV2, NOISY_BLUEROV2),
-            *("= Table A1", NOISY_BLUEROV2),
-        ),
+        (FIVE_HZ, ONE_CM, NOISY_BLUEROV2, NOISY_BLUEROV2, "= Table A1", NOISY_BLUEROV2),
     ),
     held(
         "| light_yaw, surge-only programme | {5} Hz, {1} cm |",
@@ -1133,8 +1218,8 @@ FIGURES: tuple[Figure, ...] = (
     held("over [{30} s, {120} s] and the MPC", SCENARIO, WINDOW),
     held("against the world's {16} kg, and", WORLDS, (Band("= 16", "light['mass_kg']"),)),
     held(
-        "baseline's: {1.91} mm, {0.030} deg, MPC {175} mm; with `configs/worlds/bluerov2.yaml`"
-        " {1.54} mm, {0.015} deg, MPC {152} mm (held by `tests/integration/test_sim_cli.py` in"
+        "baseline's: {2.28} mm, {0.033} deg, MPC {204} mm; with `configs/worlds/bluerov2.yaml`"
+        " {1.99} mm, {0.019} deg, MPC {191} mm (held by `tests/integration/test_sim_cli.py` in"
         " both worlds: <= {2.5} mm, <= {0.05} deg, MPC >= {5}x DOBMPC and >= {120} mm)",
         SIM_IDENTIFY,
         (IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC) * 2

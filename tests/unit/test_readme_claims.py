@@ -225,6 +225,32 @@ def test_identification_facts() -> None:
     with pytest.raises(ValueError, match="120"):
         excitation.ExcitationLimits(duration_s=121.0)
     assert IdentifyConfig().abort_factor == 1.5
+    # The station hold and the amplitude's adaptation (issue 25).
+    assert lim.hold_bandwidth_rad_s == (1.0, 1.0, 1.5)
+    assert (lim.high_use, lim.low_use) == (0.6, 0.3)
+    assert (lim.min_scale, lim.max_scale, lim.up_s) == (0.05, 2.0, 8.0)
+    assert fit["holdout_every"].default == 4
+    assert fit["min_explained"].default == 0.6
+    assert IdentifyConfig().min_explained == 0.6
+
+
+def test_commissioning_facts() -> None:
+    """`commission`: a validation circle of 1 m radius in 30 s, figures from 10 s on, the
+    model's prediction over 1 s; passed at tracking RMS <= 20 mm, yaw <= 0.5 deg, prediction
+    <= 100 mm by default; the daemon's `vehicle` command is MAV_CMD_USER_2 (31011)."""
+    from rov_companion.cli.ground import COMMISSION_EXIT
+    from rov_companion.daemon import vehicle_files
+    from rov_companion.ground import commission, protocol
+
+    options = commission.Options("udpout:127.0.0.1:14771")
+    assert (options.radius_m, options.circle_s) == (1.0, 30.0)
+    assert vehicle_files.VALIDATION_SETTLE_S == 10.0
+    assert vehicle_files.VALIDATION_HORIZON_S == 1.0
+    bounds = commission.Bounds()
+    assert bounds.tracking_rms_m == 0.02 and bounds.prediction_rms_m == 0.1
+    assert round(math.degrees(bounds.yaw_rms_rad), 9) == 0.5
+    assert protocol.CMD_VEHICLE == 31011
+    assert COMMISSION_EXIT == {"preflight": 3, "identify": 4, "validate": 5, "store": 6}
 
 
 def test_pulse_widths_are_whole_us() -> None:
