@@ -63,7 +63,7 @@ def run_world(world: str, out: Path) -> None:
 
 
 def outcome(text: str) -> str:
-    """The verdict: passed, or the step the commissioning failed at and why (the CLI's stderr line)."""
+    """The verdict: passed, or the failed step and why (the CLI's stderr line)."""
     failed = next((x for x in text.splitlines() if x.startswith("commission: FAILED at ")), "")
     if failed:
         return failed.removeprefix("commission: ").split(";")[0]

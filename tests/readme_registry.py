@@ -160,7 +160,7 @@ IDENTIFIED_RMS = Band("<= 2.5", "dob['pos_err_rms_m']", MM)
 IDENTIFIED_YAW = Band(
     "<= 0.05",
     "np.degrees(dob['yaw_err_rms_rad'])",
-    reason="the two worlds share one bound (light_yaw 0.030 deg); the requirement is 0.1 deg",
+    reason="the two worlds share one bound (light_yaw 0.033 deg); the requirement is 0.1 deg",
 )
 IDENTIFIED_MPC = Band(">= 120", "mpc['pos_err_rms_m']", MM)
 IDENTIFIED_RATIO = Band(">= 5", "mpc['pos_err_rms_m'] / dob['pos_err_rms_m']")
@@ -277,14 +277,14 @@ FIGURES: tuple[Figure, ...] = (
         (Band("<= 10", "stopped['stopped_at_s']"),),
     ),
     held(
-        "| bluerov2, MAVLink | identified with `--identify` (base: paper) | {1.42} (yaw {0.018}"
-        " deg) | {147} |",
+        "| bluerov2, MAVLink | identified with `--identify` (base: paper) | {1.87} (yaw {0.021}"
+        " deg) | {186} |",
         SIM_IDENTIFY_MAV + "[bluerov2]",
         (IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC),
     ),
     held(
-        "| light_yaw, MAVLink | identified with `--identify` (base: paper) | {1.82} (yaw {0.030}"
-        " deg) | {172} |",
+        "| light_yaw, MAVLink | identified with `--identify` (base: paper) | {2.17} (yaw {0.033}"
+        " deg) | {201} |",
         SIM_IDENTIFY_MAV + "[light_yaw]",
         (IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_MPC),
     ),
@@ -350,14 +350,9 @@ FIGURES: tuple[Figure, ...] = (
     ),
     held("`tests/integration/test_guard.py` in both worlds (<= {10} s)", GUARD_MAV, (GUARD_LIMIT,)),
     held(
-        "in both worlds (<= {2.5} mm, <= {0.05} deg, MPC >= {5}x DOBMPC and >= {120} mm; five runs"
-        " in bluerov2: {1.40}-{1.44} mm, {0.017}-{0.018} deg, MPC {145}-{149} mm).)",
+        "in both worlds (<= {2.5} mm, <= {0.05} deg, MPC >= {5}x DOBMPC and >= {120} mm).)",
         SIM_IDENTIFY_MAV,
-        (
-            *(IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_RATIO, IDENTIFIED_MPC),
-            *(IDENTIFIED_RMS, IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_YAW),
-            *(IDENTIFIED_MPC, IDENTIFIED_MPC),
-        ),
+        (IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_RATIO, IDENTIFIED_MPC),
     ),
     # Commissioning a vehicle not shaped like the controller (README)
     held("file (truth over [{30} s, {120} s]; `python", SCENARIO, WINDOW),
