@@ -355,7 +355,7 @@ FIGURES: tuple[Figure, ...] = (
         (IDENTIFIED_RMS, IDENTIFIED_YAW, IDENTIFIED_RATIO, IDENTIFIED_MPC),
     ),
     # Commissioning a vehicle not shaped like the controller (README)
-    held("file (truth over [{30} s, {120} s]; `python", SCENARIO, WINDOW),
+    held("over MAVLink (truth over [{30} s, {120} s]; written by", SCENARIO, WINDOW),
     # Results
     held("## Results (seed {1})", SCENARIO, (SEED,)),
     held("over t in [{30} s, {120} s] of trajectory time", SCENARIO, WINDOW),
