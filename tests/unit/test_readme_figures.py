@@ -140,3 +140,50 @@ def test_the_band_summary_counts_each_kind_of_band() -> None:
     assert per_figure == {"checked": 2, "words": 2, "printed": 1, "none": 1}
     assert per_line == {"checked": 1, "checked and words or printed": 1, "words": 1, "printed": 1}
     assert [w.split()[0] for w in in_words] == ["1.7", "10"]
+
+
+def test_the_worlds_generators_write_their_sections_and_read_a_run(tmp_path: Path) -> None:
+    """commission_worlds and identify_worlds --write replace only their sections; a run's
+    output and metrics become the README's row and the results page's row, and a failed
+    commissioning is named by its step."""
+    import json
+
+    from tests import commission_worlds, identify_worlds
+
+    readme, page = commission_worlds.README.read_text(), commission_worlds.PAGE.read_text()
+    for text, section in ((readme, commission_worlds.SHORT), (page, commission_worlds.DETAIL),
+                          (page, identify_worlds.SECTION)):  # fmt: skip
+        begin, end = f"<!-- {section} begin -->", f"<!-- {section} end -->"
+        table = text.split(begin)[1].split(end)[0].strip()
+        assert commission_worlds.replace_section(text, section, table) == text
+        assert "| new |" in commission_worlds.replace_section(text, section, "| new |")
+    with pytest.raises(ValueError, match="commission-worlds"):
+        commission_worlds.replace_section("no markers", commission_worlds.SHORT, "| new |")
+    (tmp_path / "w.txt").write_text(
+        "identify fit: m_x 24.29, m_y 25.21, I_z 0.7491, d_u 7.558?; residual 6.19 mm\n"
+        "identify validation: surge 98 %, sway 99 %, yaw 97 % of held-out motion explained"
+        " (needs 60 %)\n"
+        "validate: tracked commission_circle 30 s; tracking RMS 4.38 mm, yaw 0.014 deg from 10 s;"
+        " 1 s prediction RMS 29.30 mm, yaw 0.389 deg over 190 windows (constant velocity"
+        " 22.87 mm: 128 %)\n"
+        "commission: passed in 16 s: tracking RMS 4.38 mm\n"
+    )
+    (tmp_path / "w").mkdir()
+    (tmp_path / "w" / "metrics.json").write_text(json.dumps({
+        "dobmpc": {"pos_err_rms_m": 0.00221, "yaw_err_rms_rad": 0.000265},
+        "mpc": {"pos_err_rms_m": 0.21428, "yaw_err_rms_rad": 0.0054},
+        "commission": {"duration_s": 156.9, "max_distance_m": 1.78, "waiting_s": 7.1},
+    }))  # fmt: skip
+    assert commission_worlds.short_row("w", tmp_path) == (
+        "| w | passed | 157 | 1.78 | 2.21 | 214.28 | 0.015 |"
+    )
+    assert commission_worlds.detail_row("w", tmp_path) == (
+        "| w | surge 98%, sway 99%, yaw 97% | 24.29, 25.21, 0.7491 | 4.38 | 29.30 (22.87) | 7 "
+        "| 97x |"
+    )
+    (tmp_path / "f.txt").write_text(
+        "commission: FAILED at identify: identify stopped: speed 0.80 m/s; fly it further out\n"
+    )
+    assert commission_worlds.short_row("f", tmp_path) == (
+        "| f | FAILED at identify: identify stopped: speed 0.80 m/s | - | - | - | - | - |"
+    )
