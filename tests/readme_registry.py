@@ -127,8 +127,6 @@ UPLOAD = Band(
     " best of three uploads",
 )
 LATENCY_TARGET = Band("= 5", "result['target_p99_ms']")
-SITL_WALL = Band("<= 4", "best['wall_s']")
-SITL_FACTOR = Band(">= 30", "best['real_time_factor']")
 GUARD_LIMIT = Band("<= 10", "(t_ms[-1] - t_ms[0]) * 1e-3")
 SOLVED = Band("= 100", "r['osqp_solved_fraction']", PERCENT)
 # Facts of the shipped configuration, each read from its test's equality.
@@ -1525,7 +1523,35 @@ FIGURES: tuple[Figure, ...] = (
         SITL_BENCH,
         (Band("= 120", "report['simulated_s']"), "the companion's rate (1200 overrides in 120 s)"),
     ),
-    held("is {4} s (a real-time factor of {30})", SITL_BENCH, (SITL_WALL, SITL_FACTOR)),
+    held(
+        "`tests/integration/test_lockstep_load.py` flies {25} s of the paper's circle",
+        "tests/integration/test_lockstep_load.py::"
+        "test_the_same_flights_give_the_same_figures_alone_and_beside_two_cpu_burners",
+        (Band("= 25", "DURATION_S"),),
+    ),
+    held(
+        "has been up {18} simulated seconds before its `start` (the set-up runs at {10}x)",
+        SITL_FACTS,
+        (
+            Band("= 18", "sim_mavlink.FLIGHT_EKF_DELAY_S + sim_mavlink.SETTLE_S"),
+            Band("= 10", "sim_mavlink.SETUP_SPEED"),
+        ),
+    ),
+    held(
+        "its target is {4} s of wall time (a real-time factor of {30})",
+        SITL_BENCH,
+        (Band("= 4", "report['budget_wall_s']"), "printed: the wall time's factor, not held"),
+    ),
+    held(
+        "bounds the CPU time to {2} s (half the budget; about {1.1} s measured",
+        SITL_BENCH,
+        (Band("<= 2", "report['cpu_s']"), "printed by the test: the CPU seconds"),
+    ),
+    held(
+        "(the wall time there: {4.07} s beside",
+        SITL_BENCH,
+        ("printed by the test beside stress-ng --cpu 2 (wall time, not held)",),
+    ),
     held(
         "position at {6} Hz +-{50} % (the A50",
         CLAIMS + "test_navigation_facts",

@@ -285,6 +285,10 @@ def test_lockstep_falls_back_to_real_time_pace_without_commands(sitl_factory: Fa
     assert {b - a for a, b in itertools.pairwise(times)} == {100}
 
 
+# Half the 4 s budget of wall time: the other half is left to the wake-ups.
+SITL_BENCH_CPU_S = 2.0
+
+
 @pytest.mark.slow
 def test_paper_scenario_of_120_s_runs_within_4_s_in_lockstep() -> None:
     """The lockstep benchmark's target (the README's SITL section): the 120 s scenario with a
@@ -304,7 +308,7 @@ def test_paper_scenario_of_120_s_runs_within_4_s_in_lockstep() -> None:
     assert report["simulated_s"] == pytest.approx(120.0, abs=0.1)
     assert report["overrides_sent"] == 1200
     assert report["budget_wall_s"] == 4.0
-    assert report["cpu_s"] <= 0.5 * report["budget_wall_s"], report
+    assert report["cpu_s"] <= SITL_BENCH_CPU_S, report
 
 
 def test_udp_peers_given_with_out_receive_telemetry_unasked(sitl_factory: Factory) -> None:

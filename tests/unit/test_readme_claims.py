@@ -25,6 +25,7 @@ from rov_companion.daemon.config_files import load_service_config, load_vehicle_
 from rov_companion.daemon.state import REFUSAL_REPORT_S
 from rov_companion.ground.protocol import Mode
 from rov_companion.lab.scenario import Scenario
+from rov_companion.lab import sim_mavlink
 from rov_companion.lab.sweep import navigation
 from rov_companion.lab.sweep.loader import load_sweep
 from rov_companion.lab.sweep.model import Row
@@ -120,6 +121,9 @@ def test_sitl_facts() -> None:
     rcin = range(FUNCTION_RCIN1, FUNCTION_RCIN16 + 1)
     assert (rcin[8], rcin[15]) == (59, 66)  # RCIN9, RCIN16
     assert load_sitl_config(None).clock.lockstep_step_s == 0.1
+    # sim's flights over MAVLink: the set-up at 10x, the start 18 simulated seconds after boot.
+    assert sim_mavlink.SETUP_SPEED == 10.0
+    assert sim_mavlink.FLIGHT_EKF_DELAY_S + sim_mavlink.SETTLE_S == 18.0
 
 
 def test_world_files_facts() -> None:
