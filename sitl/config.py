@@ -11,6 +11,8 @@ what is left out keeps the default written here (ArduSub's and the paper's value
     sensors:          noise standard deviations on what is reported (never on the truth log)
     navigation:       rate, latency, jitter, loss of ATTITUDE / LOCAL_POSITION_NED
                       (`sitl.navigation`); `preset: dvl` starts from `DVL_PRESET`
+    latency:          actuation latency of overrides, transport latency of what the autopilot
+                      sends (`sitl.latency`); `preset: navigator` or `pixhawk_usb`
     autopilot:        emulated ArduSub (EKF delay, reboot time, home, parameter defaults)
     clock:            real time or lockstep, step sizes, speed
     network:          UDP listen address, peers to send to from the start, optional TCP
@@ -34,6 +36,8 @@ import yaml
 
 from sitl.autopilot.params import NUM_OUTPUTS, AutopilotConfig
 from sitl.dynamics import ThrusterModelConfig, TruthParams
+from sitl.latency import PRESETS as LATENCY_PRESETS
+from sitl.latency import LatencyConfig
 from sitl.link import SigningConfig
 from sitl.navigation import PRESETS, NavigationConfig
 from sitl.sensors import SensorNoise
@@ -255,6 +259,8 @@ class SitlConfig:
     """Measurement noise on what is reported (never on the truth log)."""
     navigation: NavigationConfig = field(default_factory=NavigationConfig)
     """When position and attitude are reported and which instant they describe."""
+    latency: LatencyConfig = field(default_factory=LatencyConfig)
+    """How late overrides act and what the autopilot sends arrives."""
     autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
     """The emulated autopilot's settings that are not ArduSub parameters."""
     clock: ClockConfig = field(default_factory=ClockConfig)
@@ -353,17 +359,20 @@ def _build(cls: type, data: object, path: str) -> object:
 
 
 def _expand_preset(data: Mapping[str, Any]) -> Mapping[str, Any]:
-    """`navigation.preset: NAME` -> the preset's values under the keys given beside it."""
-    nav = data.get("navigation")
-    if not isinstance(nav, Mapping) or "preset" not in nav:
-        return data
-    name = nav["preset"]
-    if name not in PRESETS:
-        raise ConfigError(
-            f"navigation.preset: unknown preset {name!r}; choose one of {', '.join(PRESETS)}"
-        )
-    rest = {k: v for k, v in nav.items() if k != "preset"}
-    return {**data, "navigation": merge(dataclasses.asdict(PRESETS[name]), rest)}
+    """`navigation.preset: NAME` and `latency.preset: NAME` -> the preset's values under the
+    keys given beside it."""
+    for key, presets in (("navigation", PRESETS), ("latency", LATENCY_PRESETS)):
+        section = data.get(key)
+        if not isinstance(section, Mapping) or "preset" not in section:
+            continue
+        name = section["preset"]
+        if name not in presets:
+            raise ConfigError(
+                f"{key}.preset: unknown preset {name!r}; choose one of {', '.join(presets)}"
+            )
+        rest = {k: v for k, v in section.items() if k != "preset"}
+        data = {**data, key: merge(dataclasses.asdict(presets[name]), rest)}
+    return data
 
 
 def _curve_beside(data: dict[str, Any], folder: Path) -> dict[str, Any]:

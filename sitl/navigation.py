@@ -134,6 +134,10 @@ class _Stream:
         self._due_us: int | None = None
         self._last_instant_us: int | None = None
 
+    @property
+    def due_us(self) -> int | None:
+        return self._due_us
+
     def _interval_us(self) -> int:
         t = self.timing
         scale = 1.0 + float(self._rng.uniform(-t.irregularity, t.irregularity))
@@ -196,6 +200,11 @@ class NavigationModel:
             if instant_us <= t1:
                 return interpolate(a, b, (instant_us - t0) / (t1 - t0))
         return h[-1][1]
+
+    def next_due_us(self) -> int | None:
+        """When the next report of any stream is due (None before the first `reports`)."""
+        due = [s.due_us for s in self._streams if s.due_us is not None]
+        return min(due) if due else None
 
     def reports(self, now_us: int) -> list[NavReport]:
         """The reports due at `now_us`, position first (ArduSub's stream order)."""

@@ -134,7 +134,7 @@ class SitlServer:
                             file=sys.stderr,
                             flush=True,
                         )
-                    self._step(self._clock.lockstep_step_s)
+                    self._lockstep_step()
                 self._pacer_changed.set()
 
     def _on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
@@ -214,6 +214,17 @@ class SitlServer:
         self._send(self._sim.step(dt_s))
         self._follow_reboot()
 
+    def _lockstep_step(self) -> None:
+        """One lockstep step: to the arrival of the next state (ATTITUDE) on its way when
+        transport latency puts it inside the step, so each state is awaited at the instant it
+        arrives on the simulated clock; else one `lockstep_step_s`."""
+        step_us = round(self._clock.lockstep_step_s * 1e6)
+        arrival_us = self._sim.next_state_us(step_us)
+        if arrival_us is None:
+            self._step(self._clock.lockstep_step_s)
+        else:
+            self._step((arrival_us - self._sim.time_us) * 1e-6)
+
     def _timed_out(self) -> None:
         """A reply not awaited to its end: said on stderr, counted in the truth log's rows."""
         assert self._pacer is not None
@@ -254,7 +265,7 @@ class SitlServer:
                 continue
             if pacer.on_deadline(loop.time()):
                 self._timed_out()
-            self._step(self._clock.lockstep_step_s)
+            self._lockstep_step()
 
     # ----------------------------------------------------------------- lifetime
     async def run(self, shutdown: asyncio.Event, on_ready: Callable[[str], None]) -> None:

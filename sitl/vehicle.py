@@ -5,6 +5,12 @@ The ArduSub emulation decides the servo outputs, the world's thrusters
 truth plant moves, the sensors report, and each step is written to the truth log. It runs on
 simulated time only; the shell (`sitl.server`) hands it decoded messages and decides when it
 steps.
+
+With `latency` on (`sitl.latency`), an RC_CHANNELS_OVERRIDE acts its actuation latency after it
+arrives and what the autopilot sends arrives its transport latency after it leaves. A step is
+then cut at every instant something happens inside it (an override acting, a streamed message
+or a navigation report due), so the timing is that of the simulated clock, not of the steps;
+the step returns what has arrived by its end.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ from pymavlink.dialects.v20.ardupilotmega import MAVLink_message as Message
 from sitl.autopilot.core import ArduSubAutopilot
 from sitl.config import SitlConfig
 from sitl.dynamics import ThrusterModel, ThrusterModelConfig, TruthPlant, TruthState
+from sitl.latency import DelayLine
 from sitl.navigation import NavigationModel
 from sitl.sensors import Sensors
 from sitl.truthlog import TruthLogWriter, TruthRow
@@ -58,6 +65,14 @@ class Simulator:
             if config.navigation.enabled
             else None
         )
+        latency = config.latency
+        self._latency_on = latency.enabled
+        self._actuation: DelayLine[tuple[Message, bool]] = DelayLine(
+            latency.actuation, np.random.default_rng([config.seed, 3])
+        )
+        self._transport: DelayLine[Message] = DelayLine(
+            latency.transport, np.random.default_rng([config.seed, 4])
+        )
         self.autopilot = ArduSubAutopilot(
             config.autopilot,
             self._sensors.measure(self._plant.state()),
@@ -80,7 +95,27 @@ class Simulator:
         out = self.autopilot.start()
         out += self._update_autopilot(state)
         self._write_log(state, self.autopilot.servo_outputs_us(self._time_us))
-        return out
+        return self._sent(out)
+
+    def _sent(self, messages: list[Message]) -> list[Message]:
+        """What has arrived by now of what the autopilot sent (all of it without latency)."""
+        if not self._latency_on:
+            return messages
+        for msg in messages:
+            self._transport.push(self._time_us, msg)
+        return self._transport.pop_due(self._time_us)
+
+    def _transport_all(self, messages: list[Message]) -> None:
+        for msg in messages:
+            self._transport.push(self._time_us, msg)
+
+    def next_state_us(self, within_us: int) -> int | None:
+        """When the next ATTITUDE on its way arrives, if within `within_us` from now (the
+        lockstep's next state, `sitl.server`); None: none on its way that soon."""
+        for due, msg in self._transport.due_items():
+            if msg.get_type() == "ATTITUDE" and self._time_us < due <= self._time_us + within_us:
+                return due
+        return None
 
     def _update_autopilot(self, state: TruthState) -> list[Message]:
         nav = self._sensors.measure(state)
@@ -90,9 +125,21 @@ class Simulator:
         return self.autopilot.update(self._time_us, nav, self._navigation.reports(self._time_us))
 
     def receive(self, msg: Message, mavlink2: bool, now_us: int | None = None) -> list[Message]:
-        """Hand one decoded message to the autopilot at `now_us` (default: the present step)."""
+        """Hand one decoded message to the autopilot at `now_us` (default: the present step);
+        an override waits its actuation latency (module docstring)."""
         t = self._time_us if now_us is None else max(self._time_us, now_us)
-        return self.autopilot.receive(msg, t, mavlink2)
+        if not self._latency_on:
+            return self.autopilot.receive(msg, t, mavlink2)
+        replies = []
+        if msg.get_type() == "RC_CHANNELS_OVERRIDE":
+            self._actuation.push(t, (msg, mavlink2))
+            for due_msg, due_mavlink2 in self._actuation.pop_due(t):
+                replies += self.autopilot.receive(due_msg, t, due_mavlink2)
+        else:
+            replies = self.autopilot.receive(msg, t, mavlink2)
+        for reply in replies:
+            self._transport.push(t, reply)
+        return self._transport.pop_due(self._time_us)
 
     def thrust_from_outputs(self, outputs_us: tuple[int, ...]) -> NDArray[np.float64]:
         """Force of each of the paper's thrusters [N] for the servo pulses [us]; 0 us -> 0 N."""
@@ -105,13 +152,39 @@ class Simulator:
         return thrust
 
     def step(self, dt_s: float) -> list[Message]:
-        """Advance by `dt_s` with the outputs held as they are now; returns the telemetry due."""
+        """Advance by `dt_s` with the outputs held as they are now; returns the telemetry due.
+        With latency on, the step is cut where something happens in it (module docstring)."""
+        if self._latency_on:
+            for msg, mavlink2 in self._actuation.pop_due(self._time_us):
+                self._transport_all(self.autopilot.receive(msg, self._time_us, mavlink2))
         outputs = self.autopilot.servo_outputs_us(self._time_us)
-        state = self._plant.step(self.thrust_from_outputs(outputs), dt_s)
-        self._time_us += round(dt_s * 1e6)
-        out = self._update_autopilot(state)
+        if not self._latency_on:
+            state = self._plant.step(self.thrust_from_outputs(outputs), dt_s)
+            self._time_us += round(dt_s * 1e6)
+            out = self._update_autopilot(state)
+            self._write_log(state, outputs)
+            return out
+        end_us = self._time_us + round(dt_s * 1e6)
+        state = self._plant.state()
+        while self._time_us < end_us:
+            t = self._next_event_us(end_us)
+            held = self.autopilot.servo_outputs_us(self._time_us)
+            state = self._plant.step(self.thrust_from_outputs(held), (t - self._time_us) * 1e-6)
+            self._time_us = t
+            for msg, mavlink2 in self._actuation.pop_due(t):
+                self._transport_all(self.autopilot.receive(msg, t, mavlink2))
+            self._transport_all(self._update_autopilot(state))
         self._write_log(state, outputs)
-        return out
+        return self._transport.pop_due(self._time_us)
+
+    def _next_event_us(self, end_us: int) -> int:
+        """The first instant after now and at most `end_us` at which something happens."""
+        now = self._time_us
+        candidates = [end_us, self._actuation.next_due_us()]
+        candidates.append(self.autopilot.next_due_us(now, self._navigation is not None))
+        if self._navigation is not None:
+            candidates.append(self._navigation.next_due_us())
+        return min(c for c in candidates if c is not None and now < c <= end_us)
 
     def _write_log(self, state: TruthState, outputs_us: tuple[int, ...]) -> None:
         if self._log is None:

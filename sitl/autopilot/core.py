@@ -83,6 +83,7 @@ class ArduSubAutopilot:
             "PARAM_SET": self._params.on_set,
             "REQUEST_DATA_STREAM": self._streams.on_request_data_stream,
             "SETUP_SIGNING": self._on_setup_signing,
+            "TIMESYNC": self._on_timesync,
         }
         return [
             statustext(mavlink.MAV_SEVERITY_INFO, _BANNER),
@@ -127,6 +128,11 @@ class ArduSubAutopilot:
 
     def ekf_has_position(self, now_us: int) -> bool:
         return not self.rebooting and self._clock.ekf_has_position(now_us)
+
+    def next_due_us(self, now_us: int, nav_reported: bool) -> int | None:
+        """When the next message streamed at an interval is due after `now_us` (None: none);
+        `nav_reported`: the navigation streams follow `sitl.navigation`."""
+        return None if self.rebooting else self._streams.next_due_us(now_us, nav_reported)
 
     def failsafe_active(self) -> bool:
         return self._failsafes.active()
@@ -211,6 +217,14 @@ class ArduSubAutopilot:
         self._failsafes.pilot_heard(now_us)
         self._failsafes.gcs_heard(now_us)
         return self._buttons.update(int(msg.buttons), now_us)
+
+    def _on_timesync(self, msg: Message, now_us: int, mavlink2: bool) -> list[Message]:
+        # GCS_MAVLINK::handle_timesync: a request (tc1 = 0) is answered with tc1 = the time
+        # since boot in ns (AP_HAL::micros64() * 1000) and ts1 echoed.
+        if int(msg.tc1) != 0:
+            return []
+        tc1_ns = max(0, now_us - self._clock.boot_us) * 1000
+        return [mavlink.MAVLink_timesync_message(tc1_ns, int(msg.ts1))]
 
     def _on_setup_signing(self, msg: Message, now_us: int, mavlink2: bool) -> list[Message]:
         if self._modes.armed:

@@ -274,6 +274,17 @@ class Streams:
             return None
         return us(1.0 / rate)
 
+    def next_due_us(self, now_us: int, nav_reported: bool) -> int | None:
+        """When the next message streamed at an interval is due after `now_us`
+        (`nav_reported`: ATTITUDE and LOCAL_POSITION_NED follow `sitl.navigation` instead)."""
+        due = [
+            self._next_due_us[m]
+            for m, i in self._intervals_us.items()
+            if i is not None and not (nav_reported and m in _NAV_MESSAGES)
+        ]
+        later = [d for d in due if d > now_us]
+        return min(later) if later else None
+
     def due(self, now_us: int, reports: Sequence[NavReport] | None) -> list[Message]:
         """The streamed messages due at `now_us`; with `reports`, ATTITUDE and
         LOCAL_POSITION_NED follow them (when their stream is on) instead of their intervals."""
