@@ -70,14 +70,18 @@ estimator:
   max_age_ms: 500
 
 compensation:                     # position samples that describe the past (rov_companion/control/delay.py)
-  pairing: false                  # observer fed at each sample's instant with the forces then
-  prediction: false               # state predicted over the sample's age with eq. 6 and D_hat
-  # Both on for a late position source (DVL); set actuation_latency_s to the link's delay to
-  # the autopilot: an unknown 50 ms each way made the compensated DOBMPC lose the track.
-  actuation_latency_s: 0.0        # override sent -> thrust; the state is predicted to now + this
+  pairing: true                   # observer fed at each sample's instant with the forces then
+  prediction: true                # state predicted over the sample's age, the measured transport
+                                  # and actuation latency (`delays`), with eq. 6 and D_hat
+  actuation_latency_s: null       # override sent -> pulses out [s]; null: measured (SERVO_OUTPUT_RAW)
   history_s: 3.0                  # how far back the forces sent are kept
   # A slow position source (e.g. a DVL at 2-6 Hz, 150-200 ms late) needs estimator.max_age_ms
   # and safety.stale_periods above its longest gap plus its latency (e.g. 1000 ms, 10).
+
+delays:                           # measured continuously (rov_companion/daemon/delays.py)
+  timesync_period_s: 1.0          # TIMESYNC to the autopilot: transport latency of what it sends
+  servo_output_interval_s: 0.02   # SERVO_OUTPUT_RAW asked at this interval: when an override acts
+  window: 15                      # each figure: the median of this many latest samples
 
 tracking:
   trajectory: {shape: circle, radius_m: 5.0, duration: 120.0}   # the paper's circle (eq. 24)

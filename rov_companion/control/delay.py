@@ -49,23 +49,26 @@ class CompensationParams:
     """Which parts of the delay compensation are on, and the actuation latency.
 
     `actuation_latency_s`: from the override being sent to the thrust it asks for [s]; the state
-    is predicted to now plus it. `history_s`: how far back the input history reaches.
+    is predicted to now plus it; None: measured (the daemon sets it,
+    `DelayCompensator.set_actuation_latency_ms`). `history_s`: how far back the input history
+    reaches.
     """
 
-    pairing: bool = False
+    pairing: bool = True
     """Run the observer on each position sample's own instant, with the forces in force then (for a
     late position source)."""
-    prediction: bool = False
-    """Predict the state from the newest sample to now plus actuation_latency_s (eq. 6); off for
-    `mpc` and `pid`."""
-    actuation_latency_s: float = 0.0
-    """From an override being sent to the thrust it asks for [s]."""
+    prediction: bool = True
+    """Predict the state from the newest sample to now plus the actuation latency (eq. 6)."""
+    actuation_latency_s: float | None = None
+    """From an override being sent to its pulses being output [s], overriding the daemon's
+    measurement (SERVO_OUTPUT_RAW); null: the measurement."""
     history_s: float = 3.0
     """How far back the history of the forces sent reaches [s]."""
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.actuation_latency_s) and 0.0 <= self.actuation_latency_s <= 1.0):
-            raise ValueError("actuation_latency_s: must be in [0, 1] s")
+        latency = self.actuation_latency_s
+        if latency is not None and not (math.isfinite(latency) and 0.0 <= latency <= 1.0):
+            raise ValueError("actuation_latency_s: must be in [0, 1] s or null")
         if not (math.isfinite(self.history_s) and 0.5 <= self.history_s <= 60.0):
             raise ValueError("history_s: must be in [0.5, 60] s")
 
@@ -75,7 +78,7 @@ class CompensationParams:
 
     @property
     def actuation_latency_ms(self) -> int:
-        return round(self.actuation_latency_s * 1000.0)
+        return round((self.actuation_latency_s or 0.0) * 1000.0)
 
 
 class InputHistory:
@@ -236,7 +239,13 @@ class DelayCompensator:
         self._estimator_params = estimator
         self._observer = StaObserver(observer) if observer is not None and params.pairing else None
         self._inputs = InputHistory(round(params.history_s * 1000.0))
+        self._latency_ms = params.actuation_latency_ms
         self.reset()
+
+    def set_actuation_latency_ms(self, latency_ms: int) -> None:
+        """From now on, forces sent are in force `latency_ms` after they are sent and the
+        state is predicted that far ahead (a measured latency)."""
+        self._latency_ms = max(0, int(latency_ms))
 
     def reset(self) -> None:
         """Forget everything (autopilot reboot, a new start)."""
@@ -298,7 +307,7 @@ class DelayCompensator:
         """The forces just sent at `now_ms`: in force from now plus the actuation latency."""
         if not self.params.enabled:
             return
-        self._inputs.append(now_ms + self.params.actuation_latency_ms, forces_n)
+        self._inputs.append(now_ms + self._latency_ms, forces_n)
 
     def state(
         self, now_ms: int, present_eta: FloatArray, present_eta_dot: FloatArray, d_hat: FloatArray
@@ -315,12 +324,12 @@ class DelayCompensator:
         horizon = self._filter.state()
         if not self.params.prediction or h_ms is None or horizon is None:
             return CompensatedState(now_ms, present_eta, present_eta_dot, own, h_ms or -1, 0)
-        target_ms = now_ms + self.params.actuation_latency_ms
+        target_ms = now_ms + self._latency_ms
         eta, eta_dot = self.predict(
             horizon[0], horizon[1], h_ms, target_ms, own if own is not None else d_hat
         )
         # Yaw and yaw rate: the daemon's filter at now (ATTITUDE is on time), not predicted.
-        latency_s = self.params.actuation_latency_s
+        latency_s = self._latency_ms * 1e-3
         eta[2] = present_eta[2] + latency_s * present_eta_dot[2]
         eta_dot[2] = present_eta_dot[2]
         return CompensatedState(now_ms, eta, eta_dot, own, h_ms, target_ms - h_ms)

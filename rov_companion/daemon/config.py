@@ -24,6 +24,7 @@ writes absolute paths into it.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -284,6 +285,29 @@ class TrackingConfig:
 
 
 @dataclass(frozen=True)
+class DelaysConfig:
+    """The delays the daemon measures (`rov_companion.daemon.delays`): transport from the
+    autopilot (TIMESYNC round trips) and actuation (overrides seen in SERVO_OUTPUT_RAW)."""
+
+    timesync_period_s: float = 1.0
+    """Time between TIMESYNC requests to the autopilot [s]."""
+    servo_output_interval_s: float = 0.02
+    """SERVO_OUTPUT_RAW interval asked of the autopilot: an override's pulses are timed to half
+    of it [s]."""
+    window: int = 15
+    """Each figure is the median of this many latest samples."""
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.timesync_period_s) and 0.1 <= self.timesync_period_s <= 60.0):
+            raise ValueError("timesync_period_s: must be in [0.1, 60] s")
+        interval = self.servo_output_interval_s
+        if not (math.isfinite(interval) and 0.005 <= interval <= 1.0):
+            raise ValueError("servo_output_interval_s: must be in [0.005, 1] s")
+        if not 1 <= self.window <= 1000:
+            raise ValueError("window: must be in 1..1000")
+
+
+@dataclass(frozen=True)
 class TelemetryConfig:
     """NAMED_VALUE_FLOAT period [s] (tracking errors, D_hat, solver and link health)."""
 
@@ -398,6 +422,8 @@ class ServiceConfig:
     """The state estimator's noise model and acceptance limits."""
     compensation: CompensationParams = field(default_factory=CompensationParams)
     """Delay compensation for late position samples (pairing, prediction)."""
+    delays: DelaysConfig = field(default_factory=DelaysConfig)
+    """The transport and actuation latency the daemon measures (they feed the compensation)."""
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
     """What to track before any upload, autostart and the end behaviour."""
     telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)

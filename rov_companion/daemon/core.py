@@ -177,6 +177,10 @@ class ServiceCore:
                 self._loop.on_attitude(msg, rx_ns, now_s, out)
             elif kind == "RC_CHANNELS":
                 self._manual.on_rc_channels(msg, now_s, out)
+            elif kind == "SERVO_OUTPUT_RAW" and so.current:
+                s.delays.on_servo_output_raw(msg)
+            elif kind == "TIMESYNC":
+                s.delays.on_timesync(msg, now_s)
         else:
             self._commands.on_tool_message(msg, "autopilot", now_s, out)
         return out

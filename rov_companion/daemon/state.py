@@ -19,6 +19,7 @@ from rov_companion.control.guard import LoopGuard
 from rov_companion.control.model import HorizontalModel
 from rov_companion.daemon import identify_mode
 from rov_companion.daemon.config import ServiceConfig
+from rov_companion.daemon.delays import DelayMeter
 from rov_companion.daemon.outputs import (
     CoreOutput,
     Destination,
@@ -69,6 +70,7 @@ def _session_config(c: ServiceConfig) -> SessionConfig:
         target_system=c.autopilot.system_id,
         target_component=c.autopilot.component_id,
         state_interval_s=c.loop.period_s,
+        servo_output_interval_s=c.delays.servo_output_interval_s,
         set_params=c.setup.set_params,
         allow_reboot=c.setup.allow_reboot,
         rc_override_time_s=c.setup.rc_override_time_s,
@@ -115,6 +117,11 @@ class CoreState:
         self.estimator = StateEstimator(c.estimator)
         self.compensator = make_compensator(c, self.controller)
         self.session = VehicleSession(_session_config(c))
+        self.delays = DelayMeter(
+            tuple(Passthrough(o.servo_output, o.rc_channel) for o in c.vehicle.thrusters.outputs),
+            c.delays.timesync_period_s,
+            c.delays.window,
+        )
         self.now_s = 0.0
         self.trajectory: Trajectory | None = trajectory
         self.mode = Mode.IDLE
@@ -194,3 +201,12 @@ class CoreState:
     def send_override(self, out: CoreOutput, pwm: Mapping[int, int]) -> None:
         target_system, target_component = self.target
         out.sends.append(Send(override_message(target_system, target_component, pwm), "autopilot"))
+        self.delays.on_override(pwm, self.now_s)
+
+    def latency_ms(self) -> int:
+        """How far ahead of the newest stamp a force sent now acts [ms]: the transport latency
+        measured plus the actuation latency (`compensation.actuation_latency_s`, or measured)."""
+        d = self.delays
+        fixed_s = self.config.compensation.actuation_latency_s
+        actuation_ms = fixed_s * 1000.0 if fixed_s is not None else d.actuation_ms or 0.0
+        return round((d.transport_ms or 0.0) + actuation_ms)

@@ -20,7 +20,7 @@ from rov_companion.control.estimator import (
 from rov_companion.control.observer import StaObserver
 from rov_companion.control.thrusters import forces_to_pwm
 from rov_companion.daemon.cadence import PositionCadence
-from rov_companion.daemon.outputs import CoreOutput, StepRecord, neutral_pwm
+from rov_companion.daemon.outputs import CoreOutput, Send, StepRecord, neutral_pwm
 from rov_companion.daemon.safety import Safety
 from rov_companion.daemon.state import ApplySession, CoreState
 from rov_companion.ground.protocol import Mode
@@ -47,6 +47,7 @@ class ControlLoop:
         s = self.s
         s.estimator.reset()
         s.compensator.reset()
+        s.delays.reset()
         self._cadence.reset()
         self._last_pos_ms = self._last_att_ms = self._next_tick_ms = None
 
@@ -62,6 +63,7 @@ class ControlLoop:
             self._on_rejected(result.reason, "LOCAL_POSITION_NED", now_s, out)
             return
         s.compensator.observe(sample)
+        s.delays.on_position(sample.time_boot_ms)
         self._last_pos_ms = sample.time_boot_ms
         self._cadence.position(sample.time_boot_ms, self._last_att_ms)
         if s.link_return is not None:
@@ -91,6 +93,9 @@ class ControlLoop:
             return
         s.compensator.observe(sample)
         self._last_att_ms = sample.time_boot_ms
+        # The TIMESYNC goes before this call's override: in lockstep the override takes the step.
+        sync = s.delays.on_attitude(sample.time_boot_ms, now_s, round(now_s * 1e9))
+        out.sends.extend(Send(m, "autopilot") for m in sync)
         if s.start_deadline_s is not None and not s.active:
             self._maybe_step(rx_ns, out)
             return
@@ -198,6 +203,7 @@ class ControlLoop:
         """The controller's state at `t_ms`: the estimate, or its delay-compensated form."""
         observer = getattr(self.s.controller, "observer", None)
         own = observer.d_hat if isinstance(observer, StaObserver) else np.zeros(3)
+        self.s.compensator.set_actuation_latency_ms(self.s.latency_ms())
         cs = self.s.compensator.state(t_ms, est.eta, est.eta_dot, own)
         return VehicleState(time_s=t_ms * 1e-3, eta=cs.eta, eta_dot=cs.eta_dot, d_hat=cs.d_hat)
 

@@ -70,6 +70,12 @@ class Telemetry:
         values["rx_errors"] = float(st.rx_errors)
         values["refused"] = float(st.refusals.total)
         values["pilot"] = 1.0 if self._pilot_seen() else 0.0
+        d = st.delays.delays()
+        values["pos_rate"] = st.delays.position_rate_hz or 0.0
+        values["transport"] = d.transport_ms if d.transport_ms is not None else -1.0
+        values["rtt"] = d.round_trip_ms if d.round_trip_ms is not None else -1.0
+        values["actuation"] = d.actuation_ms if d.actuation_ms is not None else -1.0
+        values["horizon"] = float(st.latency_ms())
         s = st.last_step
         if s is not None:
             e = s.step.error
@@ -82,7 +88,7 @@ class Telemetry:
                 dhat_y=float(s.step.d_hat[1]),
                 dhat_yaw=float(s.step.d_hat[2]),
                 solve_ms=s.step.solve_time_s * 1e3,
-                state_age=float(s.estimate.pos_age_ms),
+                state_age=float(s.estimate.pos_age_ms) + (d.transport_ms or 0.0),
                 ref_x=float(s.reference.eta[0]),
                 ref_y=float(s.reference.eta[1]),
                 ref_yaw=float(s.reference.eta[2]),
@@ -113,8 +119,27 @@ class Telemetry:
             f"armed={'yes' if s.session.armed else 'no'}",
             f"pilot={'seen' if self._pilot_seen() else 'none'}",
         ]
+        parts.append(self.delays_text())
         if s.session.refusal:
             parts.append(f"refused={s.session.refusal}")
         if s.stop_reason:
             parts.append(f"last_stop={s.stop_reason}")
         return " ".join(parts)
+
+    def delays_text(self) -> str:
+        """The measured delays for the status line: `-` where nothing is measured yet."""
+        st = self.s
+        d = st.delays.delays()
+
+        def ms(v: float | None) -> str:
+            return "-" if v is None else f"{v:.0f}ms"
+
+        rate = st.delays.position_rate_hz
+        age = "-"
+        if st.last_step is not None:
+            age = f"{st.last_step.estimate.pos_age_ms + (d.transport_ms or 0.0):.0f}ms"
+        return (
+            f"transport={ms(d.transport_ms)} rtt={ms(d.round_trip_ms)} "
+            f"actuation={ms(d.actuation_ms)} position_age={age} "
+            f"position_rate={'-' if rate is None else f'{rate:.1f}Hz'}"
+        )

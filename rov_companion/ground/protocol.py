@@ -56,7 +56,12 @@ TELEMETRY_NAMES = (
     "solve_ms",  # QP solve time of the last step [ms]
     "fails",  # consecutive solver fallbacks
     "fallbacks",  # solver fallbacks since start
-    "state_age",  # age of the position sample at the last step [ms]
+    "state_age",  # age of the position sample at the last step (transport included) [ms]
+    "pos_rate",  # position samples per second over the last steps [Hz]
+    "transport",  # transport latency of what the autopilot sends, measured (TIMESYNC) [ms]
+    "rtt",  # TIMESYNC round trip on the daemon's clock [ms]
+    "actuation",  # override sent -> its pulses output, measured (SERVO_OUTPUT_RAW) [ms]
+    "horizon",  # how far ahead the compensation predicts: transport + actuation [ms]
     "hb_age",  # seconds since the autopilot's last heartbeat
     "rejects",  # state samples rejected since start
     "rx_errors",  # undecodable bytes on the links since start

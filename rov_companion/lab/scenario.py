@@ -78,7 +78,9 @@ class Scenario:
     estimator: EstimatorParams = field(default_factory=EstimatorParams)
     latency_steps: int = 0
     navigation: NavigationConfig | None = None
-    compensation: CompensationParams = field(default_factory=CompensationParams)
+    compensation: CompensationParams = field(
+        default_factory=lambda: CompensationParams(pairing=False, prediction=False)
+    )
     guard: GuardConfig = field(default_factory=GuardConfig)
     thrusters: ThrusterModelConfig | None = None
 

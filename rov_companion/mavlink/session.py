@@ -121,7 +121,7 @@ class VehicleSession(SessionSetup):
             self._on_param(msg, now_s)
         elif kind in TIMED_MESSAGES:
             sample = self._on_timed(msg, now_s)
-        elif kind == "RC_CHANNELS":
+        elif kind in ("RC_CHANNELS", "SERVO_OUTPUT_RAW"):
             # Not used for the clock: only that the stream runs (`_refresh_quiet_streams`).
             self._last_stream_s[msg.get_msgId()] = now_s
         if self.phase is Phase.CONFIGURING:

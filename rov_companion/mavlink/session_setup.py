@@ -19,6 +19,7 @@ from rov_companion.mavlink.session_types import (
     MSG_ID_ATTITUDE,
     MSG_ID_LOCAL_POSITION_NED,
     MSG_ID_RC_CHANNELS,
+    MSG_ID_SERVO_OUTPUT_RAW,
     EventKind,
     Phase,
     SessionConfig,
@@ -62,16 +63,17 @@ class SessionSetup(SessionRequests):
             self._read_param(name, now_s)
 
     def _request_rates(self, now_s: float) -> None:
-        interval_us = float(round(self.config.state_interval_s * 1e6))
         for msg_id, label in (
             (MSG_ID_ATTITUDE, "ATTITUDE"),
             (MSG_ID_LOCAL_POSITION_NED, "LOCAL_POSITION_NED"),
             # The pilot's sticks, once a period: manual flight and takeover.
             (MSG_ID_RC_CHANNELS, "RC_CHANNELS"),
+            # The pulses output, often: when an override acts (`rov_companion.daemon.delays`).
+            (MSG_ID_SERVO_OUTPUT_RAW, "SERVO_OUTPUT_RAW"),
         ):
             self._command(
                 mav.MAV_CMD_SET_MESSAGE_INTERVAL,
-                (float(msg_id), interval_us),
+                (float(msg_id), self._interval_us(msg_id)),
                 f"rate of {label}",
                 now_s,
             )
@@ -88,7 +90,14 @@ class SessionSetup(SessionRequests):
             MSG_ID_ATTITUDE: now_s,
             MSG_ID_LOCAL_POSITION_NED: now_s,
             MSG_ID_RC_CHANNELS: now_s,
+            MSG_ID_SERVO_OUTPUT_RAW: now_s,
         }
+
+    def _interval_us(self, msg_id: int) -> float:
+        """The interval asked for `msg_id` [us]."""
+        if msg_id == MSG_ID_SERVO_OUTPUT_RAW:
+            return float(round(self.config.servo_output_interval_s * 1e6))
+        return float(round(self.config.state_interval_s * 1e6))
 
     def _refresh_quiet_streams(self, now_s: float) -> None:
         quiet = [
@@ -98,7 +107,6 @@ class SessionSetup(SessionRequests):
         ]
         if not quiet:
             return
-        interval_us = float(round(self.config.state_interval_s * 1e6))
         for mid in quiet:
             self._last_stream_s[mid] = now_s
             self._msgs.append(
@@ -108,7 +116,7 @@ class SessionSetup(SessionRequests):
                     mav.MAV_CMD_SET_MESSAGE_INTERVAL,
                     0,
                     float(mid),
-                    interval_us,
+                    self._interval_us(mid),
                     0,
                     0,
                     0,

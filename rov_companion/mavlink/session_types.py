@@ -21,6 +21,7 @@ MOTOR_FUNCTION_BASE = 32
 MSG_ID_ATTITUDE = mav.MAVLINK_MSG_ID_ATTITUDE
 MSG_ID_LOCAL_POSITION_NED = mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 MSG_ID_RC_CHANNELS = mav.MAVLINK_MSG_ID_RC_CHANNELS
+MSG_ID_SERVO_OUTPUT_RAW = mav.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW
 # Messages stamped with the autopilot's time_boot_ms that the session follows.
 TIMED_MESSAGES = ("ATTITUDE", "LOCAL_POSITION_NED", "SYSTEM_TIME", "GLOBAL_POSITION_INT")
 # ArduSub renamed SYSID_MYGCS to MAV_GCS_SYSID (4.7); older firmware answers the old name.
@@ -69,7 +70,8 @@ class Passthrough:
 class SessionConfig:
     """How the session sets the vehicle up.
 
-    `state_interval_s` is the period requested for ATTITUDE and LOCAL_POSITION_NED.
+    `state_interval_s` is the period requested for ATTITUDE and LOCAL_POSITION_NED,
+    `servo_output_interval_s` the one for SERVO_OUTPUT_RAW (the actuation latency's timing).
     `rc_override_time_s`: the value to write when `set_params` is on (None: leave it).
     RC_OVERRIDE_TIME above `max_rc_override_time_s`, or -1 (never), draws a warning.
     `gcs_system_id` is the id this service sends as; ArduSub's MAV_GCS_SYSID must equal it.
@@ -80,6 +82,7 @@ class SessionConfig:
     target_system: int = 1
     target_component: int = 1
     state_interval_s: float = 0.1
+    servo_output_interval_s: float = 0.02
     set_params: bool = False
     allow_reboot: bool = False
     rc_override_time_s: float | None = None

@@ -80,7 +80,10 @@ def test_paired_observer_recovers_a_constant_disturbance_from_late_samples() -> 
 
 @pytest.mark.parametrize(
     ("compensation", "limit_mm"),
-    [(CompensationParams(), None), (CompensationParams(pairing=True, prediction=True), 3.0)],
+    [
+        (CompensationParams(pairing=False, prediction=False), None),
+        (CompensationParams(pairing=True, prediction=True), 3.0),
+    ],
 )
 def test_closed_loop_150_ms_late(compensation: CompensationParams, limit_mm: float | None) -> None:
     """Paper's circle in-process, position 150 ms late every 0.1 s: compensated <= 3 mm

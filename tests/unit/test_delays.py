@@ -1,0 +1,109 @@
+"""The daemon's delay measurements (rov_companion.daemon.delays) against the SITL's autopilot.
+
+The reference is independent of the meter: the SITL's `Simulator` applies the latencies
+(`sitl.latency`) on its own clock; the meter sees only the messages, as the daemon does.
+"""
+
+from __future__ import annotations
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from rov_companion.daemon.delays import DelayMeter
+from rov_companion.mavlink.session_types import Passthrough
+from sitl.config import build_config
+from sitl.vehicle import Simulator
+
+GCS = 255
+OUTPUTS = (Passthrough(9, 9),)  # ArduSub's default SERVO9 = RCIN9 passthrough
+
+
+def _command(msg_id: int, interval_us: int) -> mav.MAVLink_command_long_message:
+    return mav.MAVLink_command_long_message(
+        1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, interval_us, 0, 0, 0, 0, 0
+    )
+
+
+def _override(pwm: int) -> mav.MAVLink_rc_channels_override_message:
+    msg = mav.MAVLink_rc_channels_override_message(1, 1, *([65535] * 8 + [pwm] + [0] * 9))
+    msg._header = mav.MAVLink_header(msg.id, srcSystem=GCS, srcComponent=191)
+    return msg
+
+
+def _fly(actuation_s: float, transport_s: float, jitter_s: float, steps: int = 150) -> DelayMeter:
+    """A lockstep-like exchange: each ATTITUDE answered at once (TIMESYNC first, then an
+    override whose pulse changes), the steps ending at each state's arrival."""
+    sim = Simulator(
+        build_config(
+            {
+                "latency": {
+                    "enabled": True,
+                    "actuation": {"latency_s": actuation_s, "jitter_s": jitter_s},
+                    "transport": {"latency_s": transport_s, "jitter_s": jitter_s},
+                }
+            }
+        )
+    )
+    sim.start()
+    sim.receive(_command(36, 10_000), True)
+    sim.receive(_command(30, 100_000), True)
+    meter = DelayMeter(OUTPUTS, timesync_period_s=0.5, window=25)
+    wall_s = 0.0  # the daemon's clock: here the same pace as the simulated one
+    for k in range(steps):
+        nxt = sim.next_state_us(100_000)
+        dt_s = 0.1 if nxt is None else (nxt - sim.time_us) * 1e-6
+        wall_s += dt_s
+        arrived = sim.step(dt_s)
+        while arrived:
+            msg = arrived.pop(0)
+            kind = msg.get_type()
+            if kind == "ATTITUDE":
+                now_ns = round(wall_s * 1e9)
+                for request in meter.on_attitude(int(msg.time_boot_ms), wall_s, now_ns):
+                    arrived += sim.receive(request, True)  # without transport: at once
+                pwm = 1500 + 100 * ((k % 5) - 2) + k % 3
+                sim.receive(_override(pwm), True)
+                meter.on_override({9: pwm}, wall_s)
+            elif kind == "TIMESYNC":
+                meter.on_timesync(msg, wall_s)
+            elif kind == "SERVO_OUTPUT_RAW":
+                meter.on_servo_output_raw(msg)
+    return meter
+
+
+@pytest.mark.parametrize(
+    ("actuation_s", "transport_s"), [(0.05, 0.0), (0.1, 0.0), (0.05, 0.15), (0.0, 0.15)]
+)
+def test_measured_latencies_are_what_the_sitl_applies(
+    actuation_s: float, transport_s: float
+) -> None:
+    meter = _fly(actuation_s, transport_s, jitter_s=0.0)
+    d = meter.delays()
+    assert d.transport_samples >= 20 and d.actuation_samples >= 20
+    assert d.transport_ms is not None and d.actuation_ms is not None
+    # TIMESYNC answered at the instant it arrives: exactly the transport latency.
+    assert d.transport_ms == pytest.approx(transport_s * 1e3, abs=1.0)
+    # SERVO_OUTPUT_RAW every 10 ms: the midpoint is within 5 ms.
+    assert d.actuation_ms == pytest.approx(actuation_s * 1e3, abs=5.0)
+
+
+def test_with_jitter_the_median_is_within_the_jitter_of_the_fixed_part() -> None:
+    meter = _fly(0.05, 0.1, jitter_s=0.02)
+    d = meter.delays()
+    assert d.transport_ms is not None and d.actuation_ms is not None
+    assert 100.0 <= d.transport_ms <= 120.0
+    assert 45.0 <= d.actuation_ms <= 75.0
+
+
+def test_servo_time_wraps_and_repeated_pulses_are_not_samples() -> None:
+    meter = DelayMeter(OUTPUTS)
+    meter.on_attitude(4_294_967, 0.0, 0)  # just below the uint32 us wrap (71.6 min)
+    meter.on_override({9: 1600}, 0.0)
+    meter.on_override({9: 1600}, 0.0)  # unchanged: not a second pending one
+    wrap = 1 << 32
+    raw = mav.MAVLink_servo_output_raw_message((4_294_967_000 + 30_000) % wrap, 0, *([0] * 8),
+                                               1600, *([0] * 7))  # fmt: skip
+    meter.on_servo_output_raw(raw)
+    assert meter.delays().actuation_samples == 1
+    assert meter.actuation_ms == pytest.approx(15.0)  # no earlier message: midpoint from sending
+    assert meter.present_ms(0.5) == pytest.approx(4_294_967 + 500.0)
