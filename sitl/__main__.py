@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from sitl.config import ConfigError, SitlConfig, load_config, parse_set
+from sitl.latency import PRESETS as LATENCY_PRESETS
 from sitl.link import LinkCounts, signing_timestamp
 from sitl.navigation import PRESETS
 from sitl.server import SitlServer
@@ -99,6 +100,13 @@ def build_parser() -> argparse.ArgumentParser:
     nav.add_argument("--navigation", choices=sorted(PRESETS), help="start from this preset")
     for flag, key, text in _NAV_FLAGS:
         nav.add_argument(f"--nav-{flag}", type=float, dest=f"nav_{key}", help=text)
+    lat = p.add_argument_group(
+        "latency", "how late overrides act and what the autopilot sends arrives (sitl.latency)"
+    )
+    lat.add_argument("--latency", choices=sorted(LATENCY_PRESETS), help="start from this preset")
+    for flag, key, text in _LATENCY_FLAGS:
+        dest = f"latency_{key.replace('.', '_')}"
+        lat.add_argument(f"--{flag}", type=float, dest=dest, metavar="S", help=text)
     ap = p.add_argument_group("autopilot")
     ap.add_argument("--ekf-delay-s", type=float, help="seconds from boot to an EKF position")
     ap.add_argument(
@@ -123,6 +131,28 @@ _NAV_FLAGS = (
     ("att-rate-hz", "attitude.rate_hz", "ATTITUDE reports per second"),
     ("att-latency-s", "attitude.latency_s", "how old an attitude report is when sent [s]"),
 )
+
+
+_LATENCY_FLAGS = (
+    ("actuation-latency-s", "actuation.latency_s", "override arrival -> pulses out [s]"),
+    ("actuation-jitter-s", "actuation.jitter_s", "extra actuation delay, uniform in [0, this] [s]"),
+    ("transport-latency-s", "transport.latency_s", "message leaves -> arrives [s]"),
+    ("transport-jitter-s", "transport.jitter_s", "extra transport delay, uniform in [0, this] [s]"),
+)
+
+
+def _latency_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    latency: dict[str, Any] = {}
+    if args.latency is not None:
+        latency["preset"] = args.latency
+    for _, key, _ in _LATENCY_FLAGS:
+        value = getattr(args, f"latency_{key.replace('.', '_')}")
+        if value is not None:
+            line, name = key.split(".")
+            latency.setdefault(line, {})[name] = value
+    if latency:
+        latency["enabled"] = True
+    return latency
 
 
 def _navigation_overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -219,6 +249,7 @@ def _overrides(args: argparse.Namespace) -> list[dict[str, Any]]:
         ("world", world),
         ("sensors", sensors),
         ("navigation", _navigation_overrides(args)),
+        ("latency", _latency_overrides(args)),
         ("network", network),
         ("clock", clock),
         ("autopilot", autopilot),

@@ -131,9 +131,7 @@ class DelayMeter:
         transport latency measured (0 before any)."""
         if self._stamp_ms is None:
             return None
-        return (
-            self._stamp_ms + (now_s - self._stamp_rx_s) * 1000.0 + (self.transport_ms or 0.0)
-        )
+        return self._stamp_ms + (now_s - self._stamp_rx_s) * 1000.0 + (self.transport_ms or 0.0)
 
     # ----------------------------------------------------------------- inbound
     def on_attitude(self, time_boot_ms: int, now_s: float, now_ns: int) -> list[MavMessage]:
