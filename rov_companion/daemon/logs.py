@@ -51,6 +51,9 @@ CSV_COLUMNS = (
     "err_vx_m_s", "err_vy_m_s", "err_yaw_rate_rad_s",
     "ref_vx_m_s", "ref_vy_m_s", "ref_yaw_rate_rad_s",
     "ref_ax_m_s2", "ref_ay_m_s2", "ref_yaw_acc_rad_s2",
+    # The delays measured (`rov_companion.daemon.delays`; -1: none yet) and how far ahead of
+    # the newest stamp the compensation predicted.
+    "transport_ms", "actuation_ms", "horizon_ms",
 )  # fmt: skip
 
 
@@ -80,6 +83,7 @@ class CsvStepLog:
                 *(f"{v:.6f}" for v in s.error[3:6]),
                 *(f"{v:.6f}" for v in r.reference.eta_dot),
                 *(f"{v:.6f}" for v in r.reference.eta_ddot),
+                f"{r.transport_ms:.1f}", f"{r.actuation_ms:.1f}", r.horizon_ms,
             ]
         )  # fmt: skip
         # Row by row, after the override went out: a crash loses nothing of what was flown.

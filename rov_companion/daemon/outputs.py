@@ -56,6 +56,10 @@ class StepRecord:
     step: ControlStep
     pwm_us: tuple[int, ...]
     rx_ns: int
+    # The delays measured at the step [ms] (-1: none yet) and the compensation's horizon.
+    transport_ms: float = -1.0
+    actuation_ms: float = -1.0
+    horizon_ms: int = 0
 
 
 @dataclass

@@ -189,7 +189,10 @@ class ControlLoop:
             s.t0_ms = t_ms
         s.traj_time_s = s.traj_offset_s + (t_ms - s.t0_ms) * 1e-3
         if s.traj_time_s < traj.duration_s:
-            return traj.sample(s.traj_time_s)
+            # The predicted state (`_state_for_control`) describes the instant the override
+            # acts, `horizon` ahead: the reference is the trajectory's at that instant.
+            ahead_s = s.latency_ms() * 1e-3 if s.config.compensation.prediction else 0.0
+            return traj.sample(min(s.traj_time_s + ahead_s, traj.duration_s))
         end = traj.sample(traj.duration_s)
         if s.config.tracking.on_end == "neutral":
             self.safety.begin_stop(out, f"{traj.name} ended", s.now_s, fault=False)
@@ -257,6 +260,9 @@ class ControlLoop:
             step=step,
             pwm_us=tuple(pwm[ch] for ch in s.channels),
             rx_ns=rx_ns,
+            transport_ms=_or_minus_one(s.delays.transport_ms),
+            actuation_ms=_or_minus_one(s.delays.actuation_ms),
+            horizon_ms=s.latency_ms(),
         )
         out.step = record
         s.last_step = record
@@ -309,3 +315,7 @@ class ControlLoop:
         record = StepRecord(t_ms, run.time_s, s.mode.name.lower(), at_rest(run.start_pose),
                             est, step, tuple(pwm[ch] for ch in s.channels), rx_ns)  # fmt: skip
         out.step = s.last_step = record
+
+
+def _or_minus_one(value: float | None) -> float:
+    return -1.0 if value is None else value
