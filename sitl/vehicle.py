@@ -6,11 +6,12 @@ truth plant moves, the sensors report, and each step is written to the truth log
 simulated time only; the shell (`sitl.server`) hands it decoded messages and decides when it
 steps.
 
+A step is cut at every instant inside it at which a streamed message is due, so a stream
+asked for faster than the steps (SERVO_OUTPUT_RAW at 50 Hz) keeps its rate and its stamps.
 With `latency` on (`sitl.latency`), an RC_CHANNELS_OVERRIDE acts its actuation latency after it
-arrives and what the autopilot sends arrives its transport latency after it leaves. A step is
-then cut at every instant something happens inside it (an override acting, a streamed message
-or a navigation report due), so the timing is that of the simulated clock, not of the steps;
-the step returns what has arrived by its end.
+arrives and what the autopilot sends arrives its transport latency after it leaves; the step
+is then also cut where an override acts and where a navigation report is due, so the timing
+is that of the simulated clock, not of the steps. A step returns what has arrived by its end.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from pymavlink.dialects.v20.ardupilotmega import MAVLink_message as Message
 from sitl.autopilot.core import ArduSubAutopilot
 from sitl.config import SitlConfig
 from sitl.dynamics import ThrusterModel, ThrusterModelConfig, TruthPlant, TruthState
-from sitl.latency import DelayLine
+from sitl.latency import DelayLine, LatencyConfig
 from sitl.navigation import NavigationModel
 from sitl.sensors import Sensors
 from sitl.truthlog import TruthLogWriter, TruthRow
@@ -65,8 +66,9 @@ class Simulator:
             if config.navigation.enabled
             else None
         )
-        latency = config.latency
-        self._latency_on = latency.enabled
+        # Without latency both lines are of zero delay: items out as they come in.
+        latency = config.latency if config.latency.enabled else LatencyConfig()
+        self._latency_on = config.latency.enabled
         self._actuation: DelayLine[tuple[Message, bool]] = DelayLine(
             latency.actuation, np.random.default_rng([config.seed, 3])
         )
@@ -99,10 +101,7 @@ class Simulator:
 
     def _sent(self, messages: list[Message]) -> list[Message]:
         """What has arrived by now of what the autopilot sent (all of it without latency)."""
-        if not self._latency_on:
-            return messages
-        for msg in messages:
-            self._transport.push(self._time_us, msg)
+        self._transport_all(messages)
         return self._transport.pop_due(self._time_us)
 
     def _transport_all(self, messages: list[Message]) -> None:
@@ -128,8 +127,6 @@ class Simulator:
         """Hand one decoded message to the autopilot at `now_us` (default: the present step);
         an override waits its actuation latency (module docstring)."""
         t = self._time_us if now_us is None else max(self._time_us, now_us)
-        if not self._latency_on:
-            return self.autopilot.receive(msg, t, mavlink2)
         replies = []
         if msg.get_type() == "RC_CHANNELS_OVERRIDE":
             self._actuation.push(t, (msg, mavlink2))
@@ -139,7 +136,7 @@ class Simulator:
             replies = self.autopilot.receive(msg, t, mavlink2)
         for reply in replies:
             self._transport.push(t, reply)
-        return self._transport.pop_due(self._time_us)
+        return self._transport.pop_due(t)
 
     def thrust_from_outputs(self, outputs_us: tuple[int, ...]) -> NDArray[np.float64]:
         """Force of each of the paper's thrusters [N] for the servo pulses [us]; 0 us -> 0 N."""
@@ -152,18 +149,15 @@ class Simulator:
         return thrust
 
     def step(self, dt_s: float) -> list[Message]:
-        """Advance by `dt_s` with the outputs held as they are now; returns the telemetry due.
-        With latency on, the step is cut where something happens in it (module docstring)."""
-        if self._latency_on:
-            for msg, mavlink2 in self._actuation.pop_due(self._time_us):
-                self._transport_all(self.autopilot.receive(msg, self._time_us, mavlink2))
+        """Advance by `dt_s`; returns what has arrived by its end (module docstring).
+
+        The step is cut at every instant inside it at which a streamed message is due (so a
+        message asked for at a higher rate than the steps comes at its rate, stamped with its
+        instant) and, with latency on, at every override acting and navigation report due;
+        between two cuts the outputs are held."""
+        for msg, mavlink2 in self._actuation.pop_due(self._time_us):
+            self._transport_all(self.autopilot.receive(msg, self._time_us, mavlink2))
         outputs = self.autopilot.servo_outputs_us(self._time_us)
-        if not self._latency_on:
-            state = self._plant.step(self.thrust_from_outputs(outputs), dt_s)
-            self._time_us += round(dt_s * 1e6)
-            out = self._update_autopilot(state)
-            self._write_log(state, outputs)
-            return out
         end_us = self._time_us + round(dt_s * 1e6)
         state = self._plant.state()
         while self._time_us < end_us:
@@ -180,10 +174,12 @@ class Simulator:
     def _next_event_us(self, end_us: int) -> int:
         """The first instant after now and at most `end_us` at which something happens."""
         now = self._time_us
-        candidates = [end_us, self._actuation.next_due_us()]
-        candidates.append(self.autopilot.next_due_us(now, self._navigation is not None))
-        if self._navigation is not None:
-            candidates.append(self._navigation.next_due_us())
+        nav = self._navigation is not None
+        candidates = [end_us, self.autopilot.next_due_us(now, nav)]
+        if self._latency_on:
+            candidates.append(self._actuation.next_due_us())
+            if self._navigation is not None:
+                candidates.append(self._navigation.next_due_us())
         return min(c for c in candidates if c is not None and now < c <= end_us)
 
     def _write_log(self, state: TruthState, outputs_us: tuple[int, ...]) -> None:

@@ -291,9 +291,9 @@ class DelaysConfig:
 
     timesync_period_s: float = 1.0
     """Time between TIMESYNC requests to the autopilot [s]."""
-    servo_output_interval_s: float = 0.02
+    servo_output_interval_s: float = 0.01
     """SERVO_OUTPUT_RAW interval asked of the autopilot: an override's pulses are timed to half
-    of it [s]."""
+    of it (a serial link at 115200 baud may want 0.05) [s]."""
     window: int = 15
     """Each figure is the median of this many latest samples."""
 

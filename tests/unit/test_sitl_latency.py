@@ -124,8 +124,9 @@ def test_timesync_is_answered_with_the_autopilot_clock_in_ns_and_late_by_transpo
     assert [(m.get_type(), m.tc1, m.ts1) for m in replies] == [("TIMESYNC", 0, 6)]
 
 
-def test_latency_off_keeps_one_update_per_step() -> None:
-    """Without latency a step is not cut: a 100 Hz stream comes once per 0.1 s step."""
+def test_without_latency_a_fast_stream_keeps_its_rate_and_overrides_act_at_once() -> None:
+    """Steps are cut at each streamed message due: 100 Hz in 0.1 s steps, time_usec of each
+    instant; an override acts on arrival (the first message after it shows it)."""
     sim = Simulator(build_config({}))
     sim.start()
     sim.receive(
@@ -134,5 +135,9 @@ def test_latency_off_keeps_one_update_per_step() -> None:
         ),
         True,
     )
-    counts = [sum(m.get_type() == "SERVO_OUTPUT_RAW" for m in sim.step(0.1)) for _ in range(5)]
-    assert counts == [1] * 5
+    seen = [[m for m in sim.step(0.1) if m.get_type() == "SERVO_OUTPUT_RAW"] for _ in range(5)]
+    # The first step ends at the request's first due instant (asked at 0 s, sent at 0.1 s).
+    assert [len(s) for s in seen] == [1] + [10] * 4
+    assert [m.time_usec for m in seen[-1]] == [400_000 + 10_000 * k for k in range(1, 11)]
+    sim.receive(_override(1600), True)
+    assert sim.autopilot.servo_outputs_us(sim.time_us)[8] == 1600
