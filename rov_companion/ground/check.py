@@ -14,6 +14,8 @@ nothing: no parameter writes, no arming, no overrides, no rate requests) into an
     FS_GCS_ENABLE, FS_PILOT_INPUT   failsafes that act when the daemon goes silent
     ATTITUDE rate    the rate achieved (not asked for) against the controller's
     position         LOCAL_POSITION_NED streamed: rate and age
+    latency          transport latency of what the autopilot sends (TIMESYNC), and the
+                     transport and actuation latency the daemon measured, if it is heard
     signing          MAVLink 2 signing on the autopilot link, against the configuration
     pilot input      the sticks in RC_CHANNELS (channels 4-6): a joystick that can take over
     daemon           the daemon's mode, from its HEARTBEAT on this link, if it is heard
@@ -125,6 +127,9 @@ class Observation:
     frames_refused: int = 0  # refused by the signing checks (wrong key, replay)
     pilot_rc_us: tuple[int, int, int] | None = None  # last RC_CHANNELS ch 4, 5, 6 [us]
     daemon_mode: int | None = None  # the daemon's HEARTBEAT custom_mode, if heard
+    transport_ms: float | None = None  # age of the newest stamp at the autopilot (TIMESYNC)
+    round_trip_ms: float | None = None  # TIMESYNC request to answer [ms]
+    daemon_delays: Mapping[str, float] = field(default_factory=dict)  # its telemetry [ms]
 
 
 def expectations(config: ServiceConfig) -> Expectations:
@@ -171,6 +176,7 @@ def evaluate(obs: Observation, exp: Expectations) -> list[Item]:
         _rate(obs.streams.get("ATTITUDE", Stream()), exp),
         _position(obs.streams.get("LOCAL_POSITION_NED", Stream()), exp),
         _signing(obs, exp),
+        _latency(obs),
         _pilot(obs.pilot_rc_us),
         _daemon(obs.daemon_mode),
     ]
@@ -190,6 +196,31 @@ def _pilot(rc_us: tuple[int, int, int] | None) -> Item:
     return Item(
         "pilot input", Level.OK, f"sticks seen: yaw {yaw}, forward {forward}, lateral {lateral} us"
     )
+
+
+def _latency(obs: Observation) -> Item:
+    """TIMESYNC's transport latency; WARN without an answer (the daemon could not see one)."""
+    d = obs.daemon_delays
+    heard = ""
+    if d:
+
+        def ms(name: str) -> str:
+            v = d.get(name, -1.0)
+            return "-" if v < 0 else f"{v:.0f} ms"
+
+        heard = (f"; the daemon measures transport {ms('transport')}, actuation "
+                 f"{ms('actuation')}, predicts {ms('horizon')} ahead")  # fmt: skip
+    if obs.transport_ms is None:
+        return Item(
+            "latency",
+            Level.WARN,
+            f"no answer to TIMESYNC{heard}",
+            "the daemon cannot see a link that delivers everything late: set "
+            "compensation.actuation_latency_s to the whole delay, or route TIMESYNC",
+        )
+    found = (f"transport {max(0.0, obs.transport_ms):.0f} ms (TIMESYNC, round trip "
+             f"{obs.round_trip_ms or 0.0:.0f} ms){heard}")  # fmt: skip
+    return Item("latency", Level.OK, found)
 
 
 def _daemon(mode: int | None) -> Item:

@@ -1,9 +1,11 @@
 """`rov-companion check`'s I/O: listen to the autopilot and read its parameters, changing nothing.
 
-It sends PARAM_REQUEST_READ for each parameter the check needs (repeated until answered) and
-MAV_CMD_REQUEST_MESSAGE for AUTOPILOT_VERSION, and nothing else: no heartbeat, no parameter
-write, no rate request, no arming, no override. It sends from ids of its own (system 254 by
-default, not the GCS id: ArduSub's GCS failsafe and override rules never count it). For
+It sends PARAM_REQUEST_READ for each parameter the check needs (repeated until answered),
+MAV_CMD_REQUEST_MESSAGE for AUTOPILOT_VERSION and TIMESYNC requests (answered, changing
+nothing: the transport latency, as the daemon measures it, `rov_companion.daemon.delays`), and
+nothing else: no heartbeat, no parameter write, no rate request, no arming, no override. It
+sends from ids of its own (system 254 by default, not the GCS id: ArduSub's GCS failsafe and
+override rules never count it). For
 `listen_s` seconds after the autopilot's first heartbeat it counts what the autopilot streams,
 at the rates the autopilot sends now. The verdicts are `rov_companion.ground.check`'s.
 """
@@ -11,6 +13,7 @@ at the rates the autopilot sends now. The verdicts are `rov_companion.ground.che
 from __future__ import annotations
 
 import asyncio
+import statistics
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -26,6 +29,8 @@ CHECK_IDS = (254, mav.MAV_COMP_ID_MISSIONPLANNER)
 RETRY_S = 0.5
 ATTEMPTS = 6
 STREAMS = ("ATTITUDE", "LOCAL_POSITION_NED", "HEARTBEAT")
+# The daemon's telemetry of the delays it measures (`TELEMETRY_NAMES`), when it is heard.
+DAEMON_DELAYS = ("transport", "actuation", "horizon")
 _MAGIC_V2 = 0xFD
 
 
@@ -40,6 +45,17 @@ class _Seen:
     verified: int = 0
     pilot_rc_us: tuple[int, int, int] | None = None
     daemon_mode: int | None = None
+    # The newest ATTITUDE stamp [ms] and when it came [s]; TIMESYNC ts1 -> (sent [s], stamp
+    # then [ms]); the transport [ms] and round trip [ms] of each answer.
+    stamp: tuple[int, float] | None = None
+    syncs: dict[int, tuple[float, float]] = field(default_factory=dict)
+    transport_ms: list[float] = field(default_factory=list)
+    round_trip_ms: list[float] = field(default_factory=list)
+    daemon_values: dict[str, float] = field(default_factory=dict)
+
+
+def _median(values: list[float]) -> float | None:
+    return statistics.median(values) if values else None
 
 
 def _stream(arrivals_s: list[float], since_s: float, end_s: float) -> Stream:
@@ -85,6 +101,8 @@ async def observe(
         src = (m.get_srcSystem(), m.get_srcComponent())
         if src == expected.daemon and m.get_type() == "HEARTBEAT":
             seen.daemon_mode = int(m.custom_mode)
+        if src == expected.daemon and m.get_type() == "NAMED_VALUE_FLOAT":
+            seen.daemon_values[str(m.name)] = float(m.value)
         if src != target:
             return
         seen.frames += 1
@@ -105,6 +123,12 @@ async def observe(
             seen.version = int(m.flight_sw_version)
         elif kind == "RC_CHANNELS":
             seen.pilot_rc_us = (int(m.chan4_raw), int(m.chan5_raw), int(m.chan6_raw))
+        elif kind == "ATTITUDE":
+            seen.stamp = (int(m.time_boot_ms), clock())
+        elif kind == "TIMESYNC" and int(m.tc1) != 0 and int(m.ts1) in seen.syncs:
+            sent_s, stamp_ms = seen.syncs.pop(int(m.ts1))
+            seen.transport_ms.append(int(m.tc1) * 1e-6 - stamp_ms)
+            seen.round_trip_ms.append((clock() - sent_s) * 1000.0)
 
     signing = None if signing_key is None else LinkSigning(signing_key, 0, require_signed=False)
     codec = MavlinkCodec(*source, signing=signing)
@@ -113,7 +137,7 @@ async def observe(
     started_s = clock()
     listen_from_s: float | None = None
     attempts = 0
-    next_send_s = started_s
+    next_send_s = next_sync_s = started_s
     try:
         while True:
             now_s = clock()
@@ -133,6 +157,13 @@ async def observe(
                     wanted.append(GCS_SYSID_PARAMS[1])  # firmware before ArduSub 4.7
                 for msg in _requests(target, missing, seen.version is None):
                     link.send(msg)
+            if seen.stamp is not None and now_s >= next_sync_s and link.has_peer:
+                # The autopilot's present per its newest stamp, carried to now.
+                next_sync_s = now_s + RETRY_S
+                stamp_ms = seen.stamp[0] + (now_s - seen.stamp[1]) * 1000.0
+                ts1 = time.monotonic_ns()
+                seen.syncs[ts1] = (now_s, stamp_ms)
+                link.send(mav.MAVLink_timesync_message(0, ts1))
             await asyncio.sleep(0.02)
     finally:
         await link.close()
@@ -150,4 +181,7 @@ async def observe(
         frames_refused=codec.refused,
         pilot_rc_us=seen.pilot_rc_us,
         daemon_mode=seen.daemon_mode,
+        transport_ms=_median(seen.transport_ms),
+        round_trip_ms=_median(seen.round_trip_ms),
+        daemon_delays={k: v for k, v in seen.daemon_values.items() if k in DAEMON_DELAYS},
     )

@@ -38,6 +38,8 @@ GOOD = Observation(
     params=GOOD_PARAMS,
     streams={"ATTITUDE": Stream(31, 10.0, 0.05), "LOCAL_POSITION_NED": Stream(30, 9.9, 0.08)},
     frames=200,
+    transport_ms=1.0,
+    round_trip_ms=2.0,
 )
 
 
@@ -53,7 +55,7 @@ def test_a_vehicle_set_up_for_the_daemon_is_all_ok() -> None:
     items = evaluate(GOOD, EXPECTED)
     assert [i.level for i in items] == [Level.OK] * len(items)
     assert exit_code(items) == EXIT_OK
-    assert len(items) == 14  # 12 points and one per output
+    assert len(items) == 15  # 13 points and one per output
     assert _by_name(items)["firmware"].found == "ArduSub 4.1.2 (official)"
 
 
@@ -127,7 +129,7 @@ def test_text_report_puts_each_fix_under_its_line() -> None:
     text = format_text(items, "header").splitlines()
     fail = next(k for k, line in enumerate(text) if line.startswith("FAIL"))
     assert "SERVO1_FUNCTION" in text[fail] and "fix: set SERVO1_FUNCTION = 61" in text[fail + 1]
-    assert text[-1] == "13 OK, 0 WARN, 1 FAIL"
+    assert text[-1] == "14 OK, 0 WARN, 1 FAIL"
     assert firmware_text((4 << 24) | (7 << 16)) == "4.7.0 (dev)"
 
 
@@ -143,3 +145,16 @@ def test_pilot_input_and_the_daemons_mode_are_reported() -> None:
     items = _by_name(evaluate(none, EXPECTED))
     assert "no joystick" in items["pilot input"].found
     assert items["daemon"].found == "heard: mode 42"
+
+
+def test_latency_is_the_timesync_transport_and_what_the_daemon_measured() -> None:
+    item = _by_name(evaluate(GOOD, EXPECTED))["latency"]
+    assert item.level is Level.OK and item.found.startswith("transport 1 ms (TIMESYNC")
+    heard = dataclasses.replace(
+        GOOD, daemon_delays={"transport": 150.0, "actuation": 48.0, "horizon": 198.0}
+    )
+    found = _by_name(evaluate(heard, EXPECTED))["latency"].found
+    assert "the daemon measures transport 150 ms, actuation 48 ms, predicts 198 ms ahead" in found
+    silent = dataclasses.replace(GOOD, transport_ms=None, round_trip_ms=None)
+    item = _by_name(evaluate(silent, EXPECTED))["latency"]
+    assert item.level is Level.WARN and "actuation_latency_s" in item.fix
