@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -42,6 +43,8 @@ class Case:
     actuation_ms: float
     transport_ms: float
     vehicle_file: Path | None = None
+    # Laid over the service file (None: the file as shipped, but for the endpoints and set-up).
+    service: dict[str, Any] | None = None
     # States the daemon may leave unanswered (lockstep time-outs): it waits for a late position.
     lockstep_timeouts: int = 2
 
@@ -60,6 +63,10 @@ DVL_BLUEROV2 = (
     "--config", str(BLUEROV2_WORLD), "--navigation", "dvl", "--noise-pos-m", "0.01",
     "--latency", "navigator",
 )  # fmt: skip
+# The dvl preset's gaps (1/6 s +-50 %, 2 % lost, 150-200 ms late) exceed the shipped 0.5 s
+# limits: the service file's own advice for a slow source (estimator.max_age_ms 1000), and the
+# stale limit on the wall clock of a lockstep flight raised as in tests/navigation_flights.py.
+SLOW_POSITION: dict[str, Any] = {"safety": {"stale_periods": 30}, "estimator": {"max_age_ms": 1000}}
 CASES = (
     Case(CASE_A[0], "dobmpc", CASE_A[1], 50.0, 0.0),
     Case(CASE_A[0], "mpc", CASE_A[1], 50.0, 0.0),
@@ -76,12 +83,22 @@ CASES = (
         BLUEROV2_VEHICLE,
     ),
     Case(
-        "BlueROV2 world, dvl preset 1 cm, navigator",
+        "BlueROV2 world, dvl preset 1 cm, navigator, slow-source limits",
+        "dobmpc",
+        DVL_BLUEROV2,
+        13.0,
+        1.5,
+        BLUEROV2_VEHICLE,
+        SLOW_POSITION,
+    ),
+    Case(
+        "BlueROV2 world, dvl preset 1 cm, navigator, slow-source limits",
         "mpc",
         DVL_BLUEROV2,
         13.0,
         1.5,
         BLUEROV2_VEHICLE,
+        SLOW_POSITION,
     ),
 )
 
@@ -99,7 +116,8 @@ class Flight:
 def fly(case: Case, work_dir: Path, seed: int = 1) -> Flight:
     trajectory = load_trajectory(PAPER_CIRCLE)
     log = sim_mavlink.fly(
-        case.controller, PAPER_CIRCLE, trajectory, work_dir, seed, case.sitl_args, {},
+        case.controller, PAPER_CIRCLE, trajectory, work_dir, seed, case.sitl_args,
+        case.service or {},
         vehicle_file=case.vehicle_file,
     )  # fmt: skip
     timeouts = log.lockstep_timeouts
