@@ -72,6 +72,7 @@ class SitlServer:
         self._pacer: LockstepPacer | None = None
         self._pacer_changed = asyncio.Event()
         self._last_step_wall_s = 0.0
+        self._arrival: asyncio.TimerHandle | None = None
 
     @property
     def lockstep_timeouts(self) -> int:
@@ -145,6 +146,7 @@ class SitlServer:
             while len(self._learned_peers) > _MAX_LEARNED_PEERS:
                 del self._learned_peers[next(iter(self._learned_peers))]
         self._handle(self._link.decode(data))
+        self._schedule_arrival()
 
     async def _on_tcp_client(
         self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter
@@ -213,6 +215,25 @@ class SitlServer:
         self._last_step_wall_s = asyncio.get_running_loop().time()
         self._send(self._sim.step(dt_s))
         self._follow_reboot()
+        self._schedule_arrival()
+
+    def _schedule_arrival(self) -> None:
+        """In real time, a message on its way (transport latency) that arrives before the next
+        step is sent at its arrival, on the wall clock; in lockstep the steps end at arrivals."""
+        if self._clock.lockstep or self._arrival is not None:
+            return
+        due_us = self._sim.next_arrival_us()
+        step_us = round(self._clock.realtime_step_s * 1e6)
+        if due_us is None or due_us >= self._sim.time_us + step_us:
+            return
+        loop = asyncio.get_running_loop()
+        wait_s = (due_us - self._sim.time_us) * 1e-6 / self._clock.speed
+        self._arrival = loop.call_at(self._last_step_wall_s + wait_s, self._deliver, due_us)
+
+    def _deliver(self, due_us: int) -> None:
+        self._arrival = None
+        self._send(self._sim.arrived(due_us))
+        self._schedule_arrival()
 
     def _lockstep_step(self) -> None:
         """One lockstep step: to the arrival of the next state (ATTITUDE) on its way when
@@ -294,6 +315,8 @@ class SitlServer:
         try:
             await shutdown.wait()
         finally:
+            if self._arrival is not None:
+                self._arrival.cancel()
             clock_task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await clock_task

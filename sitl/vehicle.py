@@ -108,6 +108,15 @@ class Simulator:
         for msg in messages:
             self._transport.push(self._time_us, msg)
 
+    def next_arrival_us(self) -> int | None:
+        """When the next message on its way arrives (None: none on its way)."""
+        return self._transport.next_due_us()
+
+    def arrived(self, until_us: int) -> list[Message]:
+        """The messages on their way that have arrived by `until_us` (real time between
+        steps, `sitl.server`)."""
+        return self._transport.pop_due(until_us)
+
     def next_state_us(self, within_us: int) -> int | None:
         """When the next ATTITUDE on its way arrives, if within `within_us` from now (the
         lockstep's next state, `sitl.server`); None: none on its way that soon."""
