@@ -6,8 +6,10 @@ truth plant moves, the sensors report, and each step is written to the truth log
 simulated time only; the shell (`sitl.server`) hands it decoded messages and decides when it
 steps.
 
-A step is cut at every instant inside it at which a streamed message is due, so a stream
-asked for faster than the steps (SERVO_OUTPUT_RAW at 50 Hz) keeps its rate and its stamps.
+In lockstep (or with latency on) a step is cut at every instant inside it at which a streamed
+message is due, so a stream asked for faster than the steps (SERVO_OUTPUT_RAW at 100 Hz) keeps
+its rate and its stamps; in real time without latency the streams go at the steps' ends, as a
+message made inside a step would otherwise leave up to a step late.
 With `latency` on (`sitl.latency`), an RC_CHANNELS_OVERRIDE acts its actuation latency after it
 arrives and what the autopilot sends arrives its transport latency after it leaves; the step
 is then also cut where an override acts and where a navigation report is due, so the timing
@@ -69,6 +71,9 @@ class Simulator:
         # Without latency both lines are of zero delay: items out as they come in.
         latency = config.latency if config.latency.enabled else LatencyConfig()
         self._latency_on = config.latency.enabled
+        # Real time computes a step after its end: a message made inside it would leave up to
+        # a step late, so there the streams go at the steps' ends unless latency is on.
+        self._cut_at_streams = config.clock.lockstep or config.latency.enabled
         self._actuation: DelayLine[tuple[Message, bool]] = DelayLine(
             latency.actuation, np.random.default_rng([config.seed, 3])
         )
@@ -160,10 +165,10 @@ class Simulator:
     def step(self, dt_s: float) -> list[Message]:
         """Advance by `dt_s`; returns what has arrived by its end (module docstring).
 
-        The step is cut at every instant inside it at which a streamed message is due (so a
-        message asked for at a higher rate than the steps comes at its rate, stamped with its
-        instant) and, with latency on, at every override acting and navigation report due;
-        between two cuts the outputs are held."""
+        The step is cut at every instant inside it at which a streamed message is due (in
+        lockstep or with latency on: a message asked for at a higher rate than the steps comes
+        at its rate, stamped with its instant) and, with latency on, at every override acting
+        and navigation report due; between two cuts the outputs are held."""
         for msg, mavlink2 in self._actuation.pop_due(self._time_us):
             self._transport_all(self.autopilot.receive(msg, self._time_us, mavlink2))
         outputs = self.autopilot.servo_outputs_us(self._time_us)
@@ -184,7 +189,9 @@ class Simulator:
         """The first instant after now and at most `end_us` at which something happens."""
         now = self._time_us
         nav = self._navigation is not None
-        candidates = [end_us, self.autopilot.next_due_us(now, nav)]
+        candidates: list[int | None] = [end_us]
+        if self._cut_at_streams:
+            candidates.append(self.autopilot.next_due_us(now, nav))
         if self._latency_on:
             candidates.append(self._actuation.next_due_us())
             if self._navigation is not None:

@@ -20,7 +20,9 @@ Pure: messages and the monotonic time [s] of the call in; TIMESYNC requests out.
   it was sent on the autopilot's clock (present + transport). SERVO_OUTPUT_RAW shows each
   output's pulse at its time_usec (autopilot's clock, wrapping at 2^32 us); the first one that
   shows an override's pulses on every thruster output, against the one before it, brackets the
-  instant they went out: the midpoint minus the sending instant is one sample.
+  instant they went out: the midpoint minus the sending instant is one sample. A bracket wider
+  than `max_bracket_ms` (the autopilot sends SERVO_OUTPUT_RAW more slowly than asked) times
+  nothing to the precision wanted and is not a sample: the actuation stays unmeasured.
 
 Each figure is the median of its last `window` samples (robust to one late datagram).
 """
@@ -67,9 +69,14 @@ class DelayMeter:
     """Transport and actuation latency, measured continuously (module docstring)."""
 
     def __init__(
-        self, outputs: Sequence[Passthrough], timesync_period_s: float = 1.0, window: int = 15
+        self,
+        outputs: Sequence[Passthrough],
+        timesync_period_s: float = 1.0,
+        window: int = 15,
+        max_bracket_ms: float = 30.0,
     ) -> None:
         self._outputs = tuple(outputs)
+        self._max_bracket_us = max_bracket_ms * 1000.0
         self._period_s = timesync_period_s
         self._transport: deque[float] = deque(maxlen=window)
         self._round_trip: deque[float] = deque(maxlen=window)
@@ -185,8 +192,9 @@ class DelayMeter:
             if pulses != shown or t_us < sent_us:
                 continue
             low_us = sent_us if previous_us is None else max(sent_us, previous_us)
-            self._actuation.append(((low_us + t_us) / 2.0 - sent_us) / 1000.0)
-            self._actuation_count += 1
+            if t_us - low_us <= self._max_bracket_us:
+                self._actuation.append(((low_us + t_us) / 2.0 - sent_us) / 1000.0)
+                self._actuation_count += 1
             for _ in range(i + 1):
                 self._pending.popleft()
             return

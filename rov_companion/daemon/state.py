@@ -121,6 +121,8 @@ class CoreState:
             tuple(Passthrough(o.servo_output, o.rc_channel) for o in c.vehicle.thrusters.outputs),
             c.delays.timesync_period_s,
             c.delays.window,
+            # Three SERVO_OUTPUT_RAW intervals: one lost message still times an override.
+            max_bracket_ms=3000.0 * c.delays.servo_output_interval_s,
         )
         self.now_s = 0.0
         self.trajectory: Trajectory | None = trajectory

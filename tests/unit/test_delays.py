@@ -106,4 +106,10 @@ def test_servo_time_wraps_and_repeated_pulses_are_not_samples() -> None:
     meter.on_servo_output_raw(raw)
     assert meter.delays().actuation_samples == 1
     assert meter.actuation_ms == pytest.approx(15.0)  # no earlier message: midpoint from sending
+    # Sent at 100 ms, shown first 130 ms later with nothing between: a bracket too wide.
+    meter.on_override({9: 1700}, 0.1)
+    late = mav.MAVLink_servo_output_raw_message((4_294_967_000 + 230_000) % wrap, 0,
+                                                *([0] * 8), 1700, *([0] * 7))  # fmt: skip
+    meter.on_servo_output_raw(late)
+    assert meter.delays().actuation_samples == 1
     assert meter.present_ms(0.5) == pytest.approx(4_294_967 + 500.0)

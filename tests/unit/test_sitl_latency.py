@@ -125,9 +125,20 @@ def test_timesync_is_answered_with_the_autopilot_clock_in_ns_and_late_by_transpo
 
 
 def test_without_latency_a_fast_stream_keeps_its_rate_and_overrides_act_at_once() -> None:
-    """Steps are cut at each streamed message due: 100 Hz in 0.1 s steps, time_usec of each
-    instant; an override acts on arrival (the first message after it shows it)."""
-    sim = Simulator(build_config({}))
+    """In lockstep steps are cut at each streamed message due: 100 Hz in 0.1 s steps,
+    time_usec of each instant; an override acts on arrival. In real time (no latency) the
+    streams go at the steps' ends, as before: one a step."""
+    realtime = Simulator(build_config({}))
+    realtime.start()
+    realtime.receive(
+        mav.MAVLink_command_long_message(
+            1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 36, 10_000, 0, 0, 0, 0, 0
+        ),
+        True,
+    )
+    counts = [sum(m.get_type() == "SERVO_OUTPUT_RAW" for m in realtime.step(0.1)) for _ in range(3)]
+    assert counts == [1, 1, 1]
+    sim = Simulator(build_config({"clock": {"lockstep": True}}))
     sim.start()
     sim.receive(
         mav.MAVLink_command_long_message(
