@@ -45,7 +45,8 @@ class Case:
     vehicle_file: Path | None = None
     # Laid over the service file (None: the file as shipped, but for the endpoints and set-up).
     service: dict[str, Any] | None = None
-    # States the daemon may leave unanswered (lockstep time-outs): it waits for a late position.
+    # States the daemon may leave unanswered (lockstep time-outs: it waits for a late
+    # position); the integration test holds each flight to it, the table prints the count.
     lockstep_timeouts: int = 2
 
 
@@ -110,6 +111,7 @@ class Flight:
     pos_max_m: float
     transport_ms: float  # the daemon's measurement at the last step (median of its window)
     actuation_ms: float
+    lockstep_timeouts: int
     stopped: str = ""
 
 
@@ -121,16 +123,16 @@ def fly(case: Case, work_dir: Path, seed: int = 1) -> Flight:
         vehicle_file=case.vehicle_file,
     )  # fmt: skip
     timeouts = log.lockstep_timeouts
-    assert timeouts is not None and timeouts <= case.lockstep_timeouts, f"{timeouts} time-outs"
+    assert timeouts is not None
     steps = sim_mavlink.read_csv_columns(work_dir / "steps.csv")
     tracking = steps["mode"] == "tracking"
     transport = float(np.asarray(steps["transport_ms"])[tracking][-1])
     actuation = float(np.asarray(steps["actuation_ms"])[tracking][-1])
     if log.stop_reason:
         nan = float("nan")
-        return Flight(case, nan, nan, transport, actuation, log.stop_reason)
+        return Flight(case, nan, nan, transport, actuation, timeouts, log.stop_reason)
     m = tracking_metrics(log.time_s, log.eta_true, log.eta_ref, WINDOW_S)
-    return Flight(case, m["pos_err_rms_m"], m["pos_err_max_m"], transport, actuation)
+    return Flight(case, m["pos_err_rms_m"], m["pos_err_max_m"], transport, actuation, timeouts)
 
 
 def row(f: Flight) -> str:
@@ -140,14 +142,15 @@ def row(f: Flight) -> str:
     )  # fmt: skip
     return (
         f"| {c.label} | {c.controller.upper()} | {errors} | "
-        f"{c.transport_ms:g} / {f.transport_ms:.1f} | {c.actuation_ms:g} / {f.actuation_ms:.1f} |"
+        f"{c.transport_ms:g} / {f.transport_ms:.1f} | {c.actuation_ms:g} / {f.actuation_ms:.1f} | "
+        f"{f.lockstep_timeouts} |"
     )
 
 
 HEADER = (
     "| SITL | controller | RMS [mm] | max [mm] | transport applied / measured [ms] | "
-    "actuation applied / measured [ms] |",
-    "|---|---|---|---|---|---|",
+    "actuation applied / measured [ms] | lockstep time-outs |",
+    "|---|---|---|---|---|---|---|",
 )
 
 

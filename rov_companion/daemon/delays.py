@@ -45,6 +45,10 @@ _WRAP_US: Final = 1 << 32
 _MAX_PENDING: Final = 64
 # A TIMESYNC answer later than this [s] is dropped (the request is forgotten).
 _TIMESYNC_FORGET_S: Final = 5.0
+# Samples outside these ranges [ms] are not delays but a wrong answer (a clock that jumped, a
+# forged or corrupted message): not used. Slightly negative ones are measurement noise.
+TRANSPORT_RANGE_MS: Final = (-20.0, 5000.0)
+ACTUATION_RANGE_MS: Final = (-20.0, 2000.0)
 
 
 @dataclass(frozen=True)
@@ -164,7 +168,10 @@ class DelayMeter:
         if request is None:
             return
         sent_s, stamp_ms = request
-        self._transport.append(int(msg.tc1) * 1e-6 - stamp_ms)
+        transport_ms = int(msg.tc1) * 1e-6 - stamp_ms
+        if not TRANSPORT_RANGE_MS[0] <= transport_ms <= TRANSPORT_RANGE_MS[1]:
+            return
+        self._transport.append(transport_ms)
         self._round_trip.append((now_s - sent_s) * 1000.0)
         self._transport_count += 1
 
@@ -192,8 +199,10 @@ class DelayMeter:
             if pulses != shown or t_us < sent_us:
                 continue
             low_us = sent_us if previous_us is None else max(sent_us, previous_us)
-            if t_us - low_us <= self._max_bracket_us:
-                self._actuation.append(((low_us + t_us) / 2.0 - sent_us) / 1000.0)
+            actuation_ms = ((low_us + t_us) / 2.0 - sent_us) / 1000.0
+            in_range = ACTUATION_RANGE_MS[0] <= actuation_ms <= ACTUATION_RANGE_MS[1]
+            if t_us - low_us <= self._max_bracket_us and in_range:
+                self._actuation.append(actuation_ms)
                 self._actuation_count += 1
             for _ in range(i + 1):
                 self._pending.popleft()

@@ -37,6 +37,9 @@ from rov_companion.trajectory.base import ReferencePoint, Trajectory
 
 # At most one STATUSTEXT about refused frames per this many seconds: a flood costs one text.
 REFUSAL_REPORT_S = 5.0
+# The longest delay the compensation predicts over [ms]: the eq. 6 model over longer is not
+# a prediction the loop can stand on (the stale limits stop the vehicle before).
+MAX_HORIZON_MS = 2000
 
 # Sends what the vehicle session produced and acts on its events (`ServiceCore`).
 ApplySession = Callable[[SessionOutput, CoreOutput], None]
@@ -207,8 +210,10 @@ class CoreState:
 
     def latency_ms(self) -> int:
         """How far ahead of the newest stamp a force sent now acts [ms]: the transport latency
-        measured plus the actuation latency (`compensation.actuation_latency_s`, or measured)."""
+        measured plus the actuation latency (`compensation.actuation_latency_s`, or measured),
+        within [0, MAX_HORIZON_MS]."""
         d = self.delays
         fixed_s = self.config.compensation.actuation_latency_s
         actuation_ms = fixed_s * 1000.0 if fixed_s is not None else d.actuation_ms or 0.0
-        return round((d.transport_ms or 0.0) + actuation_ms)
+        total_ms = round((d.transport_ms or 0.0) + actuation_ms)
+        return max(0, min(MAX_HORIZON_MS, total_ms))

@@ -20,7 +20,13 @@ def _case(label_start: str, controller: str):
     return next(c for c in CASES if c.label.startswith(label_start) and c.controller == controller)
 
 
+def _in_step(f: Flight) -> None:
+    # A time-out can leave the lockstep a step behind (an extra 100 ms of actuation delay).
+    assert f.lockstep_timeouts <= f.case.lockstep_timeouts, f"{f.lockstep_timeouts} time-outs"
+
+
 def _measured_within_10_ms(f: Flight) -> None:
+    _in_step(f)
     assert abs(f.transport_ms - f.case.transport_ms) <= 10.0, f.transport_ms
     assert abs(f.actuation_ms - f.case.actuation_ms) <= 10.0, f.actuation_ms
 

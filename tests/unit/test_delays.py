@@ -113,3 +113,15 @@ def test_servo_time_wraps_and_repeated_pulses_are_not_samples() -> None:
     meter.on_servo_output_raw(late)
     assert meter.delays().actuation_samples == 1
     assert meter.present_ms(0.5) == pytest.approx(4_294_967 + 500.0)
+
+
+def test_answers_that_are_not_delays_are_not_samples() -> None:
+    """A corrupted TIMESYNC answer (tc1 a day off) or an output seen before it was sent is
+    dropped: one bad message cannot set the horizon the compensation predicts over."""
+    meter = DelayMeter(OUTPUTS, timesync_period_s=0.1)
+    (request,) = meter.on_attitude(10_000, 0.0, 1)
+    meter.on_timesync(mav.MAVLink_timesync_message(86_400 * 10**12, request.ts1), 0.01)
+    assert meter.delays().transport_samples == 0
+    (request,) = meter.on_attitude(10_100, 0.1, 2)
+    meter.on_timesync(mav.MAVLink_timesync_message(10_102 * 10**6, request.ts1), 0.11)
+    assert meter.transport_ms == pytest.approx(2.0)
