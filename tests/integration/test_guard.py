@@ -6,10 +6,13 @@ BlueROV2's quadratic damping) and configs/worlds/bluerov2.yaml (von Benzon et al
 the water 19.9 / 20.6 kg and 0.59 kg m^2, against the paper file's 10 kg and 2.0 kg m^2). In
 both DOBMPC saturates and the forces flip from one thrust limit to the other; the stop came
 3.1-3.2 s after the start in each world, in process and over MAVLink. Measured on the
-vehicle's clock, from the first tracking step to the stop. The other side, that the guard
-stays silent where the loop tracks, is held by the in-process fault tests with the guard on
-(sensor noise, 10 % loss each way, 50 ms delay: each must end with "circle ended") and
-tests/unit/test_guard.py.
+vehicle's clock, from the first tracking step to the stop. The loops are flown with the delay
+compensation off (`NO_COMPENSATION`, the shipped default before issue 21): its paired observer
+and prediction change the mismatched loop (in light_yaw with them on it did not break within
+40 s, the error up to 97 mm), and what is tested here is the guard on a loop that breaks.
+The other side, that the guard stays silent where the loop tracks, is held by the in-process
+fault tests with the guard on (sensor noise, 10 % loss each way, 50 ms delay: each must end
+with "circle ended") and tests/unit/test_guard.py.
 """
 
 from __future__ import annotations
@@ -38,11 +41,14 @@ pytestmark = pytest.mark.integration
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 WORLDS = ("light_yaw", "bluerov2")
 LIMIT_S = 10.0
+NO_COMPENSATION = {"compensation": {"pairing": False, "prediction": False}}
 
 
 @pytest.mark.parametrize("world", WORLDS)
 def test_guard_stops_the_core_within_10_s_in_process(tmp_path: Path, world: str) -> None:
-    loop = ClosedLoop(tmp_path, sitl=read_yaml(CONFIGS / "worlds" / f"{world}.yaml"))
+    loop = ClosedLoop(
+        tmp_path, sitl=read_yaml(CONFIGS / "worlds" / f"{world}.yaml"), **NO_COMPENSATION
+    )
     assert loop.run(15.0, until=loop.mode_is(Mode.TRACKING))
     assert loop.run(30.0, until=loop.mode_is(Mode.STOPPING))
     reason = loop.core.stop_reason
@@ -67,7 +73,7 @@ def test_guard_stops_the_daemon_over_mavlink_within_10_s(tmp_path: Path, world: 
     with sitl_process(
         tmp_path, params=PASSTHROUGH_PARAMS, extra_args=("--config", str(world_file))
     ) as sim:
-        cfg, _ = _start(tmp_path, sim.port)
+        cfg, _ = _start(tmp_path, sim.port, **NO_COMPENSATION)
         with daemon_process(cfg) as daemon:
             daemon.wait_mode("tracking", timeout_s=60.0)
             said = daemon.wait_for(
