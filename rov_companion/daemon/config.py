@@ -241,6 +241,35 @@ class SafetyConfig:
 
 
 @dataclass(frozen=True)
+class MarginConfig:
+    """The loop's delay margin (`rov_companion.daemon.margin_watch`)."""
+
+    enabled: bool = True
+    """Compute the margin at start-up and at each start; off: not computed, never refused."""
+    on_outside: Literal["refuse", "warn"] = "refuse"
+    """A start whose loop is outside its delay margin: `refuse` it with the reason and the
+    settings that would keep it inside, or `warn` and fly."""
+    actuation_delay_s: float | None = None
+    """The actuation delay the margin assumes (override sent to thrust) [s]; null: the
+    compensation's actuation_latency_s."""
+    thruster_lag_s: float = 0.0
+    """The thrusters' first-order time constant the margin assumes [s]."""
+    recompute_threshold_s: float = 0.01
+    """At a start, recompute when the position's age moved by more than this [s]."""
+
+    def __post_init__(self) -> None:
+        d = self.actuation_delay_s
+        if d is not None and not 0.0 <= d <= 1.0:
+            raise ValueError("actuation_delay_s: must be in [0, 1] s")
+        if not 0.0 <= self.thruster_lag_s <= 1.0:
+            raise ValueError("thruster_lag_s: must be in [0, 1] s")
+        if not self.recompute_threshold_s > 0.0:
+            raise ValueError("recompute_threshold_s: must be > 0")
+        if self.on_outside not in ("refuse", "warn"):
+            raise ValueError("on_outside: must be 'refuse' or 'warn'")
+
+
+@dataclass(frozen=True)
 class ManualConfig:
     """Manual flight through the daemon (`rov_companion.daemon.manual`)."""
 
@@ -338,8 +367,8 @@ class IdentifyConfig:
 
     output: the vehicle file the fit writes (relative to the service file; none: the
     identify command is refused). The bounds are those of `ExcitationLimits`; abort_factor:
-    a speed or yaw rate this many times its limit stops the programme. pos_std_m and
-    max_relative_std: the fit's (`rov_companion.control.identify.fit`).
+    a speed or yaw rate this many times its limit stops the programme. pos_std_m,
+    max_relative_std and min_explained: the fit's (`rov_companion.control.identify.fit`).
     """
 
     output: str | None = None
@@ -348,7 +377,9 @@ class IdentifyConfig:
     duration_s: float = 120.0
     """Length of the excitation programme [s]."""
     amplitude: tuple[float, float, float] = (30.0, 30.0, 1.5)
-    """Peak wrench of the programme: surge, sway [N], yaw [N m]."""
+    """Peak wrench of the programme at scale 1: surge, sway [N], yaw [N m]; the programme
+    scales it per axis between 0.05 and 2 to stay inside the speed, yaw-rate and distance
+    bounds."""
     max_speed_m_s: float = 0.5
     """Speed bound of the programme [m/s]."""
     max_yaw_rate_rad_s: float = 1.2
@@ -361,9 +392,14 @@ class IdentifyConfig:
     """Position noise the fit assumes [m]."""
     max_relative_std: float = 0.1
     """The fit is refused when a parameter's relative standard deviation exceeds this."""
+    min_explained: float = 0.6
+    """The fit is refused when on an axis (surge, sway, yaw) the model explains less than this
+    share of the held-out segments' motion (`rov_companion.control.identify.explained_motion`)."""
 
     def __post_init__(self) -> None:
         self.limits()  # ValueError naming the key
+        if not 0.0 <= self.min_explained < 1.0:
+            raise ValueError("min_explained: must be in [0, 1)")
         if not self.abort_factor >= 1.0:
             raise ValueError("abort_factor: must be >= 1")
         if not self.pos_std_m > 0.0:
@@ -379,6 +415,18 @@ class IdentifyConfig:
             max_yaw_rate_rad_s=self.max_yaw_rate_rad_s,
             max_distance_m=self.max_distance_m,
         )
+
+
+@dataclass(frozen=True)
+class CommissionConfig:
+    """The `commission` section of the service file: where a commissioning stores its vehicle."""
+
+    vehicle_file: str | None = None
+    """The vehicle file a validated commissioning stores (`rov-companion commission`), relative to
+    the service file; when it exists the daemon flies it at every start in place of `vehicle`
+    (which stays the file to go back to: delete this one). It must be writable by the daemon
+    (e.g. /var/lib/rov-companion/commissioned.yaml under systemd); null: a commissioning can
+    validate a model but not store it."""
 
 
 @dataclass(frozen=True)
@@ -416,8 +464,13 @@ class ServiceConfig:
     """Manual flight from the pilot's sticks, and the pilot's takeover."""
     guard: GuardConfig = field(default_factory=GuardConfig)
     """The loop guard: stops a loop that is not tracking (rov_companion/control/guard.py)."""
+    margin: MarginConfig = field(default_factory=MarginConfig)
+    """The loop's delay margin: computed at start-up and at each start; a loop outside it is
+    refused."""
     identify: IdentifyConfig = field(default_factory=IdentifyConfig)
     """The identification programme and fit (`rov-companion identify`)."""
+    commission: CommissionConfig = field(default_factory=CommissionConfig)
+    """Where `rov-companion commission` stores the validated vehicle file."""
     estimator: EstimatorParams = field(default_factory=EstimatorParams)
     """The state estimator's noise model and acceptance limits."""
     compensation: CompensationParams = field(default_factory=CompensationParams)

@@ -51,6 +51,11 @@ class Modes:
         if last is None or now_s - last > s.stale_limit_s:
             age = "none yet" if last is None else f"last {now_s - last:.1f} s ago"
             return mav.MAV_RESULT_TEMPORARILY_REJECTED, f"no fresh position ({age})"
+        refusal = s.margin.refusal(s.margin.median_age_s(s.position_ages_s))
+        if refusal and s.config.margin.on_outside == "refuse":
+            return mav.MAV_RESULT_DENIED, refusal
+        if refusal:
+            s.say(out, Severity.WARNING, "margin", refusal)
         setup = s.config.setup
         if setup.mode_on_start is not None:
             wanted = ARDUSUB_MODES[setup.mode_on_start]
@@ -122,8 +127,10 @@ class Modes:
             return "identify.output not set: nowhere to write the vehicle file"
         if s.fit_job is not None:
             return "the last programme's fit is still running"
-        geometry = s.config.vehicle.controller.geometry
-        s.identify_run = identify_mode.IdentifyRun(s.config.identify, geometry)
+        controller = s.config.vehicle.controller
+        s.identify_run = identify_mode.IdentifyRun(
+            s.config.identify, controller.geometry, controller.rigid_body
+        )
         return ""
 
     def _begin_identify(self, out: CoreOutput, why: str) -> None:
@@ -149,6 +156,7 @@ class Modes:
             run.log(), c.vehicle.controller.geometry,
             KnownRigidBody(rb.mass_kg, rb.cg_body_m), identify_mode.vehicle_mapping(c.vehicle),
             str(c.resolve(output)), c.identify.pos_std_m, c.identify.max_relative_std,
+            c.identify.min_explained,
         )  # fmt: skip
         s.fit_job = identify_mode.FitJob(request)
         s.say(out, Severity.NOTICE, "identify_fit", "identify: fitting the flown log")

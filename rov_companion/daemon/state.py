@@ -8,6 +8,7 @@ is the monotonic time [s] of the call into the core that is under way.
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -20,6 +21,7 @@ from rov_companion.control.model import HorizontalModel
 from rov_companion.daemon import identify_mode
 from rov_companion.daemon.config import ServiceConfig
 from rov_companion.daemon.delays import DelayMeter
+from rov_companion.daemon.margin_watch import MarginWatch
 from rov_companion.daemon.outputs import (
     CoreOutput,
     Destination,
@@ -35,11 +37,13 @@ from rov_companion.mavlink.session_types import Passthrough, SessionConfig, Sess
 from rov_companion.mavlink.signing import RefusalReport
 from rov_companion.trajectory.base import ReferencePoint, Trajectory
 
+# The margin reads the median of this many position ages (one sample's jitter moves it little).
+POSITION_AGES = 20
 # At most one STATUSTEXT about refused frames per this many seconds: a flood costs one text.
 REFUSAL_REPORT_S = 5.0
-# The longest delay the compensation predicts over [ms]: the eq. 6 model over longer is not
-# a prediction the loop can stand on (the stale limits stop the vehicle before).
-MAX_HORIZON_MS = 2000
+# The longest delay the compensation predicts over [ms] (`set_actuation_latency_ms` takes
+# 0-1000): the eq. 6 model over longer is not a prediction the loop can stand on.
+MAX_HORIZON_MS = 1000
 
 # Sends what the vehicle session produced and acts on its events (`ServiceCore`).
 ApplySession = Callable[[SessionOutput, CoreOutput], None]
@@ -119,6 +123,10 @@ class CoreState:
         )
         self.estimator = StateEstimator(c.estimator)
         self.compensator = make_compensator(c, self.controller)
+        # The loop's delay margin (computed here, off the control step) and the positions'
+        # ages on arrival, on the vehicle's clock [s] (`ControlLoop.on_position`).
+        self.margin = MarginWatch(c)
+        self.position_ages_s: deque[float] = deque(maxlen=POSITION_AGES)
         self.session = VehicleSession(_session_config(c))
         self.delays = DelayMeter(
             tuple(Passthrough(o.servo_output, o.rc_channel) for o in c.vehicle.thrusters.outputs),
@@ -165,6 +173,22 @@ class CoreState:
         # flying, and the fit of a run flown to its end.
         self.identify_run: identify_mode.IdentifyRun | None = None
         self.fit_job: identify_mode.FitJob | None = None
+
+    def use_vehicle(self, config: ServiceConfig) -> None:
+        """Fly `config` (another vehicle file, the same outputs) from the next start: its
+        controller, guard, thrust curve and compensation replace the present ones. Only while
+        idle (`rov_companion.daemon.vehicle_files` refuses otherwise)."""
+        self.config = c = config
+        self.curve = c.thrust_curve()
+        self.controller = make_controller(c.loop.controller, c.vehicle.controller)
+        mpc = c.vehicle.controller.mpc
+        self.guard = LoopGuard(
+            c.guard,
+            thrust_min_n=mpc.thrust_min_n,
+            thrust_max_n=mpc.thrust_max_n,
+            period_s=c.loop.period_s,
+        )
+        self.compensator = make_compensator(c, self.controller)
 
     @property
     def active(self) -> bool:

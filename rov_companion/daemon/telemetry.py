@@ -76,6 +76,8 @@ class Telemetry:
         values["rtt"] = d.round_trip_ms if d.round_trip_ms is not None else -1.0
         values["actuation"] = d.actuation_ms if d.actuation_ms is not None else -1.0
         values["horizon"] = float(st.latency_ms())
+        values["margin_ms"] = st.margin.margin_ms
+        values["loop_dly"] = st.margin.delay_ms
         s = st.last_step
         if s is not None:
             e = s.step.error
@@ -120,6 +122,8 @@ class Telemetry:
             f"pilot={'seen' if self._pilot_seen() else 'none'}",
         ]
         parts.append(self.delays_text())
+        if s.margin.result is not None:
+            parts.append(f"margin={s.margin.margin_ms:.0f}ms@{s.margin.delay_ms:.0f}ms")
         if s.session.refusal:
             parts.append(f"refused={s.session.refusal}")
         if s.stop_reason:

@@ -45,9 +45,10 @@ class _Seen:
     verified: int = 0
     pilot_rc_us: tuple[int, int, int] | None = None
     daemon_mode: int | None = None
-    # The newest ATTITUDE stamp [ms] and when it came [s]; TIMESYNC ts1 -> (sent [s], stamp
-    # then [ms]); the transport [ms] and round trip [ms] of each answer.
-    stamp: tuple[int, float] | None = None
+    attitude: tuple[int, float] | None = None  # the newest ATTITUDE: time_boot_ms, arrival [s]
+    position_ages_ms: list[float] = field(default_factory=list)
+    # TIMESYNC ts1 -> (sent [s], the newest ATTITUDE's stamp then [ms]); the transport [ms]
+    # and round trip [ms] of each answer.
     syncs: dict[int, tuple[float, float]] = field(default_factory=dict)
     transport_ms: list[float] = field(default_factory=list)
     round_trip_ms: list[float] = field(default_factory=list)
@@ -124,10 +125,16 @@ async def observe(
         elif kind == "RC_CHANNELS":
             seen.pilot_rc_us = (int(m.chan4_raw), int(m.chan5_raw), int(m.chan6_raw))
         elif kind == "ATTITUDE":
-            seen.stamp = (int(m.time_boot_ms), clock())
+            seen.attitude = (int(m.time_boot_ms), clock())
+        elif kind == "LOCAL_POSITION_NED" and seen.attitude is not None:
+            # On arrival, as the daemon takes it: the present is the newest attitude's stamp
+            # plus the time since it came (at most 0.1 s, the period it is asked for at).
+            stamp_ms, rx_s = seen.attitude
+            present_ms = stamp_ms + min(max(0.0, clock() - rx_s), 0.1) * 1e3
+            seen.position_ages_ms.append(max(0.0, present_ms - int(m.time_boot_ms)))
         elif kind == "TIMESYNC" and int(m.tc1) != 0 and int(m.ts1) in seen.syncs:
-            sent_s, stamp_ms = seen.syncs.pop(int(m.ts1))
-            seen.transport_ms.append(int(m.tc1) * 1e-6 - stamp_ms)
+            sent_s, present_ms = seen.syncs.pop(int(m.ts1))
+            seen.transport_ms.append(int(m.tc1) * 1e-6 - present_ms)
             seen.round_trip_ms.append((clock() - sent_s) * 1000.0)
 
     signing = None if signing_key is None else LinkSigning(signing_key, 0, require_signed=False)
@@ -157,12 +164,12 @@ async def observe(
                     wanted.append(GCS_SYSID_PARAMS[1])  # firmware before ArduSub 4.7
                 for msg in _requests(target, missing, seen.version is None):
                     link.send(msg)
-            if seen.stamp is not None and now_s >= next_sync_s and link.has_peer:
+            if seen.attitude is not None and now_s >= next_sync_s and link.has_peer:
                 # The autopilot's present per its newest stamp, carried to now.
                 next_sync_s = now_s + RETRY_S
-                stamp_ms = seen.stamp[0] + (now_s - seen.stamp[1]) * 1000.0
+                present_ms = seen.attitude[0] + (now_s - seen.attitude[1]) * 1000.0
                 ts1 = time.monotonic_ns()
-                seen.syncs[ts1] = (now_s, stamp_ms)
+                seen.syncs[ts1] = (now_s, present_ms)
                 link.send(mav.MAVLink_timesync_message(0, ts1))
             await asyncio.sleep(0.02)
     finally:
@@ -184,4 +191,7 @@ async def observe(
         transport_ms=_median(seen.transport_ms),
         round_trip_ms=_median(seen.round_trip_ms),
         daemon_delays={k: v for k, v in seen.daemon_values.items() if k in DAEMON_DELAYS},
+        position_age_ms=(
+            float(statistics.median(seen.position_ages_ms)) if seen.position_ages_ms else None
+        ),
     )

@@ -30,6 +30,16 @@ TIMING_TARGETS = {  # the README's targets for a shared machine [ms]
     "step_time_ms_p99": 20.0,
     "step_time_ms_max": 100.0,  # the control period
 }
+COMPENSATED_OVER_PLAIN_MS = 0.1  # the README's target for the compensated step [ms]
+# OSQP's iterations per scenario, p50 and p99 (low, high): deterministic, held close to the
+# figures measured (docs/results/benchmark.md).
+OSQP_ITERATIONS = {
+    "paper's model": ((23, 27), (30, 40)),
+    "BlueROV2 model": ((23, 27), (80, 90)),
+    "recorded flight": ((28, 32), (180, 220)),
+}
+# The same on the foreign-world flight (`_foreign_counts_hold`).
+FOREIGN_OSQP_ITERATIONS = ((23, 27), (290, 340))
 
 
 def _bench(*args: str) -> dict[str, Any]:
@@ -80,25 +90,54 @@ def _counts_hold(s: dict[str, Any], osqp_p50: tuple[int, int], osqp_p99: tuple[i
         assert osqp["first_input_vs_clarabel_max_n"] <= 1e-2
 
 
+def _foreign_counts_hold(flight: dict[str, Any]) -> None:
+    """The foreign-world flight's deterministic figures, as `_counts_hold` with what differs
+    there: 600 steps (a sample of 30 QPs), DAQP's longer active-set searches (p99 <= 6,
+    measured 5.01), OSQP's iterations in FOREIGN_OSQP_ITERATIONS and its one unsuccessful
+    solve (step 7, just after the start: "solved inaccurate" at its 4000 iterations, which
+    DAQP and Clarabel solve)."""
+    f_daqp, f_osqp = flight["solvers"]["daqp"], flight["solvers"]["osqp"]
+    (p50_low, p50_high), (p99_low, p99_high) = FOREIGN_OSQP_ITERATIONS
+    assert flight["steps"] == 600
+    assert f_daqp["fallback_steps"] == 0 and f_osqp["fallback_steps"] == 1
+    assert f_daqp["iterations_p50"] <= 2 and f_daqp["iterations_p99"] <= 6
+    assert p50_low <= f_osqp["iterations_p50"] <= p50_high
+    assert p99_low <= f_osqp["iterations_p99"] <= p99_high
+    if "first_input_vs_clarabel_max_n" in f_daqp:
+        assert f_daqp["qp_sample_size"] == f_osqp["qp_sample_size"] == 30
+        assert f_daqp["clarabel_failures"] == 0
+        assert f_daqp["first_input_vs_clarabel_max_n"] <= 1e-6
+        assert f_osqp["first_input_vs_clarabel_max_n"] <= 1e-2
+
+
+def _compensation_within_target(r: dict[str, Any]) -> bool:
+    """The compensated step (late position) within COMPENSATED_OVER_PLAIN_MS of the plain
+    step of the same loop, at the p50 (the README's target; measured 0.04-0.06 ms at load
+    averages 8-10)."""
+    return bool(r["compensated"]["over_plain_ms_p50"] <= COMPENSATED_OVER_PLAIN_MS)
+
+
 def test_bench_meets_its_targets() -> None:
-    """`bench`: the three scenarios (paper's model, BlueROV2 model, the shipped flight) with
-    every solver; every run's counts; the timing targets, scenario by scenario, on the best of
-    up to three runs (another process's time slices land in a run's p99 and max on a shared
-    machine, and with three scenarios a run has three chances to catch one)."""
+    """`bench`: the four scenarios (paper's model, BlueROV2 model, the two shipped flights)
+    with every solver; every run's counts; the timing targets, scenario by scenario, and the
+    compensated step's, on the best of up to three runs (another process's time slices land
+    in a run's p99 and max on a shared machine, and with four scenarios a run has four chances
+    to catch one)."""
     runs = []
     for _ in range(3):
         r = _bench()
         runs.append(r)
-        assert len(r["scenarios"]) == 3
-        _counts_hold(_scenario(r, "paper's model"), (23, 27), (30, 40))
-        _counts_hold(_scenario(r, "BlueROV2 model"), (23, 27), (80, 90))
-        _counts_hold(_scenario(r, "recorded flight"), (28, 32), (180, 220))
+        assert len(r["scenarios"]) == 4
+        for name, (osqp_p50, osqp_p99) in OSQP_ITERATIONS.items():
+            _counts_hold(_scenario(r, name), osqp_p50, osqp_p99)
+        _foreign_counts_hold(_scenario(r, "foreign-world flight"))
         assert r["compensated"]["iterations_p50"] <= 2
         assert 40 <= r["slsqp"]["failures"] <= 46
         assert r["slsqp"]["rel_cost_vs_clarabel_max"] <= 1e-2
-        if all(_meets_step_targets(s) for s in r["scenarios"]):
+        if all(_meets_step_targets(s) for s in r["scenarios"]) and _compensation_within_target(r):
             break
     _each_scenario_met_the_targets(runs)
+    assert any(_compensation_within_target(r) for r in runs), [r["compensated"] for r in runs]
     assert any(r["slsqp"]["over_controller_step_p50"] >= 10.0 for r in runs)
 
 
@@ -115,7 +154,7 @@ def test_bench_on_the_bluerov2_model() -> None:
         runs.append(r)
         (s,) = r["scenarios"]
         assert s["world"] == "configs/worlds/bluerov2.yaml"
-        _counts_hold(s, (23, 27), (80, 90))
+        _counts_hold(s, *OSQP_ITERATIONS["BlueROV2 model"])
         if _meets_step_targets(s):
             break
     _each_scenario_met_the_targets(runs)
@@ -135,7 +174,7 @@ def test_bench_from_log_on_the_shipped_flight() -> None:
         runs.append(r)
         (s,) = r["scenarios"]
         assert s["scenario"] == "recorded flight"
-        _counts_hold(s, (28, 32), (180, 220))
+        _counts_hold(s, *OSQP_ITERATIONS["recorded flight"])
         assert s["solvers"]["osqp"]["iterations_max"] >= 1000
         if _meets_step_targets(s):
             break
