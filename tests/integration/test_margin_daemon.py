@@ -31,6 +31,8 @@ PASSTHROUGH_PARAMS = (
     "RC_OVERRIDE_TIME=0.5",
 )
 COMPENSATION = {"compensation": {"pairing": True, "prediction": True}}
+# The compensation is on by default (issue 21): the uncompensated loop is asked for.
+NO_COMPENSATION = {"compensation": {"pairing": False, "prediction": False}}
 
 
 def margin_item(endpoint: str, config: Path) -> dict[str, str]:
@@ -47,7 +49,7 @@ def test_a_late_position_is_refused_before_it_is_flown_and_flown_with_compensati
     with sitl_process(tmp_path, params=PASSTHROUGH_PARAMS, lockstep=False,
                       extra_args=LATE) as sim:  # fmt: skip
         endpoint = f"udpout:127.0.0.1:{sim.port}"
-        bare = write_service_config(tmp_path, sim.port, name="bare.yaml")
+        bare = write_service_config(tmp_path, sim.port, NO_COMPENSATION, name="bare.yaml")
         compensated = write_service_config(tmp_path, sim.port, COMPENSATION, name="comp.yaml")
         with daemon_process(bare) as daemon:
             ground = f"udpout:127.0.0.1:{daemon.ground_port}"
