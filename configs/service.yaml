@@ -80,7 +80,7 @@ compensation:                     # position samples that describe the past (rov
 
 delays:                           # measured continuously (rov_companion/daemon/delays.py)
   timesync_period_s: 1.0          # TIMESYNC to the autopilot: transport latency of what it sends
-  servo_output_interval_s: 0.01   # SERVO_OUTPUT_RAW asked at this interval: when an override acts
+  servo_output_interval_s: 0.02   # SERVO_OUTPUT_RAW asked at this interval: when an override acts
                                   # (timed to half of it; a 115200-baud serial link may want 0.05)
   window: 15                      # each figure: the median of this many latest samples
 

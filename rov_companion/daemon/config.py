@@ -320,7 +320,7 @@ class DelaysConfig:
 
     timesync_period_s: float = 1.0
     """Time between TIMESYNC requests to the autopilot [s]."""
-    servo_output_interval_s: float = 0.01
+    servo_output_interval_s: float = 0.02
     """SERVO_OUTPUT_RAW interval asked of the autopilot: an override's pulses are timed to half
     of it (a serial link at 115200 baud may want 0.05) [s]."""
     window: int = 15

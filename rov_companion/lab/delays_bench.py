@@ -1,8 +1,9 @@
 """Benchmark: what measuring the delays (`rov_companion.daemon.delays`) adds to a control step.
 
 Per control period of 0.1 s the daemon's delay meter takes one ATTITUDE (and, once a second, a
-TIMESYNC request and its answer), one override sent, ten SERVO_OUTPUT_RAW (100 Hz), and is
-asked for the horizon twice (the reference and the prediction). This times exactly that work,
+TIMESYNC request and its answer), one override sent, ten SERVO_OUTPUT_RAW (100 Hz, twice the
+default `delays.servo_output_interval_s`), and is asked for the horizon twice (the reference
+and the prediction). This times exactly that work,
 on pymavlink messages as decoded, against an autopilot whose overrides show 50 ms later.
 Prints JSON: the per-period cost [us] (median, p99, max) over `--periods` periods.
 `python -m rov_companion.lab.delays_bench`.

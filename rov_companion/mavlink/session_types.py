@@ -82,7 +82,7 @@ class SessionConfig:
     target_system: int = 1
     target_component: int = 1
     state_interval_s: float = 0.1
-    servo_output_interval_s: float = 0.01
+    servo_output_interval_s: float = 0.02
     set_params: bool = False
     allow_reboot: bool = False
     rc_override_time_s: float | None = None

@@ -188,7 +188,7 @@ def test_locks_on_to_1_1_only() -> None:
         (mav.MAV_CMD_SET_MESSAGE_INTERVAL, 32.0, 100_000.0),
         (mav.MAV_CMD_SET_MESSAGE_INTERVAL, 65.0, 100_000.0),
         # SERVO_OUTPUT_RAW at its own interval: when an override acts.
-        (mav.MAV_CMD_SET_MESSAGE_INTERVAL, 36.0, 10_000.0),
+        (mav.MAV_CMD_SET_MESSAGE_INTERVAL, 36.0, 20_000.0),
     }
     assert all(m.target_system == 1 and m.target_component == 1 for m in out.messages)
 
