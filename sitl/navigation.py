@@ -134,6 +134,10 @@ class _Stream:
         self._due_us: int | None = None
         self._last_instant_us: int | None = None
 
+    @property
+    def due_us(self) -> int | None:
+        return self._due_us
+
     def _interval_us(self) -> int:
         t = self.timing
         scale = 1.0 + float(self._rng.uniform(-t.irregularity, t.irregularity))
@@ -206,6 +210,10 @@ class NavigationModel:
         the world was held still): the next of each stream describes a later instant."""
         for stream in self._streams:
             stream.reported_until(instant_us)
+    def next_due_us(self) -> int | None:
+        """When the next report of any stream is due (None before the first `reports`)."""
+        due = [s.due_us for s in self._streams if s.due_us is not None]
+        return min(due) if due else None
 
     def reports(self, now_us: int) -> list[NavReport]:
         """The reports due at `now_us`, position first (ArduSub's stream order)."""

@@ -83,6 +83,8 @@ class SitlServer:
         self._pacer_changed = asyncio.Event()
         self._last_step_wall_s = 0.0
         self._answers_ms: int | None = None
+        self._state_sent_ms = 0
+        self._arrival: asyncio.TimerHandle | None = None
 
     @property
     def lockstep_timeouts(self) -> int:
@@ -108,6 +110,10 @@ class SitlServer:
 
     def _send(self, messages: list[Message]) -> None:
         for msg in messages:
+            if msg.get_type() == "ATTITUDE":
+                # The newest state the client has: with transport latency, older than the
+                # autopilot's present by that latency (the lockstep's rule 4 compares with it).
+                self._state_sent_ms = int(msg.time_boot_ms)
             self._write(self._link.encode(msg))
 
     # ----------------------------------------------------------------- receiving
@@ -139,12 +145,11 @@ class SitlServer:
             if self._pacer is not None and from_gcs and msg.get_type() == "RC_CHANNELS_OVERRIDE":
                 channels = [getattr(msg, f"chan{n}_raw", 0) for n in range(1, 19)]
                 now_s = asyncio.get_running_loop().time()
-                present_ms = self._sim.autopilot.time_boot_ms(self._sim.time_us)
+                present_ms = self._state_sent_ms
                 if self._pacer.on_override(
                     now_s, drives_a_channel(channels), answers_ms, present_ms
                 ):
-                    step_s = self._clock.lockstep_step_s
-                    self._step(step_s, world=self._sim.may_resume(step_s))
+                    self._lockstep_step()
                 self._pacer_changed.set()
 
     def _on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
@@ -155,6 +160,7 @@ class SitlServer:
             while len(self._learned_peers) > _MAX_LEARNED_PEERS:
                 del self._learned_peers[next(iter(self._learned_peers))]
         self._handle(self._link.decode(data))
+        self._schedule_arrival()
 
     async def _on_tcp_client(
         self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter
@@ -225,6 +231,41 @@ class SitlServer:
         self._last_step_wall_s = asyncio.get_running_loop().time()
         self._send(self._sim.step(dt_s, world=world))
         self._follow_reboot()
+        self._schedule_arrival()
+
+    def _schedule_arrival(self) -> None:
+        """In real time, a message on its way (transport latency) that arrives before the next
+        step is sent at its arrival, on the wall clock; in lockstep the steps end at arrivals."""
+        if self._clock.lockstep or self._arrival is not None:
+            return
+        due_us = self._sim.next_arrival_us()
+        step_us = round(self._clock.realtime_step_s * 1e6)
+        if due_us is None or due_us >= self._sim.time_us + step_us:
+            return
+        loop = asyncio.get_running_loop()
+        wait_s = (due_us - self._sim.time_us) * 1e-6 / self._clock.speed
+        self._arrival = loop.call_at(self._last_step_wall_s + wait_s, self._deliver, due_us)
+
+    def _deliver(self, due_us: int) -> None:
+        self._arrival = None
+        self._send(self._sim.arrived(due_us))
+        self._schedule_arrival()
+
+    def _lockstep_step(self, idle: bool = False) -> None:
+        """One lockstep step: to the arrival of the next state (ATTITUDE) on its way when
+        transport latency puts it inside the step, so each state is awaited at the instant it
+        arrives on the simulated clock; else one `lockstep_step_s`. A step that holds the world
+        still (an idle one with `clock.lockstep_freeze_idle`, or a driven one before the held
+        world may move again, `Simulator.may_resume`) is a whole `lockstep_step_s`."""
+        step_s = self._clock.lockstep_step_s
+        held = idle and self._clock.lockstep_freeze_idle
+        if held or not self._sim.may_resume(step_s):
+            self._step(step_s, world=False)
+            return
+        arrival_us = self._sim.next_state_us(round(step_s * 1e6))
+        if arrival_us is not None:
+            step_s = (arrival_us - self._sim.time_us) * 1e-6
+        self._step(step_s)
 
     def _timed_out(self) -> None:
         """A reply not awaited to its end: said on stderr, counted in the truth log's rows."""
@@ -267,9 +308,7 @@ class SitlServer:
             kind = pacer.on_deadline(loop.time())
             if kind is StepKind.TIMEOUT:
                 self._timed_out()
-            step_s = self._clock.lockstep_step_s
-            held = kind is StepKind.IDLE and self._clock.lockstep_freeze_idle
-            self._step(step_s, world=not held and self._sim.may_resume(step_s))
+            self._lockstep_step(idle=kind is StepKind.IDLE)
 
     # ----------------------------------------------------------------- lifetime
     async def run(self, shutdown: asyncio.Event, on_ready: Callable[[str], None]) -> None:
@@ -298,6 +337,8 @@ class SitlServer:
         try:
             await shutdown.wait()
         finally:
+            if self._arrival is not None:
+                self._arrival.cancel()
             clock_task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await clock_task

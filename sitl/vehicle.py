@@ -7,6 +7,15 @@ simulated time only; the shell (`sitl.server`) hands it decoded messages and dec
 steps, and whether the world moves in a step: a lockstep idle step may hold it still
 (`clock.lockstep_freeze_idle`), with only the autopilot's clock running on. The world then
 keeps a clock of its own (the time it has moved); the navigation model runs on it.
+
+In lockstep (or with latency on) a step is cut at every instant inside it at which a streamed
+message is due, so a stream asked for faster than the steps (SERVO_OUTPUT_RAW at 100 Hz) keeps
+its rate and its stamps; in real time without latency the streams go at the steps' ends, as a
+message made inside a step would otherwise leave up to a step late.
+With `latency` on (`sitl.latency`), an RC_CHANNELS_OVERRIDE acts its actuation latency after it
+arrives and what the autopilot sends arrives its transport latency after it leaves; the step
+is then also cut where an override acts and where a navigation report is due, so the timing
+is that of the simulated clock, not of the steps. A step returns what has arrived by its end.
 """
 
 from __future__ import annotations
@@ -20,6 +29,7 @@ from pymavlink.dialects.v20.ardupilotmega import MAVLink_message as Message
 from sitl.autopilot.core import ArduSubAutopilot
 from sitl.config import SitlConfig
 from sitl.dynamics import ThrusterModel, ThrusterModelConfig, TruthPlant, TruthState
+from sitl.latency import DelayLine, LatencyConfig
 from sitl.navigation import NavigationModel, NavReport
 from sitl.sensors import NavMeasurement, Sensors
 from sitl.truthlog import TruthLogWriter, TruthRow
@@ -63,6 +73,18 @@ class Simulator:
             if config.navigation.enabled
             else None
         )
+        # Without latency both lines are of zero delay: items out as they come in.
+        latency = config.latency if config.latency.enabled else LatencyConfig()
+        self._latency_on = config.latency.enabled
+        # Real time computes a step after its end: a message made inside it would leave up to
+        # a step late, so there the streams go at the steps' ends unless latency is on.
+        self._cut_at_streams = config.clock.lockstep or config.latency.enabled
+        self._actuation: DelayLine[tuple[Message, bool]] = DelayLine(
+            latency.actuation, np.random.default_rng([config.seed, 3])
+        )
+        self._transport: DelayLine[Message] = DelayLine(
+            latency.transport, np.random.default_rng([config.seed, 4])
+        )
         self._nav = self._sensors.measure(self._plant.state())
         self.autopilot = ArduSubAutopilot(
             config.autopilot,
@@ -86,19 +108,48 @@ class Simulator:
         out = self.autopilot.start()
         out += self._update_autopilot(self._measure(state), world=True)
         self._write_log(state, self.autopilot.servo_outputs_us(self._time_us))
-        return out
+        return self._sent(out)
+
+    def _sent(self, messages: list[Message]) -> list[Message]:
+        """What has arrived by now of what the autopilot sent (all of it without latency)."""
+        self._transport_all(messages)
+        return self._transport.pop_due(self._time_us)
+
+    def _transport_all(self, messages: list[Message]) -> None:
+        for msg in messages:
+            self._transport.push(self._time_us, msg)
+
+    def next_arrival_us(self) -> int | None:
+        """When the next message on its way arrives (None: none on its way)."""
+        return self._transport.next_due_us()
+
+    def arrived(self, until_us: int) -> list[Message]:
+        """The messages on their way that have arrived by `until_us` (real time between
+        steps, `sitl.server`)."""
+        return self._transport.pop_due(until_us)
+
+    def next_state_us(self, within_us: int) -> int | None:
+        """When the next ATTITUDE on its way arrives, if within `within_us` from now (the
+        lockstep's next state, `sitl.server`); None: none on its way that soon."""
+        for due, msg in self._transport.due_items():
+            if msg.get_type() == "ATTITUDE" and self._time_us < due <= self._time_us + within_us:
+                return due
+        return None
 
     def _measure(self, state: TruthState) -> NavMeasurement:
         self._nav = self._sensors.measure(state)
         return self._nav
 
-    def _update_autopilot(self, nav: NavMeasurement, world: bool) -> list[Message]:
-        """The autopilot at the present step; with the navigation model only while the world
-        moves (`_held_reports` while it is held still)."""
+    def _update_autopilot(
+        self, nav: NavMeasurement, world: bool, step_end: bool = True
+    ) -> list[Message]:
+        """The autopilot at the present instant; with the navigation model only while the world
+        moves (`_held_reports` at a step's end while it is held still)."""
         if self._navigation is None:
             return self.autopilot.update(self._time_us, nav)
         if not world:
-            return self.autopilot.update(self._time_us, nav, self._held_reports(nav))
+            reports = self._held_reports(nav) if step_end else []
+            return self.autopilot.update(self._time_us, nav, reports)
         # The navigation model runs on the world's time; its reports go out on the autopilot's.
         self._navigation.record(self._world_us, nav)
         offset_us = self._time_us - self._world_us
@@ -109,9 +160,19 @@ class Simulator:
         return self.autopilot.update(self._time_us, nav, reports)
 
     def receive(self, msg: Message, mavlink2: bool, now_us: int | None = None) -> list[Message]:
-        """Hand one decoded message to the autopilot at `now_us` (default: the present step)."""
+        """Hand one decoded message to the autopilot at `now_us` (default: the present step);
+        an override waits its actuation latency (module docstring)."""
         t = self._time_us if now_us is None else max(self._time_us, now_us)
-        return self.autopilot.receive(msg, t, mavlink2)
+        replies = []
+        if msg.get_type() == "RC_CHANNELS_OVERRIDE":
+            self._actuation.push(t, (msg, mavlink2))
+            for due_msg, due_mavlink2 in self._actuation.pop_due(t):
+                replies += self.autopilot.receive(due_msg, t, due_mavlink2)
+        else:
+            replies = self.autopilot.receive(msg, t, mavlink2)
+        for reply in replies:
+            self._transport.push(t, reply)
+        return self._transport.pop_due(t)
 
     def thrust_from_outputs(self, outputs_us: tuple[int, ...]) -> NDArray[np.float64]:
         """Force of each of the paper's thrusters [N] for the servo pulses [us]; 0 us -> 0 N."""
@@ -136,12 +197,14 @@ class Simulator:
         present. Regular and phase-locked, so what the daemon has seen of them when the world
         moves again is the same however long it was held (`may_resume`)."""
         out = [NavReport("attitude", self._time_us, nav)]
-        if self._held_phase_us(self._step_us) == 0:
+        if self._held_phase_us(self._step_us) < self._step_us:
             out.insert(0, NavReport("position", self._time_us, nav))
         return out
 
     def _held_phase_us(self, step_us: int) -> int:
-        """Time since the last held position's instant [us] on the autopilot's clock."""
+        """Time since the last held position's instant [us] on the autopilot's clock (below a
+        step: the step's end is that instant's, or the first after it when transport latency
+        has moved the steps off the grid of whole steps)."""
         boot_us = self.autopilot.time_boot_ms(self._time_us) * 1000
         return boot_us % self._held_period_us(step_us)
 
@@ -150,10 +213,15 @@ class Simulator:
         the phase of the held positions (a step after one), else always. A driven step that
         may not is taken held (the daemon's first answers, neutral while it arms)."""
         step_us = round(dt_s * 1e6)
-        return not self._held or self._held_phase_us(step_us) == 0
+        return not self._held or self._held_phase_us(step_us) < step_us
 
     def step(self, dt_s: float, world: bool = True) -> list[Message]:
-        """Advance by `dt_s` with the outputs held as they are now; returns the telemetry due.
+        """Advance by `dt_s`; returns what has arrived by its end (module docstring).
+
+        The step is cut at every instant inside it at which a streamed message is due (in
+        lockstep or with latency on: a message asked for at a higher rate than the steps comes
+        at its rate, stamped with its instant) and, with latency on, at every override acting
+        and navigation report due; between two cuts the outputs are held.
 
         `world` False holds the world still over the step (vehicle, current, sensor noise and
         the navigation model: a lockstep idle step, `clock.lockstep_freeze_idle`); only the
@@ -161,26 +229,50 @@ class Simulator:
         autopilot's streams from its start (the heartbeat a second later), so what follows
         does not depend on how long it was held, nor on the phase the streams had.
         """
+        for msg, mavlink2 in self._actuation.pop_due(self._time_us):
+            self._transport_all(self.autopilot.receive(msg, self._time_us, mavlink2))
         outputs = self.autopilot.servo_outputs_us(self._time_us)
-        step_us = self._step_us = round(dt_s * 1e6)
-        resumed = False
-        if world:
-            state = self._plant.step(self.thrust_from_outputs(outputs), dt_s)
-            self._world_us += step_us
-            resumed, self._held = self._held, False
-        else:
-            state = self._plant.state()
-            self._held = True
-        if resumed:
+        self._step_us = round(dt_s * 1e6)
+        end_us = self._time_us + self._step_us
+        if world and self._held:
+            self._held = False
             self.autopilot.restart_streams(self._time_us)
             if self._navigation is not None:
                 # The held world was reported at the present: no report after describes the
                 # world before it moved again.
-                self._navigation.reported_until(self._world_us - step_us)
-        self._time_us += step_us
-        out = self._update_autopilot(self._measure(state) if world else self._nav, world)
+                self._navigation.reported_until(self._world_us)
+        elif not world:
+            self._held = True
+        state = self._plant.state()
+        while self._time_us < end_us:
+            t = self._next_event_us(end_us, world)
+            if world:
+                held = self.autopilot.servo_outputs_us(self._time_us)
+                dt_us = t - self._time_us
+                state = self._plant.step(self.thrust_from_outputs(held), dt_us * 1e-6)
+                self._world_us += dt_us
+            self._time_us = t
+            for msg, mavlink2 in self._actuation.pop_due(t):
+                self._transport_all(self.autopilot.receive(msg, t, mavlink2))
+            nav = self._measure(state) if world else self._nav
+            self._transport_all(self._update_autopilot(nav, world, step_end=t == end_us))
         self._write_log(state, outputs)
-        return out
+        return self._transport.pop_due(self._time_us)
+
+    def _next_event_us(self, end_us: int, world: bool = True) -> int:
+        """The first instant after now and at most `end_us` at which something happens."""
+        now = self._time_us
+        nav = self._navigation is not None
+        candidates: list[int | None] = [end_us]
+        if self._cut_at_streams:
+            candidates.append(self.autopilot.next_due_us(now, nav))
+        if self._latency_on:
+            candidates.append(self._actuation.next_due_us())
+            due_us = self._navigation.next_due_us() if self._navigation is not None else None
+            if world and due_us is not None:
+                # The navigation model runs on the world's time (`_update_autopilot`).
+                candidates.append(due_us + self._time_us - self._world_us)
+        return min(c for c in candidates if c is not None and now < c <= end_us)
 
     def _write_log(self, state: TruthState, outputs_us: tuple[int, ...]) -> None:
         if self._log is None:

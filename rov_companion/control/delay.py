@@ -50,23 +50,26 @@ class CompensationParams:
     """Which parts of the delay compensation are on, and the actuation latency.
 
     `actuation_latency_s`: from the override being sent to the thrust it asks for [s]; the state
-    is predicted to now plus it. `history_s`: how far back the input history reaches.
+    is predicted to now plus it; None: measured (the daemon sets it,
+    `DelayCompensator.set_actuation_latency_ms`). `history_s`: how far back the input history
+    reaches.
     """
 
-    pairing: bool = False
+    pairing: bool = True
     """Run the observer on each position sample's own instant, with the forces in force then (for a
     late position source)."""
-    prediction: bool = False
-    """Predict the state from the newest sample to now plus actuation_latency_s (eq. 6); off for
-    `mpc` and `pid`."""
-    actuation_latency_s: float = 0.0
-    """From an override being sent to the thrust it asks for [s]."""
+    prediction: bool = True
+    """Predict the state from the newest sample to now plus the actuation latency (eq. 6)."""
+    actuation_latency_s: float | None = None
+    """From an override being sent to its pulses being output [s], overriding the daemon's
+    measurement (SERVO_OUTPUT_RAW); null: the measurement."""
     history_s: float = 3.0
     """How far back the history of the forces sent reaches [s]."""
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.actuation_latency_s) and 0.0 <= self.actuation_latency_s <= 1.0):
-            raise ValueError("actuation_latency_s: must be in [0, 1] s")
+        latency = self.actuation_latency_s
+        if latency is not None and not (math.isfinite(latency) and 0.0 <= latency <= 1.0):
+            raise ValueError("actuation_latency_s: must be in [0, 1] s or null")
         if not (math.isfinite(self.history_s) and 0.5 <= self.history_s <= 60.0):
             raise ValueError("history_s: must be in [0.5, 60] s")
 
@@ -76,7 +79,7 @@ class CompensationParams:
 
     @property
     def actuation_latency_ms(self) -> int:
-        return round(self.actuation_latency_s * 1000.0)
+        return round((self.actuation_latency_s or 0.0) * 1000.0)
 
 
 Vec3 = tuple[float, float, float]
@@ -305,7 +308,7 @@ class DelayCompensator:
         self._observer = StaObserver(observer) if observer is not None and params.pairing else None
         self._inputs = InputHistory(round(params.history_s * 1000.0))
         self._latency_ms = params.actuation_latency_ms
-        self._latency_s = params.actuation_latency_s
+        self._latency_s = self._latency_ms * 1e-3
         self.reset()
 
     @property

@@ -45,14 +45,17 @@ def _margin(config: ServiceConfig, observer: bool, compensated: bool,
             position_age_s: float) -> MarginResult:  # fmt: skip
     cp = config.vehicle.controller
     m = config.margin
+    # compensation.actuation_latency_s null: the daemon measures it (`daemon.delays`); the
+    # margin, computed from the configuration, takes 0 for it then.
+    fixed = config.compensation.actuation_latency_s or 0.0
     actuation = m.actuation_delay_s
     if actuation is None:
-        actuation = config.compensation.actuation_latency_s
+        actuation = fixed
     delays = LoopDelays(
         measurement_s=(position_age_s, position_age_s, 0.0),
         actuation_s=actuation,
         thruster_lag_s=m.thruster_lag_s,
-        compensated_s=config.compensation.actuation_latency_s if compensated else None,
+        compensated_s=fixed if compensated else None,
     )
     estimator: EstimatorParams = config.estimator
     return loop_margin(HorizontalModel(cp.rigid_body, cp.geometry), cp.mpc, estimator, delays,

@@ -20,6 +20,7 @@ from rov_companion.control.guard import LoopGuard
 from rov_companion.control.model import HorizontalModel
 from rov_companion.daemon import identify_mode
 from rov_companion.daemon.config import ServiceConfig
+from rov_companion.daemon.delays import DelayMeter
 from rov_companion.daemon.margin_watch import MarginWatch
 from rov_companion.daemon.outputs import (
     CoreOutput,
@@ -41,6 +42,9 @@ from rov_companion.trajectory.base import ReferencePoint, Trajectory
 POSITION_AGES = 20
 # At most one STATUSTEXT about refused frames per this many seconds: a flood costs one text.
 REFUSAL_REPORT_S = 5.0
+# The longest delay the compensation predicts over [ms] (`set_actuation_latency_ms` takes
+# 0-1000): the eq. 6 model over longer is not a prediction the loop can stand on.
+MAX_HORIZON_MS = 1000
 
 # Sends what the vehicle session produced and acts on its events (`ServiceCore`).
 ApplySession = Callable[[SessionOutput, CoreOutput], None]
@@ -74,6 +78,7 @@ def _session_config(c: ServiceConfig) -> SessionConfig:
         target_system=c.autopilot.system_id,
         target_component=c.autopilot.component_id,
         state_interval_s=c.loop.period_s,
+        servo_output_interval_s=c.delays.servo_output_interval_s,
         set_params=c.setup.set_params,
         allow_reboot=c.setup.allow_reboot,
         rc_override_time_s=c.setup.rc_override_time_s,
@@ -124,6 +129,13 @@ class CoreState:
         self.margin = MarginWatch(c)
         self.position_ages_s: deque[float] = deque(maxlen=POSITION_AGES)
         self.session = VehicleSession(_session_config(c))
+        self.delays = DelayMeter(
+            tuple(Passthrough(o.servo_output, o.rc_channel) for o in c.vehicle.thrusters.outputs),
+            c.delays.timesync_period_s,
+            c.delays.window,
+            # Three SERVO_OUTPUT_RAW intervals: one lost message still times an override.
+            max_bracket_ms=3000.0 * c.delays.servo_output_interval_s,
+        )
         self.now_s = 0.0
         self.trajectory: Trajectory | None = trajectory
         self.mode = Mode.IDLE
@@ -224,3 +236,14 @@ class CoreState:
     def send_override(self, out: CoreOutput, pwm: Mapping[int, int]) -> None:
         target_system, target_component = self.target
         out.sends.append(Send(override_message(target_system, target_component, pwm), "autopilot"))
+        self.delays.on_override(pwm, self.now_s)
+
+    def latency_ms(self) -> int:
+        """How far ahead of the newest stamp a force sent now acts [ms]: the transport latency
+        measured plus the actuation latency (`compensation.actuation_latency_s`, or measured),
+        within [0, MAX_HORIZON_MS]."""
+        d = self.delays
+        fixed_s = self.config.compensation.actuation_latency_s
+        actuation_ms = fixed_s * 1000.0 if fixed_s is not None else d.actuation_ms or 0.0
+        total_ms = round((d.transport_ms or 0.0) + actuation_ms)
+        return max(0, min(MAX_HORIZON_MS, total_ms))

@@ -20,7 +20,7 @@ from rov_companion.control.estimator import (
 from rov_companion.control.observer import StaObserver
 from rov_companion.control.thrusters import forces_to_pwm
 from rov_companion.daemon.cadence import PositionCadence
-from rov_companion.daemon.outputs import CoreOutput, StepRecord, neutral_pwm
+from rov_companion.daemon.outputs import CoreOutput, Send, StepRecord, neutral_pwm
 from rov_companion.daemon.safety import Safety
 from rov_companion.daemon.state import ApplySession, CoreState
 from rov_companion.ground.protocol import Mode
@@ -48,6 +48,7 @@ class ControlLoop:
         s = self.s
         s.estimator.reset()
         s.compensator.reset()
+        s.delays.reset()
         self._cadence.reset()
         self._last_pos_ms = self._last_att_ms = self._next_tick_ms = None
 
@@ -63,6 +64,7 @@ class ControlLoop:
             self._on_rejected(result.reason, "LOCAL_POSITION_NED", now_s, out)
             return
         s.compensator.observe(sample)
+        s.delays.on_position(sample.time_boot_ms)
         self._last_pos_ms = sample.time_boot_ms
         if self._last_att_ms is not None:
             # The position's age on arrival: the vehicle's present is the newest attitude's
@@ -98,6 +100,9 @@ class ControlLoop:
             return
         s.compensator.observe(sample)
         self._last_att_ms = sample.time_boot_ms
+        # The TIMESYNC goes before this call's override: in lockstep the override takes the step.
+        sync = s.delays.on_attitude(sample.time_boot_ms, now_s, round(now_s * 1e9))
+        out.sends.extend(Send(m, "autopilot") for m in sync)
         self._last_att_rx_s = now_s
         if s.start_deadline_s is not None and not s.active:
             self._maybe_step(rx_ns, out)
@@ -193,7 +198,10 @@ class ControlLoop:
             s.t0_ms = t_ms
         s.traj_time_s = s.traj_offset_s + (t_ms - s.t0_ms) * 1e-3
         if s.traj_time_s < traj.duration_s:
-            return traj.sample(s.traj_time_s)
+            # The predicted state (`_state_for_control`) describes the instant the override
+            # acts, `horizon` ahead: the reference is the trajectory's at that instant.
+            ahead_s = s.latency_ms() * 1e-3 if s.config.compensation.prediction else 0.0
+            return traj.sample(min(s.traj_time_s + ahead_s, traj.duration_s))
         end = traj.sample(traj.duration_s)
         if s.config.tracking.on_end == "neutral":
             self.safety.begin_stop(out, f"{traj.name} ended", s.now_s, fault=False)
@@ -207,6 +215,7 @@ class ControlLoop:
         """The controller's state at `t_ms`: the estimate, or its delay-compensated form."""
         observer = getattr(self.s.controller, "observer", None)
         own = observer.d_hat if isinstance(observer, StaObserver) else np.zeros(3)
+        self.s.compensator.set_actuation_latency_ms(self.s.latency_ms())
         cs = self.s.compensator.state(t_ms, est.eta, est.eta_dot, own)
         return VehicleState(time_s=t_ms * 1e-3, eta=cs.eta, eta_dot=cs.eta_dot, d_hat=cs.d_hat)
 
@@ -260,6 +269,9 @@ class ControlLoop:
             step=step,
             pwm_us=tuple(pwm[ch] for ch in s.channels),
             rx_ns=rx_ns,
+            transport_ms=_or_minus_one(s.delays.transport_ms),
+            actuation_ms=_or_minus_one(s.delays.actuation_ms),
+            horizon_ms=s.latency_ms(),
         )
         out.step = record
         s.last_step = record
@@ -312,3 +324,7 @@ class ControlLoop:
         record = StepRecord(t_ms, run.time_s, s.mode.name.lower(), at_rest(run.start_pose),
                             est, step, tuple(pwm[ch] for ch in s.channels), rx_ns)  # fmt: skip
         out.step = s.last_step = record
+
+
+def _or_minus_one(value: float | None) -> float:
+    return -1.0 if value is None else value

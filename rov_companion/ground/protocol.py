@@ -65,7 +65,12 @@ TELEMETRY_NAMES = (
     "solve_ms",  # QP solve time of the last step [ms]
     "fails",  # consecutive solver fallbacks
     "fallbacks",  # solver fallbacks since start
-    "state_age",  # age of the position sample at the last step [ms]
+    "state_age",  # age of the position sample at the last step (transport included) [ms]
+    "pos_rate",  # position samples per second over the last steps [Hz]
+    "transport",  # transport latency of what the autopilot sends, measured (TIMESYNC) [ms]
+    "rtt",  # TIMESYNC round trip on the daemon's clock [ms]
+    "actuation",  # override sent -> its pulses output, measured (SERVO_OUTPUT_RAW) [ms]
+    "horizon",  # how far ahead the compensation predicts: transport + actuation [ms]
     "margin_ms",  # delay the loop still takes before it goes unstable [ms] (-1: not computed)
     "loop_dly",  # total loop delay the margin was computed for [ms] (-1: not computed)
     "hb_age",  # seconds since the autopilot's last heartbeat

@@ -17,6 +17,8 @@ from tests.unit.test_service_core import (
 
 LATE_MS = 150
 BOTH = {"pairing": True, "prediction": True}
+# The compensation is on by default (issue 21): the uncompensated loop is asked for.
+NONE = {"pairing": False, "prediction": False}
 
 
 def late_loop(late_ms: int = LATE_MS, **sections: object) -> Loop:
@@ -29,7 +31,7 @@ def late_loop(late_ms: int = LATE_MS, **sections: object) -> Loop:
 
 
 def test_a_late_position_without_compensation_is_refused_with_the_remedy() -> None:
-    loop = late_loop()
+    loop = late_loop(compensation=NONE)
     result, texts = loop.command(CMD_START)
     assert result == mav.MAV_RESULT_DENIED
     assert len(texts) == 1 and "outside the delay margin: unstable now" in texts[0], texts
@@ -47,7 +49,7 @@ def test_the_compensation_brings_the_same_loop_inside_its_margin() -> None:
 
 
 def test_warn_flies_and_says_why() -> None:
-    loop = late_loop(margin={"on_outside": "warn"})
+    loop = late_loop(margin={"on_outside": "warn"}, compensation=NONE)
     mark = len(loop.to_ground)
     assert loop.command(CMD_START)[0] == mav.MAV_RESULT_ACCEPTED
     said = status_texts([m for _, m in loop.to_ground[mark:]])
@@ -73,7 +75,7 @@ def test_status_and_telemetry_show_the_margin() -> None:
 def test_a_delay_that_grows_while_tracking_stops_the_loop_with_the_reason() -> None:
     """On time at the start (inside the margin), then the positions fall 150 ms behind: within
     the median's window and a watch period the daemon stops with the reason, neutral."""
-    config = service_config()
+    config = service_config(compensation=NONE)
     loop = Loop(config, initial_trajectory(config))
     loop.ready()
     assert loop.command(CMD_START)[0] == mav.MAV_RESULT_ACCEPTED
@@ -90,7 +92,7 @@ def test_a_delay_that_grows_while_tracking_stops_the_loop_with_the_reason() -> N
 
 
 def test_a_delay_that_grows_while_tracking_is_told_with_warn() -> None:
-    config = service_config(margin={"on_outside": "warn"})
+    config = service_config(margin={"on_outside": "warn"}, compensation=NONE)
     loop = Loop(config, initial_trajectory(config))
     loop.ready()
     loop.command(CMD_START)
