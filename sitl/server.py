@@ -254,18 +254,15 @@ class SitlServer:
     def _lockstep_step(self, idle: bool = False) -> None:
         """One lockstep step: to the arrival of the next state (ATTITUDE) on its way when
         transport latency puts it inside the step, so each state is awaited at the instant it
-        arrives on the simulated clock; else one `lockstep_step_s`. A step that holds the world
-        still (an idle one with `clock.lockstep_freeze_idle`, or a driven one before the held
-        world may move again, `Simulator.may_resume`) is a whole `lockstep_step_s`."""
+        arrives on the simulated clock; else one `lockstep_step_s`. The world is held still
+        over an idle step with `clock.lockstep_freeze_idle`, and over a driven one before the
+        held world may move again (`Simulator.may_resume`)."""
         step_s = self._clock.lockstep_step_s
-        held = idle and self._clock.lockstep_freeze_idle
-        if held or not self._sim.may_resume(step_s):
-            self._step(step_s, world=False)
-            return
         arrival_us = self._sim.next_state_us(round(step_s * 1e6))
         if arrival_us is not None:
             step_s = (arrival_us - self._sim.time_us) * 1e-6
-        self._step(step_s)
+        held = idle and self._clock.lockstep_freeze_idle
+        self._step(step_s, world=not held and self._sim.may_resume(step_s))
 
     def _timed_out(self) -> None:
         """A reply not awaited to its end: said on stderr, counted in the truth log's rows."""
