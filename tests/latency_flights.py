@@ -154,17 +154,34 @@ HEADER = (
 )
 
 
+PAGE = REPO / "docs" / "results" / "navigation.md"
+BEGIN, END = "<!-- latency-flights begin -->", "<!-- latency-flights end -->"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="out/latency_flights")
     parser.add_argument("--only", type=int, nargs="*", help="indices of CASES to fly")
+    parser.add_argument("--write", action="store_true", help=f"write the table into {PAGE}")
     args = parser.parse_args(argv)
+    lines = list(HEADER)
     print(*HEADER, sep="\n", flush=True)
     for i, case in enumerate(CASES):
         if args.only and i not in args.only:
             continue
-        print(row(fly(case, Path(args.out) / f"case{i}")), flush=True)
+        lines.append(row(fly(case, Path(args.out) / f"case{i}")))
+        print(lines[-1], flush=True)
+    if args.write:
+        PAGE.write_text(replace_section(PAGE.read_text(), "\n".join(lines)))
     return 0
+
+
+def replace_section(text: str, table: str) -> str:
+    """`text` with the table between the ``latency-flights`` markers replaced."""
+    head, sep, rest = text.partition(BEGIN)
+    if not sep or END not in rest:
+        raise ValueError(f"{PAGE} has no {BEGIN} ... {END} section")
+    return f"{head}{BEGIN}\n{table}\n{END}{rest.split(END, 1)[1]}"
 
 
 if __name__ == "__main__":

@@ -52,6 +52,8 @@ GENERATED: dict[str, str] = {
     "fault-table": "python -m tests.fault_table (tests/unit/test_fault_table.py)",
     "navigation-flights": "python -m tests.navigation_flights --write "
     "(its figures held by tests/integration/test_navigation_flights.py)",
+    "latency-flights": "python -m tests.latency_flights --write (its figures held by"
+    " tests/integration/test_latency_flights.py)",
     "identify-worlds": "python -m tests.identify_worlds --write (a run of sim --identify per"
     " foreign world; on docs/results/identification.md)",
     "commission-worlds": "python -m tests.commission_worlds --write (a run of sim --commission"

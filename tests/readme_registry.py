@@ -1316,7 +1316,7 @@ FIGURES: tuple[Figure, ...] = (
     name("and come at {2}-{15} Hz; the daemon", "the sensors' published rates"),
     name("the STA observer (eq. {7}-{9}) runs on", EQ),
     name("each update integrating eq. {7} with the forces", EQ),
-    name("`compensation.actuation_latency_s` with eq. {6} under", EQ),
+    name("in place of the measured actuation) with eq. {6} under", EQ),
     held("On time at {10} Hz they change nothing", NAV_SWEEP, (CELL,)),
     held(
         "in the fault flight with {50} ms (+-{20} ms) of UDP delay each way",
