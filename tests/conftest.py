@@ -6,9 +6,9 @@ times, the loop's period, an upload's duration, stream rates, a fit of a flight 
 machine's load changes) are one group: they run one at a time, on one worker, while the
 other worker takes the rest, one module at a time (so a module's fixtures are built once):
 the unit tests, CPU-bound flights in process, and the integration tests that bound no time
-of their own. Without xdist the markers do nothing. `python tests/conftest.py` prints the
-paths of the timed modules shown to hold beside CPU-bound processes (`UNDER_LOAD`); .ci/run
-runs them once more beside `stress-ng --cpu 2`.
+of their own. Without xdist the markers do nothing. `UNDER_LOAD` names the timed modules shown
+to hold beside CPU-bound processes; `python tests/conftest.py` prints the paths of those that
+.ci/run runs once more beside `stress-ng --cpu 2` (`CI_UNDER_LOAD`, what fits its time limit).
 """
 
 from __future__ import annotations
@@ -70,11 +70,30 @@ UNDER_LOAD = frozenset(
     }
 )
 assert UNDER_LOAD <= TIMED
+# What .ci/run reruns beside stress-ng --cpu 2 after the suite, within CI's time limit (about
+# 5 min at that load): the lockstep flight beside its own burners, the power-on set-up, and the
+# timed modules of the SITL's protocol, the relay, the upload, the benchmark and the web page.
+# The other UNDER_LOAD modules (test_faults about 4 min, test_navigation_flights about 2 min,
+# test_service_safety about 5 min beside stress-ng) passed there too but do not fit beside the
+# suite in CI's 25 minutes.
+CI_UNDER_LOAD = frozenset(
+    {
+        "test_benchmarks",
+        "test_lockstep_load",
+        "test_power_on",
+        "test_relay",
+        "test_sitl_mavproxy",
+        "test_sitl_protocol",
+        "test_upload",
+        "test_web",
+    }
+)
+assert CI_UNDER_LOAD <= UNDER_LOAD
 
 
-def under_load_paths() -> list[str]:
-    """The `UNDER_LOAD` modules, as paths from the repository's root."""
-    return [f"tests/integration/{name}.py" for name in sorted(UNDER_LOAD)]
+def under_load_paths(names: frozenset[str] = CI_UNDER_LOAD) -> list[str]:
+    """The modules `names` (by default what CI reruns under load), as paths from the root."""
+    return [f"tests/integration/{name}.py" for name in sorted(names)]
 
 
 if __name__ == "__main__":

@@ -1345,14 +1345,9 @@ FIGURES: tuple[Figure, ...] = (
         "the 5 Hz flights",
     ),
     held(
-        "the `dvl` flights skip one tick in {1199} (printed by the test, which holds at least"
-        " {99} % of the ticks on time):",
+        "the `dvl` test holds at least {99} % of the ticks on time:",
         NAV_FLIGHTS + "test_dvl_preset_steps_every_100_ms",
-        (
-            "printed by the test (its count of steps off 100 ms), not held: the test's bound is"
-            " the one after it",
-            Band(">= 99", "np.mean(periods_ms == 100.0)", PERCENT),
-        ),
+        (Band(">= 99", "np.mean(periods_ms == 100.0)", PERCENT),),
     ),
     # Safety model
     held(
