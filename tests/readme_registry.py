@@ -570,12 +570,14 @@ FIGURES: tuple[Figure, ...] = (
         (Band("<= 2", "r['compensated']['iterations_p50']"),),
     ),
     held(
-        "average {0.75}), DAQP's whole step took {0.265} / {0.414} ms p50 / p99 on the paper's"
-        " model, {0.279} / {0.527} ms on the BlueROV2 model and {0.234} / {0.327} ms on the"
-        " recorded flight (OSQP: {0.440} / {0.718}, {0.506} / {0.875} and {0.439} / {1.574} ms),"
-        " and the compensated step {0.413} / {0.527} ms",
+        "average {1.14}), DAQP's whole step took {0.152} / {0.215} ms p50 / p99 on the paper's"
+        " model, {0.149} / {0.204} ms on the BlueROV2 model, {0.134} / {0.195} ms on the"
+        " recorded flight and {0.133} / {0.180} ms on the foreign-world flight (OSQP: {0.264} /"
+        " {0.381}, {0.268} / {0.549}, {0.274} / {1.134} and {0.249} / {1.733} ms), and the"
+        " compensated step {0.190} / {0.261} ms against the plain {0.157} / {0.220} ms timed in"
+        " the same loop",
         BENCH,
-        ("printed by the command, not held",) * 15,
+        ("printed by the command, not held",) * 21,
     ),
     held(
         "In the run above: {0.446} / {0.752} ms p50 / p99 against the plain {0.271} ms (printed).",
