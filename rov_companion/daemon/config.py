@@ -208,7 +208,8 @@ class LoopConfig:
     """SCHED_FIFO priority (1-99) the control loop asks for; null: the default scheduler."""
     lockstep_echo: bool = False
     """Before each step's override, name the state it answers (a NAMED_VALUE_INT "LOCKSTEP" with
-    its time_boot_ms) for a lockstep simulator (`sitl`); off on a vehicle."""
+    its time_boot_ms) for a lockstep simulator (`sitl`), whose clock stands still while the daemon
+    computes: the delay meter then counts no local time as the autopilot's; off on a vehicle."""
 
 
 @dataclass(frozen=True)

@@ -78,8 +78,13 @@ class DelayMeter:
         timesync_period_s: float = 1.0,
         window: int = 15,
         max_bracket_ms: float = 30.0,
+        local_clock_is_vehicle_time: bool = True,
     ) -> None:
+        """`local_clock_is_vehicle_time` False: the autopilot's clock stands still while the
+        daemon computes (a lockstep simulator, `loop.lockstep_echo`), so the local time since
+        the newest stamp arrived is not time on the autopilot's clock (`present_ms`)."""
         self._outputs = tuple(outputs)
+        self._local_elapses = local_clock_is_vehicle_time
         self._max_bracket_us = max_bracket_ms * 1000.0
         self._period_s = timesync_period_s
         self._transport: deque[float] = deque(maxlen=window)
@@ -142,7 +147,8 @@ class DelayMeter:
         transport latency measured (0 before any)."""
         if self._stamp_ms is None:
             return None
-        return self._stamp_ms + (now_s - self._stamp_rx_s) * 1000.0 + (self.transport_ms or 0.0)
+        elapsed_ms = (now_s - self._stamp_rx_s) * 1000.0 if self._local_elapses else 0.0
+        return self._stamp_ms + elapsed_ms + (self.transport_ms or 0.0)
 
     # ----------------------------------------------------------------- inbound
     def on_attitude(self, time_boot_ms: int, now_s: float, now_ns: int) -> list[MavMessage]:

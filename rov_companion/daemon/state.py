@@ -135,6 +135,7 @@ class CoreState:
             c.delays.window,
             # Three SERVO_OUTPUT_RAW intervals: one lost message still times an override.
             max_bracket_ms=3000.0 * c.delays.servo_output_interval_s,
+            local_clock_is_vehicle_time=not c.loop.lockstep_echo,
         )
         self.now_s = 0.0
         self.trajectory: Trajectory | None = trajectory

@@ -125,3 +125,17 @@ def test_answers_that_are_not_delays_are_not_samples() -> None:
     (request,) = meter.on_attitude(10_100, 0.1, 2)
     meter.on_timesync(mav.MAVLink_timesync_message(10_102 * 10**6, request.ts1), 0.11)
     assert meter.transport_ms == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize("local_clock_is_vehicle_time", [True, False])
+def test_the_present_counts_local_time_only_when_the_vehicle_clock_runs_meanwhile(
+    local_clock_is_vehicle_time: bool,
+) -> None:
+    # An ATTITUDE stamped 1000 ms arrived at t = 10 s; 25 ms later the present is 1025 ms on a
+    # vehicle, and still 1000 ms against a lockstep simulator, whose clock waits for the daemon.
+    meter = DelayMeter(
+        (Passthrough(1, 9),), local_clock_is_vehicle_time=local_clock_is_vehicle_time
+    )
+    meter.on_attitude(1000, 10.0, 10_000_000_000)
+    present_ms = meter.present_ms(10.025)
+    assert present_ms == pytest.approx(1025.0 if local_clock_is_vehicle_time else 1000.0, abs=1e-9)
