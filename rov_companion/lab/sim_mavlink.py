@@ -61,6 +61,8 @@ SETUP_SPEED = 10.0
 FLIGHT_EKF_DELAY_S = 2.0
 SETTLE_S = 16.0
 TRACKING_MODE = "tracking"
+# The daemon's safety.arm_timeout_s in a flight (5 s shipped; see `fly`).
+ARM_TIMEOUT_S = 30.0
 # The SITL's latency flags. A held world (`clock.lockstep_freeze_idle`) is not combined with
 # them: its reports go out at the steps' ends, and transport latency moves the arrivals the
 # lockstep's steps are cut at off that grid, so every other held step brings no state to answer.
@@ -385,13 +387,18 @@ def fly(
     config = write_service_config(
         work_dir,
         port,
-        {
-            "setup": {"set_params": True, "allow_reboot": True, "rc_override_time_s": 0.5,
-                      "retry_s": 0.5},
-            "loop": {"controller": controller, "lockstep_echo": True},
-            "tracking": {"trajectory": None, "autostart": False, "on_end": "neutral"},
-            **(service_overrides or {}),
-        },
+        merge(
+            {
+                "setup": {"set_params": True, "allow_reboot": True, "rc_override_time_s": 0.5,
+                          "retry_s": 0.5},
+                "loop": {"controller": controller, "lockstep_echo": True},
+                "tracking": {"trajectory": None, "autostart": False, "on_end": "neutral"},
+                # The arming waits on the wall clock for the autopilot's armed heartbeat, which
+                # a lockstep SITL on a loaded machine sends more slowly than real time.
+                "safety": {"arm_timeout_s": ARM_TIMEOUT_S},
+            },
+            service_overrides or {},
+        ),
         vehicle_file=vehicle_file,
     )  # fmt: skip
     with (
