@@ -71,11 +71,11 @@ UNDER_LOAD = frozenset(
 )
 assert UNDER_LOAD <= TIMED
 # What .ci/run reruns beside stress-ng --cpu 2 after the suite, within CI's time limit (about
-# 5 min at that load): the lockstep flight beside its own burners, the power-on set-up, and the
-# timed modules of the SITL's protocol, the relay, the upload, the benchmark and the web page.
-# The other UNDER_LOAD modules (test_faults about 4 min, test_navigation_flights about 2 min,
-# test_service_safety about 5 min beside stress-ng) passed there too but do not fit beside the
-# suite in CI's 25 minutes.
+# 3 min at that load): the lockstep flight beside its own burners, the power-on set-up, and the
+# timed modules of the relay, the upload, the benchmark and MAVProxy. The other UNDER_LOAD
+# modules (test_faults about 4 min, test_navigation_flights about 2 min, test_service_safety
+# about 5 min, test_web and test_sitl_protocol about 1 min each beside stress-ng) passed there
+# too but do not fit beside the suite in CI's 25 minutes.
 CI_UNDER_LOAD = frozenset(
     {
         "test_benchmarks",
@@ -83,9 +83,7 @@ CI_UNDER_LOAD = frozenset(
         "test_power_on",
         "test_relay",
         "test_sitl_mavproxy",
-        "test_sitl_protocol",
         "test_upload",
-        "test_web",
     }
 )
 assert CI_UNDER_LOAD <= UNDER_LOAD
