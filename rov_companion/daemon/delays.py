@@ -82,7 +82,8 @@ class DelayMeter:
     ) -> None:
         """`local_clock_is_vehicle_time` False: the autopilot's clock stands still while the
         daemon computes (a lockstep simulator, `loop.lockstep_echo`), so the local time since
-        the newest stamp arrived is not time on the autopilot's clock (`present_ms`)."""
+        the newest stamp arrived is not time on the autopilot's clock (`present_ms`), and the
+        TIMESYNC requests are timed on the stamps."""
         self._outputs = tuple(outputs)
         self._local_elapses = local_clock_is_vehicle_time
         self._max_bracket_us = max_bracket_ms * 1000.0
@@ -106,6 +107,7 @@ class DelayMeter:
     def reset(self) -> None:
         """A new autopilot clock (a reboot): what was pending refers to the old one."""
         self._stamp_ms = None
+        self._next_sync_s = None
         self._requests.clear()
         self._pending.clear()
         self._last_pwm = None
@@ -154,9 +156,12 @@ class DelayMeter:
     def on_attitude(self, time_boot_ms: int, now_s: float, now_ns: int) -> list[MavMessage]:
         """The newest present; the TIMESYNC request to send now (before any override)."""
         self._stamp_ms, self._stamp_rx_s = time_boot_ms, now_s
-        if self._next_sync_s is not None and now_s < self._next_sync_s:
+        # Against a lockstep simulator the requests go on the autopilot's clock, so the same
+        # states carry them however fast the simulation runs.
+        clock_s = now_s if self._local_elapses else time_boot_ms * 1e-3
+        if self._next_sync_s is not None and clock_s < self._next_sync_s:
             return []
-        self._next_sync_s = now_s + self._period_s
+        self._next_sync_s = clock_s + self._period_s
         for ts1 in [k for k, (sent_s, _) in self._requests.items()
                     if now_s - sent_s > _TIMESYNC_FORGET_S]:  # fmt: skip
             del self._requests[ts1]
