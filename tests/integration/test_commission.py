@@ -151,7 +151,9 @@ def test_commission_failing_validation_stops_reverts_and_stores_nothing(tmp_path
 
 def test_an_interrupted_commissioning_stops_the_daemons_flight(tmp_path: Path) -> None:
     with sitl_process(tmp_path, params=PASSTHROUGH_PARAMS, extra_args=STILL) as sim:
-        cfg = _config(tmp_path, sim.port)
+        # The longest programme: the lockstep flies it faster than real time, and the Ctrl-C
+        # must come while it runs, however slowly this test sees the daemon's log.
+        cfg = _config(tmp_path, sim.port, duration_s=120.0)
         with daemon_process(cfg) as daemon:
             connect = f"udpout:127.0.0.1:{daemon.ground_port}"
             tool = subprocess.Popen(

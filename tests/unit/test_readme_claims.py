@@ -24,8 +24,8 @@ from rov_companion.daemon.config import IdentifyConfig, SafetyConfig, load_thrus
 from rov_companion.daemon.config_files import load_service_config, load_vehicle_config
 from rov_companion.daemon.state import REFUSAL_REPORT_S
 from rov_companion.ground.protocol import Mode
-from rov_companion.lab.scenario import Scenario
 from rov_companion.lab import sim_mavlink
+from rov_companion.lab.scenario import Scenario
 from rov_companion.lab.sweep import navigation
 from rov_companion.lab.sweep.loader import load_sweep
 from rov_companion.lab.sweep.model import Row
