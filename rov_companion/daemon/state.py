@@ -109,21 +109,11 @@ class CoreState:
     """The collaborators and the state shared by the core's concerns (see module docstring)."""
 
     def __init__(self, config: ServiceConfig, trajectory: Trajectory | None) -> None:
-        self.config = config
         c = config
-        self.curve = c.thrust_curve()
         self.outputs = c.outputs
         self.channels = tuple(o.rc_channel for o in self.outputs)
-        self.controller = make_controller(c.loop.controller, c.vehicle.controller)
-        mpc = c.vehicle.controller.mpc
-        self.guard = LoopGuard(
-            c.guard,
-            thrust_min_n=mpc.thrust_min_n,
-            thrust_max_n=mpc.thrust_max_n,
-            period_s=c.loop.period_s,
-        )
+        self.use_vehicle(c)  # the config, thrust curve, controller, guard and compensation
         self.estimator = StateEstimator(c.estimator)
-        self.compensator = make_compensator(c, self.controller)
         # The loop's delay margin (computed here, off the control step) and the positions'
         # ages on arrival, on the vehicle's clock [s] (`ControlLoop.on_position`).
         self.margin = MarginWatch(c)
