@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import asyncio
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -27,7 +25,13 @@ from numpy.typing import NDArray
 from rov_companion.daemon.config_files import load_service_config
 from rov_companion.ground.protocol import read_status
 from rov_companion.lab.sim_mavlink import daemon_process, read_csv_columns, run_cli, sitl_process
-from tests.integration.test_service_e2e import PASSTHROUGH_PARAMS, service_config
+from tests.integration.programme_tools import (
+    STILL,
+    programme_config,
+    tool_process,
+    world_hold,
+)
+from tests.integration.test_service_e2e import PASSTHROUGH_PARAMS
 from tests.integration.test_service_safety import (
     PERIOD_MS,
     _assert_ends_released,
@@ -36,11 +40,7 @@ from tests.integration.test_service_safety import (
 
 pytestmark = pytest.mark.integration
 
-STILL = ("--config", "configs/worlds/light_yaw.yaml", "--current-max", "0",
-         "--current-initial", "0")  # fmt: skip
-WEIGHED_MASS_KG = 16.0
 DURATION_S = 40.0
-REPO = Path(__file__).resolve().parents[2]
 
 
 def _assert_neutral_then_released(truth: dict[str, NDArray[np.float64]], last_ms: float) -> None:
@@ -56,17 +56,9 @@ def _assert_neutral_then_released(truth: dict[str, NDArray[np.float64]], last_ms
     _assert_ends_released(truth, neutral_ms)
 
 
-def _config(tmp_path: Path, port: int, **identify: float) -> Path:
-    return service_config(
-        tmp_path,
-        port,
-        vehicle={"controller": {"rigid_body": {"mass_kg": WEIGHED_MASS_KG}}},
-        setup={"set_params": True, "allow_reboot": True, "retry_s": 0.5},
-        tracking={"trajectory": None, "autostart": False},
-        identify={"output": str(tmp_path / "identified.yaml"), "duration_s": DURATION_S,
-                  **identify},
-        commission={"vehicle_file": str(tmp_path / "commissioned.yaml")},
-    )  # fmt: skip
+def _config(tmp_path: Path, port: int, **sections: object) -> Path:
+    commission = {"vehicle_file": str(tmp_path / "commissioned.yaml")}
+    return programme_config(tmp_path, port, DURATION_S, commission=commission, **sections)
 
 
 def test_commission_passes_and_the_daemon_flies_the_stored_file(tmp_path: Path) -> None:
@@ -100,7 +92,7 @@ def test_commission_failing_identification_is_named_neutral_and_daemon_runs(
 ) -> None:
     with sitl_process(tmp_path, params=PASSTHROUGH_PARAMS, extra_args=STILL) as sim:
         # 5 cm: the programme's first seconds take the vehicle beyond it.
-        cfg = _config(tmp_path, sim.port, max_distance_m=0.05)
+        cfg = _config(tmp_path, sim.port, identify={"max_distance_m": 0.05})
         with daemon_process(cfg) as daemon:
             connect = f"udpout:127.0.0.1:{daemon.ground_port}"
             result = run_cli("commission", "--connect", connect, timeout_s=300.0)
@@ -149,38 +141,54 @@ def test_commission_failing_validation_stops_reverts_and_stores_nothing(tmp_path
     _assert_neutral_then_released(truth, float(steps["time_boot_ms"][-1]))
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="races the lockstep: within the whole suite the commissioning has been seen to "
-    "finish (exit 0) before the test's Ctrl-C reached it; alone it passes",
-)
+# While the world is held for the Ctrl-C (see the test) the daemon hears no state and no
+# heartbeat from the autopilot: its wall-clock limits for both are raised above the hold, so
+# that the flight it stops is stopped by the tool, not by a lost link.
+HELD_LINK = {"stale_periods": 100, "heartbeat_timeout_s": 10.0}
+# The world is held before the programme's 10th thrust command reaches it (1 s of the 40).
+HOLD_AFTER = 10
+
+
 def test_an_interrupted_commissioning_stops_the_daemons_flight(tmp_path: Path) -> None:
-    with sitl_process(tmp_path, params=PASSTHROUGH_PARAMS, extra_args=STILL) as sim:
-        cfg = _config(tmp_path, sim.port)
+    """Ctrl-C while the programme flies: the tool stops the daemon's flight and exits 130.
+
+    The lockstep programme runs as fast as the daemon answers (its 40 s in about a second of
+    wall time), faster than a Ctrl-C sent on what the tool or the daemon prints: the world is
+    held (`world_hold`: the SITL stopped, its clock with it) at its 10th thrust command, the
+    Ctrl-C sent, and the world let go once the daemon has taken the tool's stop."""
+    started = time.monotonic()
+    with (
+        sitl_process(tmp_path, params=PASSTHROUGH_PARAMS, extra_args=STILL) as sim,
+        world_hold(sim.proc, sim.port, HOLD_AFTER) as hold,
+    ):
+        cfg = _config(tmp_path, hold.port, safety=HELD_LINK)
         with daemon_process(cfg) as daemon:
             connect = f"udpout:127.0.0.1:{daemon.ground_port}"
-            tool = subprocess.Popen(
-                [sys.executable, "-m", "rov_companion", "commission", "--connect", connect],
-                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
-            )  # fmt: skip
-            try:
-                daemon.wait_mode("identifying", 60.0)
-                tool.send_signal(signal.SIGINT)  # Ctrl-C
-                out, err = tool.communicate(timeout=30.0)
-            finally:
-                if tool.poll() is None:
-                    tool.kill()
-                    tool.wait()
+            with tool_process("commission", "--connect", connect) as tool:
+                assert hold.held.wait(120.0), "".join(tool.out + tool.err)
+                tool.proc.send_signal(signal.SIGINT)  # Ctrl-C
+                stop = daemon.wait_for(
+                    lambda e: str(e.get("msg", "")).startswith("mode stopping: "), 30.0,
+                    "the stop of the programme",
+                )  # fmt: skip
+                hold.release()
+                code, out, err = tool.finish(30.0)
             daemon.wait_mode("idle", 30.0)
             time.sleep(0.3)
             events = daemon.events()
             alive = daemon.proc.poll() is None
         truth = sim.truth()
     print(out, err)
-    assert tool.returncode == 130
+    print(f"interrupted commissioning: {time.monotonic() - started:.1f} s wall")
+    steps = read_csv_columns(tmp_path / "steps.csv")
+    print(f"stopped at {steps['traj_time_s'][-1]:.1f} s of the programme")
+    assert stop["msg"] == "mode stopping: stop command", stop
+    assert code == 130, (code, err)
     assert "commission: interrupted: stopping the daemon's flight" in out
-    assert any(e.get("msg") == "mode stopping: stop command" for e in events)
+    assert "commission: stopped; the daemon flies its previous vehicle file again" in out
+    assert "commission: interrupted at identify" in err
     assert not any(e.get("event") == "identify_fit" for e in events)  # cut short: no fit
     assert alive and not (tmp_path / "commissioned.yaml").exists()
-    steps = read_csv_columns(tmp_path / "steps.csv")
+    assert set(steps["mode"]) == {"identifying"}
+    assert steps["traj_time_s"][-1] < DURATION_S / 2  # stopped well before the programme's end
     _assert_neutral_then_released(truth, float(steps["time_boot_ms"][-1]))

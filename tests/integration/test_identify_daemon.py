@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import asyncio
 import re
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -30,7 +28,13 @@ from rov_companion.lab.sim_mavlink import (
     run_cli,
     sitl_process,
 )
-from tests.integration.test_service_e2e import PASSTHROUGH_PARAMS, service_config
+from tests.integration.programme_tools import (
+    STILL,
+    WEIGHED_MASS_KG,
+    programme_config,
+    tool_process,
+)
+from tests.integration.test_service_e2e import PASSTHROUGH_PARAMS
 from tests.integration.test_service_safety import (
     PERIOD_MS,
     _assert_ends_released,
@@ -40,23 +44,11 @@ from tests.unit.test_identify import _calm, _truth_values
 
 pytestmark = pytest.mark.integration
 
-STILL = ("--config", "configs/worlds/light_yaw.yaml", "--current-max", "0",
-         "--current-initial", "0")  # fmt: skip
-REPO = Path(__file__).resolve().parents[2]
 DURATION_S = 60.0
-WEIGHED_MASS_KG = 16.0
 
 
 def _config(tmp_path: Path, port: int) -> Path:
-    return service_config(
-        tmp_path,
-        port,
-        # Weighed: the rigid-body mass the fit takes as known is the world's (16 kg).
-        vehicle={"controller": {"rigid_body": {"mass_kg": WEIGHED_MASS_KG}}},
-        setup={"set_params": True, "allow_reboot": True, "retry_s": 0.5},
-        tracking={"trajectory": None, "autostart": False},
-        identify={"output": str(tmp_path / "identified.yaml"), "duration_s": DURATION_S},
-    )
+    return programme_config(tmp_path, port, DURATION_S)
 
 
 def _fitted(output: str) -> dict[str, float]:
@@ -106,28 +98,20 @@ def test_a_stop_during_the_programme_ends_in_neutral_and_no_fit(tmp_path: Path) 
         cfg = _config(tmp_path, sim.port)
         with daemon_process(cfg) as daemon:
             connect = f"udpout:127.0.0.1:{daemon.ground_port}"
-            tool = subprocess.Popen(
-                [sys.executable, "-m", "rov_companion", "identify", "--connect", connect],
-                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO,
-            )  # fmt: skip
-            try:
+            with tool_process("identify", "--connect", connect) as tool:
                 daemon.wait_mode("identifying", 60.0)
                 while count_rows(tmp_path / "steps.csv") < 30:  # 3 s of the programme
                     time.sleep(0.05)
                 # From here, not a CLI process: its start-up alone lets the lockstep
                 # programme run on for tens of seconds.
                 stopped, stop_text = asyncio.run(control_command(connect, "stop"))
-                out, err = tool.communicate(timeout=30.0)
-            finally:
-                if tool.poll() is None:
-                    tool.kill()
-                    tool.wait()
+                code, out, err = tool.finish(30.0)
             daemon.wait_mode("idle")
             time.sleep(0.3)
             events = daemon.events()
         truth_log = sim.truth()
     assert stopped, stop_text
-    assert tool.returncode == 1, out
+    assert code == 1, out
     assert "stop command" in err
     assert not any(e.get("event") == "identify_fit" for e in events)
     assert any(e.get("msg") == "mode stopping: stop command" for e in events)
