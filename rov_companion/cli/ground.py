@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from rov_companion.cli.common import (
@@ -28,6 +29,31 @@ if TYPE_CHECKING:
     from rov_companion.ground.check import Item, Observation
 
 
+@dataclass(frozen=True)
+class _Daemon:
+    """Where a ground tool finds the daemon and how it signs (`add_daemon_target`,
+    `add_signing_key`): the endpoint, the MAVLink ids (system, component), the key."""
+
+    endpoint: str
+    target: tuple[int, int]
+    signing_key: bytes | None
+
+
+def _daemon(args: argparse.Namespace, what: str) -> _Daemon:
+    """The daemon of --connect, --target-system/--target-component and --signing-key; a
+    CliError for `what` if the key cannot be read."""
+    key = signing_key(args, what)
+    return _Daemon(args.connect, (args.target_system, args.target_component), key)
+
+
+def _add_ready_timeout(p: argparse.ArgumentParser, default_s: float, when: str = "") -> None:
+    """--ready-timeout [s]: how long the daemon is asked again while it sets its vehicle up."""
+    p.add_argument(
+        "--ready-timeout", type=float, default=default_s,
+        help=f"{when}seconds to wait for the daemon's vehicle to be set up ({default_s:g})",
+    )  # fmt: skip
+
+
 def add_status(sub: Subparsers) -> Handler:
     p = sub.add_parser(
         "status",
@@ -47,19 +73,13 @@ def _cmd_status(args: argparse.Namespace) -> int:
 
     from rov_companion.ground.protocol import read_status, signing_hint
 
-    key = signing_key(args, "status")
+    d = _daemon(args, "status")
     status = run_async(
-        "status",
-        read_status(
-            args.connect,
-            (args.target_system, args.target_component),
-            args.timeout,
-            signing_key=key,
-        ),
+        "status", read_status(d.endpoint, d.target, args.timeout, signing_key=d.signing_key)
     )
     if status is None:
         raise CliError(
-            f"status: no heartbeat from the daemon at {args.connect} ({signing_hint(key)})"
+            f"status: no heartbeat from the daemon at {d.endpoint} ({signing_hint(d.signing_key)})"
         )
     if args.json:
         print(json.dumps({"mode": status.mode, "summary": status.text, "values": status.values}))
@@ -118,16 +138,10 @@ def _cmd_control(args: argparse.Namespace) -> int:
         action = "continue"
     elif getattr(args, "here", False):
         action = "hold-here"
-    key = signing_key(args, action)
+    d = _daemon(args, action)
     ok, text = run_async(
         action,
-        control_command(
-            args.connect,
-            action,
-            (args.target_system, args.target_component),
-            args.timeout,
-            signing_key=key,
-        ),
+        control_command(d.endpoint, action, d.target, args.timeout, signing_key=d.signing_key),
     )
     if not ok:
         raise CliError(text)
@@ -331,15 +345,8 @@ def add_identify(sub: Subparsers) -> Handler:
     source.add_argument("--connect", help="daemon endpoint, e.g. udpout:127.0.0.1:14771")
     source.add_argument("--from-log", metavar="STEPS.csv", help="the step log")
     add_daemon_ids(p)
-    p.add_argument(
-        "--ready-timeout",
-        type=float,
-        default=30.0,
-        help="with --connect: seconds to ask again while the vehicle is being set up (30)",
-    )
-    p.add_argument(
-        "--timeout", type=float, default=600.0, help="with --connect: seconds to wait (600)"
-    )
+    _add_ready_timeout(p, 30.0, "with --connect: ")
+    add_timeout(p, 600.0, "to wait for the result (with --connect)")
     add_signing_key(p)
     p.add_argument("--out", metavar="VEHICLE.yaml", help="with --from-log: vehicle file to write")
     p.add_argument(
@@ -376,15 +383,15 @@ def _cmd_identify(args: argparse.Namespace) -> int:
 def _identify_connect(args: argparse.Namespace) -> int:
     from rov_companion.ground.identify import identify_remote
 
-    key = signing_key(args, "identify")
+    d = _daemon(args, "identify")
     result = run_async(
         "identify",
         identify_remote(
-            args.connect,
-            (args.target_system, args.target_component),
+            d.endpoint,
+            d.target,
             ready_s=args.ready_timeout,
             timeout_s=args.timeout,
-            signing_key=key,
+            signing_key=d.signing_key,
             say=lambda text: print(text, flush=True),
         ),
     )
@@ -419,10 +426,7 @@ def add_commission(sub: Subparsers) -> Handler:
         default=str(SHIPPED_SERVICE),
         help="with --autopilot: the service file the check expects (the shipped one)",
     )
-    p.add_argument(
-        "--ready-timeout", type=float, default=90.0,
-        help="seconds to wait for the daemon's vehicle to be set up (90)",
-    )  # fmt: skip
+    _add_ready_timeout(p, 90.0)
     p.add_argument(
         "--identify-timeout", type=float, default=600.0,
         help="seconds to wait for the identification's result (600)",
@@ -450,11 +454,12 @@ def _cmd_commission(args: argparse.Namespace) -> int:
 
     from rov_companion.ground import commission as c
 
+    d = _daemon(args, "commission")
     try:
         options = c.Options(
-            endpoint=args.connect,
-            target=(args.target_system, args.target_component),
-            signing_key=signing_key(args, "commission"),
+            endpoint=d.endpoint,
+            target=d.target,
+            signing_key=d.signing_key,
             ready_s=args.ready_timeout,
             identify_timeout_s=args.identify_timeout,
             radius_m=args.radius,
@@ -481,6 +486,11 @@ def _cmd_commission(args: argparse.Namespace) -> int:
     except c.CommissionError as exc:
         print(f"rov-companion: commission: FAILED at {exc.step}: {exc}", file=sys.stderr)
         return COMMISSION_EXIT[exc.step]
+    except KeyboardInterrupt:
+        # Ctrl-C: from the identification on, the flight was stopped (the lines above).
+        print(f"rov-companion: commission: interrupted at {run.step or 'the start'}",
+              file=sys.stderr)  # fmt: skip
+        return 130
     v = outcome.validation
     print(
         f"commission: passed in {outcome.duration_s:.0f} s: tracking RMS "

@@ -34,6 +34,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from rov_companion.ground import upload
 from rov_companion.ground.identify import identify_remote
 from rov_companion.ground.protocol import (
+    DaemonStatus,
     _tool_link,
     control_command,
     read_status,
@@ -195,6 +196,10 @@ class Commissioning:
     def __init__(self, options: Options, say: Say = print) -> None:
         self.o = options
         self.say = say
+        # The step under way (one of STEPS), "" before the first.
+        self.step = ""
+
+    # The requests to the daemon at the options' endpoint, ids and signing key.
 
     async def _command(self, action: str, timeout_s: float = 5.0) -> tuple[bool, str]:
         o = self.o
@@ -202,19 +207,39 @@ class Commissioning:
             o.endpoint, action, o.target, timeout_s, signing_key=o.signing_key
         )
 
+    async def _status(self) -> DaemonStatus | None:
+        o = self.o
+        return await read_status(o.endpoint, o.target, 3.0, signing_key=o.signing_key)
+
+    async def _link(self, inbox: asyncio.Queue[MavMessage]) -> MavlinkLink:
+        """A link to the daemon that it has heard from (its ground link answers the peers
+        it has heard from), its texts of the first 0.3 s read and dropped."""
+        link = await _tool_link(self.o.endpoint, inbox, self.o.signing_key)
+        try:
+            end_s = asyncio.get_running_loop().time() + 0.3
+            await _next_texts(link, inbox, self.o.target, end_s, {})
+        except BaseException:
+            await link.close()
+            raise
+        return link
+
     async def run(self) -> Outcome:
         """The four steps; interrupted (Ctrl-C, the page's server stopping) after the
         preflight, the daemon is told to stop, so that nothing it was asked to fly goes on
         without this tool, and the vehicle it started with is put back."""
         started = time.monotonic()
+        self.step = "preflight"
         await self.preflight()
         try:
+            self.step = "identify"
             identified = await self.identify()
+            self.step = "validate"
             validation = await self.validate()
         except asyncio.CancelledError:
             self.say("commission: interrupted: stopping the daemon's flight")
             await self._back("commission")
             raise
+        self.step = "store"
         stored = await self.store()
         return Outcome(identified, stored, validation, time.monotonic() - started)
 
@@ -223,7 +248,7 @@ class Commissioning:
         loop = asyncio.get_running_loop()
         end = loop.time() + o.ready_s
         while True:
-            status = await read_status(o.endpoint, o.target, 3.0, signing_key=o.signing_key)
+            status = await self._status()
             if status is None:
                 raise CommissionError(
                     "preflight",
@@ -320,14 +345,13 @@ class Commissioning:
     async def _fly(self) -> Validation:
         o = self.o
         inbox: asyncio.Queue[MavMessage] = asyncio.Queue()
-        link = await _tool_link(o.endpoint, inbox, o.signing_key)
+        link = await self._link(inbox)
         try:
-            await _next_texts(link, inbox, o.target, asyncio.get_running_loop().time() + 0.3, {})
             # The pose of the daemon's last step: where the programme ended (the vehicle may
             # have drifted since; the settling time of the report covers the pull back).
             status = None
             for _ in range(3):  # a daemon busy a moment (the load builds the MPC) answers later
-                status = await read_status(o.endpoint, o.target, 3.0, signing_key=o.signing_key)
+                status = await self._status()
                 if status is not None:
                     break
             if status is None or status.mode != "idle":
@@ -365,10 +389,8 @@ class Commissioning:
     async def store(self) -> str:
         inbox: asyncio.Queue[MavMessage] = asyncio.Queue()
         o = self.o
-        link = await _tool_link(o.endpoint, inbox, o.signing_key)
+        link = await self._link(inbox)
         try:
-            # Heard first: the daemon's ground link answers the peers it has heard from.
-            await _next_texts(link, inbox, o.target, asyncio.get_running_loop().time() + 0.3, {})
             ok, text = await self._command("vehicle-store")
             if not ok:
                 raise CommissionError(
