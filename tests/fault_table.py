@@ -31,11 +31,12 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from tests.results_pages import markers, write_section
+
 REPO = Path(__file__).resolve().parents[1]
 PAGE = REPO / "docs" / "results" / "faults.md"
 KEEP = REPO / "out" / "fault_table"
-BEGIN = "<!-- fault-table begin -->"
-END = "<!-- fault-table end -->"
+BEGIN, END = markers("fault-table")
 FAULT_TESTS = (
     "tests/integration/test_faults.py",
     "tests/integration/test_service_safety.py::test_sigkill_then_neutral_command",
@@ -379,15 +380,6 @@ def result(group: Group, outcomes: Mapping[str, str]) -> str:
     return "passed"
 
 
-def replace_section(text: str, table: str, stamp: str) -> str:
-    """`text` with everything between the markers replaced by `stamp` and `table`."""
-    head, sep, rest = text.partition(BEGIN)
-    if not sep or END not in rest:
-        raise ValueError(f"{PAGE} has no {BEGIN} ... {END} section")
-    tail = rest.split(END, 1)[1]
-    return f"{head}{BEGIN}\n{stamp}\n\n{table}\n{END}{tail}"
-
-
 def _run_tests(output: Path, junit: Path) -> None:
     cmd = [sys.executable, "-m", "pytest", "-q", "-s", "-p", "no:cacheprovider"]
     cmd += [f"--junitxml={junit}", *FAULT_TESTS]
@@ -432,7 +424,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"Rendered by `python -m tests.fault_table --from-output` on {when} from a saved "
             "run; the figures are those of that run."
         )
-    PAGE.write_text(replace_section(PAGE.read_text(), table, stamp))
+    write_section(PAGE, BEGIN, END, f"{stamp}\n\n{table}")
     print(f"wrote the table of {len(cases)} cases to {PAGE}", file=sys.stderr)
     return 0
 

@@ -13,7 +13,6 @@ the file's, fed by the delays the daemon measures). The error is the SITL's trut
 
 from __future__ import annotations
 
-import argparse
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -23,6 +22,7 @@ import numpy as np
 from rov_companion.lab import sim_mavlink
 from rov_companion.lab.sim_metrics import tracking_metrics
 from rov_companion.trajectory.files import load_trajectory
+from tests.results_pages import FlightTable, flights_main, markers
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER_CIRCLE = REPO / "configs" / "trajectories" / "paper_circle.yaml"
@@ -155,33 +155,16 @@ HEADER = (
 
 
 PAGE = REPO / "docs" / "results" / "navigation.md"
-BEGIN, END = "<!-- latency-flights begin -->", "<!-- latency-flights end -->"
+SECTION = "latency-flights"
+BEGIN, END = markers(SECTION)
+TABLE = FlightTable(
+    __doc__.splitlines()[0], "out/latency_flights", HEADER, CASES,
+    lambda case, work_dir: row(fly(case, work_dir)), PAGE, SECTION,
+)  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="out/latency_flights")
-    parser.add_argument("--only", type=int, nargs="*", help="indices of CASES to fly")
-    parser.add_argument("--write", action="store_true", help=f"write the table into {PAGE}")
-    args = parser.parse_args(argv)
-    lines = list(HEADER)
-    print(*HEADER, sep="\n", flush=True)
-    for i, case in enumerate(CASES):
-        if args.only and i not in args.only:
-            continue
-        lines.append(row(fly(case, Path(args.out) / f"case{i}")))
-        print(lines[-1], flush=True)
-    if args.write:
-        PAGE.write_text(replace_section(PAGE.read_text(), "\n".join(lines)))
-    return 0
-
-
-def replace_section(text: str, table: str) -> str:
-    """`text` with the table between the ``latency-flights`` markers replaced."""
-    head, sep, rest = text.partition(BEGIN)
-    if not sep or END not in rest:
-        raise ValueError(f"{PAGE} has no {BEGIN} ... {END} section")
-    return f"{head}{BEGIN}\n{table}\n{END}{rest.split(END, 1)[1]}"
+    return flights_main(TABLE, argv)
 
 
 if __name__ == "__main__":

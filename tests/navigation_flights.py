@@ -9,7 +9,6 @@ takes 20-40 s; `--write` also writes it between the page's ``navigation-flights`
 
 from __future__ import annotations
 
-import argparse
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -19,10 +18,12 @@ import numpy as np
 from rov_companion.lab import sim_mavlink
 from rov_companion.lab.sim_metrics import tracking_metrics
 from rov_companion.trajectory.files import load_trajectory
+from tests.results_pages import FlightTable, flights_main, markers
 
 REPO = Path(__file__).resolve().parents[1]
 PAGE = REPO / "docs" / "results" / "navigation.md"
-BEGIN, END = "<!-- navigation-flights begin -->", "<!-- navigation-flights end -->"
+SECTION = "navigation-flights"
+BEGIN, END = markers(SECTION)
 PAPER_CIRCLE = REPO / "configs" / "trajectories" / "paper_circle.yaml"
 WINDOW_S = (30.0, 120.0)
 NO_COMPENSATION: dict[str, Any] = {"pairing": False, "prediction": False}
@@ -123,30 +124,18 @@ def row(f: Flight) -> str:
     )
 
 
+HEADER = (
+    "| navigation | controller | compensation | RMS [mm] | max [mm] | step period [ms] |",
+    "|---|---|---|---|---|---|",
+)
+TABLE = FlightTable(
+    __doc__.splitlines()[0], "out/navigation_flights", HEADER, CASES,
+    lambda case, work_dir: row(fly(case, work_dir)), PAGE, SECTION,
+)  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", default="out/navigation_flights")
-    parser.add_argument("--write", action="store_true", help=f"write the table into {PAGE}")
-    args = parser.parse_args(argv)
-    lines = [
-        "| navigation | controller | compensation | RMS [mm] | max [mm] | step period [ms] |",
-        "|---|---|---|---|---|---|",
-    ]
-    print(*lines, sep="\n")
-    for i, case in enumerate(CASES):
-        lines.append(row(fly(case, Path(args.out) / f"case{i}")))
-        print(lines[-1], flush=True)
-    if args.write:
-        PAGE.write_text(replace_section(PAGE.read_text(), "\n".join(lines)))
-    return 0
-
-
-def replace_section(text: str, table: str) -> str:
-    """`text` with the table between the ``navigation-flights`` markers replaced."""
-    head, sep, rest = text.partition(BEGIN)
-    if not sep or END not in rest:
-        raise ValueError(f"{PAGE} has no {BEGIN} ... {END} section")
-    return f"{head}{BEGIN}\n{table}\n{END}{rest.split(END, 1)[1]}"
+    return flights_main(TABLE, argv)
 
 
 if __name__ == "__main__":

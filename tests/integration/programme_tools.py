@@ -2,7 +2,7 @@
 (tests/integration/test_identify_daemon.py, tests/integration/test_commission.py).
 
 The world (configs/worlds/light_yaw.yaml in still water), the daemon's service file for a
-programme (the paper's vehicle file with the world's rigid-body mass, as weighed), and a ground
+programme (the paper's vehicle file with a rigid-body mass as weighed), and a ground
 tool (`rov-companion identify`, `rov-companion commission`) started as its own process whose
 output is read while it runs, as an operator at a terminal reads it; and a hold of the world
 at a known point of the programme (`world_hold`), for a test that acts while it flies.
@@ -31,22 +31,21 @@ from tests.integration.test_service_e2e import service_config
 REPO = Path(__file__).resolve().parents[2]
 STILL = ("--config", "configs/worlds/light_yaw.yaml", "--current-max", "0",
          "--current-initial", "0")  # fmt: skip
-# Weighed: the rigid-body mass the fit takes as known is the world's (16 kg).
-WEIGHED_MASS_KG = 16.0
 POLL_S = 0.02
 
 
 def programme_config(
-    tmp_path: Path, port: int, duration_s: float, identify: dict[str, Any] | None = None,
-    **sections: Any,
+    tmp_path: Path, port: int, duration_s: float, mass_kg: float,
+    identify: dict[str, Any] | None = None, **sections: Any,
 ) -> Path:  # fmt: skip
     """The daemon's service file for a programme of `duration_s` [s] against the SITL at
-    `port`: it sets the vehicle up (passthrough, reboot), has no trajectory, writes the fit to
+    `port`, the vehicle's rigid-body mass `mass_kg` (weighed: the fit takes it as known): it
+    sets the vehicle up (passthrough, reboot), has no trajectory, writes the fit to
     `tmp_path`/identified.yaml; `identify` keys and other `sections` are laid over it."""
     return service_config(
         tmp_path,
         port,
-        vehicle={"controller": {"rigid_body": {"mass_kg": WEIGHED_MASS_KG}}},
+        vehicle={"controller": {"rigid_body": {"mass_kg": mass_kg}}},
         setup={"set_params": True, "allow_reboot": True, "retry_s": 0.5},
         tracking={"trajectory": None, "autostart": False},
         identify={"output": str(tmp_path / "identified.yaml"), "duration_s": duration_s,

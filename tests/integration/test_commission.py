@@ -40,6 +40,7 @@ from tests.integration.test_service_safety import (
 
 pytestmark = pytest.mark.integration
 
+WEIGHED_MASS_KG = 16.0
 DURATION_S = 40.0
 
 
@@ -58,7 +59,9 @@ def _assert_neutral_then_released(truth: dict[str, NDArray[np.float64]], last_ms
 
 def _config(tmp_path: Path, port: int, **sections: object) -> Path:
     commission = {"vehicle_file": str(tmp_path / "commissioned.yaml")}
-    return programme_config(tmp_path, port, DURATION_S, commission=commission, **sections)
+    return programme_config(
+        tmp_path, port, DURATION_S, WEIGHED_MASS_KG, commission=commission, **sections
+    )
 
 
 def test_commission_passes_and_the_daemon_flies_the_stored_file(tmp_path: Path) -> None:

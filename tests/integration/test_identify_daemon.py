@@ -28,12 +28,7 @@ from rov_companion.lab.sim_mavlink import (
     run_cli,
     sitl_process,
 )
-from tests.integration.programme_tools import (
-    STILL,
-    WEIGHED_MASS_KG,
-    programme_config,
-    tool_process,
-)
+from tests.integration.programme_tools import STILL, programme_config, tool_process
 from tests.integration.test_service_e2e import PASSTHROUGH_PARAMS
 from tests.integration.test_service_safety import (
     PERIOD_MS,
@@ -45,10 +40,12 @@ from tests.unit.test_identify import _calm, _truth_values
 pytestmark = pytest.mark.integration
 
 DURATION_S = 60.0
+# Weighed: the rigid-body mass the fit takes as known is the world's (16 kg).
+WEIGHED_MASS_KG = 16.0
 
 
 def _config(tmp_path: Path, port: int) -> Path:
-    return programme_config(tmp_path, port, DURATION_S)
+    return programme_config(tmp_path, port, DURATION_S, WEIGHED_MASS_KG)
 
 
 def _fitted(output: str) -> dict[str, float]:

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
+from tests import fault_table
 from tests.fault_table import (
     BEGIN,
     END,
@@ -17,7 +19,6 @@ from tests.fault_table import (
     render_table,
     result,
 )
-from tests.fault_table import replace_section as replace
 
 T = "tests/integration/test_faults.py::test_bad[x]"
 # The test that checks the state_field group's rule.
@@ -112,9 +113,25 @@ def test_the_result_is_that_of_the_tests_checking_the_rule() -> None:
     assert result(Group("t", "rule", lambda cs: ""), {T: "passed"}) == "not checked"
 
 
-def test_the_readme_section_is_replaced_between_its_markers_only() -> None:
-    text = f"# R\nbefore\n{BEGIN}\nold table\n{END}\nafter\n"
-    want = f"# R\nbefore\n{BEGIN}\nstamp\n\n| t |\n{END}\nafter\n"
-    assert replace(text, "| t |", "stamp") == want
-    with pytest.raises(ValueError, match="fault-table"):
-        replace("# R\nno markers\n", "| t |", "stamp")
+def test_the_page_section_is_replaced_between_its_markers_only(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`--from-output` writes the stamp and the table between the page's markers only."""
+    page = tmp_path / "faults.md"
+    page.write_text(f"# R\nbefore\n{BEGIN}\nold table\n{END}\nafter\n")
+    output, junit = tmp_path / "out.txt", tmp_path / "junit.xml"
+    output.write_text(line("state_field/x", rejected=1, tampered=1, to_neutral_s=0.5) + "\n")
+    junit.write_text('<testsuite><testcase classname="tests.integration.test_faults" '
+                     'name="test_bad[x]"/></testsuite>')  # fmt: skip
+    monkeypatch.setattr(fault_table, "PAGE", page)
+    assert fault_table.main(["--from-output", str(output), "--junit", str(junit)]) == 0
+    head, table_and_tail = page.read_text().split(f"{BEGIN}\n")
+    assert head == "# R\nbefore\n"
+    stamp, table = table_and_tail.split(f"\n{END}\n")[0].split("\n\n")
+    assert stamp.startswith("Rendered by `python -m tests.fault_table --from-output`")
+    assert table.splitlines()[0] == "| case | required | measured | result |"
+    assert "| 1 cases; rejected = injected in all; neutral after 0.5 s | not run |" in table
+    assert table_and_tail.endswith(f"{END}\nafter\n")
+    page.write_text("# R\nno markers\n")
+    with pytest.raises(ValueError, match=f"{page}: no <!-- fault-table begin"):
+        fault_table.main(["--from-output", str(output), "--junit", str(junit)])

@@ -115,13 +115,15 @@ def test_registered_text_uses_single_spaces() -> None:
 def test_the_generators_write_into_the_pages_that_hold_their_sections() -> None:
     """fault_table and navigation_flights --write replace only their page's section."""
     from tests import fault_table, navigation_flights
+    from tests.results_pages import replace_section
 
     page = navigation_flights.PAGE.read_text()
-    table = page.split(navigation_flights.BEGIN)[1].split(navigation_flights.END)[0].strip()
-    assert navigation_flights.replace_section(page, table) == page
-    assert "| new |" in navigation_flights.replace_section(page, "| new |")
+    begin, end = navigation_flights.BEGIN, navigation_flights.END
+    table = page.split(begin)[1].split(end)[0].strip()
+    assert replace_section(page, begin, end, table) == page
+    assert "| new |" in replace_section(page, begin, end, "| new |")
     with pytest.raises(ValueError, match="navigation-flights"):
-        navigation_flights.replace_section("no markers", "| new |")
+        replace_section("no markers", begin, end, "| new |")
     assert fault_table.BEGIN in fault_table.PAGE.read_text()
     assert {"fault-table", "navigation-flights"} <= set(read_readme(
         fault_table.PAGE.read_text() + navigation_flights.PAGE.read_text()
