@@ -27,8 +27,9 @@ from rov_companion.lab.sim_mavlink import (
     read_csv_columns,
     run_cli,
     sitl_process,
-    write_service_config,
+    write_flight_config,
 )
+from sitl.config import merge
 from sitl.truthlog import read_truth_log
 
 # The whole `commission` command: set-up, programme, fit, validation flight [s, wall].
@@ -66,19 +67,13 @@ def commission(
         work_dir, seed=seed, ekf_delay_s=2.0, extra_args=world_args,
         stderr_path=work_dir / "sitl.log",
     ) as sim:  # fmt: skip
-        config = write_service_config(
-            work_dir,
-            sim.port,
-            {
-                "setup": {"set_params": True, "allow_reboot": True, "rc_override_time_s": 0.5,
-                          "retry_s": 0.5},
-                "tracking": {"trajectory": None, "autostart": False},
-                "identify": {"output": str((work_dir / "identified.yaml").resolve())},
-                "commission": {"vehicle_file": str(stored)},
-                **(service_overrides or {}),
-            },
-            vehicle_file=vehicle_file,
-        )  # fmt: skip
+        flight = {
+            "identify": {"output": str((work_dir / "identified.yaml").resolve())},
+            "commission": {"vehicle_file": str(stored)},
+        }
+        config = write_flight_config(
+            work_dir, sim.port, merge(flight, service_overrides or {}), vehicle_file
+        )
         with daemon_process(config) as daemon:
             connect = f"udpout:127.0.0.1:{daemon.ground_port}"
             started = time.monotonic()

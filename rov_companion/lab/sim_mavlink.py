@@ -249,6 +249,20 @@ def write_service_config(
     return path
 
 
+def write_flight_config(
+    work_dir: Path, port: int, overrides: Mapping[str, Any], vehicle_file: Path | None
+) -> Path:
+    """The service file of a flight whose SITL (at `port`) starts cold: `write_service_config`
+    with the daemon setting the vehicle up (passthrough parameters, a reboot) and waiting, with
+    no trajectory, for the tools' commands; `overrides` are laid over that."""
+    cold = {
+        "setup": {"set_params": True, "allow_reboot": True, "rc_override_time_s": 0.5,
+                  "retry_s": 0.5},
+        "tracking": {"trajectory": None, "autostart": False},
+    }  # fmt: skip
+    return write_service_config(work_dir, port, merge(cold, overrides), vehicle_file=vehicle_file)
+
+
 @dataclass
 class DaemonProcess:
     """A running daemon; its JSON log records (stderr) are read back from `log_path`."""
@@ -384,23 +398,16 @@ def fly(
     loop guard, a fault) ends the log there; its reason is the log's `stop_reason`."""
     work_dir.mkdir(parents=True, exist_ok=True)
     port = free_udp_port()
-    config = write_service_config(
-        work_dir,
-        port,
-        merge(
-            {
-                "setup": {"set_params": True, "allow_reboot": True, "rc_override_time_s": 0.5,
-                          "retry_s": 0.5},
-                "loop": {"controller": controller, "lockstep_echo": True},
-                "tracking": {"trajectory": None, "autostart": False, "on_end": "neutral"},
-                # The arming waits on the wall clock for the autopilot's armed heartbeat, which
-                # a lockstep SITL on a loaded machine sends more slowly than real time.
-                "safety": {"arm_timeout_s": ARM_TIMEOUT_S},
-            },
-            service_overrides or {},
-        ),
-        vehicle_file=vehicle_file,
-    )  # fmt: skip
+    flight = {
+        "loop": {"controller": controller, "lockstep_echo": True},
+        "tracking": {"on_end": "neutral"},
+        # The arming waits on the wall clock for the autopilot's armed heartbeat, which a
+        # lockstep SITL on a loaded machine sends more slowly than real time.
+        "safety": {"arm_timeout_s": ARM_TIMEOUT_S},
+    }
+    config = write_flight_config(
+        work_dir, port, merge(flight, service_overrides or {}), vehicle_file
+    )
     with (
         daemon_process(config, wait=False) as daemon,
         sitl_process(
@@ -500,18 +507,9 @@ def identify(
         work_dir, seed=seed, ekf_delay_s=2.0, extra_args=world_args,
         stderr_path=work_dir / "sitl.log",
     ) as sim:  # fmt: skip
-        config = write_service_config(
-            work_dir,
-            sim.port,
-            {
-                "setup": {"set_params": True, "allow_reboot": True, "rc_override_time_s": 0.5,
-                          "retry_s": 0.5},
-                "loop": {"lockstep_echo": True},
-                "tracking": {"trajectory": None, "autostart": False},
-                "identify": {"output": str(output.resolve())},
-            },
-            vehicle_file=vehicle_file,
-        )  # fmt: skip
+        fit = {"output": str(output.resolve())}
+        flight = {"loop": {"lockstep_echo": True}, "identify": fit}
+        config = write_flight_config(work_dir, sim.port, flight, vehicle_file)
         with daemon_process(config) as daemon:
             connect = f"udpout:127.0.0.1:{daemon.ground_port}"
             result = run_cli(
