@@ -138,6 +138,13 @@ def is_thrust_command(msg: Any) -> bool:
     return any(1000 <= p <= 2000 and p != 1500 for p in pulses)
 
 
+# While the world is held the daemon hears no state and no heartbeat from the autopilot: a
+# test that holds it raises the daemon's wall-clock limits for both (its `safety` section)
+# above the hold, so that a flight stopped then is stopped by the test's command, not by a
+# lost link.
+HELD_LINK_SAFETY = {"stale_periods": 100, "heartbeat_timeout_s": 10.0}
+
+
 @dataclass
 class WorldHold:
     """A relay on 127.0.0.1 between the daemon (`port`) and the SITL that stops the SITL's

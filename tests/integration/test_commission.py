@@ -26,6 +26,7 @@ from rov_companion.daemon.config_files import load_service_config
 from rov_companion.ground.protocol import read_status
 from rov_companion.lab.sim_mavlink import daemon_process, read_csv_columns, run_cli, sitl_process
 from tests.integration.programme_tools import (
+    HELD_LINK_SAFETY,
     STILL,
     programme_config,
     tool_process,
@@ -144,10 +145,6 @@ def test_commission_failing_validation_stops_reverts_and_stores_nothing(tmp_path
     _assert_neutral_then_released(truth, float(steps["time_boot_ms"][-1]))
 
 
-# While the world is held for the Ctrl-C (see the test) the daemon hears no state and no
-# heartbeat from the autopilot: its wall-clock limits for both are raised above the hold, so
-# that the flight it stops is stopped by the tool, not by a lost link.
-HELD_LINK = {"stale_periods": 100, "heartbeat_timeout_s": 10.0}
 # The world is held before the programme's 10th thrust command reaches it (1 s of the 40).
 HOLD_AFTER = 10
 
@@ -164,7 +161,7 @@ def test_an_interrupted_commissioning_stops_the_daemons_flight(tmp_path: Path) -
         sitl_process(tmp_path, params=PASSTHROUGH_PARAMS, extra_args=STILL) as sim,
         world_hold(sim.proc, sim.port, HOLD_AFTER) as hold,
     ):
-        cfg = _config(tmp_path, hold.port, safety=HELD_LINK)
+        cfg = _config(tmp_path, hold.port, safety=HELD_LINK_SAFETY)
         with daemon_process(cfg) as daemon:
             connect = f"udpout:127.0.0.1:{daemon.ground_port}"
             with tool_process("commission", "--connect", connect) as tool:

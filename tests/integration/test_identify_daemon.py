@@ -22,13 +22,18 @@ import pytest
 from rov_companion.daemon.config_files import load_vehicle_config
 from rov_companion.ground.protocol import control_command
 from rov_companion.lab.sim_mavlink import (
-    count_rows,
     daemon_process,
     read_csv_columns,
     run_cli,
     sitl_process,
 )
-from tests.integration.programme_tools import STILL, programme_config, tool_process
+from tests.integration.programme_tools import (
+    HELD_LINK_SAFETY,
+    STILL,
+    programme_config,
+    tool_process,
+    world_hold,
+)
 from tests.integration.test_service_e2e import PASSTHROUGH_PARAMS
 from tests.integration.test_service_safety import (
     PERIOD_MS,
@@ -44,8 +49,8 @@ DURATION_S = 60.0
 WEIGHED_MASS_KG = 16.0
 
 
-def _config(tmp_path: Path, port: int) -> Path:
-    return programme_config(tmp_path, port, DURATION_S, WEIGHED_MASS_KG)
+def _config(tmp_path: Path, port: int, **sections: object) -> Path:
+    return programme_config(tmp_path, port, DURATION_S, WEIGHED_MASS_KG, **sections)
 
 
 def _fitted(output: str) -> dict[str, float]:
@@ -90,18 +95,28 @@ def test_identify_connect_fits_light_yaw_within_10_percent(tmp_path: Path) -> No
     _assert_ends_released(truth_log, neutral_ms)
 
 
+# The world is held before the programme's 30th thrust command reaches it (3 s of the 60):
+# the lockstep programme flies as fast as the daemon answers, tens of seconds of it in a second.
+HOLD_AFTER = 30
+
+
 def test_a_stop_during_the_programme_ends_in_neutral_and_no_fit(tmp_path: Path) -> None:
-    with sitl_process(tmp_path, params=PASSTHROUGH_PARAMS, extra_args=STILL) as sim:
-        cfg = _config(tmp_path, sim.port)
+    with (
+        sitl_process(tmp_path, params=PASSTHROUGH_PARAMS, extra_args=STILL) as sim,
+        world_hold(sim.proc, sim.port, HOLD_AFTER) as hold,
+    ):
+        cfg = _config(tmp_path, hold.port, safety=HELD_LINK_SAFETY)
         with daemon_process(cfg) as daemon:
             connect = f"udpout:127.0.0.1:{daemon.ground_port}"
             with tool_process("identify", "--connect", connect) as tool:
-                daemon.wait_mode("identifying", 60.0)
-                while count_rows(tmp_path / "steps.csv") < 30:  # 3 s of the programme
-                    time.sleep(0.05)
-                # From here, not a CLI process: its start-up alone lets the lockstep
-                # programme run on for tens of seconds.
+                assert hold.held.wait(120.0), "".join(tool.out + tool.err)
+                # Not a CLI process: the test's own request, while the world is held.
                 stopped, stop_text = asyncio.run(control_command(connect, "stop"))
+                daemon.wait_for(
+                    lambda e: str(e.get("msg", "")).startswith("mode stopping: "), 30.0,
+                    "the stop of the programme",
+                )  # fmt: skip
+                hold.release()
                 code, out, err = tool.finish(30.0)
             daemon.wait_mode("idle")
             time.sleep(0.3)
