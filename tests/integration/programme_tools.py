@@ -180,14 +180,15 @@ def _relay(hold: WorldHold, down: socket.socket, up: socket.socket, after: int,
                             down.sendto(data, daemon)
                         continue
                     data, daemon = down.recvfrom(65535)
+                    if not hold.held.is_set():
+                        messages = parser.parse_buffer(data) or []
+                        seen += sum(is_thrust_command(m) for m in messages)
+                        if seen >= after:
+                            os.kill(hold.sitl.pid, signal.SIGSTOP)
+                            hold.held.set()
+                    up.send(data)
                 except OSError:  # a peer gone (ICMP port unreachable): the test ends
                     continue
-                if not hold.held.is_set():
-                    seen += sum(is_thrust_command(m) for m in parser.parse_buffer(data) or [])
-                    if seen >= after:
-                        os.kill(hold.sitl.pid, signal.SIGSTOP)
-                        hold.held.set()
-                up.send(data)
 
 
 @contextlib.contextmanager
