@@ -178,11 +178,11 @@ class ClockConfig:
     In lockstep, while the client drives the vehicle, each state waits for its reply up to
     `lockstep_reply_s` of wall time (a longer wait is a counted time-out); while it is idle a
     step is taken when none came within `lockstep_step_s / speed` of wall time, so idle phases
-    run at `speed` x real time (rule in `sitl.lockstep`). The 1 s default is 10 of the
-    daemon's periods, and short enough that a state the daemon leaves unanswered while it
-    waits for a later sample (the dvl preset's late positions) costs one time-out, not the
-    flight: the daemon's wall-clock limits (heartbeat 3 s, the dvl flights' stale position 3 s)
-    see at most this wait plus a second of simulated time between heartbeats.
+    run at `speed` x real time (rule in `sitl.lockstep`). A state the daemon has no override
+    for (it waits for a later sample: the dvl preset's late positions) it answers with a wait,
+    which steps at once (rule 5), so a time-out means a client that stopped answering or a
+    machine that stalled; the 1 s default is 10 of the daemon's periods, below its wall-clock
+    limits (heartbeat 3 s).
 
     `lockstep_freeze_idle` holds the world still while no client drives: the set-up, the reboot
     and the wait for a start leave the vehicle where it was, however long they take on the

@@ -29,6 +29,11 @@ while it drives the vehicle (the daemon tracking, holding, identifying, arming o
    the answer to state k, whatever the wall clock did; the idle steps before it held the
    world still, if the shell holds it. An override that names no state is taken to answer
    the present one.
+5. The shell ends each state it sends with a marker (the state is all out); a client that
+   has no override for it (the daemon waits for a later sample: a late position) answers it
+   with a *wait*: the step is taken on the outputs as they are, at once, as a time-out would
+   after `timeout_s`, but counted apart and not as a fault. A wait for an older state than
+   the present one, or while the client is idle, takes no step.
 
 So no wall-clock guess decides what a step runs on while the daemon drives: step k runs on the
 answer to state k, on a quiet machine and on a loaded one alike, or the run says that it did
@@ -72,6 +77,7 @@ class LockstepPacer:
         self._timeouts = 0
         self._in_a_row = 0
         self._stale = 0
+        self._waits = 0
 
     @property
     def answering(self) -> bool:
@@ -87,6 +93,21 @@ class LockstepPacer:
     def stale_answers(self) -> int:
         """Overrides that answered a state older than the present (rule 4)."""
         return self._stale
+
+    @property
+    def waits(self) -> int:
+        """States the client answered with a wait (rule 5)."""
+        return self._waits
+
+    def on_wait(self, now_s: float, answers_ms: int, present_ms: int) -> bool:
+        """The client answered the state `answers_ms` with a wait; True: take the step now
+        (rule 5: the present state's, while the client drives)."""
+        if not self._answering or answers_ms < present_ms:
+            return False
+        self._waits += 1
+        self._in_a_row = 0
+        self._last_s = now_s
+        return True
 
     def on_override(
         self, now_s: float, drives: bool, answers_ms: int | None = None, present_ms: int = 0

@@ -7,8 +7,11 @@ real time at `speed` x, or lockstep, where each RC_CHANNELS_OVERRIDE from the GC
 advances one step: while the client drives the vehicle each state waits for its reply (up to
 a counted, logged time-out), while it is idle the clock runs on at `speed` x, with the world
 held still in those idle steps when `clock.lockstep_freeze_idle` is on (`sitl.lockstep` has the
-rule). A client names the state an override answers with a NAMED_VALUE_INT "LOCKSTEP" just
-before it (time_boot_ms: that state's). The vehicle itself is `sitl.vehicle.Simulator`.
+rule). In lockstep each state sent ends with a NAMED_VALUE_INT "LOCKSTEP" (time_boot_ms: the
+state's ATTITUDE's): the state is all out. A client names the state an override answers with a
+NAMED_VALUE_INT "LOCKSTEP" just before it, or answers a state it has no override for with a
+NAMED_VALUE_INT "LOCKWAIT" (time_boot_ms: that state's). The vehicle itself is
+`sitl.vehicle.Simulator`.
 
 A reboot of the autopilot is a restart of its process, as with ArduPilot: the TCP clients are
 dropped and the TCP port refuses connections until the autopilot is up again (the UDP port
@@ -23,6 +26,7 @@ import sys
 from collections.abc import Callable
 from typing import Final
 
+from pymavlink.dialects.v20 import ardupilotmega as mav
 from pymavlink.dialects.v20.ardupilotmega import MAVLink_message as Message
 
 from sitl.autopilot.messages import COMPONENT_ID, SYSTEM_ID
@@ -36,12 +40,22 @@ _MAX_LEARNED_PEERS: Final = 32
 _TCP_WRITE_BUFFER_LIMIT: Final = 1 << 20
 # The name of the NAMED_VALUE_INT a lockstep client sends before an override to say which
 # state (time_boot_ms) it answers (sitl.lockstep rule 4; the daemon's `loop.lockstep_echo`).
+# The same name marks the end of each state the simulator sends (rule 5), and a client's
+# "LOCKWAIT" answers a state with no override (rule 5).
 ANSWER_NAME: Final = "LOCKSTEP"
+WAIT_NAME: Final = "LOCKWAIT"
 
 
-def _names_answered_state(msg: Message) -> bool:
-    """NAMED_VALUE_INT "LOCKSTEP": its time_boot_ms is the state the next override answers."""
-    return msg.get_type() == "NAMED_VALUE_INT" and str(msg.name).rstrip("\x00") == ANSWER_NAME
+def _lockstep_name(msg: Message) -> str:
+    """The name of a NAMED_VALUE_INT ("" for any other message)."""
+    if msg.get_type() != "NAMED_VALUE_INT":
+        return ""
+    return str(msg.name).rstrip("\x00")
+
+
+def _state_end(time_boot_ms: int) -> Message:
+    """The marker after a state's messages (rule 5)."""
+    return mav.MAVLink_named_value_int_message(time_boot_ms, ANSWER_NAME.encode(), 0)
 
 
 class _UdpProtocol(asyncio.DatagramProtocol):
@@ -92,6 +106,11 @@ class SitlServer:
         return 0 if self._pacer is None else self._pacer.timeouts
 
     @property
+    def lockstep_waits(self) -> int:
+        """States the client answered with a wait (0 in real time)."""
+        return 0 if self._pacer is None else self._pacer.waits
+
+    @property
     def link(self) -> MavlinkLink:
         """The vehicle's end of the link (its counts of accepted and refused frames)."""
         return self._link
@@ -108,13 +127,19 @@ class SitlServer:
             else:
                 writer.write(frame)
 
-    def _send(self, messages: list[Message]) -> None:
+    def _send(self, messages: list[Message]) -> bool:
+        """Send to every peer; True when a state (an ATTITUDE) was among them."""
+        state = False
         for msg in messages:
             if msg.get_type() == "ATTITUDE":
                 # The newest state the client has: with transport latency, older than the
                 # autopilot's present by that latency (the lockstep's rule 4 compares with it).
                 self._state_sent_ms = int(msg.time_boot_ms)
+                state = True
             self._write(self._link.encode(msg))
+        if state and self._pacer is not None:
+            self._write(self._link.encode(_state_end(self._state_sent_ms)))
+        return state
 
     # ----------------------------------------------------------------- receiving
     def _now_us(self) -> int:
@@ -131,9 +156,17 @@ class SitlServer:
     def _handle(self, messages: Decoded) -> None:
         for msg, mavlink2 in messages:
             from_gcs = msg.get_srcSystem() == self._sim.autopilot.gcs_sysid
-            if self._pacer is not None and from_gcs and _names_answered_state(msg):
+            name = _lockstep_name(msg) if self._pacer is not None and from_gcs else ""
+            if name == ANSWER_NAME:
                 # The client names the state its next override answers (sitl.lockstep rule 4).
                 self._answers_ms = int(msg.time_boot_ms)
+                continue
+            if name == WAIT_NAME and self._pacer is not None:
+                # No override for that state: step on the outputs as they are (rule 5).
+                now_s = asyncio.get_running_loop().time()
+                if self._pacer.on_wait(now_s, int(msg.time_boot_ms), self._state_sent_ms):
+                    self._lockstep_step()
+                self._pacer_changed.set()
                 continue
             answers_ms = self._answers_ms if from_gcs else None
             if from_gcs:
@@ -225,13 +258,14 @@ class SitlServer:
         return self._tcp_bound
 
     # ----------------------------------------------------------------- clock
-    def _step(self, dt_s: float, world: bool = True) -> None:
+    def _step(self, dt_s: float, world: bool = True) -> bool:
         """One step; `world` False holds the vehicle and its surroundings still (an idle step
-        with `clock.lockstep_freeze_idle`)."""
+        with `clock.lockstep_freeze_idle`). True when it sent a state (an ATTITUDE)."""
         self._last_step_wall_s = asyncio.get_running_loop().time()
-        self._send(self._sim.step(dt_s, world=world))
+        state = self._send(self._sim.step(dt_s, world=world))
         self._follow_reboot()
         self._schedule_arrival()
+        return state
 
     def _schedule_arrival(self) -> None:
         """In real time, a message on its way (transport latency) that arrives before the next
@@ -262,7 +296,16 @@ class SitlServer:
         if arrival_us is not None:
             step_s = (arrival_us - self._sim.time_us) * 1e-6
         held = idle and self._clock.lockstep_freeze_idle
-        self._step(step_s, world=not held and self._sim.may_resume(step_s))
+        state = self._step(step_s, world=not held and self._sim.may_resume(step_s))
+        if state or idle:
+            return
+        # A driven step that sent no state (the next ATTITUDE was made inside it and arrives
+        # just after its end, transport latency): on to that arrival, so every state the
+        # client is to answer is sent.
+        arrival_us = self._sim.next_state_us(round(self._clock.lockstep_step_s * 1e6))
+        if arrival_us is not None:
+            step_s = (arrival_us - self._sim.time_us) * 1e-6
+            self._step(step_s, world=self._sim.may_resume(step_s))
 
     def _timed_out(self) -> None:
         """A reply not awaited to its end: said on stderr, counted in the truth log's rows."""

@@ -43,7 +43,7 @@ from rov_companion.daemon.commands import GroundCommands, feasibility_limits
 from rov_companion.daemon.config import ServiceConfig
 from rov_companion.daemon.manual import Manual
 from rov_companion.daemon.modes import Modes
-from rov_companion.daemon.outputs import CoreOutput, Destination, Send
+from rov_companion.daemon.outputs import LOCKSTEP_ECHO_NAME, CoreOutput, Destination, Send
 from rov_companion.daemon.safety import Safety
 from rov_companion.daemon.state import CoreState
 from rov_companion.daemon.step import ControlLoop
@@ -187,6 +187,8 @@ class ServiceCore:
                 s.delays.on_servo_output_raw(msg)
             elif kind == "TIMESYNC":
                 s.delays.on_timesync(msg, now_s)
+            elif kind == "NAMED_VALUE_INT" and str(msg.name).rstrip("\x00") == LOCKSTEP_ECHO_NAME:
+                s.on_lockstep_state_end(out, int(msg.time_boot_ms))
         else:
             self._commands.on_tool_message(msg, "autopilot", now_s, out)
         return out

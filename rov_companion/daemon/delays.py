@@ -22,7 +22,11 @@ Pure: messages and the monotonic time [s] of the call in; TIMESYNC requests out.
   shows an override's pulses on every thruster output, against the one before it, brackets the
   instant they went out: the midpoint minus the sending instant is one sample. A bracket wider
   than `max_bracket_ms` (the autopilot sends SERVO_OUTPUT_RAW more slowly than asked) times
-  nothing to the precision wanted and is not a sample: the actuation stays unmeasured.
+  nothing to the precision wanted and is not a sample: the actuation stays unmeasured. The
+  first override after a pause of more than `_FIRST_AFTER_S` (a start, after a set-up or a
+  stop) is not timed: the outputs it replaces were not the daemon's, and a lockstep simulator
+  that took an idle step while the daemon computed it applies it a step late, so its figure
+  would depend on the machine's pace.
 
 Each figure is the median of its last `window` samples (robust to one late datagram).
 """
@@ -43,6 +47,8 @@ from rov_companion.mavlink.session_types import Passthrough
 _WRAP_US: Final = 1 << 32
 # Overrides awaiting their pulses; older ones are forgotten (their outputs moved on).
 _MAX_PENDING: Final = 64
+# An override sent this long [s, local clock] after the one before begins a drive: not timed.
+_FIRST_AFTER_S: Final = 1.0
 # A TIMESYNC answer later than this [s] is dropped (the request is forgotten).
 _TIMESYNC_FORGET_S: Final = 5.0
 # Samples outside these ranges [ms] are not delays but a wrong answer (a clock that jumped, a
@@ -99,6 +105,7 @@ class DelayMeter:
         # (sent at on the autopilot's clock [us], pulse per thruster output), oldest first
         self._pending: deque[tuple[int, tuple[int, ...]]] = deque(maxlen=_MAX_PENDING)
         self._last_pwm: tuple[int, ...] | None = None
+        self._last_override_s: float | None = None
         self._last_servo_us: int | None = None
         self._transport_count = 0
         self._actuation_count = 0
@@ -191,8 +198,10 @@ class DelayMeter:
         pulses = tuple(int(pwm.get(o.rc_channel, 0)) for o in self._outputs)
         present = self.present_ms(now_s)
         changed = pulses != self._last_pwm
+        last_s, self._last_override_s = self._last_override_s, now_s
         self._last_pwm = pulses
-        if present is None or not changed:
+        first = last_s is None or now_s - last_s > _FIRST_AFTER_S
+        if present is None or not changed or first:
             return
         self._pending.append((round(present * 1000.0), pulses))
 

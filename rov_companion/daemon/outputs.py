@@ -85,15 +85,17 @@ def override_message(
 
 
 # NAMED_VALUE_INT sent just before an override by `loop.lockstep_echo`: its time_boot_ms is the
-# state the override answers (sitl.server reads it; ArduSub ignores it).
+# state the override answers (sitl.server reads it; ArduSub ignores it). A lockstep simulator
+# ends each state it sends with one of the same name; a state the daemon has no override for
+# is answered with LOCKSTEP_WAIT_NAME: step on the outputs as they are.
 LOCKSTEP_ECHO_NAME = "LOCKSTEP"
+LOCKSTEP_WAIT_NAME = "LOCKWAIT"
 
 
-def lockstep_echo_message(time_boot_ms: int) -> MavMessage:
-    """The NAMED_VALUE_INT naming the state [time_boot_ms] the next override answers."""
-    return mav.MAVLink_named_value_int_message(
-        time_boot_ms & 0xFFFFFFFF, LOCKSTEP_ECHO_NAME.encode(), 0
-    )
+def lockstep_echo_message(time_boot_ms: int, name: str = LOCKSTEP_ECHO_NAME) -> MavMessage:
+    """The NAMED_VALUE_INT naming the state [time_boot_ms] the next override answers (or,
+    named LOCKSTEP_WAIT_NAME, the state answered with no override)."""
+    return mav.MAVLink_named_value_int_message(time_boot_ms & 0xFFFFFFFF, name.encode(), 0)
 
 
 def neutral_pwm(channels: tuple[int, ...]) -> dict[int, int]:

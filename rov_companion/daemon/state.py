@@ -23,6 +23,7 @@ from rov_companion.daemon.config import ServiceConfig
 from rov_companion.daemon.delays import DelayMeter
 from rov_companion.daemon.margin_watch import MarginWatch
 from rov_companion.daemon.outputs import (
+    LOCKSTEP_WAIT_NAME,
     CoreOutput,
     Destination,
     LogLine,
@@ -128,6 +129,8 @@ class CoreState:
             local_clock_is_vehicle_time=not c.loop.lockstep_echo,
         )
         self.now_s = 0.0
+        # The newest state an override named (`loop.lockstep_echo`), [time_boot_ms].
+        self.answered_ms: int | None = None
         self.trajectory: Trajectory | None = trajectory
         self.mode = Mode.IDLE
         self.finished = False
@@ -222,7 +225,20 @@ class CoreState:
     def echo_answered_state(self, out: CoreOutput, time_boot_ms: int) -> None:
         """With `loop.lockstep_echo`: the next override answers the state at `time_boot_ms`."""
         if self.config.loop.lockstep_echo:
+            self.answered_ms = time_boot_ms
             out.sends.append(Send(lockstep_echo_message(time_boot_ms), "autopilot"))
+
+    def on_lockstep_state_end(self, out: CoreOutput, time_boot_ms: int) -> None:
+        """With `loop.lockstep_echo`: the simulator's state at `time_boot_ms` is all in. Not
+        answered by a step (the loop waits for a later sample: a late position), it is
+        answered with a wait, so the simulator steps on the outputs as they are at once
+        rather than after its wall-clock time-out (`sitl.lockstep` rule 5)."""
+        if not self.config.loop.lockstep_echo:
+            return
+        if self.answered_ms == time_boot_ms:
+            return
+        wait = lockstep_echo_message(time_boot_ms, LOCKSTEP_WAIT_NAME)
+        out.sends.append(Send(wait, "autopilot"))
 
     def send_override(self, out: CoreOutput, pwm: Mapping[int, int]) -> None:
         target_system, target_component = self.target

@@ -1,6 +1,5 @@
 """Lockstep beside CPU load: the same flight alone and while two processes of this test burn a
-core each gives the same figures: the circle's to the last bit, the dvl flight's within
-`DVL_RELATIVE` (real SITL and daemon processes).
+core each gives the same figures, to the last bit (real SITL and daemon processes).
 
 25 s of the paper's circle, twice through `rov-companion sim` (the README's flight, its
 metrics.json compared), and twice with the dvl preset's late, irregular, lossy positions
@@ -13,9 +12,12 @@ costs no step of actuation delay. Before, a loaded machine moved the circle's RM
 third digit (0.555 mm alone, 0.556 mm beside `stress-ng --cpu 2`), and left every step on the
 previous answer before the waiting lockstep (README, delay compensation).
 
-Each step of the loaded dvl flight must also run on the daemon's answer to the state it
-starts from (the SITL's truth log against the daemon's step log), but for the states the
-daemon leaves unanswered while it waits for a position (counted time-outs).
+The dvl flight's late, irregular positions make the daemon wait for a later sample in some
+states: it answers those with a wait (`sitl.lockstep` rule 5), so no state is left to the
+SITL's wall-clock time-out, and the daemon's delay meter does not time the first override of a
+drive (a lockstep idle step may have taken it a step late). Each step of the loaded dvl flight
+must run on the daemon's answer to the state it starts from (the SITL's truth log against the
+daemon's step log), and neither flight may have a time-out.
 """
 
 from __future__ import annotations
@@ -43,8 +45,6 @@ from tests.navigation_flights import CASES, PAPER_CIRCLE
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 BURNERS = 2
 DURATION_S = 25.0
-# How far the loaded dvl flight's figures may be from the quiet one's (relative; see the test).
-DVL_RELATIVE = 0.05
 # The figures of metrics.json that a flight determines (the wall-clock ones, step times and
 # the real-time factor, are the machine's).
 FLIGHT_FIGURES = (
@@ -134,7 +134,7 @@ def dvl_flight(trajectory: Path, work_dir: Path) -> RunLog:
     )  # fmt: skip
     print(f"{work_dir.name}: dvl flight took {time.monotonic() - started:.1f} s wall")
     assert not log.stop_reason, log.stop_reason
-    assert log.lockstep_timeouts is not None and log.lockstep_timeouts <= case.lockstep_timeouts
+    assert log.lockstep_timeouts == 0
     return log
 
 
@@ -165,24 +165,18 @@ def test_the_same_flights_give_the_same_figures_alone_and_beside_two_cpu_burners
     assert circle_alone["lockstep_timeouts"] == 0
     assert circle_loaded == circle_alone
 
-    # The dvl preset: its tracking figures, within DVL_RELATIVE of the quiet flight's, and the
-    # same steps. Not to the digit: with the daemon's delay measurement on, the loaded flight
-    # has been seen to take one of two courses (0.2 % apart in RMS, both repeatable), which
-    # the circle above does not.
+    # The dvl preset: its tracking figures and its steps, exactly.
     window = (DURATION_S / 4, DURATION_S)
     figures = [
         tracking_metrics(f.time_s, f.eta_true, f.eta_ref, window) for f in (dvl_alone, dvl_loaded)
     ]
-    print(f"dvl alone:  {figures[0]}, {dvl_alone.lockstep_timeouts} time-outs")
-    print(f"dvl loaded: {figures[1]}, {dvl_loaded.lockstep_timeouts} time-outs")
-    for key in ("pos_err_rms_m", "pos_err_max_m", "yaw_err_rms_rad"):
-        assert figures[1][key] == pytest.approx(figures[0][key], rel=DVL_RELATIVE), key
-    assert dvl_loaded.lockstep_timeouts == dvl_alone.lockstep_timeouts
+    print(f"dvl alone:  {figures[0]}\ndvl loaded: {figures[1]}")
+    assert figures[1] == figures[0]
     np.testing.assert_array_equal(dvl_loaded.time_s, dvl_alone.time_s)
+    np.testing.assert_array_equal(dvl_loaded.eta_true, dvl_alone.eta_true)
 
     own, later, other = steps_on_their_answers(tmp_path / "loaded" / "dvl")
     print(f"dvl loaded: steps on their own answer {own}, on the previous {later}, other {other}")
-    # Every step on its own answer, but for the states the daemon answers only on a later
-    # sample (a time-out each), which hold its previous answer.
+    # Every step on its own answer (the states answered with a wait have no step row).
     assert own + later + other == len(dvl_loaded.time_s)
-    assert other == 0 and later <= (dvl_loaded.lockstep_timeouts or 0)
+    assert (later, other) == (0, 0)

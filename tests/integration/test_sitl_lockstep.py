@@ -8,7 +8,10 @@ waits for it (no step meanwhile), and every step is driven by the answer to the 
 starts from. Then the client goes silent for longer than two time-outs: two counted
 time-outs, on stderr and in the truth log, and the clock runs on its own again.
 
-A second SITL holds the world still in its idle steps (`clock.lockstep_freeze_idle`): the
+A client that answers some states with a wait ("LOCKWAIT", after the SITL's marker that
+ends each state) moves the clock on at once, on the outputs as they were, with no time-out.
+
+A third SITL holds the world still in its idle steps (`clock.lockstep_freeze_idle`): the
 truth does not move until a client drives, and moves once it does.
 """
 
@@ -151,3 +154,55 @@ def test_the_world_is_held_still_in_idle_steps_and_moves_once_a_client_drives(
                              log["y_m"][driven][-1] - log["y_m"][0]))  # fmt: skip
     print(f"held still over {int(np.sum(idle))} idle steps; moved {moved_m:.3f} m in 2 s driven")
     assert moved_m > 0.01
+
+
+def next_marked_state(conn: Any, after_ms: int, timeout_s: float = 5.0) -> int:
+    """The next state's time_boot_ms, once the SITL's marker that ends it has come."""
+    deadline = time.monotonic() + timeout_s
+    while (left := deadline - time.monotonic()) > 0:
+        msg = conn.recv_match(type="NAMED_VALUE_INT", blocking=True, timeout=left)
+        if msg is not None and str(msg.name).rstrip("\x00") == "LOCKSTEP":
+            if msg.time_boot_ms > after_ms:
+                return int(msg.time_boot_ms)
+    raise AssertionError(f"no marked state after {after_ms} ms within {timeout_s} s")
+
+
+def test_a_wait_steps_at_once_on_the_outputs_as_they_were(sitl_factory: Factory) -> None:
+    # speed 0.2: an idle step would take 0.5 s of wall time, a time-out 1 s.
+    sim = sitl_factory(
+        {"autopilot": {"ekf_position_delay_s": 0.0, "params": {"SERVO1_FUNCTION": 59}},
+         "clock": {"speed": 0.2, "lockstep_reply_s": 1.0}},
+        lockstep=True,
+    )  # fmt: skip
+    conn = sim.connect()
+    request_states(conn)
+    conn.mav.command_long_send(
+        1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+        mavlink.MAVLINK_MSG_ID_ATTITUDE, 100_000, 0, 0, 0, 0, 0,
+    )  # fmt: skip
+    state = next_marked_state(conn, -1)
+    answer(conn, state)
+    waited: list[int] = []
+    start_s = time.monotonic()
+    for n in range(40):
+        state = next_marked_state(conn, state)
+        if n % 3 == 1:
+            conn.mav.named_value_int_send(state, b"LOCKWAIT", 0)
+            waited.append(state)
+        else:
+            answer(conn, state)
+    state = next_marked_state(conn, state)
+    wall_s = time.monotonic() - start_s
+    sim.stop()
+
+    log = read_truth_log(sim.truth_log)
+    servo_by_end_ms = dict(zip(log["time_boot_ms"].astype(int), log["servo1_us"], strict=True))
+    # The step from a waited state ran on the answer to the state before it.
+    assert [servo_by_end_ms[w + STEP_MS] for w in waited] == [
+        pulse_for(w - STEP_MS) for w in waited
+    ]
+    # 40 steps, 13 of them waits, none on the idle clock (0.5 s each) or a time-out (1 s).
+    print(f"40 steps ({len(waited)} waits) in {wall_s:.3f} s wall")
+    assert wall_s < 0.5 * 40 / 4
+    assert log["lockstep_timeouts"][-1] == 0
+    assert f"0 time-outs, {len(waited)} waits" in sim.stderr()

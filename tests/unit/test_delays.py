@@ -98,6 +98,7 @@ def test_with_jitter_the_median_is_within_the_jitter_of_the_fixed_part() -> None
 def test_servo_time_wraps_and_repeated_pulses_are_not_samples() -> None:
     meter = DelayMeter(OUTPUTS)
     meter.on_attitude(4_294_967, 0.0, 0)  # just below the uint32 us wrap (71.6 min)
+    meter.on_override({9: 1500}, -0.1)  # the drive's first: not timed
     meter.on_override({9: 1600}, 0.0)
     meter.on_override({9: 1600}, 0.0)  # unchanged: not a second pending one
     wrap = 1 << 32
@@ -139,3 +140,21 @@ def test_the_present_counts_local_time_only_when_the_vehicle_clock_runs_meanwhil
     meter.on_attitude(1000, 10.0, 10_000_000_000)
     present_ms = meter.present_ms(10.025)
     assert present_ms == pytest.approx(1025.0 if local_clock_is_vehicle_time else 1000.0, abs=1e-9)
+
+
+def test_the_first_override_after_a_pause_is_not_timed() -> None:
+    """A drive's first override (none for over a second before it) is no sample: the outputs
+    it replaces were not the daemon's, and a lockstep simulator that stepped on its own
+    meanwhile shows it a step late; the next changed one is timed."""
+    meter = DelayMeter(OUTPUTS)
+    meter.on_attitude(10_000, 5.0, 0)
+    meter.on_override({9: 1500}, 5.0)
+    shown = mav.MAVLink_servo_output_raw_message(10_110_000, 0, *([0] * 8), 1500, *([0] * 7))
+    meter.on_servo_output_raw(shown)
+    assert meter.delays().actuation_samples == 0
+    meter.on_override({9: 1550}, 5.1)
+    meter.on_attitude(10_000, 6.2, 0)
+    meter.on_override({9: 1600}, 6.2)  # after 1.1 s: a new drive
+    shown = mav.MAVLink_servo_output_raw_message(10_120_000, 0, *([0] * 8), 1600, *([0] * 7))
+    meter.on_servo_output_raw(shown)
+    assert meter.delays().actuation_samples == 0

@@ -249,3 +249,22 @@ def test_the_world_held_for_any_time_moves_on_the_same_from_where_it_was() -> No
     assert flights[0][:2] == flights[1][:2]
     # What the autopilot reported of it, relative to the present: the same too.
     assert flights[0][2] == flights[1][2]
+
+
+def test_a_wait_takes_the_present_states_step_at_once_and_is_no_time_out() -> None:
+    """Rule 5: while the client drives, a wait for the present state steps at once (no wall
+    time passes), counted apart from the time-outs; one for an older state, or from an idle
+    client, takes no step."""
+    pacer = LockstepPacer(FALLBACK_S, TIMEOUT_S, now_s=0.0)
+    assert not pacer.on_wait(0.001, 0, 0)  # idle: the own clock steps
+    assert pacer.on_override(0.002, True, 0, 0)  # driving from now on
+    assert pacer.on_wait(0.003, STEP_MS, STEP_MS)
+    assert pacer.deadline_s() == pytest.approx(0.003 + TIMEOUT_S, abs=1e-12)
+    assert not pacer.on_wait(0.004, STEP_MS, 2 * STEP_MS)  # an older state: no step
+    assert (pacer.waits, pacer.timeouts) == (1, 0)
+    # A wait ends a run of time-outs as an answer does: one time-out, a wait, one time-out
+    # leave the client driving.
+    assert pacer.on_deadline(pacer.deadline_s()) is StepKind.TIMEOUT
+    assert pacer.on_wait(3.0, 3 * STEP_MS, 3 * STEP_MS)
+    assert pacer.on_deadline(pacer.deadline_s()) is StepKind.TIMEOUT
+    assert pacer.answering
