@@ -67,7 +67,10 @@ estimator:
   vel_std_m_s: 0.05
   yaw_std_rad: 0.0087
   yaw_rate_std_rad_s: 0.02
-  max_age_ms: 500
+  max_age_ms: 1000                # a position may be this old (vehicle clock) and the state still
+                                  # valid: a DVL's (Water Linked A50: 4-15 Hz, 150-200 ms late,
+                                  # a report lost now and then); above safety.stale_periods, it
+                                  # is the position's stale limit
 
 compensation:                     # position samples that describe the past (rov_companion/control/delay.py)
   pairing: true                   # observer fed at each sample's instant with the forces then
@@ -75,8 +78,8 @@ compensation:                     # position samples that describe the past (rov
                                   # and actuation latency (`delays`), with eq. 6 and D_hat
   actuation_latency_s: null       # override sent -> pulses out [s]; null: measured (SERVO_OUTPUT_RAW)
   history_s: 3.0                  # how far back the forces sent are kept
-  # A slow position source (e.g. a DVL at 2-6 Hz, 150-200 ms late) needs estimator.max_age_ms
-  # and safety.stale_periods above its longest gap plus its latency (e.g. 1000 ms, 10).
+  # A slower position source (e.g. an acoustic fix at 1 Hz) needs estimator.max_age_ms above
+  # its longest gap plus its latency.
 
 delays:                           # measured continuously (rov_companion/daemon/delays.py)
   timesync_period_s: 1.0          # TIMESYNC to the autopilot: transport latency of what it sends

@@ -45,9 +45,9 @@ class Case:
     vehicle_file: Path | None = None
     # Laid over the service file (None: the file as shipped, but for the endpoints and set-up).
     service: dict[str, Any] | None = None
-    # States the daemon may leave unanswered (lockstep time-outs: it waits for a late
-    # position); the integration test holds each flight to it, the table prints the count.
-    lockstep_timeouts: int = 2
+    # Lockstep time-outs allowed (a state the daemon waits on is answered with a wait, so
+    # none); the integration test holds each flight to it, the table prints the count.
+    lockstep_timeouts: int = 0
 
 
 def _latency(actuation_s: float, transport_s: float) -> tuple[str, ...]:
@@ -64,10 +64,6 @@ DVL_BLUEROV2 = (
     "--config", str(BLUEROV2_WORLD), "--navigation", "dvl", "--noise-pos-m", "0.01",
     "--latency", "navigator",
 )  # fmt: skip
-# The dvl preset's gaps (1/6 s +-50 %, 2 % lost, 150-200 ms late) exceed the shipped 0.5 s
-# limits: the service file's own advice for a slow source (estimator.max_age_ms 1000), and the
-# stale limit on the wall clock of a lockstep flight raised as in tests/navigation_flights.py.
-SLOW_POSITION: dict[str, Any] = {"safety": {"stale_periods": 30}, "estimator": {"max_age_ms": 1000}}
 CASES = (
     Case(CASE_A[0], "dobmpc", CASE_A[1], 50.0, 0.0),
     Case(CASE_A[0], "mpc", CASE_A[1], 50.0, 0.0),
@@ -75,32 +71,12 @@ CASES = (
     Case(CASE_C[0], "dobmpc", CASE_C[1], 0.0, 150.0),
     Case(CASE_C[0], "mpc", CASE_C[1], 0.0, 150.0),
     # The navigator preset: 3 ms + U[0, 20 ms] actuation (mean 13), 1 ms + U[0, 1 ms] transport.
-    Case(
-        "BlueROV2 world, dvl preset 1 cm, navigator",
-        "dobmpc",
-        DVL_BLUEROV2,
-        13.0,
-        1.5,
-        BLUEROV2_VEHICLE,
-    ),
-    Case(
-        "BlueROV2 world, dvl preset 1 cm, navigator, slow-source limits",
-        "dobmpc",
-        DVL_BLUEROV2,
-        13.0,
-        1.5,
-        BLUEROV2_VEHICLE,
-        SLOW_POSITION,
-    ),
-    Case(
-        "BlueROV2 world, dvl preset 1 cm, navigator, slow-source limits",
-        "mpc",
-        DVL_BLUEROV2,
-        13.0,
-        1.5,
-        BLUEROV2_VEHICLE,
-        SLOW_POSITION,
-    ),
+    # The dvl preset's gaps (1/6 s +-50 %, 2 % lost, 150-200 ms late) within the shipped
+    # file's estimator.max_age_ms (1000 ms).
+    Case("BlueROV2 world, dvl preset 1 cm, navigator", "dobmpc", DVL_BLUEROV2, 13.0, 1.5,
+         BLUEROV2_VEHICLE),  # fmt: skip
+    Case("BlueROV2 world, dvl preset 1 cm, navigator", "mpc", DVL_BLUEROV2, 13.0, 1.5,
+         BLUEROV2_VEHICLE),  # fmt: skip
 )
 
 

@@ -1327,13 +1327,19 @@ FIGURES: tuple[Figure, ...] = (
     ),
     held("applied one step ({100} ms) later", SCENARIO, (Band("= 100", "s.dt_s", 1e3),)),
     held(
-        "(defaults {500} ms and {5} periods; for the `dvl` preset {1000} ms).",
+        "The shipped file's {1000} ms fits a Water Linked A50 DVL",
         CLAIMS + "test_navigation_facts",
-        (
-            Band("= 500", "EstimatorParams().max_age_ms"),
-            Band("= 5", "SafetyConfig().stale_periods"),
-            Band("= 1000", "SLOW_POSITION['estimator']['max_age_ms']"),
-        ),
+        (Band("= 1000", 'shipped["estimator"]["max_age_ms"]'),),
+    ),
+    held(
+        "with {500} ms, the built-in default, that flight stops on a stale position), with",
+        CLAIMS + "test_navigation_facts",
+        (Band("= 500", "EstimatorParams().max_age_ms"),),
+    ),
+    held(
+        "{5} periods for the rest.",
+        CLAIMS + "test_navigation_facts",
+        (Band("= 5", 'shipped["safety"]["stale_periods"]'),),
     ),
     held("the paper's circle, truth over [{30} s, {120} s]),", SCENARIO, WINDOW),
     held(

@@ -228,7 +228,8 @@ class SafetyConfig:
     """
 
     stale_periods: int = 5
-    """Neutral after this many control periods without a fresh, valid state."""
+    """Neutral after this many control periods without a fresh, valid state (or, for the
+    position, when it is older than estimator.max_age_ms, if that is longer)."""
     max_solver_failures: int = 3
     """Neutral after this many consecutive solver fallbacks."""
     heartbeat_timeout_s: float = 3.0

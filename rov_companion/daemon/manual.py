@@ -150,11 +150,13 @@ class Manual:
         self.mixer = StickMixer(c.vehicle.controller.geometry, s.outputs)
         self.pilot = PilotInput()
         self._dead_band = c.manual.dead_band
+        # No RC_CHANNELS this long [s]: the sticks are lost (safety.stale_periods periods).
+        self._stale_s = c.safety.stale_periods * c.loop.period_s
 
     @property
     def pilot_seen(self) -> bool:
         """RC_CHANNELS has come within the stale limit (telemetry `pilot`)."""
-        return self.pilot.fresh(self.s.now_s, self.s.stale_limit_s)
+        return self.pilot.fresh(self.s.now_s, self._stale_s)
 
     def on_rc_channels(self, msg: MavMessage, now_s: float, out: CoreOutput) -> None:
         """One RC_CHANNELS from the autopilot: takeover, entering manual, one override."""
@@ -212,7 +214,7 @@ class Manual:
     def tick(self, now_s: float, out: CoreOutput) -> None:
         """In manual: no RC_CHANNELS for the stale limit -> stop (neutral, then release)."""
         s = self.s
-        if s.mode is not Mode.MANUAL or self.pilot.fresh(now_s, s.stale_limit_s):
+        if s.mode is not Mode.MANUAL or self.pilot.fresh(now_s, self._stale_s):
             return
         last = self.pilot.last_s
         age = "never" if last is None else f"{now_s - last:.2f} s ago"

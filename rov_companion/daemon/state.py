@@ -135,8 +135,10 @@ class CoreState:
         self.mode = Mode.IDLE
         self.finished = False
         self.stop_reason = ""
-        # Without a fresh position this long [s], the state is stale.
-        self.stale_limit_s = c.safety.stale_periods * c.loop.period_s
+        # Without a fresh position this long [s], the state is stale: stale_periods periods, or
+        # the age a position may have (estimator.max_age_ms: a slow, late source) if longer.
+        self.stale_limit_s = max(c.safety.stale_periods * c.loop.period_s,
+                                 c.estimator.max_age_ms * 1e-3)  # fmt: skip
         # What is flown: the trajectory, where its time started on the vehicle's clock, the
         # trajectory time reached [s], the point held, the last reference used.
         self.active_traj: Trajectory | None = None

@@ -112,7 +112,7 @@ class ControlLoop:
         if self._last_pos_ms is not None:
             # The attitude stream still runs: its clock tells how old the position is.
             age_ms = sample.time_boot_ms - self._last_pos_ms
-            if age_ms > s.config.safety.stale_periods * self._period_ms:
+            if age_ms > s.stale_limit_s * 1e3:
                 self.safety.begin_stop(
                     out,
                     f"stale state: position {age_ms} ms old",

@@ -832,6 +832,9 @@ def test_one_second_outage(tmp_path: Path, on_link_return: str) -> None:
             relay.listen[1],
             tracking={"autostart": True},
             safety={"heartbeat_timeout_s": 3.0, "on_link_return": on_link_return},
+            # A 10 Hz position source's stale limit (STALE_PERIODS periods); the shipped
+            # estimator.max_age_ms of 1 s, which fits a DVL, would make it the outage's length.
+            estimator={"max_age_ms": round(STALE_PERIODS * PERIOD_S * 1e3)},
         )
         with daemon_process(cfg) as daemon:
             daemon.wait_mode("tracking", timeout_s=60.0)

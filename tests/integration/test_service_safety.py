@@ -10,8 +10,10 @@ SERVO_OUTPUT_RAW as an independent client sees it.
 Stated times (simulated time unless marked wall):
     SIGTERM, SIGINT     neutral at the next step (<= 0.2 s); the process exits within 5 s wall
     stop command        neutral at the next step (<= 0.2 s), for neutral_hold_s, then released
-    stale state         <= (stale_periods + 2) periods = 0.7 s after the last position
-    no state at all     <= stale_periods periods + 0.3 s wall after the last state
+    stale state         <= the position's stale limit + 2 periods = 1.2 s after the last
+                        position (the limit: stale_periods periods, or the shipped
+                        estimator.max_age_ms of 1 s if longer)
+    no state at all     <= the same limit + 0.3 s wall after the last state
     non-finite state    <= 0.2 s after the first NaN sample
     solver failure      <= (max_solver_failures + 1) periods = 0.4 s after tracking starts
     heartbeat loss      <= heartbeat_timeout_s + 0.5 s wall after the last heartbeat
@@ -44,6 +46,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import yaml
 from numpy.typing import NDArray
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -69,6 +72,12 @@ from tests.integration.test_service_e2e import (
 pytestmark = pytest.mark.integration
 
 PERIOD_MS = 100
+# The shipped file's stale limit for the position [ms]: max(safety.stale_periods periods,
+# estimator.max_age_ms), the daemon's rule (`CoreState.stale_limit_s`).
+_SHIPPED = yaml.safe_load((Path(__file__).resolve().parents[2] / "configs" / "service.yaml")
+                          .read_text())  # fmt: skip
+STALE_MS = max(_SHIPPED["safety"]["stale_periods"] * PERIOD_MS,
+               _SHIPPED["estimator"]["max_age_ms"])  # fmt: skip
 CHANNELS = (11, 12, 13, 14)
 RESTART_WATCH_S = 2.0  # how long a restarted daemon is watched for thrust [s, wall]
 
@@ -290,7 +299,7 @@ def test_stale_state(tmp_path: Path) -> None:
     assert relay.fault_time_boot_ms is not None
     last_pos_ms = relay.fault_time_boot_ms - PERIOD_MS
     neutral_ms = _first_neutral_ms(truth, last_pos_ms)
-    assert neutral_ms - last_pos_ms <= (5 + 2) * PERIOD_MS
+    assert neutral_ms - last_pos_ms <= STALE_MS + 2 * PERIOD_MS
     _assert_ends_released(truth, neutral_ms)
 
 
@@ -306,8 +315,8 @@ def test_no_state_at_all(tmp_path: Path) -> None:
             daemon.wait_mode("idle")
         truth = sim.truth()
     assert relay.fault_wall_s is not None and relay.first_neutral_wall_s is not None
-    # stale_periods x period = 0.5 s of wall time, plus the 20 ms housekeeping tick and slack.
-    assert relay.first_neutral_wall_s - relay.fault_wall_s <= 0.5 + 0.3
+    # The stale limit of wall time, plus the 20 ms housekeeping tick and slack.
+    assert relay.first_neutral_wall_s - relay.fault_wall_s <= STALE_MS * 1e-3 + 0.3
     assert relay.fault_time_boot_ms is not None
     _assert_ends_released(truth, _first_neutral_ms(truth, relay.fault_time_boot_ms))
 

@@ -156,14 +156,17 @@ def test_ci_runs_the_quick_start() -> None:
 
 
 def test_navigation_facts() -> None:
-    """Late position samples and the SITL's navigation: the estimator's 500 ms age limit and
-    5 stale periods by default, 1000 ms and 30 periods for the `dvl` flights; the `dvl`
-    preset: position at 6 Hz +-50 %, 150 ms + U[0, 50 ms] late, 2 % lost, attitude 10 Hz on
-    time."""
+    """Late position samples and the SITL's navigation: the estimator's 500 ms age limit
+    built in, 1000 ms and 5 stale periods in the shipped file, 1000 ms and 30 periods for the
+    `dvl` flights; the `dvl` preset: position at 6 Hz +-50 %, 150 ms + U[0, 50 ms] late, 2 %
+    lost, attitude 10 Hz on time."""
     from sitl.navigation import DVL_PRESET
     from tests.navigation_flights import SLOW_POSITION
 
+    shipped = yaml.safe_load((REPO / "configs" / "service.yaml").read_text())
     assert EstimatorParams().max_age_ms == 500
+    assert shipped["estimator"]["max_age_ms"] == 1000
+    assert shipped["safety"]["stale_periods"] == 5
     assert SafetyConfig().stale_periods == 5
     assert SLOW_POSITION == {"safety": {"stale_periods": 30}, "estimator": {"max_age_ms": 1000}}
     pos, att = DVL_PRESET.position, DVL_PRESET.attitude

@@ -6,10 +6,10 @@ requested 10 Hz and a HEARTBEAT at 1 Hz, and the core is ticked every 20 ms of s
 like the daemon's shell. The shipped configs/service.yaml (paper's vehicle, DOBMPC, the
 paper's circle) is the configuration unless a test lays something over it.
 
-Stated times are simulated: stale state after `stale_periods` periods (position stream)
-or `stale_periods` x period of the monotonic clock (no state at all); heartbeat loss after
-`heartbeat_timeout_s`; neutral the moment a stop begins, for `neutral_hold_s`, then three
-releases.
+Stated times are simulated: stale state after `stale_periods` periods, or
+`estimator.max_age_ms` if longer (position stream), or as long on the monotonic clock (no
+state at all); heartbeat loss after `heartbeat_timeout_s`; neutral the moment a stop begins,
+for `neutral_hold_s`, then three releases.
 """
 
 from __future__ import annotations
@@ -697,6 +697,13 @@ def test_stop_cancels_a_start_waiting_for_the_parameters() -> None:
 # ---------------------------------------------------------------- safety paths
 
 
+def position_stale_s(config: ServiceConfig) -> float:
+    """How long a position may be missing: safety.stale_periods periods, or
+    estimator.max_age_ms if longer (the shipped file's, for a DVL)."""
+    return max(config.safety.stale_periods * config.loop.period_s,
+               config.estimator.max_age_ms * 1e-3)  # fmt: skip
+
+
 def test_stale_position_stops_after_stale_periods_of_vehicle_time() -> None:
     """The position stream stops, the attitude stream goes on: its clock tells the age. The
     vehicle runs at 2.5 x real time (a lockstep simulation), so that the vehicle's clock,
@@ -707,7 +714,7 @@ def test_stale_position_stops_after_stale_periods_of_vehicle_time() -> None:
     loop.positions = False
     loop.until(lambda: loop.core.mode is Mode.STOPPING, 2.0, "stopping")
     age_ms = loop.ardusub.boot_ms - loop.last_position_ms
-    stale_ms = loop.core.config.safety.stale_periods * PERIOD_MS
+    stale_ms = round(position_stale_s(loop.core.config) * 1e3)
     assert stale_ms < age_ms <= stale_ms + PERIOD_MS
     assert loop.stop_text() == f"mode stopping: stale state: position {age_ms} ms old"
     # Until then the steps went on with the estimator's prediction, never on a stale one.
@@ -722,7 +729,7 @@ def test_stale_position_in_real_time_stops_on_the_monotonic_clock() -> None:
     loop.tracking()
     loop.positions = False
     loop.until(lambda: loop.core.mode is Mode.STOPPING, 2.0, "stopping")
-    limit_s = loop.core.config.safety.stale_periods * loop.core.config.loop.period_s
+    limit_s = position_stale_s(loop.core.config)
     waited_s = loop.now_s - loop.last_position_s
     assert limit_s < waited_s <= limit_s + TICK_S + EPS_S
     assert loop.stop_text() == f"mode stopping: stale state: no position for {waited_s:.2f} s"
@@ -737,7 +744,7 @@ def test_no_state_at_all_stops_on_the_monotonic_clock() -> None:
     loop.positions = loop.attitudes = False
     mark = len(loop.to_autopilot)
     loop.until(lambda: loop.core.mode is Mode.STOPPING, 2.0, "stopping")
-    limit_s = loop.core.config.safety.stale_periods * loop.core.config.loop.period_s
+    limit_s = position_stale_s(loop.core.config)
     waited_s = loop.now_s - loop.last_position_s
     assert limit_s < waited_s <= limit_s + TICK_S + EPS_S
     assert loop.stop_text() == f"mode stopping: stale state: no position for {waited_s:.2f} s"
@@ -881,7 +888,7 @@ def returned(loop: Loop, back_s: float) -> list[StepRecord]:
 def test_after_a_lost_link_the_default_stays_idle() -> None:
     loop = paper_loop()
     loop.tracking(seconds=2.0)
-    _, back_s = outage(loop, 1.0)
+    _, back_s = outage(loop, 1.5)
     loop.run(3.0)
     assert loop.core.mode is Mode.IDLE
     assert returned(loop, back_s) == []
@@ -896,10 +903,10 @@ def test_resume_on_link_return_goes_on_from_where_it_stopped(heartbeats: bool) -
     since (at 1 Hz) that says the autopilot is still armed."""
     loop = paper_loop(safety={"on_link_return": "resume"})
     loop.tracking(seconds=2.0)
-    lost_at, back_s = outage(loop, 1.0 if heartbeats else 4.0, heartbeats=heartbeats)
+    lost_at, back_s = outage(loop, 1.5 if heartbeats else 4.0, heartbeats=heartbeats)
     assert loop.stop_text().endswith("; resume if the link comes back within 10 s")
     loop.until(lambda: loop.core.mode is Mode.TRACKING, 5.0, "tracking again")
-    limit_s = loop.core.config.safety.stale_periods * loop.core.config.loop.period_s
+    limit_s = position_stale_s(loop.core.config)
     waited_s = loop.now_s - back_s
     heartbeat_s = loop.last_heartbeat_s - back_s
     assert heartbeat_s >= 0.0
@@ -953,7 +960,7 @@ def test_a_lost_hold_is_held_again_whatever_the_setting() -> None:
     assert loop.command(CMD_HOLD)[0] == mav.MAV_RESULT_ACCEPTED
     loop.run(0.5)
     held_ref = loop.steps[-1].reference
-    _, back_s = outage(loop, 1.0)
+    _, back_s = outage(loop, 1.5)
     loop.until(lambda: loop.core.mode is Mode.HOLDING, 5.0, "holding")
     loop.run(0.5)
     for s in returned(loop, back_s):
@@ -967,7 +974,7 @@ def test_link_return_is_given_up(case: str) -> None:
     loop = paper_loop(safety={"on_link_return": "resume", "link_return_window_s": 2.0})
     loop.tracking(seconds=2.0)
     loop.positions = loop.attitudes = False
-    loop.run(1.0)
+    loop.run(1.5)
     if case == "stop command":
         assert loop.command(CMD_STOP) == (mav.MAV_RESULT_ACCEPTED, ["staying idle: stop command"])
     elif case == "disarmed":
@@ -994,10 +1001,10 @@ def test_start_is_refused_while_the_state_is_stale() -> None:
     loop = paper_loop()
     loop.ready()
     loop.positions = False
-    loop.run(1.0)
+    loop.run(1.5)
     result, texts = loop.command(CMD_START)
     assert result == mav.MAV_RESULT_TEMPORARILY_REJECTED
-    assert texts == ["command 300 refused: no fresh position (last 1.0 s ago)"]
+    assert texts == ["command 300 refused: no fresh position (last 1.5 s ago)"]
     loop.positions = True
     loop.run(0.2)
     assert loop.command(CMD_START) == (mav.MAV_RESULT_ACCEPTED, [ARMING])
