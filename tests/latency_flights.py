@@ -64,6 +64,7 @@ DVL_BLUEROV2 = (
     "--config", str(BLUEROV2_WORLD), "--navigation", "dvl", "--noise-pos-m", "0.01",
     "--latency", "navigator",
 )  # fmt: skip
+DVL_LABEL = "BlueROV2 world, dvl preset 1 cm, navigator"
 CASES = (
     Case(CASE_A[0], "dobmpc", CASE_A[1], 50.0, 0.0),
     Case(CASE_A[0], "mpc", CASE_A[1], 50.0, 0.0),
@@ -73,10 +74,10 @@ CASES = (
     # The navigator preset: 3 ms + U[0, 20 ms] actuation (mean 13), 1 ms + U[0, 1 ms] transport.
     # The dvl preset's gaps (1/6 s +-50 %, 2 % lost, 150-200 ms late) within the shipped
     # file's estimator.max_age_ms (1000 ms).
-    Case("BlueROV2 world, dvl preset 1 cm, navigator", "dobmpc", DVL_BLUEROV2, 13.0, 1.5,
-         BLUEROV2_VEHICLE),  # fmt: skip
-    Case("BlueROV2 world, dvl preset 1 cm, navigator", "mpc", DVL_BLUEROV2, 13.0, 1.5,
-         BLUEROV2_VEHICLE),  # fmt: skip
+    *(
+        Case(DVL_LABEL, controller, DVL_BLUEROV2, 13.0, 1.5, BLUEROV2_VEHICLE)
+        for controller in ("dobmpc", "mpc")
+    ),
 )
 
 
