@@ -95,11 +95,12 @@ class DelayLine(Generic[T]):
     def __len__(self) -> int:
         return len(self._items)
 
-    def push(self, now_us: int, item: T) -> int:
-        """`item` entered at `now_us`; returns the instant it is due [us]."""
+    def push(self, now_us: int, item: T, jitter: bool = True) -> int:
+        """`item` entered at `now_us`; returns the instant it is due [us]. `jitter` False: the
+        fixed delay only, and no random draw."""
         t = self._timing
-        jitter = float(self._rng.uniform(0.0, t.jitter_s)) if t.jitter_s > 0.0 else 0.0
-        due = max(now_us + round((t.latency_s + jitter) * 1e6), self._last_due_us)
+        extra_s = float(self._rng.uniform(0.0, t.jitter_s)) if jitter and t.jitter_s > 0.0 else 0.0
+        due = max(now_us + round((t.latency_s + extra_s) * 1e6), self._last_due_us)
         self._last_due_us = due
         self._items.append((due, item))
         return due

@@ -166,6 +166,9 @@ class _Stream:
         self._last_instant_us = instant
         return instant
 
+    def due_at(self, due_us: int) -> None:
+        self._due_us = due_us
+
     def reported_until(self, instant_us: int) -> None:
         last = self._last_instant_us
         self._last_instant_us = instant_us if last is None else max(last, instant_us)
@@ -210,6 +213,12 @@ class NavigationModel:
         the world was held still): the next of each stream describes a later instant."""
         for stream in self._streams:
             stream.reported_until(instant_us)
+
+    def attitude_due(self, due_us: int) -> None:
+        """The next attitude report is due at `due_us` (the intervals go on from there): the
+        simulator keeps the held world's schedule when the world moves again."""
+        self._streams[1].due_at(due_us)
+
     def next_due_us(self) -> int | None:
         """When the next report of any stream is due (None before the first `reports`)."""
         due = [s.due_us for s in self._streams if s.due_us is not None]

@@ -262,7 +262,7 @@ class SitlServer:
         if arrival_us is not None:
             step_s = (arrival_us - self._sim.time_us) * 1e-6
         held = idle and self._clock.lockstep_freeze_idle
-        self._step(step_s, world=not held and self._sim.may_resume(step_s))
+        self._step(step_s, world=not held and self._sim.may_resume())
 
     def _timed_out(self) -> None:
         """A reply not awaited to its end: said on stderr, counted in the truth log's rows."""

@@ -67,7 +67,8 @@ class Simulator:
         self._time_us = 0
         self._world_us = 0  # simulated time the world has moved (less the steps held still)
         self._held = False
-        self._step_us = 100_000
+        self._newest_state_ms = -1  # time_boot_ms of the newest ATTITUDE arrived
+        self._held_state_us: int | None = None  # the newest ATTITUDE made while held
         self._navigation = (
             NavigationModel(config.navigation, np.random.default_rng([config.seed, 2]))
             if config.navigation.enabled
@@ -113,11 +114,25 @@ class Simulator:
     def _sent(self, messages: list[Message]) -> list[Message]:
         """What has arrived by now of what the autopilot sent (all of it without latency)."""
         self._transport_all(messages)
-        return self._transport.pop_due(self._time_us)
+        return self._arrived_by(self._time_us)
 
-    def _transport_all(self, messages: list[Message]) -> None:
+    def _arrived_by(self, until_us: int) -> list[Message]:
+        """The messages on their way due by `until_us`, noting the newest state among them."""
+        out = self._transport.pop_due(until_us)
+        for msg in out:
+            if msg.get_type() == "ATTITUDE":
+                self._newest_state_ms = int(msg.time_boot_ms)
+        return out
+
+    def _transport_all(self, messages: list[Message], now_us: int | None = None) -> None:
+        """Send `messages` at `now_us` (default: the present). While the world is held they
+        take the fixed transport latency only: a held world draws nothing at random (as its
+        sensors do not), so how long it was held leaves no trace in the draws after."""
+        t = self._time_us if now_us is None else now_us
         for msg in messages:
-            self._transport.push(self._time_us, msg)
+            self._transport.push(t, msg, jitter=not self._held)
+            if self._held and msg.get_type() == "ATTITUDE":
+                self._held_state_us = t
 
     def next_arrival_us(self) -> int | None:
         """When the next message on its way arrives (None: none on its way)."""
@@ -126,7 +141,7 @@ class Simulator:
     def arrived(self, until_us: int) -> list[Message]:
         """The messages on their way that have arrived by `until_us` (real time between
         steps, `sitl.server`)."""
-        return self._transport.pop_due(until_us)
+        return self._arrived_by(until_us)
 
     def next_state_us(self, within_us: int) -> int | None:
         """When the next ATTITUDE on its way arrives, if within `within_us` from now (the
@@ -140,16 +155,13 @@ class Simulator:
         self._nav = self._sensors.measure(state)
         return self._nav
 
-    def _update_autopilot(
-        self, nav: NavMeasurement, world: bool, step_end: bool = True
-    ) -> list[Message]:
+    def _update_autopilot(self, nav: NavMeasurement, world: bool) -> list[Message]:
         """The autopilot at the present instant; with the navigation model only while the world
-        moves (`_held_reports` at a step's end while it is held still)."""
+        moves (`_held_reports` while it is held still)."""
         if self._navigation is None:
             return self.autopilot.update(self._time_us, nav)
         if not world:
-            reports = self._held_reports(nav) if step_end else []
-            return self.autopilot.update(self._time_us, nav, reports)
+            return self.autopilot.update(self._time_us, nav, self._held_reports(nav))
         # The navigation model runs on the world's time; its reports go out on the autopilot's.
         self._navigation.record(self._world_us, nav)
         offset_us = self._time_us - self._world_us
@@ -165,14 +177,13 @@ class Simulator:
         t = self._time_us if now_us is None else max(self._time_us, now_us)
         replies = []
         if msg.get_type() == "RC_CHANNELS_OVERRIDE":
-            self._actuation.push(t, (msg, mavlink2))
+            self._actuation.push(t, (msg, mavlink2), jitter=not self._held)
             for due_msg, due_mavlink2 in self._actuation.pop_due(t):
                 replies += self.autopilot.receive(due_msg, t, due_mavlink2)
         else:
             replies = self.autopilot.receive(msg, t, mavlink2)
-        for reply in replies:
-            self._transport.push(t, reply)
-        return self._transport.pop_due(t)
+        self._transport_all(replies, t)
+        return self._arrived_by(t)
 
     def thrust_from_outputs(self, outputs_us: tuple[int, ...]) -> NDArray[np.float64]:
         """Force of each of the paper's thrusters [N] for the servo pulses [us]; 0 us -> 0 N."""
@@ -184,36 +195,51 @@ class Simulator:
                 thrust[i] = w.direction * self._thrusters.thrust_n(i, pwm)
         return thrust
 
-    def _held_period_us(self, step_us: int) -> int:
-        """While the world is held, positions come every this long (`_held_reports`)."""
+    def _held_periods_us(self) -> tuple[int, int] | None:
+        """While the world is held: attitude every first, position every second [us] on the
+        autopilot's clock (the navigation model's attitude interval, and its position interval
+        in whole attitude intervals); None without a navigation model."""
         if self._navigation is None:
-            return step_us
-        interval_us = round(1e6 / self._navigation.config.position.rate_hz)
-        return step_us * max(1, -(-interval_us // step_us))
+            return None
+        attitude_us = round(1e6 / self._navigation.config.attitude.rate_hz)
+        position_us = round(1e6 / self._navigation.config.position.rate_hz)
+        return attitude_us, attitude_us * max(1, -(-position_us // attitude_us))
+
+    def _next_held_report_us(self) -> int | None:
+        """The next instant after now of the held world's reports (`_held_reports`)."""
+        periods = self._held_periods_us()
+        if periods is None or self.autopilot.rebooting:
+            return None
+        since_us = self._time_us - self.autopilot.boot_us
+        return self._time_us + periods[0] - since_us % periods[0]
 
     def _held_reports(self, nav: NavMeasurement) -> list[NavReport]:
-        """The held world's reports: attitude every step, position on the autopilot's clock
-        every `_held_period_us` (the navigation model's rate, in whole steps), both of the
-        present. Regular and phase-locked, so what the daemon has seen of them when the world
-        moves again is the same however long it was held (`may_resume`)."""
+        """The held world's reports at the present, if it is one of their instants: attitude
+        every attitude interval since boot, position every position interval
+        (`_held_periods_us`), on the schedule the attitude stream keeps while the world moves,
+        whatever the steps are cut at (arrivals, overrides acting). Regular and phase-locked to
+        the boot, so what the daemon has seen of them when the world moves again is the same
+        however long it was held (`may_resume`), and with transport latency each arrives an
+        attitude interval after the one before, as the moving world's states do."""
+        periods = self._held_periods_us()
+        assert periods is not None
+        since_us = self._time_us - self.autopilot.boot_us
+        if since_us % periods[0]:
+            return []
         out = [NavReport("attitude", self._time_us, nav)]
-        if self._held_phase_us(self._step_us) < self._step_us:
+        if since_us % periods[1] == 0:
             out.insert(0, NavReport("position", self._time_us, nav))
         return out
 
-    def _held_phase_us(self, step_us: int) -> int:
-        """Time since the last held position's instant [us] on the autopilot's clock (below a
-        step: the step's end is that instant's, or the first after it when transport latency
-        has moved the steps off the grid of whole steps)."""
-        boot_us = self.autopilot.time_boot_ms(self._time_us) * 1000
-        return boot_us % self._held_period_us(step_us)
-
-    def may_resume(self, dt_s: float) -> bool:
-        """Whether a step of `dt_s` may move a held world now: with a navigation model only at
-        the phase of the held positions (a step after one), else always. A driven step that
+    def may_resume(self) -> bool:
+        """Whether a driven step may move a held world now: with a navigation model only when
+        the newest state that has arrived is a held position's instant (the client answers
+        it: it has the position too, which goes just before), else always. A driven step that
         may not is taken held (the daemon's first answers, neutral while it arms)."""
-        step_us = round(dt_s * 1e6)
-        return not self._held or self._held_phase_us(step_us) < step_us
+        periods = self._held_periods_us()
+        if not self._held or periods is None or self._newest_state_ms < 0:
+            return not self._held or periods is None
+        return (self._newest_state_ms * 1000) % periods[1] < 1000
 
     def step(self, dt_s: float, world: bool = True) -> list[Message]:
         """Advance by `dt_s`; returns what has arrived by its end (module docstring).
@@ -226,21 +252,17 @@ class Simulator:
         `world` False holds the world still over the step (vehicle, current, sensor noise and
         the navigation model: a lockstep idle step, `clock.lockstep_freeze_idle`); only the
         autopilot's clock runs on. The first step that moves the world again restarts the
-        autopilot's streams from its start (the heartbeat a second later), so what follows
-        does not depend on how long it was held, nor on the phase the streams had.
+        autopilot's streams from the newest state the held world made (the heartbeat a second
+        later, the next state one interval after it, as the held ones came), so what follows
+        does not depend on how long it was held, nor on the phase the streams had, and with
+        transport latency the states still arrive one interval apart (`_resume`).
         """
         for msg, mavlink2 in self._actuation.pop_due(self._time_us):
             self._transport_all(self.autopilot.receive(msg, self._time_us, mavlink2))
         outputs = self.autopilot.servo_outputs_us(self._time_us)
-        self._step_us = round(dt_s * 1e6)
-        end_us = self._time_us + self._step_us
+        end_us = self._time_us + round(dt_s * 1e6)
         if world and self._held:
-            self._held = False
-            self.autopilot.restart_streams(self._time_us)
-            if self._navigation is not None:
-                # The held world was reported at the present: no report after describes the
-                # world before it moved again.
-                self._navigation.reported_until(self._world_us)
+            self._resume()
         elif not world:
             self._held = True
         state = self._plant.state()
@@ -255,9 +277,24 @@ class Simulator:
             for msg, mavlink2 in self._actuation.pop_due(t):
                 self._transport_all(self.autopilot.receive(msg, t, mavlink2))
             nav = self._measure(state) if world else self._nav
-            self._transport_all(self._update_autopilot(nav, world, step_end=t == end_us))
+            self._transport_all(self._update_autopilot(nav, world))
         self._write_log(state, outputs)
-        return self._transport.pop_due(self._time_us)
+        return self._arrived_by(self._time_us)
+
+    def _resume(self) -> None:
+        """The world moves again from now: the streams go on from the newest held state's
+        instant (`step`), the navigation model's attitude one interval after it."""
+        self._held = False
+        since_us = self._time_us if self._held_state_us is None else self._held_state_us
+        self._held_state_us = None
+        self.autopilot.restart_streams(since_us)
+        periods = self._held_periods_us()
+        if self._navigation is not None and periods is not None:
+            # The held world was reported until now: no report after describes the world
+            # before it moved again. On the world's clock (`_update_autopilot`).
+            self._navigation.reported_until(self._world_us)
+            next_us = max(since_us + periods[0], self._time_us)
+            self._navigation.attitude_due(next_us - self._time_us + self._world_us)
 
     def _next_event_us(self, end_us: int, world: bool = True) -> int:
         """The first instant after now and at most `end_us` at which something happens."""
@@ -266,6 +303,8 @@ class Simulator:
         candidates: list[int | None] = [end_us]
         if self._cut_at_streams:
             candidates.append(self.autopilot.next_due_us(now, nav))
+        if not world:
+            candidates.append(self._next_held_report_us())
         if self._latency_on:
             candidates.append(self._actuation.next_due_us())
             due_us = self._navigation.next_due_us() if self._navigation is not None else None

@@ -63,17 +63,10 @@ SETTLE_S = 16.0
 TRACKING_MODE = "tracking"
 # The daemon's safety.arm_timeout_s in a flight (5 s shipped; see `fly`).
 ARM_TIMEOUT_S = 30.0
-# The SITL's latency flags. A held world (`clock.lockstep_freeze_idle`) is not combined with
-# them: its reports go out at the steps' ends, and transport latency moves the arrivals the
-# lockstep's steps are cut at off that grid, so every other held step brings no state to answer.
-LATENCY_FLAGS = frozenset({"--latency", "--actuation-latency-s", "--transport-latency-s"})
 
 
-def _freeze_idle(world_args: Sequence[str]) -> tuple[str, ...]:
-    """The SITL's setting that holds the world still while the daemon is idle (set-up), unless
-    the flight has the SITL's latency (LATENCY_FLAGS)."""
-    if LATENCY_FLAGS.intersection(world_args):
-        return ()
+def _freeze_idle() -> tuple[str, ...]:
+    """The SITL's setting that holds the world still while the daemon is idle (set-up)."""
     return ("--set", "clock.lockstep_freeze_idle=true")
 
 
@@ -408,7 +401,7 @@ def fly(
             seed=seed,
             ekf_delay_s=FLIGHT_EKF_DELAY_S,
             speed=SETUP_SPEED,
-            extra_args=(*_freeze_idle(world_args), *world_args),
+            extra_args=(*_freeze_idle(), *world_args),
             stderr_path=work_dir / "sitl.log",
             listen_port=port,
         ) as sim,

@@ -107,6 +107,11 @@ class ArduSubAutopilot:
         return self._rebooting_until_us is not None
 
     @property
+    def boot_us(self) -> int:
+        """Simulated time of the last boot [us] (time_boot_ms counts from it)."""
+        return self._clock.boot_us
+
+    @property
     def signing_key(self) -> SigningKey | None:
         """The stored signing key: the one at power-on or from the last SETUP_SIGNING."""
         return self._signing_key

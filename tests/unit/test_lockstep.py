@@ -211,8 +211,8 @@ def test_a_held_world_stays_still_reports_on_a_fixed_phase_and_moves_again_on_it
     assert positions_ms and all(t % 200 == 0 for t in positions_ms)
     assert positions_ms == list(range(positions_ms[0], positions_ms[-1] + 1, 200))
     present_ms = sim.autopilot.time_boot_ms(sim.time_us)
-    assert sim.may_resume(0.1) == (present_ms % 200 == 0)
-    if not sim.may_resume(0.1):
+    assert sim.may_resume() == (present_ms % 200 == 0)
+    if not sim.may_resume():
         sim.step(0.1, world=False)
     last_held_ms = sim.autopilot.time_boot_ms(sim.time_us)
     # Moving again: the streams restart there (the heartbeat one second later), and no report
@@ -235,7 +235,7 @@ def test_the_world_held_for_any_time_moves_on_the_same_from_where_it_was() -> No
         sim = held_simulator()
         for _ in range(held_steps):
             sim.step(0.1, world=False)
-        while not sim.may_resume(0.1):
+        while not sim.may_resume():
             sim.step(0.1, world=False)
         reported = []
         for _ in range(40):
