@@ -278,6 +278,12 @@ async def _serve(config: SitlConfig, truth_log: TruthLogWriter | None) -> None:
     sim = Simulator(config, truth_log, signing_timestamp=signing_timestamp(time.time()))
     server = SitlServer(sim, config, truth_log)
     await server.run(shutdown, ready)
+    if server.lockstep_idle_waits:
+        print(
+            f"rov-sitl: lockstep: {server.lockstep_idle_waits} idle waits",
+            file=sys.stderr,
+            flush=True,
+        )
     if server.lockstep_timeouts:
         print(
             f"rov-sitl: lockstep: {server.lockstep_timeouts} time-outs", file=sys.stderr, flush=True

@@ -20,7 +20,13 @@ while it drives the vehicle (the daemon tracking, holding, identifying, arming o
    run at `speed` x real time. These are *idle steps*: the shell may hold the world still in
    them (`clock.lockstep_freeze_idle`), so that how long a set-up took on the wall clock leaves
    no trace in the flight that follows. A reboot of the autopilot makes the client idle
-   (`idle`): it cannot answer states that are not sent.
+   (`idle`): it cannot answer states that are not sent. A client that says it has handled a
+   state it does not answer (`on_handled`; the daemon does with `loop.lockstep_echo`) is
+   *echoing*: then an idle step also waits until the present state has been handled, up to
+   `timeout_s` of wall time, so what the client sends on a state (a TIMESYNC request, its
+   first override) reaches the autopilot at that state's instant, on a loaded machine too. A
+   state not handled within `timeout_s` is an *idle wait* (counted): the step is taken, and
+   the client is taken to echo no longer until it says it has handled a state again.
 4. A client may name the state an override answers (its time_boot_ms, `answers_ms`; the daemon
    does with `loop.lockstep_echo`). An override that answers a state older than the present
    one (an idle step sent a newer state while the client computed it) is applied but takes no
@@ -72,6 +78,9 @@ class LockstepPacer:
         self._timeouts = 0
         self._in_a_row = 0
         self._stale = 0
+        self._echoing = False
+        self._handled = True  # the present state, by an echoing client (rule 3)
+        self._idle_waits = 0
 
     @property
     def answering(self) -> bool:
@@ -82,6 +91,24 @@ class LockstepPacer:
     def timeouts(self) -> int:
         """Replies that did not come within the time-out since the start (rule 1)."""
         return self._timeouts
+
+    @property
+    def idle_waits(self) -> int:
+        """Idle steps taken on a state an echoing client did not handle in time (rule 3)."""
+        return self._idle_waits
+
+    def on_state_sent(self) -> None:
+        """A new state went out: the present one, not handled yet (rule 3)."""
+        self._handled = False
+
+    def on_handled(self, handled_ms: int, present_ms: int) -> None:
+        """The client has handled the state at `handled_ms` and answers it with no override
+        (rule 3); `present_ms`: the present state's. Ignored while it drives (rule 1)."""
+        if self._answering:
+            return
+        self._echoing = True
+        if handled_ms >= present_ms:
+            self._handled = True
 
     @property
     def stale_answers(self) -> int:
@@ -115,12 +142,16 @@ class LockstepPacer:
 
     def deadline_s(self) -> float:
         """Wall time at which a step is due if no override takes one before."""
-        return self._last_s + (self._timeout_s if self._answering else self._fallback_s)
+        waiting = self._answering or (self._echoing and not self._handled)
+        return self._last_s + (self._timeout_s if waiting else self._fallback_s)
 
     def on_deadline(self, now_s: float) -> StepKind:
         """The deadline has passed: the caller takes the step, of the kind returned."""
         self._last_s = now_s
         if not self._answering:
+            if self._echoing and not self._handled:
+                self._idle_waits += 1
+                self._echoing = False
             return StepKind.IDLE
         self._timeouts += 1
         self._in_a_row += 1

@@ -8,7 +8,9 @@ advances one step: while the client drives the vehicle each state waits for its 
 a counted, logged time-out), while it is idle the clock runs on at `speed` x, with the world
 held still in those idle steps when `clock.lockstep_freeze_idle` is on (`sitl.lockstep` has the
 rule). A client names the state an override answers with a NAMED_VALUE_INT "LOCKSTEP" just
-before it (time_boot_ms: that state's). The vehicle itself is `sitl.vehicle.Simulator`.
+before it (time_boot_ms: that state's, value 0), and says it has handled a state it answers
+with no override with one of value 1 (`HANDLED`: an idle step then waits for it). The vehicle
+itself is `sitl.vehicle.Simulator`.
 
 A reboot of the autopilot is a restart of its process, as with ArduPilot: the TCP clients are
 dropped and the TCP port refuses connections until the autopilot is up again (the UDP port
@@ -37,6 +39,8 @@ _TCP_WRITE_BUFFER_LIMIT: Final = 1 << 20
 # The name of the NAMED_VALUE_INT a lockstep client sends before an override to say which
 # state (time_boot_ms) it answers (sitl.lockstep rule 4; the daemon's `loop.lockstep_echo`).
 ANSWER_NAME: Final = "LOCKSTEP"
+# Its value when the client has handled the state and sends no override on it (rule 3).
+HANDLED: Final = 1
 
 
 def _names_answered_state(msg: Message) -> bool:
@@ -92,6 +96,11 @@ class SitlServer:
         return 0 if self._pacer is None else self._pacer.timeouts
 
     @property
+    def lockstep_idle_waits(self) -> int:
+        """Idle steps taken on a state the client did not handle in time (0 in real time)."""
+        return 0 if self._pacer is None else self._pacer.idle_waits
+
+    @property
     def link(self) -> MavlinkLink:
         """The vehicle's end of the link (its counts of accepted and refused frames)."""
         return self._link
@@ -114,6 +123,8 @@ class SitlServer:
                 # The newest state the client has: with transport latency, older than the
                 # autopilot's present by that latency (the lockstep's rule 4 compares with it).
                 self._state_sent_ms = int(msg.time_boot_ms)
+                if self._pacer is not None:
+                    self._pacer.on_state_sent()
             self._write(self._link.encode(msg))
 
     # ----------------------------------------------------------------- receiving
@@ -132,6 +143,11 @@ class SitlServer:
         for msg, mavlink2 in messages:
             from_gcs = msg.get_srcSystem() == self._sim.autopilot.gcs_sysid
             if self._pacer is not None and from_gcs and _names_answered_state(msg):
+                if int(msg.value) == HANDLED:
+                    # Handled, no override on it: an idle step may go (sitl.lockstep rule 3).
+                    self._pacer.on_handled(int(msg.time_boot_ms), self._state_sent_ms)
+                    self._pacer_changed.set()
+                    continue
                 # The client names the state its next override answers (sitl.lockstep rule 4).
                 self._answers_ms = int(msg.time_boot_ms)
                 continue
@@ -225,11 +241,11 @@ class SitlServer:
         return self._tcp_bound
 
     # ----------------------------------------------------------------- clock
-    def _step(self, dt_s: float, world: bool = True) -> None:
+    def _step(self, dt_s: float, world: bool = True, idle: bool = False) -> None:
         """One step; `world` False holds the vehicle and its surroundings still (an idle step
-        with `clock.lockstep_freeze_idle`)."""
+        with `clock.lockstep_freeze_idle`, `idle` True, or a driven one before it may move)."""
         self._last_step_wall_s = asyncio.get_running_loop().time()
-        self._send(self._sim.step(dt_s, world=world))
+        self._send(self._sim.step(dt_s, world=world, idle=idle))
         self._follow_reboot()
         self._schedule_arrival()
 
@@ -262,7 +278,7 @@ class SitlServer:
         if arrival_us is not None:
             step_s = (arrival_us - self._sim.time_us) * 1e-6
         held = idle and self._clock.lockstep_freeze_idle
-        self._step(step_s, world=not held and self._sim.may_resume())
+        self._step(step_s, world=not held and self._sim.may_resume(), idle=held)
 
     def _timed_out(self) -> None:
         """A reply not awaited to its end: said on stderr, counted in the truth log's rows."""
@@ -302,9 +318,19 @@ class SitlServer:
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(self._pacer_changed.wait(), timeout=delay_s)
                 continue
+            waits = pacer.idle_waits
             kind = pacer.on_deadline(loop.time())
             if kind is StepKind.TIMEOUT:
                 self._timed_out()
+            elif pacer.idle_waits > waits:
+                print(
+                    f"rov-sitl: lockstep: the state at {self._sim.time_us / 1e6:.3f} s was not "
+                    f"handled within {self._clock.lockstep_reply_s:g} s of wall time (idle wait "
+                    f"{pacer.idle_waits}); the idle clock runs on its own until the client "
+                    f"says it has handled a state again",
+                    file=sys.stderr,
+                    flush=True,
+                )
             self._lockstep_step(idle=kind is StepKind.IDLE)
 
     # ----------------------------------------------------------------- lifetime

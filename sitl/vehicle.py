@@ -67,6 +67,7 @@ class Simulator:
         self._time_us = 0
         self._world_us = 0  # simulated time the world has moved (less the steps held still)
         self._held = False
+        self._idle = False  # held in an idle step (`step`)
         self._newest_state_ms = -1  # time_boot_ms of the newest ATTITUDE arrived
         self._held_state_us: int | None = None  # the newest ATTITUDE made while held
         self._navigation = (
@@ -205,13 +206,21 @@ class Simulator:
         position_us = round(1e6 / self._navigation.config.position.rate_hz)
         return attitude_us, attitude_us * max(1, -(-position_us // attitude_us))
 
+    def _held_period_us(self) -> int | None:
+        """How often the held world reports now [us]: every attitude interval, but in idle
+        steps every position interval (`_held_reports`)."""
+        periods = self._held_periods_us()
+        if periods is None:
+            return None
+        return periods[1] if self._idle else periods[0]
+
     def _next_held_report_us(self) -> int | None:
         """The next instant after now of the held world's reports (`_held_reports`)."""
-        periods = self._held_periods_us()
-        if periods is None or self.autopilot.rebooting:
+        period_us = self._held_period_us()
+        if period_us is None or self.autopilot.rebooting:
             return None
         since_us = self._time_us - self.autopilot.boot_us
-        return self._time_us + periods[0] - since_us % periods[0]
+        return self._time_us + period_us - since_us % period_us
 
     def _held_reports(self, nav: NavMeasurement) -> list[NavReport]:
         """The held world's reports at the present, if it is one of their instants: attitude
@@ -220,11 +229,16 @@ class Simulator:
         whatever the steps are cut at (arrivals, overrides acting). Regular and phase-locked to
         the boot, so what the daemon has seen of them when the world moves again is the same
         however long it was held (`may_resume`), and with transport latency each arrives an
-        attitude interval after the one before, as the moving world's states do."""
+        attitude interval after the one before, as the moving world's states do. In idle
+        steps the attitude comes with each position only, so the client's first answer (it
+        starts on whichever state arrives after it is told to) is to a position's state, on
+        which the world may move at once: how the start fell on the wall clock leaves no
+        trace in the order of what follows."""
         periods = self._held_periods_us()
-        assert periods is not None
+        period_us = self._held_period_us()
+        assert periods is not None and period_us is not None
         since_us = self._time_us - self.autopilot.boot_us
-        if since_us % periods[0]:
+        if since_us % period_us:
             return []
         out = [NavReport("attitude", self._time_us, nav)]
         if since_us % periods[1] == 0:
@@ -241,7 +255,7 @@ class Simulator:
             return not self._held or periods is None
         return (self._newest_state_ms * 1000) % periods[1] < 1000
 
-    def step(self, dt_s: float, world: bool = True) -> list[Message]:
+    def step(self, dt_s: float, world: bool = True, idle: bool = False) -> list[Message]:
         """Advance by `dt_s`; returns what has arrived by its end (module docstring).
 
         The step is cut at every instant inside it at which a streamed message is due (in
@@ -251,11 +265,13 @@ class Simulator:
 
         `world` False holds the world still over the step (vehicle, current, sensor noise and
         the navigation model: a lockstep idle step, `clock.lockstep_freeze_idle`); only the
-        autopilot's clock runs on. The first step that moves the world again restarts the
-        autopilot's streams from the newest state the held world made (the heartbeat a second
-        later, the next state one interval after it, as the held ones came), so what follows
-        does not depend on how long it was held, nor on the phase the streams had, and with
-        transport latency the states still arrive one interval apart (`_resume`).
+        autopilot's clock runs on. `idle`: a held step the client does not drive (its states
+        every position interval, `_held_reports`). The first step that moves the world again
+        restarts the autopilot's streams from the newest state the held world made (the
+        heartbeat a second later, the next state one interval after it, as the held ones
+        came), so what follows does not depend on how long it was held, nor on the phase the
+        streams had, and with transport latency the states still arrive one interval apart
+        (`_resume`).
         """
         for msg, mavlink2 in self._actuation.pop_due(self._time_us):
             self._transport_all(self.autopilot.receive(msg, self._time_us, mavlink2))
@@ -265,6 +281,7 @@ class Simulator:
             self._resume()
         elif not world:
             self._held = True
+        self._idle = idle and not world
         state = self._plant.state()
         while self._time_us < end_us:
             t = self._next_event_us(end_us, world)

@@ -209,7 +209,9 @@ class LoopConfig:
     lockstep_echo: bool = False
     """Before each step's override, name the state it answers (a NAMED_VALUE_INT "LOCKSTEP" with
     its time_boot_ms) for a lockstep simulator (`sitl`), whose clock stands still while the daemon
-    computes: the delay meter then counts no local time as the autopilot's; off on a vehicle."""
+    computes: the delay meter then counts no local time as the autopilot's; and say when a state
+    was handled with no override on it (value 1), which the simulator's idle clock waits for;
+    off on a vehicle."""
 
 
 @dataclass(frozen=True)

@@ -181,6 +181,8 @@ class ServiceCore:
             elif kind == "ATTITUDE":
                 self._loop.on_attitude(msg, rx_ns, now_s, out)
                 self._vehicles.after_step(out)
+            if kind == "ATTITUDE":
+                s.echo_handled_state(out, int(msg.time_boot_ms))
             elif kind == "RC_CHANNELS":
                 self._manual.on_rc_channels(msg, now_s, out)
             elif kind == "SERVO_OUTPUT_RAW" and so.current:

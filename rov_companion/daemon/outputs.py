@@ -85,14 +85,17 @@ def override_message(
 
 
 # NAMED_VALUE_INT sent just before an override by `loop.lockstep_echo`: its time_boot_ms is the
-# state the override answers (sitl.server reads it; ArduSub ignores it).
+# state the override answers (sitl.server reads it; ArduSub ignores it). Of value
+# LOCKSTEP_HANDLED, last of a call that handled a state and sent no override on it.
 LOCKSTEP_ECHO_NAME = "LOCKSTEP"
+LOCKSTEP_HANDLED = 1
 
 
-def lockstep_echo_message(time_boot_ms: int) -> MavMessage:
-    """The NAMED_VALUE_INT naming the state [time_boot_ms] the next override answers."""
+def lockstep_echo_message(time_boot_ms: int, handled: bool = False) -> MavMessage:
+    """The NAMED_VALUE_INT naming the state [time_boot_ms] the next override answers, or
+    (`handled`) a state handled with no override on it."""
     return mav.MAVLink_named_value_int_message(
-        time_boot_ms & 0xFFFFFFFF, LOCKSTEP_ECHO_NAME.encode(), 0
+        time_boot_ms & 0xFFFFFFFF, LOCKSTEP_ECHO_NAME.encode(), LOCKSTEP_HANDLED if handled else 0
     )
 
 

@@ -224,6 +224,16 @@ class CoreState:
         if self.config.loop.lockstep_echo:
             out.sends.append(Send(lockstep_echo_message(time_boot_ms), "autopilot"))
 
+    def echo_handled_state(self, out: CoreOutput, time_boot_ms: int) -> None:
+        """With `loop.lockstep_echo`, last of a call that handled the state at `time_boot_ms`
+        and sent no override on it: a lockstep simulator's idle clock waits for it, so what
+        this call sent (a TIMESYNC request) reaches it at that state's instant."""
+        if not self.config.loop.lockstep_echo:
+            return
+        if any(m.msg.get_type() == "RC_CHANNELS_OVERRIDE" for m in out.sends):
+            return
+        out.sends.append(Send(lockstep_echo_message(time_boot_ms, handled=True), "autopilot"))
+
     def send_override(self, out: CoreOutput, pwm: Mapping[int, int]) -> None:
         target_system, target_component = self.target
         out.sends.append(Send(override_message(target_system, target_component, pwm), "autopilot"))

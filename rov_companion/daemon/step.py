@@ -42,6 +42,7 @@ class ControlLoop:
         self._last_att_ms: int | None = None
         self._cadence = PositionCadence(self._period_ms)
         self._last_att_rx_s = 0.0
+        self._starting = False  # the last attitude came while a start was pending
 
     def forget_clock(self) -> None:
         """A new autopilot clock (a reboot): forget the old one's samples."""
@@ -100,6 +101,17 @@ class ControlLoop:
             return
         s.compensator.observe(sample)
         self._last_att_ms = sample.time_boot_ms
+        starting = s.start_deadline_s is not None and not s.active
+        if starting and not self._starting and s.config.loop.lockstep_echo:
+            # Against a lockstep simulator a start begins on the first state after it, at no
+            # fixed place on the simulator's clock (it held the world still until then), and
+            # forgets what the held world showed: the delay meter starts again (its TIMESYNC
+            # requests then fall on the same states of every flight; its medians stay), and
+            # so does the compensation's filter, whose covariance cycles through four values
+            # in its last bits and so would carry how many held samples it saw.
+            s.delays.reset()
+            s.compensator.reset()
+        self._starting = starting
         # The TIMESYNC goes before this call's override: in lockstep the override takes the step.
         sync = s.delays.on_attitude(sample.time_boot_ms, now_s, round(now_s * 1e9))
         out.sends.extend(Send(m, "autopilot") for m in sync)
