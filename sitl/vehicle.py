@@ -13,9 +13,10 @@ message is due, so a stream asked for faster than the steps (SERVO_OUTPUT_RAW at
 its rate and its stamps; in real time without latency the streams go at the steps' ends, as a
 message made inside a step would otherwise leave up to a step late.
 With `latency` on (`sitl.latency`), an RC_CHANNELS_OVERRIDE acts its actuation latency after it
-arrives and what the autopilot sends arrives its transport latency after it leaves; the step
-is then also cut where an override acts and where a navigation report is due, so the timing
-is that of the simulated clock, not of the steps. A step returns what has arrived by its end.
+arrives (the failsafes hear the GCS on its arrival, as ArduSub's) and what the autopilot sends
+arrives its transport latency after it leaves; the step is then also cut where an override
+acts and where a navigation report is due, so the timing is that of the simulated clock, not of
+the steps. A step returns what has arrived by its end.
 """
 
 from __future__ import annotations
@@ -178,13 +179,19 @@ class Simulator:
         t = self._time_us if now_us is None else max(self._time_us, now_us)
         replies = []
         if msg.get_type() == "RC_CHANNELS_OVERRIDE":
+            # Heard on arrival (the failsafes), in force after the actuation latency.
+            self.autopilot.override_arrived(msg, t)
             self._actuation.push(t, (msg, mavlink2), jitter=not self._held)
-            for due_msg, due_mavlink2 in self._actuation.pop_due(t):
-                replies += self.autopilot.receive(due_msg, t, due_mavlink2)
+            self._act_due(t)
         else:
             replies = self.autopilot.receive(msg, t, mavlink2)
         self._transport_all(replies, t)
         return self._arrived_by(t)
+
+    def _act_due(self, now_us: int) -> None:
+        """The overrides whose actuation latency has passed by `now_us` act."""
+        for msg, mavlink2 in self._actuation.pop_due(now_us):
+            self.autopilot.override_acts(msg, now_us, mavlink2)
 
     def thrust_from_outputs(self, outputs_us: tuple[int, ...]) -> NDArray[np.float64]:
         """Force of each of the paper's thrusters [N] for the servo pulses [us]; 0 us -> 0 N."""
@@ -273,8 +280,7 @@ class Simulator:
         streams had, and with transport latency the states still arrive one interval apart
         (`_resume`).
         """
-        for msg, mavlink2 in self._actuation.pop_due(self._time_us):
-            self._transport_all(self.autopilot.receive(msg, self._time_us, mavlink2))
+        self._act_due(self._time_us)
         outputs = self.autopilot.servo_outputs_us(self._time_us)
         end_us = self._time_us + round(dt_s * 1e6)
         if world and self._held:
@@ -291,8 +297,7 @@ class Simulator:
                 state = self._plant.step(self.thrust_from_outputs(held), dt_us * 1e-6)
                 self._world_us += dt_us
             self._time_us = t
-            for msg, mavlink2 in self._actuation.pop_due(t):
-                self._transport_all(self.autopilot.receive(msg, t, mavlink2))
+            self._act_due(t)
             nav = self._measure(state) if world else self._nav
             self._transport_all(self._update_autopilot(nav, world))
         self._write_log(state, outputs)

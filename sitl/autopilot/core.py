@@ -212,12 +212,24 @@ class ArduSubAutopilot:
         return []
 
     def _on_rc_override(self, msg: Message, now_us: int, mavlink2: bool) -> list[Message]:
-        if not self._from_gcs(msg):
-            return []
-        self._failsafes.pilot_heard(now_us)
-        self._rc.on_rc_override(msg, now_us, mavlink2)
-        self._failsafes.gcs_heard(now_us)
+        self.override_arrived(msg, now_us)
+        self.override_acts(msg, now_us, mavlink2)
         return []
+
+    def override_arrived(self, msg: Message, now_us: int) -> None:
+        """An RC_CHANNELS_OVERRIDE reached the autopilot at `now_us`: its failsafes hear the
+        GCS and the pilot then (GCS_MAVLINK_Sub::handle_rc_channels_override), whenever its
+        pulses act (`override_acts`, later with actuation latency, `sitl.latency`)."""
+        if self.rebooting or not self._addressed_to_us(msg) or not self._from_gcs(msg):
+            return
+        self._failsafes.pilot_heard(now_us)
+        self._failsafes.gcs_heard(now_us)
+
+    def override_acts(self, msg: Message, now_us: int, mavlink2: bool) -> None:
+        """An RC_CHANNELS_OVERRIDE's pulses take effect at `now_us` (the RC inputs)."""
+        if self.rebooting or not self._addressed_to_us(msg) or not self._from_gcs(msg):
+            return
+        self._rc.on_rc_override(msg, now_us, mavlink2)
 
     def _on_manual_control(self, msg: Message, now_us: int, mavlink2: bool) -> list[Message]:
         if not self._from_gcs(msg) or msg.target != SYSTEM_ID:
