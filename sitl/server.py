@@ -39,6 +39,8 @@ _TCP_WRITE_BUFFER_LIMIT: Final = 1 << 20
 # The name of the NAMED_VALUE_INT a lockstep client sends before an override to say which
 # state (time_boot_ms) it answers (sitl.lockstep rule 4; the daemon's `loop.lockstep_echo`).
 ANSWER_NAME: Final = "LOCKSTEP"
+# How many more steps a driven lockstep step may take to bring a state (`_lockstep_step`).
+MAX_EMPTY_STEPS: Final = 10
 # Its value when the client has handled the state and sends no override on it (rule 3).
 HANDLED: Final = 1
 
@@ -88,6 +90,7 @@ class SitlServer:
         self._last_step_wall_s = 0.0
         self._answers_ms: int | None = None
         self._state_sent_ms = 0
+        self._states_sent = 0
         self._arrival: asyncio.TimerHandle | None = None
 
     @property
@@ -123,6 +126,7 @@ class SitlServer:
                 # The newest state the client has: with transport latency, older than the
                 # autopilot's present by that latency (the lockstep's rule 4 compares with it).
                 self._state_sent_ms = int(msg.time_boot_ms)
+                self._states_sent += 1
                 if self._pacer is not None:
                     self._pacer.on_state_sent()
             self._write(self._link.encode(msg))
@@ -272,13 +276,21 @@ class SitlServer:
         transport latency puts it inside the step, so each state is awaited at the instant it
         arrives on the simulated clock; else one `lockstep_step_s`. The world is held still
         over an idle step with `clock.lockstep_freeze_idle`, and over a driven one before the
-        held world may move again (`Simulator.may_resume`)."""
-        step_s = self._clock.lockstep_step_s
-        arrival_us = self._sim.next_state_us(round(step_s * 1e6))
-        if arrival_us is not None:
-            step_s = (arrival_us - self._sim.time_us) * 1e-6
-        held = idle and self._clock.lockstep_freeze_idle
-        self._step(step_s, world=not held and self._sim.may_resume(), idle=held)
+        held world may move again (`Simulator.may_resume`). A driven step that brings no state
+        (the client would have nothing to answer) goes on to the next state, on the same
+        answer, up to MAX_EMPTY_STEPS more steps: with transport latency the first answer to a
+        held world comes before the next state is made (its idle states come a position
+        interval apart, `Simulator.step`)."""
+        for _ in range(1 if idle else 1 + MAX_EMPTY_STEPS):
+            sent = self._states_sent
+            step_s = self._clock.lockstep_step_s
+            arrival_us = self._sim.next_state_us(round(step_s * 1e6))
+            if arrival_us is not None:
+                step_s = (arrival_us - self._sim.time_us) * 1e-6
+            held = idle and self._clock.lockstep_freeze_idle
+            self._step(step_s, world=not held and self._sim.may_resume(), idle=held)
+            if self._states_sent > sent or self._sim.autopilot.rebooting:
+                return
 
     def _timed_out(self) -> None:
         """A reply not awaited to its end: said on stderr, counted in the truth log's rows."""
