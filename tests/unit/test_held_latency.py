@@ -9,6 +9,7 @@ heard by the failsafes when it arrives, not when its pulses act.
 
 from __future__ import annotations
 
+import itertools
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -85,7 +86,7 @@ def test_with_transport_latency_held_states_arrive_an_interval_apart_through_the
             break  # the client starts on the state that has just arrived
     # (The state at boot went before the positions were asked for.)
     assert idle_positions and idle_positions == idle_states[1:]
-    assert all(b - a == 200 for a, b in zip(idle_states, idle_states[1:], strict=False))
+    assert all(b - a == 200 for a, b in itertools.pairwise(idle_states))
     # Driving: each step is taken on the arrival of a state, and every step brings one, an
     # attitude interval after the one before, while held and after the world moved again.
     arrivals_ms, states_ms, moved_at = [], [], None
@@ -99,7 +100,7 @@ def test_with_transport_latency_held_states_arrive_an_interval_apart_through_the
         if moved_at is None and (sim.truth().eta != held_eta).any():
             moved_at = k
     assert moved_at is not None and moved_at <= 1  # the first answer is to a position's state
-    assert all(b - a == 100 for a, b in zip(states_ms, states_ms[1:], strict=False))
+    assert all(b - a == 100 for a, b in itertools.pairwise(states_ms))
     assert all(a - s == 150 for a, s in zip(arrivals_ms, states_ms, strict=True))
 
 
