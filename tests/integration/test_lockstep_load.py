@@ -1,17 +1,25 @@
 """Lockstep beside CPU load: the same flight alone and while two processes of this test burn a
-core each gives the same figures: the circle's to the last bit, the dvl flight's within
-`DVL_RELATIVE` (real SITL and daemon processes).
+core each gives the same figures, to the last bit (real SITL and daemon processes).
 
 25 s of the paper's circle, twice through `rov-companion sim` (the README's flight, its
-metrics.json compared), and twice with the dvl preset's late, irregular, lossy positions
-through `rov_companion.lab.sim_mavlink.fly` (its tracking figures and steps compared).
+metrics.json compared), twice with the dvl preset's late, irregular, lossy positions and twice
+with the first latency flight (position 150 ms late at 5 Hz, overrides acting 50 ms late, the
+SITL's latency, `tests.latency_flights`), both through `rov_companion.lab.sim_mavlink.fly`
+(their tracking figures and steps compared).
 What makes them equal: the SITL holds the world still while the daemon does not drive
 (`clock.lockstep_freeze_idle`: the set-up, the reboot and the wait for the start leave no
 trace), every state waits for the daemon's answer, and each answer names the state it answers
 (`loop.lockstep_echo`), so an idle step taken while the daemon computed its first answer
-costs no step of actuation delay. Before, a loaded machine moved the circle's RMS in its
-third digit (0.555 mm alone, 0.556 mm beside `stress-ng --cpu 2`), and left every step on the
-previous answer before the waiting lockstep (README, delay compensation).
+costs no step of actuation delay. The set-up is in step too: the daemon says when it has
+handled a state it does not answer, and the SITL's idle clock waits for that, so its TIMESYNC
+requests and its first override reach the autopilot at the state's instant; the held world's
+idle states come with its positions, so the first answer moves the world at once; and a start
+begins the daemon's delay meter and compensation filter afresh (the filter's covariance cycles
+in its last bits, which carried how many held samples it had seen: the dvl flight's third
+cause of two courses, after the delay meter's wall time and the TIMESYNC timing). Before,
+a loaded machine moved the circle's RMS in its third digit (0.555 mm alone, 0.556 mm beside
+`stress-ng --cpu 2`), and left every step on the previous answer before the waiting lockstep
+(README, delay compensation).
 
 Each step of the loaded dvl flight must also run on the daemon's answer to the state it
 starts from (the SITL's truth log against the daemon's step log), but for the states the
@@ -38,13 +46,12 @@ from rov_companion.lab.scenario import RunLog
 from rov_companion.lab.sim_metrics import tracking_metrics
 from rov_companion.trajectory.files import load_trajectory
 from sitl.truthlog import read_truth_log
+from tests.latency_flights import CASES as LATENCY_CASES
 from tests.navigation_flights import CASES, PAPER_CIRCLE
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 BURNERS = 2
 DURATION_S = 25.0
-# How far the loaded dvl flight's figures may be from the quiet one's (relative; see the test).
-DVL_RELATIVE = 0.05
 # The figures of metrics.json that a flight determines (the wall-clock ones, step times and
 # the real-time factor, are the machine's).
 FLIGHT_FIGURES = (
@@ -138,13 +145,28 @@ def dvl_flight(trajectory: Path, work_dir: Path) -> RunLog:
     return log
 
 
-def fly_both(work_dir: Path) -> tuple[dict[str, Any], RunLog]:
-    """The circle through `rov-companion sim` and the dvl flight, side by side."""
+def latency_flight(trajectory: Path, work_dir: Path) -> RunLog:
+    """The first latency flight (DOBMPC, the shipped service file) on the short circle."""
+    case = LATENCY_CASES[0]
+    started = time.monotonic()
+    log = sim_mavlink.fly(
+        case.controller, trajectory, load_trajectory(trajectory), work_dir, 1, case.sitl_args, {}
+    )
+    print(f"{work_dir.name}: latency flight took {time.monotonic() - started:.1f} s wall")
+    assert not log.stop_reason, log.stop_reason
+    assert log.lockstep_timeouts == 0
+    return log
+
+
+def fly_all(work_dir: Path) -> tuple[dict[str, Any], RunLog, RunLog]:
+    """The circle through `rov-companion sim`, the dvl flight and the latency flight, side by
+    side."""
     trajectory = short_circle(work_dir.parent)
-    with ThreadPoolExecutor(2) as pool:
+    with ThreadPoolExecutor(3) as pool:
         circle = pool.submit(sim_figures, trajectory, work_dir / "circle")
         dvl = pool.submit(dvl_flight, trajectory, work_dir / "dvl")
-        return circle.result(), dvl.result()
+        late = pool.submit(latency_flight, trajectory, work_dir / "latency")
+        return circle.result(), dvl.result(), late.result()
 
 
 def test_the_same_flights_give_the_same_figures_alone_and_beside_two_cpu_burners(
@@ -154,10 +176,10 @@ def test_the_same_flights_give_the_same_figures_alone_and_beside_two_cpu_burners
     # beside two processes that each keep a core busy (two cores here), so each flight gets
     # far less of the machine and its set-up takes another course on the wall clock.
     started = time.monotonic()
-    circle_alone, dvl_alone = fly_both(tmp_path / "alone")
+    circle_alone, dvl_alone, late_alone = fly_all(tmp_path / "alone")
     alone_s = time.monotonic() - started
     with cpu_burners():
-        circle_loaded, dvl_loaded = fly_both(tmp_path / "loaded")
+        circle_loaded, dvl_loaded, late_loaded = fly_all(tmp_path / "loaded")
     print(f"alone {alone_s:.1f} s, loaded {time.monotonic() - started - alone_s:.1f} s wall")
 
     # The paper's circle: metrics.json's figures of the flight, exactly.
@@ -165,20 +187,21 @@ def test_the_same_flights_give_the_same_figures_alone_and_beside_two_cpu_burners
     assert circle_alone["lockstep_timeouts"] == 0
     assert circle_loaded == circle_alone
 
-    # The dvl preset: its tracking figures, within DVL_RELATIVE of the quiet flight's, and the
-    # same steps. Not to the digit: with the daemon's delay measurement on, the loaded flight
-    # has been seen to take one of two courses (0.2 % apart in RMS, both repeatable), which
-    # the circle above does not.
+    # The dvl preset and the latency flight: their tracking figures, exactly, and the same
+    # steps and truth.
     window = (DURATION_S / 4, DURATION_S)
-    figures = [
-        tracking_metrics(f.time_s, f.eta_true, f.eta_ref, window) for f in (dvl_alone, dvl_loaded)
-    ]
-    print(f"dvl alone:  {figures[0]}, {dvl_alone.lockstep_timeouts} time-outs")
-    print(f"dvl loaded: {figures[1]}, {dvl_loaded.lockstep_timeouts} time-outs")
-    for key in ("pos_err_rms_m", "pos_err_max_m", "yaw_err_rms_rad"):
-        assert figures[1][key] == pytest.approx(figures[0][key], rel=DVL_RELATIVE), key
-    assert dvl_loaded.lockstep_timeouts == dvl_alone.lockstep_timeouts
-    np.testing.assert_array_equal(dvl_loaded.time_s, dvl_alone.time_s)
+    for name, alone, loaded in (
+        ("dvl", dvl_alone, dvl_loaded), ("latency", late_alone, late_loaded)
+    ):  # fmt: skip
+        figures = [
+            tracking_metrics(f.time_s, f.eta_true, f.eta_ref, window) for f in (alone, loaded)
+        ]
+        print(f"{name} alone:  {figures[0]}, {alone.lockstep_timeouts} time-outs")
+        print(f"{name} loaded: {figures[1]}, {loaded.lockstep_timeouts} time-outs")
+        assert figures[1] == figures[0], name
+        assert loaded.lockstep_timeouts == alone.lockstep_timeouts
+        np.testing.assert_array_equal(loaded.time_s, alone.time_s)
+        np.testing.assert_array_equal(loaded.eta_true, alone.eta_true)
 
     own, later, other = steps_on_their_answers(tmp_path / "loaded" / "dvl")
     print(f"dvl loaded: steps on their own answer {own}, on the previous {later}, other {other}")
