@@ -277,10 +277,10 @@ class SitlServer:
         arrives on the simulated clock; else one `lockstep_step_s`. The world is held still
         over an idle step with `clock.lockstep_freeze_idle`, and over a driven one before the
         held world may move again (`Simulator.may_resume`). A driven step that brings no state
-        (the client would have nothing to answer) goes on to the next state, on the same
-        answer, up to MAX_EMPTY_STEPS more steps: with transport latency the first answer to a
-        held world comes before the next state is made (its idle states come a position
-        interval apart, `Simulator.step`)."""
+        (the client would have nothing to answer) while messages are on their way (transport
+        latency) goes on to the next state, on the same answer, up to MAX_EMPTY_STEPS more
+        steps: the first answer to a held world comes before the next state is made (its idle
+        states come a position interval apart, `Simulator.step`)."""
         for _ in range(1 if idle else 1 + MAX_EMPTY_STEPS):
             sent = self._states_sent
             step_s = self._clock.lockstep_step_s
@@ -289,8 +289,8 @@ class SitlServer:
                 step_s = (arrival_us - self._sim.time_us) * 1e-6
             held = idle and self._clock.lockstep_freeze_idle
             self._step(step_s, world=not held and self._sim.may_resume(), idle=held)
-            if self._states_sent > sent or self._sim.autopilot.rebooting:
-                return
+            if self._states_sent > sent or self._sim.next_arrival_us() is None:
+                return  # a state came, or none is on its way (no transport latency)
 
     def _timed_out(self) -> None:
         """A reply not awaited to its end: said on stderr, counted in the truth log's rows."""
