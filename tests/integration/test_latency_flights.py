@@ -3,8 +3,9 @@
 The shipped service file's compensation, fed by the delays the daemon measures, against what
 the SITL applies (`tests.latency_flights`). Figures over [30 s, 120 s] of the SITL's truth,
 measured: position 150 ms late at 5 Hz with 1 cm noise and overrides 50 ms late, DOBMPC
-4.98 mm, MPC 98.9 mm; overrides 100 ms late, DOBMPC 1.16 mm; every message 150 ms late,
-DOBMPC 5.12 mm. Each flight takes 25-35 s of wall time.
+5.74 mm, MPC 100.8 mm; overrides 100 ms late, DOBMPC 1.11 mm; every message 150 ms late,
+DOBMPC 5.31 mm (the world held still through the set-up, as in every lockstep flight). Each
+flight takes 10-25 s of wall time.
 """
 
 from pathlib import Path
