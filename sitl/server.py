@@ -10,7 +10,8 @@ held still in those idle steps when `clock.lockstep_freeze_idle` is on (`sitl.lo
 rule). In lockstep each state sent ends with a NAMED_VALUE_INT "LOCKSTEP" (time_boot_ms: the
 state's ATTITUDE's): the state is all out. A client names the state an override answers with a
 NAMED_VALUE_INT "LOCKSTEP" just before it, or answers a state it has no override for with a
-NAMED_VALUE_INT "LOCKWAIT" (time_boot_ms: that state's). The vehicle itself is
+NAMED_VALUE_INT "LOCKWAIT" (time_boot_ms: that state's): while it drives, the step is taken
+at once; while it is idle, the idle clock waits for it. The vehicle itself is
 `sitl.vehicle.Simulator`.
 
 A reboot of the autopilot is a restart of its process, as with ArduPilot: the TCP clients are
@@ -44,6 +45,8 @@ _TCP_WRITE_BUFFER_LIMIT: Final = 1 << 20
 # "LOCKWAIT" answers a state with no override (rule 5).
 ANSWER_NAME: Final = "LOCKSTEP"
 WAIT_NAME: Final = "LOCKWAIT"
+# How many more steps a driven lockstep step may take to bring a state (`_lockstep_step`).
+MAX_EMPTY_STEPS: Final = 10
 
 
 def _lockstep_name(msg: Message) -> str:
@@ -98,6 +101,7 @@ class SitlServer:
         self._last_step_wall_s = 0.0
         self._answers_ms: int | None = None
         self._state_sent_ms = 0
+        self._states_sent = 0
         self._arrival: asyncio.TimerHandle | None = None
 
     @property
@@ -109,6 +113,11 @@ class SitlServer:
     def lockstep_waits(self) -> int:
         """States the client answered with a wait (0 in real time)."""
         return 0 if self._pacer is None else self._pacer.waits
+
+    @property
+    def lockstep_idle_waits(self) -> int:
+        """Idle steps taken on a state the client did not handle in time (0 in real time)."""
+        return 0 if self._pacer is None else self._pacer.idle_waits
 
     @property
     def link(self) -> MavlinkLink:
@@ -127,8 +136,8 @@ class SitlServer:
             else:
                 writer.write(frame)
 
-    def _send(self, messages: list[Message]) -> bool:
-        """Send to every peer; True when a state (an ATTITUDE) was among them."""
+    def _send(self, messages: list[Message]) -> None:
+        """Send to every peer; a state (an ATTITUDE) among them ends with the marker (rule 5)."""
         state = False
         for msg in messages:
             if msg.get_type() == "ATTITUDE":
@@ -136,10 +145,12 @@ class SitlServer:
                 # autopilot's present by that latency (the lockstep's rule 4 compares with it).
                 self._state_sent_ms = int(msg.time_boot_ms)
                 state = True
+                self._states_sent += 1
+                if self._pacer is not None:
+                    self._pacer.on_state_sent()
             self._write(self._link.encode(msg))
         if state and self._pacer is not None:
             self._write(self._link.encode(_state_end(self._state_sent_ms)))
-        return state
 
     # ----------------------------------------------------------------- receiving
     def _now_us(self) -> int:
@@ -258,14 +269,13 @@ class SitlServer:
         return self._tcp_bound
 
     # ----------------------------------------------------------------- clock
-    def _step(self, dt_s: float, world: bool = True) -> bool:
+    def _step(self, dt_s: float, world: bool = True, idle: bool = False) -> None:
         """One step; `world` False holds the vehicle and its surroundings still (an idle step
-        with `clock.lockstep_freeze_idle`). True when it sent a state (an ATTITUDE)."""
+        with `clock.lockstep_freeze_idle`, `idle` True, or a driven one before it may move)."""
         self._last_step_wall_s = asyncio.get_running_loop().time()
-        state = self._send(self._sim.step(dt_s, world=world))
+        self._send(self._sim.step(dt_s, world=world, idle=idle))
         self._follow_reboot()
         self._schedule_arrival()
-        return state
 
     def _schedule_arrival(self) -> None:
         """In real time, a message on its way (transport latency) that arrives before the next
@@ -290,22 +300,21 @@ class SitlServer:
         transport latency puts it inside the step, so each state is awaited at the instant it
         arrives on the simulated clock; else one `lockstep_step_s`. The world is held still
         over an idle step with `clock.lockstep_freeze_idle`, and over a driven one before the
-        held world may move again (`Simulator.may_resume`)."""
-        step_s = self._clock.lockstep_step_s
-        arrival_us = self._sim.next_state_us(round(step_s * 1e6))
-        if arrival_us is not None:
-            step_s = (arrival_us - self._sim.time_us) * 1e-6
-        held = idle and self._clock.lockstep_freeze_idle
-        state = self._step(step_s, world=not held and self._sim.may_resume(step_s))
-        if state or idle:
-            return
-        # A driven step that sent no state (the next ATTITUDE was made inside it and arrives
-        # just after its end, transport latency): on to that arrival, so every state the
-        # client is to answer is sent.
-        arrival_us = self._sim.next_state_us(round(self._clock.lockstep_step_s * 1e6))
-        if arrival_us is not None:
-            step_s = (arrival_us - self._sim.time_us) * 1e-6
-            self._step(step_s, world=self._sim.may_resume(step_s))
+        held world may move again (`Simulator.may_resume`). A driven step that brings no state
+        (the client would have nothing to answer) while messages are on their way (transport
+        latency) goes on to the next state, on the same answer, up to MAX_EMPTY_STEPS more
+        steps: the first answer to a held world comes before the next state is made (its idle
+        states come a position interval apart, `Simulator.step`)."""
+        for _ in range(1 if idle else 1 + MAX_EMPTY_STEPS):
+            sent = self._states_sent
+            step_s = self._clock.lockstep_step_s
+            arrival_us = self._sim.next_state_us(round(step_s * 1e6))
+            if arrival_us is not None:
+                step_s = (arrival_us - self._sim.time_us) * 1e-6
+            held = idle and self._clock.lockstep_freeze_idle
+            self._step(step_s, world=not held and self._sim.may_resume(), idle=held)
+            if self._states_sent > sent or self._sim.next_arrival_us() is None:
+                return  # a state came, or none is on its way (no transport latency)
 
     def _timed_out(self) -> None:
         """A reply not awaited to its end: said on stderr, counted in the truth log's rows."""
@@ -345,9 +354,19 @@ class SitlServer:
                 with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(self._pacer_changed.wait(), timeout=delay_s)
                 continue
+            waits = pacer.idle_waits
             kind = pacer.on_deadline(loop.time())
             if kind is StepKind.TIMEOUT:
                 self._timed_out()
+            elif pacer.idle_waits > waits:
+                print(
+                    f"rov-sitl: lockstep: the state at {self._sim.time_us / 1e6:.3f} s was not "
+                    f"handled within {self._clock.lockstep_reply_s:g} s of wall time (idle wait "
+                    f"{pacer.idle_waits}); the idle clock runs on its own until the client "
+                    f"says it has handled a state again",
+                    file=sys.stderr,
+                    flush=True,
+                )
             self._lockstep_step(idle=kind is StepKind.IDLE)
 
     # ----------------------------------------------------------------- lifetime
