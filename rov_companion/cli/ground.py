@@ -303,16 +303,17 @@ def _check(
 
 def _margin_item(config: ServiceConfig, obs: Observation) -> Item:
     """The loop margin at the position age the check saw (0 when it saw none)."""
-    from rov_companion.daemon.margin_watch import margin_for, remedies
+    from rov_companion.daemon.margin_watch import margin_basis_text, margin_for, remedies
     from rov_companion.ground import check
 
     age_s = (obs.position_age_ms or 0.0) * 1e-3
     seen = "seen" if obs.position_age_ms is not None else "none seen: 0 assumed"
-    result = margin_for(config, age_s)
+    measured = check.measured_ms(obs)
+    result = margin_for(config, age_s, *measured)
     if result is None:
         return check.margin_item(None, "not computed (margin.enabled off, or the pid controller)")
-    text = f"{result.text()}; position age {age_s * 1e3:.0f} ms ({seen})"
-    fix = remedies(config, age_s) if not result.stable else ""
+    text = f"{result.text()}; {margin_basis_text(config, age_s, *measured)} ({seen})"
+    fix = remedies(config, age_s, *measured) if not result.stable else ""
     return check.margin_item(result.stable, text, f"try {fix}" if fix else "")
 
 

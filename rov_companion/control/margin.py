@@ -72,21 +72,31 @@ class LoopDelays:
     position's age for x and y, the attitude's for yaw); `actuation_s`: from an override sent
     to the thrust it asks for, pure delay; `thruster_lag_s`: the thrusters' first-order time
     constant; `compensated_s`: None without the compensation, else the actuation latency the
-    prediction bridges besides the measured age (`compensation.actuation_latency_s`).
+    prediction bridges besides the measurement age (the daemon's horizon less the transport:
+    the actuation latency it predicts over); `transport_s`: the part of every measurement age
+    that the stamps do not show (a link late on everything: the daemon measures it with
+    TIMESYNC), which the estimator does not move a sample over and the compensation bridges.
     """
 
     measurement_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     actuation_s: float = 0.0
     thruster_lag_s: float = 0.0
     compensated_s: float | None = None
+    transport_s: float = 0.0
 
     def __post_init__(self) -> None:
-        values = (*self.measurement_s, self.actuation_s, self.thruster_lag_s)
+        values = (*self.measurement_s, self.actuation_s, self.thruster_lag_s, self.transport_s)
         if len(self.measurement_s) != 3 or not all(math.isfinite(v) and v >= 0 for v in values):
             raise ValueError("delays: three measurement ages and the rest finite and >= 0")
         c = self.compensated_s
         if c is not None and not (math.isfinite(c) and c >= 0.0):
             raise ValueError("delays: compensated_s must be None or >= 0")
+        if self.transport_s > min(self.measurement_s) + 1e-12:
+            raise ValueError("delays: transport_s is part of every measurement age (<= each)")
+
+    def seen_s(self, axis: int) -> float:
+        """The age the stamps show on one axis (the estimator moves a sample over it) [s]."""
+        return max(0.0, self.measurement_s[axis] - self.transport_s)
 
     def total_s(self, axis: int) -> float:
         """The loop's total pure delay on one axis: measurement age plus actuation [s]."""
@@ -301,11 +311,11 @@ class AxisLoop:
         y_p = np.zeros(n)
         y_v = np.zeros(n)
         y_p[0], y_v[1] = 1.0, 1.0
-        # Main filter: prior, the late position moved on by its age, update with gain kf.
+        # Main filter: prior, the late position moved on by the age its stamp shows, update.
         prior_p, prior_v = np.zeros(n), np.zeros(n)
         prior_p[i_f], prior_p[i_f + 1], prior_v[i_f + 1] = 1.0, dt, 1.0
         K = self.kf
-        r_p = y_p + tau_meas * prior_v - prior_p
+        r_p = y_p + delays.seen_s(axis) * prior_v - prior_p
         r_v = y_v - prior_v
         est_p = prior_p + K[0, 0] * r_p + K[0, 1] * r_v
         est_v = prior_v + K[1, 0] * r_p + K[1, 1] * r_v
@@ -333,7 +343,9 @@ class AxisLoop:
             mean_u = _input_weights(lo, hi, tau_meas + (delays.compensated_s or 0.0), dt, None,
                                     L) / dt  # fmt: skip
             d_hat = (r_now - r_before) / dt - mean_u @ u_prev
-            latency = delays.compensated_s or 0.0
+            # The attitude is moved on by the whole horizon (transport + actuation) past its
+            # stamp, which the estimator took as the present.
+            latency = tau_meas - delays.seen_s(axis) + (delays.compensated_s or 0.0)
             ctrl_p, ctrl_v = est_p + latency * est_v, est_v
         else:
             ctrl_p, ctrl_v = est_p, est_v

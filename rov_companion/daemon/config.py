@@ -87,6 +87,15 @@ class ThrustersConfig:
     curve: str = "t200_16v"
     """The thrust curve: `t200_16v` (the shipped T200 curve at 16 V) or a CSV (pwm_us, thrust_n)
     relative to the vehicle file."""
+    lag_s: float | None = None
+    """The thrusters' first-order time constant, command to thrust [s] (`rov-companion identify`
+    writes the one it fits); null: not known (the delay margin takes 0 unless
+    margin.thruster_lag_s is set)."""
+
+    def __post_init__(self) -> None:
+        lag = self.lag_s
+        if lag is not None and not (math.isfinite(lag) and 0.0 <= lag <= 1.0):
+            raise ValueError(f"lag_s: must be in [0, 1] s or null, not {lag}")
 
 
 @dataclass(frozen=True)
@@ -254,19 +263,23 @@ class MarginConfig:
     """A start whose loop is outside its delay margin: `refuse` it with the reason and the
     settings that would keep it inside, or `warn` and fly."""
     actuation_delay_s: float | None = None
-    """The actuation delay the margin assumes (override sent to thrust) [s]; null: the
-    compensation's actuation_latency_s."""
-    thruster_lag_s: float = 0.0
-    """The thrusters' first-order time constant the margin assumes [s]."""
+    """The actuation delay the margin assumes (override sent to thrust) [s]; null: the one the
+    daemon measures (SERVO_OUTPUT_RAW), or before any the compensation's actuation_latency_s
+    (0 when that is null too)."""
+    thruster_lag_s: float | None = None
+    """The thrusters' first-order time constant the margin assumes [s]; null: the vehicle
+    file's thrusters.lag_s (0 when that is not known)."""
     recompute_threshold_s: float = 0.01
-    """At a start, recompute when the position's age moved by more than this [s]."""
+    """Recompute (at a start, and once a second while flying) when the position's age, the
+    transport or the actuation latency moved by more than this [s]."""
 
     def __post_init__(self) -> None:
         d = self.actuation_delay_s
         if d is not None and not 0.0 <= d <= 1.0:
             raise ValueError("actuation_delay_s: must be in [0, 1] s")
-        if not 0.0 <= self.thruster_lag_s <= 1.0:
-            raise ValueError("thruster_lag_s: must be in [0, 1] s")
+        lag = self.thruster_lag_s
+        if lag is not None and not 0.0 <= lag <= 1.0:
+            raise ValueError("thruster_lag_s: must be in [0, 1] s or null")
         if not self.recompute_threshold_s > 0.0:
             raise ValueError("recompute_threshold_s: must be > 0")
         if self.on_outside not in ("refuse", "warn"):

@@ -49,6 +49,9 @@ _TIMESYNC_FORGET_S: Final = 5.0
 # forged or corrupted message): not used. Slightly negative ones are measurement noise.
 TRANSPORT_RANGE_MS: Final = (-20.0, 5000.0)
 ACTUATION_RANGE_MS: Final = (-20.0, 2000.0)
+# The longest delay the compensation predicts over [ms] (`set_actuation_latency_ms` takes
+# 0-1000): the eq. 6 model over longer is not a prediction the loop can stand on.
+MAX_HORIZON_MS: Final = 1000
 
 
 @dataclass(frozen=True)
@@ -63,6 +66,20 @@ class MeasuredDelays:
     """From an override being sent to its pulses being output (SERVO_OUTPUT_RAW)."""
     transport_samples: int
     actuation_samples: int
+
+
+def horizon_ms(
+    transport_ms: float | None, actuation_ms: float | None, fixed_actuation_s: float | None
+) -> int:
+    """How far ahead of the newest stamp a force sent now acts [ms], as the compensation
+    predicts it: the transport latency measured (0 before any) plus the actuation latency
+    (`fixed_actuation_s`, `compensation.actuation_latency_s`, when set, else the measured one,
+    0 before any), rounded, within [0, MAX_HORIZON_MS]. The step and the margin both use it."""
+    if fixed_actuation_s is not None:
+        act_ms = fixed_actuation_s * 1000.0
+    else:
+        act_ms = actuation_ms or 0.0
+    return max(0, min(MAX_HORIZON_MS, round((transport_ms or 0.0) + act_ms)))
 
 
 def _median(values: Sequence[float]) -> float | None:

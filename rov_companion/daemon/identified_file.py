@@ -10,8 +10,10 @@ and the rigid body as weighed) with the identified inertia in the controller's m
   added inertia cannot be told apart from motion, so all of it goes here).
 
 The FBL of eq. 11 then cancels the inertia the vehicle has in the water; the damping is left
-to the observer, as in the paper, and written as comments only. Every number carries a comment
-saying where it came from.
+to the observer, as in the paper, and written as comments only. The thrusters' first-order lag,
+when the fit identifies it, is written as `thrusters.lag_s` (the delay margin uses it,
+`daemon.margin_watch`); refused, the base file's (if any) is kept. Every number carries a
+comment saying where it came from.
 """
 
 from __future__ import annotations
@@ -91,7 +93,8 @@ def vehicle_text(
         "# Masses, damping and biases are per commanded newton (the thrust curve below): the",
         "# thrust scale k (true thrust / commanded) divides them all, so the controller needs",
         "# no k of its own; k itself is told apart only through the known m x_g, m y_g terms.",
-        "# Identified damping, thruster and current terms (not used by the controller):",
+        "# Identified damping, thruster and current terms (not used by the controller; lag_s",
+        "# is written as thrusters.lag_s for the delay margin when identified):",
     ]
     for name, unit in zip(PARAMETERS[3:] + EXTRA_PARAMETERS,
                           UNITS[3:] + EXTRA_UNITS, strict=True):  # fmt: skip
@@ -114,8 +117,21 @@ def vehicle_text(
         f"{std['m_y']:.2g} kg, less mass_kg; yaw: in inertia_z_kg_m2",
     ]  # fmt: skip
     rest = yaml.safe_dump({"controller": others}, sort_keys=False).splitlines()[1:]
-    thrusters = yaml.safe_dump({"thrusters": data["thrusters"]}, sort_keys=False).splitlines()
+    thrusters = _thrusters_lines(data["thrusters"], result)
     return "\n".join([*head, *body, "  # from the base file:", *rest, "", *thrusters]) + "\n"
+
+
+def _thrusters_lines(thrusters: dict[str, Any], result: FitResult) -> list[str]:
+    """The base file's thrusters section, its `lag_s` the identified one when accepted."""
+    base_lag = thrusters.get("lag_s")
+    rest = {k: v for k, v in thrusters.items() if k != "lag_s"}
+    lines = yaml.safe_dump({"thrusters": rest}, sort_keys=False).splitlines()
+    e = result.estimates["lag_s"]
+    if e.accepted:
+        lines.append(f"  lag_s: {e.value:.4g}   # identified first-order lag, +- {e.std:.2g} s")
+    elif base_lag is not None:
+        lines.append(f"  lag_s: {base_lag}   # base file (the fit refused its own: {e.refused})")
+    return lines
 
 
 def main_identify(args: argparse.Namespace) -> int:

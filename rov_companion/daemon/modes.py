@@ -51,7 +51,7 @@ class Modes:
         if last is None or now_s - last > s.stale_limit_s:
             age = "none yet" if last is None else f"last {now_s - last:.1f} s ago"
             return mav.MAV_RESULT_TEMPORARILY_REJECTED, f"no fresh position ({age})"
-        refusal = s.margin.refusal(s.margin.median_age_s(s.position_ages_s))
+        refusal = s.margin.refusal(s.position_ages_s)
         if refusal and s.config.margin.on_outside == "refuse":
             return mav.MAV_RESULT_DENIED, refusal
         if refusal:

@@ -20,7 +20,7 @@ from rov_companion.control.guard import LoopGuard
 from rov_companion.control.model import HorizontalModel
 from rov_companion.daemon import identify_mode
 from rov_companion.daemon.config import ServiceConfig
-from rov_companion.daemon.delays import DelayMeter
+from rov_companion.daemon.delays import DelayMeter, horizon_ms
 from rov_companion.daemon.margin_watch import MarginWatch
 from rov_companion.daemon.outputs import (
     CoreOutput,
@@ -42,9 +42,6 @@ from rov_companion.trajectory.base import ReferencePoint, Trajectory
 POSITION_AGES = 20
 # At most one STATUSTEXT about refused frames per this many seconds: a flood costs one text.
 REFUSAL_REPORT_S = 5.0
-# The longest delay the compensation predicts over [ms] (`set_actuation_latency_ms` takes
-# 0-1000): the eq. 6 model over longer is not a prediction the loop can stand on.
-MAX_HORIZON_MS = 1000
 
 # Sends what the vehicle session produced and acts on its events (`ServiceCore`).
 ApplySession = Callable[[SessionOutput, CoreOutput], None]
@@ -112,13 +109,6 @@ class CoreState:
         c = config
         self.outputs = c.outputs
         self.channels = tuple(o.rc_channel for o in self.outputs)
-        self.use_vehicle(c)  # the config, thrust curve, controller, guard and compensation
-        self.estimator = StateEstimator(c.estimator)
-        # The loop's delay margin (computed here, off the control step) and the positions'
-        # ages on arrival, on the vehicle's clock [s] (`ControlLoop.on_position`).
-        self.margin = MarginWatch(c)
-        self.position_ages_s: deque[float] = deque(maxlen=POSITION_AGES)
-        self.session = VehicleSession(_session_config(c))
         self.delays = DelayMeter(
             tuple(Passthrough(o.servo_output, o.rc_channel) for o in c.vehicle.thrusters.outputs),
             c.delays.timesync_period_s,
@@ -127,6 +117,13 @@ class CoreState:
             max_bracket_ms=3000.0 * c.delays.servo_output_interval_s,
             local_clock_is_vehicle_time=not c.loop.lockstep_echo,
         )
+        # The config, thrust curve, controller, guard, compensation and the loop's delay margin
+        # (computed there, off the control step, from what `delays` measures).
+        self.use_vehicle(c)
+        self.estimator = StateEstimator(c.estimator)
+        # The positions' ages on arrival, on the vehicle's clock [s] (`ControlLoop.on_position`).
+        self.position_ages_s: deque[float] = deque(maxlen=POSITION_AGES)
+        self.session = VehicleSession(_session_config(c))
         self.now_s = 0.0
         self.trajectory: Trajectory | None = trajectory
         self.mode = Mode.IDLE
@@ -181,6 +178,8 @@ class CoreState:
             period_s=c.loop.period_s,
         )
         self.compensator = make_compensator(c, self.controller)
+        # The vehicle's thruster lag and model enter the margin: computed again for it.
+        self.margin = MarginWatch(c, self.delays)
 
     @property
     def active(self) -> bool:
@@ -232,9 +231,7 @@ class CoreState:
     def latency_ms(self) -> int:
         """How far ahead of the newest stamp a force sent now acts [ms]: the transport latency
         measured plus the actuation latency (`compensation.actuation_latency_s`, or measured),
-        within [0, MAX_HORIZON_MS]."""
+        within [0, MAX_HORIZON_MS] (`daemon.delays.horizon_ms`)."""
         d = self.delays
         fixed_s = self.config.compensation.actuation_latency_s
-        actuation_ms = fixed_s * 1000.0 if fixed_s is not None else d.actuation_ms or 0.0
-        total_ms = round((d.transport_ms or 0.0) + actuation_ms)
-        return max(0, min(MAX_HORIZON_MS, total_ms))
+        return horizon_ms(d.transport_ms, d.actuation_ms, fixed_s)

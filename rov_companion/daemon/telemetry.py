@@ -11,7 +11,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from rov_companion.daemon.outputs import CoreOutput, Send
 from rov_companion.daemon.state import CoreState
-from rov_companion.ground.protocol import TELEMETRY_NAMES, Mode
+from rov_companion.ground.protocol import ACTUATION_SOURCES, LAG_SOURCES, TELEMETRY_NAMES, Mode
 from rov_companion.mavlink.link import MavMessage
 
 
@@ -78,6 +78,11 @@ class Telemetry:
         values["horizon"] = float(st.latency_ms())
         values["margin_ms"] = st.margin.margin_ms
         values["loop_dly"] = st.margin.delay_ms
+        b = st.margin.basis
+        values["mrg_act"] = b.actuation_s * 1e3
+        values["act_src"] = float(ACTUATION_SOURCES.index(b.actuation_source))
+        values["mrg_lag"] = b.thruster_lag_s * 1e3
+        values["lag_src"] = float(LAG_SOURCES.index(b.lag_source))
         s = st.last_step
         if s is not None:
             e = s.step.error
@@ -123,7 +128,12 @@ class Telemetry:
         ]
         parts.append(self.delays_text())
         if s.margin.result is not None:
-            parts.append(f"margin={s.margin.margin_ms:.0f}ms@{s.margin.delay_ms:.0f}ms")
+            b = s.margin.basis
+            parts.append(
+                f"margin={s.margin.margin_ms:.0f}ms@{s.margin.delay_ms:.0f}ms "
+                f"margin_actuation={b.actuation_s * 1e3:.0f}ms({b.actuation_source}) "
+                f"thruster_lag={b.thruster_lag_s * 1e3:.0f}ms({b.lag_source})"
+            )
         if s.session.refusal:
             parts.append(f"refused={s.session.refusal}")
         if s.stop_reason:

@@ -19,8 +19,9 @@ nothing: no parameter writes, no arming, no overrides, no rate requests) into an
     signing          MAVLink 2 signing on the autopilot link, against the configuration
     pilot input      the sticks in RC_CHANNELS (channels 4-6): a joystick that can take over
     daemon           the daemon's mode, from its HEARTBEAT on this link, if it is heard
-    loop margin      the delay the configured loop still takes at the position age seen
-                     (`margin_item`, computed by the caller: this module does no control math)
+    loop margin      the delay the configured loop still takes at the position age seen and
+                     the transport and actuation the daemon measures (`measured_ms`; the
+                     margin is computed by the caller: this module does no control math)
 
 FAIL is what makes the daemon refuse, or its overrides go nowhere; WARN is what it works
 around (it asks for the rates and waits for a position) or a risk to know of; pilot input and
@@ -38,7 +39,7 @@ from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from rov_companion.ground.protocol import Mode
+from rov_companion.ground.protocol import ACTUATION_SOURCES, LAG_SOURCES, Mode
 from rov_companion.mavlink.session_types import GCS_SYSID_PARAMS, Passthrough, function_name
 
 if TYPE_CHECKING:
@@ -214,6 +215,26 @@ def _pilot(rc_us: tuple[int, int, int] | None) -> Item:
     )
 
 
+def measured_ms(obs: Observation) -> tuple[float | None, float | None]:
+    """(transport, actuation) [ms] for the check's own margin: the daemon's measurements when
+    its telemetry is heard, else the check's TIMESYNC and no actuation (None: not known)."""
+    d = obs.daemon_delays
+
+    def heard(name: str) -> float | None:
+        v = d.get(name, -1.0)
+        return None if v < 0 else v
+
+    transport = heard("transport")
+    if transport is None and obs.transport_ms is not None:
+        transport = max(0.0, obs.transport_ms)
+    return transport, heard("actuation")
+
+
+def _source(names: tuple[str, ...], d: Mapping[str, float], key: str) -> str:
+    i = round(d.get(key, -1.0))
+    return names[i] if 0 <= i < len(names) else "?"
+
+
 def _latency(obs: Observation) -> Item:
     """TIMESYNC's transport latency; WARN without an answer (the daemon could not see one)."""
     d = obs.daemon_delays
@@ -226,6 +247,13 @@ def _latency(obs: Observation) -> Item:
 
         heard = (f"; the daemon measures transport {ms('transport')}, actuation "
                  f"{ms('actuation')}, predicts {ms('horizon')} ahead")  # fmt: skip
+        if d.get("margin_ms", -1.0) >= 0:
+            act = _source(ACTUATION_SOURCES, d, "act_src")
+            lag = _source(LAG_SOURCES, d, "lag_src")
+            heard += (
+                f"; its margin {ms('margin_ms')} at {ms('loop_dly')} total delay, for "
+                f"actuation {ms('mrg_act')} ({act}), thruster lag {ms('mrg_lag')} ({lag})"
+            )
     if obs.transport_ms is None:
         return Item(
             "latency",

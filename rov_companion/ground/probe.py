@@ -29,8 +29,18 @@ CHECK_IDS = (254, mav.MAV_COMP_ID_MISSIONPLANNER)
 RETRY_S = 0.5
 ATTEMPTS = 6
 STREAMS = ("ATTITUDE", "LOCAL_POSITION_NED", "HEARTBEAT")
-# The daemon's telemetry of the delays it measures (`TELEMETRY_NAMES`), when it is heard.
-DAEMON_DELAYS = ("transport", "actuation", "horizon")
+# The daemon's telemetry of the delays it measures and its margin (`TELEMETRY_NAMES`), if heard.
+DAEMON_DELAYS = (
+    "transport",
+    "actuation",
+    "horizon",
+    "margin_ms",
+    "loop_dly",
+    "mrg_act",
+    "act_src",
+    "mrg_lag",
+    "lag_src",
+)
 _MAGIC_V2 = 0xFD
 
 

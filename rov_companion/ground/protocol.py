@@ -73,6 +73,10 @@ TELEMETRY_NAMES = (
     "horizon",  # how far ahead the compensation predicts: transport + actuation [ms]
     "margin_ms",  # delay the loop still takes before it goes unstable [ms] (-1: not computed)
     "loop_dly",  # total loop delay the margin was computed for [ms] (-1: not computed)
+    "mrg_act",  # actuation delay the margin was computed for [ms]
+    "act_src",  # its source: 0 unmeasured, 1 measured, 2 margin.actuation_delay_s, 3 compensation
+    "mrg_lag",  # thruster lag the margin was computed for [ms]
+    "lag_src",  # its source: 0 unknown, 1 margin.thruster_lag_s, 2 vehicle file, 3 identified
     "hb_age",  # seconds since the autopilot's last heartbeat
     "rejects",  # state samples rejected since start
     "rx_errors",  # undecodable bytes on the links since start
@@ -84,6 +88,14 @@ TELEMETRY_NAMES = (
     "est_y",
     "est_yaw",  # [rad]
 )
+
+# Where the actuation delay the margin takes came from (telemetry `act_src` is the index): not
+# measured yet and nothing set, measured, margin.actuation_delay_s, or (before the first
+# measurement) compensation.actuation_latency_s (`rov_companion.daemon.margin_watch`).
+ACTUATION_SOURCES = ("unmeasured", "measured", "margin_override", "compensation_setting")
+# Where the thruster lag came from (telemetry `lag_src`): not known, margin.thruster_lag_s,
+# the vehicle file's thrusters.lag_s written by hand, or by an identification.
+LAG_SOURCES = ("unknown", "config", "vehicle_file", "identified")
 
 
 class Mode(enum.IntEnum):

@@ -5,6 +5,11 @@
 
 const HISTORY = 900;
 const COLORS = ["#2b6cb0", "#dd6b20", "#38a169"];
+// The telemetry's source codes (rov_companion/ground/protocol.py, ACTUATION_SOURCES and
+// LAG_SOURCES, in their order).
+const ACT_SOURCES = ["not measured yet", "measured", "margin.actuation_delay_s",
+  "compensation.actuation_latency_s"];
+const LAG_SOURCES = ["not known", "margin.thruster_lag_s", "vehicle file", "identified"];
 const HEALTH = [
   ["ready", "vehicle ready", (v) => (v ? "yes" : "no")],
   ["pilot", "pilot input (sticks)", (v) => (v ? "seen" : "none")],
@@ -17,6 +22,12 @@ const HEALTH = [
   ["rtt", "TIMESYNC round trip [ms]", (v) => v.toFixed(1)],
   ["actuation", "actuation latency [ms]", (v) => v.toFixed(1)],
   ["horizon", "prediction horizon [ms]", (v) => v.toFixed(0)],
+  ["margin_ms", "delay margin [ms]", (v) => (v < 0 ? "not computed" : v.toFixed(0))],
+  ["loop_dly", "total delay, margin computed for [ms]", (v) => (v < 0 ? "-" : v.toFixed(0))],
+  ["mrg_act", "actuation, margin computed for [ms]", (v) => v.toFixed(0)],
+  ["act_src", "its source", (v) => ACT_SOURCES[v] || "?"],
+  ["mrg_lag", "thruster lag, margin computed for [ms]", (v) => v.toFixed(0)],
+  ["lag_src", "its source", (v) => LAG_SOURCES[v] || "?"],
   ["hb_age", "autopilot heartbeat age [s]", (v) => v.toFixed(1)],
   ["rejects", "state samples rejected", (v) => v.toFixed(0)],
   ["rx_errors", "undecodable bytes", (v) => v.toFixed(0)],
