@@ -128,17 +128,26 @@ class Telemetry:
         ]
         parts.append(self.delays_text())
         if s.margin.result is not None:
-            b = s.margin.basis
-            parts.append(
-                f"margin={s.margin.margin_ms:.0f}ms@{s.margin.delay_ms:.0f}ms "
-                f"margin_actuation={b.actuation_s * 1e3:.0f}ms({b.actuation_source}) "
-                f"thruster_lag={b.thruster_lag_s * 1e3:.0f}ms({b.lag_source})"
-            )
+            parts.append(f"margin={s.margin.margin_ms:.0f}ms@{s.margin.delay_ms:.0f}ms"
+                         f"({self.margin_basis_text()})")  # fmt: skip
         if s.session.refusal:
             parts.append(f"refused={s.session.refusal}")
         if s.stop_reason:
             parts.append(f"last_stop={s.stop_reason}")
         return " ".join(parts)
+
+    def margin_basis_text(self) -> str:
+        """What the margin was computed for, short (the status line has 200 characters): the
+        actuation's source (its figure when it is not the measured one shown beside) and the
+        thruster lag's (its figure when known)."""
+        b = self.s.margin.basis
+        act = f"act:{b.actuation_source}"
+        if b.actuation_source != "measured":
+            act = f"act={b.actuation_s * 1e3:.0f}ms:{b.actuation_source}"
+        lag = f"lag:{b.lag_source}"
+        if b.lag_source != "unknown":
+            lag = f"lag={b.thruster_lag_s * 1e3:.0f}ms:{b.lag_source}"
+        return f"{act},{lag}"
 
     def delays_text(self) -> str:
         """The measured delays for the status line: `-` where nothing is measured yet."""

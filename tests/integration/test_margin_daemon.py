@@ -9,6 +9,7 @@ the compensation on, `check` says OK and the start is accepted."""
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -77,5 +78,58 @@ def test_a_late_position_is_refused_before_it_is_flown_and_flown_with_compensati
             start = run_cli("start", "--connect", ground)
             assert start.returncode == 0, start.stdout + start.stderr
             daemon.wait_mode("tracking")
+            stop = run_cli("stop", "--connect", ground)
+            assert stop.returncode == 0, stop.stderr
+
+
+def test_the_margin_is_computed_for_the_actuation_the_daemon_measures(tmp_path: Path) -> None:
+    """Lockstep SITL whose overrides act 50 ms after they arrive, navigation on time; the
+    shipped service file (compensation fed by the measurements) with the passthrough set up
+    by hand. While tracking, `status` and `check` give the margin for the measured actuation
+    (within 10 ms of 50 ms, its source `measured`), and the daemon's total delay is it (the
+    margin's look follows the median: the start's first overrides may show a lockstep step late,
+    100 ms, and the margin is then computed again within a second or two)."""
+    with sitl_process(tmp_path, params=PASSTHROUGH_PARAMS, lockstep=True,
+                      extra_args=("--actuation-latency-s", "0.05")) as sim:  # fmt: skip
+        endpoint = f"udpout:127.0.0.1:{sim.port}"
+        config = write_service_config(tmp_path, sim.port, {"loop": {"lockstep_echo": True}})
+        with daemon_process(config) as daemon:
+            ground = f"udpout:127.0.0.1:{daemon.ground_port}"
+            daemon.wait_for(lambda e: e.get("event") == "vehicle_ready", 40.0, "ready")
+            start = run_cli("start", "--connect", ground)
+            assert start.returncode == 0, start.stdout + start.stderr
+            daemon.wait_mode("tracking")
+            seen = []
+            for _ in range(20):
+                status = json.loads(run_cli("status", "--connect", ground, "--json").stdout)
+                values, summary = status["values"], status["summary"]
+                act = re.search(
+                    r"actuation=(\d+)ms .* margin=\d+ms@(\d+)ms\(act:measured,", summary
+                )
+                seen.append(act.group(2) if act else "-")
+                if act is not None and abs(int(act.group(2)) - 50) <= 10:
+                    break
+            print(f"\nmargin_actuation seen: {seen}\nstatus: {summary}")
+            assert status["mode"] == "tracking", summary
+            assert abs(values["actuation"] - 50.0) <= 10.0, values["actuation"]
+            assert abs(values["mrg_act"] - 50.0) <= 10.0, values["mrg_act"]
+            assert values["act_src"] == 1.0 and values["lag_src"] == 0.0
+            # The total delay the margin was computed for: the measured actuation (positions
+            # on time, no transport), in the status line and the telemetry.
+            assert act is not None and abs(int(act.group(2)) - 50) <= 10, summary
+            assert abs(int(act.group(1)) - 50) <= 10, summary
+            assert ",lag:unknown)" in summary
+            assert abs(values["loop_dly"] - values["mrg_act"]) <= 15.0, values
+            assert values["margin_ms"] > 0.0
+            result = run_cli("check", "--connect", endpoint, "--config", str(config), "--json",
+                             "--listen-s", "2")  # fmt: skip
+            items = {i["name"]: i for i in json.loads(result.stdout)["items"]}
+            print(f"check: {items['latency']['found']}\ncheck: {items['loop margin']}")
+            margin = items["loop margin"]
+            assert margin["level"] == "OK" and "(compensated)" in margin["found"]
+            got = re.search(r"actuation (\d+) ms \(measured\)", margin["found"])
+            assert got is not None and abs(int(got.group(1)) - 50) <= 10, margin["found"]
+            assert "its margin" in items["latency"]["found"]
+            assert "(measured)" in items["latency"]["found"]
             stop = run_cli("stop", "--connect", ground)
             assert stop.returncode == 0, stop.stderr
