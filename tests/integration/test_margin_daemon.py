@@ -8,8 +8,13 @@ the compensation on, `check` says OK and the start is accepted."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
+import selectors
+import socket
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -34,6 +39,47 @@ PASSTHROUGH_PARAMS = (
 COMPENSATION = {"compensation": {"pairing": True, "prediction": True}}
 # The compensation is on by default (issue 21): the uncompensated loop is asked for.
 NO_COMPENSATION = {"compensation": {"pairing": False, "prediction": False}}
+
+
+@contextlib.contextmanager
+def router(upstream_port: int) -> Iterator[int]:
+    """What BlueOS's mavlink-router does, on loopback: every datagram of a client (the daemon,
+    `check`) goes to the autopilot at `upstream_port` and to the other clients, every datagram
+    of the autopilot to all clients (so `check` hears the daemon's telemetry). Yields the port
+    the clients send to; stopped (its thread joined) when the context ends."""
+    down = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    up = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    down.bind(("127.0.0.1", 0))
+    up.bind(("127.0.0.1", 0))
+    autopilot = ("127.0.0.1", upstream_port)
+    clients: set[tuple[str, int]] = set()
+    stop = threading.Event()
+
+    def run() -> None:
+        with selectors.DefaultSelector() as sel:
+            sel.register(down, selectors.EVENT_READ)
+            sel.register(up, selectors.EVENT_READ)
+            while not stop.is_set():
+                for key, _ in sel.select(0.1):
+                    data, sender = key.fileobj.recvfrom(65535)  # type: ignore[union-attr]
+                    if key.fileobj is down:
+                        clients.add(sender)
+                        up.sendto(data, autopilot)
+                        targets = clients - {sender}
+                    else:
+                        targets = set(clients)
+                    for c in targets:
+                        down.sendto(data, c)
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    try:
+        yield int(down.getsockname()[1])
+    finally:
+        stop.set()
+        thread.join(5.0)
+        down.close()
+        up.close()
 
 
 def margin_item(endpoint: str, config: Path) -> dict[str, str]:
@@ -83,16 +129,20 @@ def test_a_late_position_is_refused_before_it_is_flown_and_flown_with_compensati
 
 
 def test_the_margin_is_computed_for_the_actuation_the_daemon_measures(tmp_path: Path) -> None:
-    """Lockstep SITL whose overrides act 50 ms after they arrive, navigation on time; the
-    shipped service file (compensation fed by the measurements) with the passthrough set up
+    """Lockstep SITL whose overrides act 50 ms after they arrive, navigation on time, behind a
+    router as on a vehicle (`router`: `check` hears the daemon's telemetry); the shipped
+    service file (compensation fed by the measurements) with the passthrough set up
     by hand. While tracking, `status` and `check` give the margin for the measured actuation
     (within 10 ms of 50 ms, its source `measured`), and the daemon's total delay is it (the
     margin's look follows the median: the start's first overrides may show a lockstep step late,
     100 ms, and the margin is then computed again within a second or two)."""
-    with sitl_process(tmp_path, params=PASSTHROUGH_PARAMS, lockstep=True,
-                      extra_args=("--actuation-latency-s", "0.05")) as sim:  # fmt: skip
-        endpoint = f"udpout:127.0.0.1:{sim.port}"
-        config = write_service_config(tmp_path, sim.port, {"loop": {"lockstep_echo": True}})
+    with (
+        sitl_process(tmp_path, params=PASSTHROUGH_PARAMS, lockstep=True,
+                     extra_args=("--actuation-latency-s", "0.05")) as sim,
+        router(sim.port) as port,
+    ):  # fmt: skip
+        endpoint = f"udpout:127.0.0.1:{port}"
+        config = write_service_config(tmp_path, port, {"loop": {"lockstep_echo": True}})
         with daemon_process(config) as daemon:
             ground = f"udpout:127.0.0.1:{daemon.ground_port}"
             daemon.wait_for(lambda e: e.get("event") == "vehicle_ready", 40.0, "ready")
