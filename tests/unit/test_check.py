@@ -20,6 +20,7 @@ from rov_companion.ground.check import (
     exit_code,
     firmware_text,
     format_text,
+    measured_ms,
 )
 from rov_companion.mavlink.session_types import Passthrough
 
@@ -158,3 +159,24 @@ def test_latency_is_the_timesync_transport_and_what_the_daemon_measured() -> Non
     silent = dataclasses.replace(GOOD, transport_ms=None, round_trip_ms=None)
     item = _by_name(evaluate(silent, EXPECTED))["latency"]
     assert item.level is Level.WARN and "actuation_latency_s" in item.fix
+
+
+def test_latency_shows_the_daemons_margin_and_what_it_was_computed_for() -> None:
+    daemon = {"transport": 150.0, "actuation": 48.0, "horizon": 198.0, "margin_ms": 61.0,
+              "loop_dly": 348.0, "mrg_act": 48.0, "act_src": 1.0, "mrg_lag": 83.0,
+              "lag_src": 3.0}  # fmt: skip
+    found = _by_name(evaluate(dataclasses.replace(GOOD, daemon_delays=daemon), EXPECTED))
+    assert ("its margin 61 ms at 348 ms total delay, for actuation 48 ms (measured), thruster "
+            "lag 83 ms (identified)") in found["latency"].found  # fmt: skip
+    not_computed = dict(daemon, margin_ms=-1.0)
+    found = _by_name(evaluate(dataclasses.replace(GOOD, daemon_delays=not_computed), EXPECTED))
+    assert "its margin" not in found["latency"].found
+
+
+def test_the_checks_margin_takes_the_daemons_measurements_else_its_own_timesync() -> None:
+    heard = dataclasses.replace(GOOD, daemon_delays={"transport": 150.0, "actuation": 48.0})
+    assert measured_ms(heard) == (150.0, 48.0)
+    assert measured_ms(dataclasses.replace(GOOD, transport_ms=12.0)) == (12.0, None)
+    unmeasured = {"transport": -1.0, "actuation": -1.0}
+    silent = dataclasses.replace(GOOD, transport_ms=None, daemon_delays=unmeasured)
+    assert measured_ms(silent) == (None, None)

@@ -221,3 +221,30 @@ def test_a_refused_lag_is_not_written(tmp_path: Path) -> None:
     out.write_text(identified_vehicle_text(base, fit, KnownRigidBody(13.5), "steps.csv"))
     assert "lag_s" not in yaml.safe_load(out.read_text())["thrusters"]
     assert load_vehicle_config(out).thrusters.lag_s is None
+
+
+@pytest.mark.parametrize(("actuation_s", "transport_s"), [(0.05, 0.0), (0.05, 0.15)])
+def test_the_watch_computes_for_what_the_meter_measured_of_the_sitl(
+    actuation_s: float, transport_s: float
+) -> None:
+    """The meter measures the SITL's autopilot applying the latencies on its own clock
+    (tests/unit/test_delays.py); the margin the watch computes from the measurements is the
+    one of the SITL's figures within 10 ms (the meter's 10 ms, the added delay's slope 1)."""
+    from rov_companion.daemon.margin_watch import MarginWatch
+    from tests.unit.test_delays import _fly
+
+    config = service_config()
+    watch = MarginWatch(config, _fly(actuation_s, transport_s, jitter_s=0.0))
+    assert watch.basis.actuation_source == "measured"
+    assert abs(watch.basis.actuation_s - actuation_s) <= 0.01
+    assert abs(watch.basis.transport_s - transport_s) <= 0.01
+    truth = basis_for(config, Measured(0.0, transport_s, actuation_s), compensated=True)
+    reference = _reference(config, truth.delays())
+    assert watch.result is not None
+    assert abs(watch.delay_ms - reference.binding.total_delay_s * 1e3) <= 10.0
+    assert abs(watch.margin_ms - reference.margin_s * 1e3) <= 10.0
+    print(
+        f"\nSITL {actuation_s * 1e3:.0f}/{transport_s * 1e3:.0f} ms: margin "
+        f"{watch.margin_ms:.0f} ms at {watch.delay_ms:.0f} ms (reference "
+        f"{reference.margin_s * 1e3:.0f} at {reference.binding.total_delay_s * 1e3:.0f})"
+    )

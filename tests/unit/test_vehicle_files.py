@@ -167,3 +167,17 @@ def test_a_load_sent_again_is_answered_without_loading_again(tmp_path: Path) -> 
     _identified(tmp_path / "identified.yaml", controller={"rigid_body": {"mass_kg": 15.0}})
     assert loop.command(CMD_VEHICLE, VEHICLE_LOAD)[0] == mav.MAV_RESULT_ACCEPTED
     assert loop.core.config.vehicle.controller.rigid_body.mass_kg == 15.0
+
+
+def test_a_loaded_file_brings_its_thruster_lag_to_the_margin(tmp_path: Path) -> None:
+    """The margin is computed again for the vehicle loaded: the identified file's lag
+    (`thrusters.lag_s`) with its source, and the margin it leaves is smaller."""
+    loop = _loop(tmp_path)
+    before = loop.core.telemetry_values(loop.now_s)
+    assert (before["mrg_lag"], before["lag_src"]) == (0.0, 0.0)
+    _identified(tmp_path / "identified.yaml", thrusters={**PAPER["thrusters"], "lag_s": 0.1})
+    assert loop.command(CMD_VEHICLE, VEHICLE_LOAD)[0] == mav.MAV_RESULT_ACCEPTED
+    after = loop.core.telemetry_values(loop.now_s)
+    assert after["mrg_lag"] == pytest.approx(100.0) and after["lag_src"] == 3.0
+    assert 0.0 < after["margin_ms"] < before["margin_ms"] - 10.0
+    assert "lag=100ms:identified)" in loop.core.status_text()
