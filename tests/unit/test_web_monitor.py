@@ -3,12 +3,13 @@ frames, decoded again), the names in its upload errors, its token file and its w
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from rov_companion.ground.protocol import TELEMETRY_NAMES, Mode
+from rov_companion.ground.protocol import ACTUATION_SOURCES, LAG_SOURCES, TELEMETRY_NAMES, Mode
 from rov_companion.ground.upload import FileOptions, prepare_file
 from rov_companion.mavlink.link import MavlinkCodec, MavMessage
 from rov_companion.mavlink.mission import status_texts
@@ -159,3 +160,22 @@ def test_manual_and_identifying_mode_texts_show_at_once() -> None:
     assert (view.mode, view.mode_since_s) == ("manual", 1.2)
     view.handle(framed(heartbeat(Mode.MANUAL)), 2.0)
     assert view.mode == "manual" and view.mode_since_s == 1.2
+
+
+def test_the_pages_health_table_names_telemetry_the_daemon_sends() -> None:
+    """Every row of app.js's HEALTH is a telemetry name, and its margin source codes are the
+    protocol's (`ACTUATION_SOURCES`, `LAG_SOURCES`) in their order: the page and the daemon
+    cannot drift apart."""
+    js = (Path(__file__).resolve().parents[2] / "rov_companion/web/static/app.js").read_text()
+    table = js[js.index("const HEALTH = [") : js.index("];", js.index("const HEALTH = ["))]
+    rows = re.findall(r'^\s*\["(\w+)",', table, flags=re.M)
+    assert {"margin_ms", "loop_dly", "mrg_act", "act_src", "mrg_lag", "lag_src"} <= set(rows)
+    assert set(rows) <= set(TELEMETRY_NAMES), set(rows) - set(TELEMETRY_NAMES)
+
+    def names(const: str) -> list[str]:
+        body = js[js.index(f"const {const} = [") : js.index("];", js.index(f"const {const} = ["))]
+        return re.findall(r'"([^"]+)"', body)
+
+    act, lag = names("ACT_SOURCES"), names("LAG_SOURCES")
+    assert len(act) == len(ACTUATION_SOURCES) and len(lag) == len(LAG_SOURCES)
+    assert act[1] == "measured" and lag[3] == "identified" and lag[0] == "not known"
