@@ -1,6 +1,9 @@
 """What a margin costs the daemon (`rov_companion.daemon.margin_watch.margin_for`): the time of
 one computation for the shipped service file at a few position ages, with and without the
-compensation, after a first call (imports, the filter's Riccati solve, kept per noise figures).
+compensation, after a first call (imports, the filter's Riccati solve, kept per noise figures);
+then the margin of the shipped service file for the delays of the issue's latency cases
+(tests/latency_flights.py: the figures the SITL applies, which the daemon measures within
+10 ms), with and without a 50 ms thruster lag.
 
     python -m tests.margin_cost
 """
@@ -18,6 +21,12 @@ from rov_companion.daemon.margin_watch import margin_for
 
 SHIPPED = Path(__file__).resolve().parents[1] / "configs" / "service.yaml"
 REPEATS = 5
+# (what, position age on its stamps, transport, actuation) [s]: tests/latency_flights.py's cases.
+CASES = (
+    ("position 150 ms late, overrides 50 ms late", 0.15, 0.0, 0.05),
+    ("overrides 100 ms late", 0.0, 0.0, 0.1),
+    ("every message 150 ms late", 0.0, 0.15, 0.0),
+)
 
 
 def main() -> int:
@@ -38,6 +47,12 @@ def main() -> int:
             print(f"compensation {'on ' if compensated else 'off'} age {age_s * 1e3:3.0f} ms: "
                   f"median {statistics.median(times) * 1e3:5.1f} ms, max {max(times) * 1e3:5.1f} "
                   f"ms; {result.text()}")  # fmt: skip
+    for lag_s in (0.0, 0.05):
+        lagged = replace(config, margin=replace(config.margin, thruster_lag_s=lag_s))
+        for what, age_s, transport_s, actuation_s in CASES:
+            result = margin_for(lagged, age_s, transport_s * 1e3, actuation_s * 1e3)
+            assert result is not None
+            print(f"{what}, thruster lag {lag_s * 1e3:.0f} ms: {result.text()}")
     return 0
 
 

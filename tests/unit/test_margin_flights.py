@@ -51,3 +51,20 @@ def test_the_compensated_loops_narrow_unstable_window_is_flown_where_predicted()
     sides = [flown(case, critical_s + d)[1] for d in (-0.02, 0.02)]
     print(f"\ncompensated: force step RMS {at:.3f} N at {critical_s * 1e3:.0f} ms, {sides} N")
     assert at > OSCILLATING_N and max(sides) < CALM_N
+
+
+@pytest.mark.slow
+def test_the_thruster_lag_brings_the_compensated_loops_instability_where_predicted() -> None:
+    """The compensated DOBMPC with its thrusters 50 ms behind their command (what
+    `thrusters.lag_s` brings to the margin): predicted unstable from 89 ms of position
+    latency (0.30 s without the lag). Measured when written: force step RMS 0.086 N at 59 ms,
+    24.9 N at 90 ms (a limit cycle); calm again at 150 ms (a window, as without the lag)."""
+    case = Case("dobmpc", 3, thruster_lag_s=0.05)
+    critical_s = predicted_s(case)
+    assert critical_s == pytest.approx(0.089, abs=0.005)
+    below = flown(case, critical_s - 0.03)[1]
+    at = flown(case, critical_s)[1]
+    print(f"\ncompensated, lag 50 ms: predicted {critical_s * 1e3:.0f} ms; force step RMS "
+          f"{below:.3f} N 30 ms below, {at:.3f} N at it")  # fmt: skip
+    assert below < CALM_N
+    assert at > OSCILLATING_N
