@@ -36,6 +36,8 @@ no answer.
 
 from __future__ import annotations
 
+from concurrent.futures import Executor
+
 from rov_companion.control.controllers import Controller
 from rov_companion.control.estimator import StateEstimator
 from rov_companion.daemon import identify_mode
@@ -69,8 +71,15 @@ class ServiceCore:
     control runs on the vehicle's time_boot_ms.
     """
 
-    def __init__(self, config: ServiceConfig, trajectory: Trajectory | None = None) -> None:
-        s = self._s = CoreState(config, trajectory)
+    def __init__(
+        self,
+        config: ServiceConfig,
+        trajectory: Trajectory | None = None,
+        margin_executor: Executor | None = None,
+    ) -> None:
+        """`margin_executor`: where the delay margin is computed while flying (the shell's
+        thread; None: in the call, `rov_companion.daemon.margin_watch.MarginWatch`)."""
+        s = self._s = CoreState(config, trajectory, margin_executor)
         self._modes = Modes(s, self._apply_session)
         self._safety = Safety(s, self._modes, self._apply_session)
         self._loop = ControlLoop(s, self._safety, self._apply_session)

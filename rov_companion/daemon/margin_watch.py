@@ -19,7 +19,10 @@ What the margin is computed for, and where each figure comes from (`MarginBasis`
 Computed when the daemon starts and when a vehicle file is loaded, again at a start command
 and, while flying, once a second (`watch`) when the position age, the transport or the
 actuation differs from the one computed by more than `margin.recompute_threshold_s` (or one
-of them was first measured); never in the control step (a computation takes 15-60 ms). A loop
+of them was first measured); never in the control step (a computation takes 5-15 ms on the
+2-core test machine, more on a vehicle's computer): while flying on the daemon's thread for
+it (`executor`), whose result the next look takes, so a state that arrives meanwhile is not
+held up (`python -m tests.margin_bench`). A loop
 outside its margin is refused before it is flown, and stopped (neutral) with the reason when a
 delay that grew takes it outside while flying, before the loop guard would see it oscillate
 (or, with `margin.on_outside: warn`, flown with a warning); the refusal names the settings that
@@ -32,6 +35,7 @@ from __future__ import annotations
 
 import statistics
 from collections.abc import Sequence
+from concurrent.futures import Executor, Future
 from dataclasses import dataclass
 
 from rov_companion.control.estimator import EstimatorParams
@@ -45,6 +49,10 @@ from rov_companion.ground.protocol import ACTUATION_SOURCES, LAG_SOURCES
 DAEMON_MAX_ADDED_S = 0.5
 # While flying, the position's age is looked at this often [s] (monotonic clock).
 WATCH_PERIOD_S = 1.0
+# While a margin is computed on the daemon's thread for it, the interpreter hands the GIL back
+# to the event loop within this long [s] (`sys.setswitchinterval`; Python's default is 5 ms,
+# which a state arriving then would wait: `python -m tests.margin_bench`).
+MARGIN_SWITCH_INTERVAL_S = 0.0005
 
 
 @dataclass(frozen=True)
@@ -218,11 +226,20 @@ def remedies(
 class MarginWatch:
     """The margin computed last, what it was computed for, and the start's verdict.
 
-    `meter`: the daemon's delay measurements (transport, actuation), read at each look."""
+    `meter`: the daemon's delay measurements (transport, actuation), read at each look.
+    `executor`: where `watch` computes a margin while flying (the daemon's shell gives a
+    thread of its own, so that a 15-60 ms computation does not hold up the event loop and a
+    control step behind it); None: in the call (deterministic, for tests in simulated time).
+    The start's `refusal` always computes in the call: its answer is the command's."""
 
-    def __init__(self, config: ServiceConfig, meter: DelayMeter) -> None:
+    def __init__(
+        self, config: ServiceConfig, meter: DelayMeter, executor: Executor | None = None
+    ) -> None:
         self.config = config
         self._meter = meter
+        self._executor = executor
+        self._pending: tuple[Measured, Future[tuple[MarginResult | None, MarginBasis]]] | None
+        self._pending = None
         self.measured = Measured.from_meter(meter, ())
         self.result, self.basis = _result(config, self.measured)
         self._next_watch_s = 0.0
@@ -234,15 +251,37 @@ class MarginWatch:
             return ""
         self._next_watch_s = now_s + WATCH_PERIOD_S
         before = self.result
-        result = self.update(ages_s)
+        if self._executor is None:
+            result = self.update(ages_s)
+        else:
+            result = self._update_in_background(ages_s, self._executor)
         if result is before or result is None or result.stable:
             return ""
         return f"delay margin lost: {result.text()}; {self.basis.text()}"
+
+    def _update_in_background(
+        self, ages_s: Sequence[float], executor: Executor
+    ) -> MarginResult | None:
+        """The computation handed to the executor, once it is done, gives the result; then a
+        new one is handed over when a delay moved (the present result stays until it is done)."""
+        if self._pending is not None:
+            measured, future = self._pending
+            if not future.done():
+                return self.result
+            self._pending = None
+            self.measured = measured
+            self.result, self.basis = future.result()
+        measured = Measured.from_meter(self._meter, ages_s)
+        if measured.moved(self.measured, self.config.margin.recompute_threshold_s):
+            self._pending = (measured, executor.submit(_result, self.config, measured))
+        return self.result
 
     def update(self, ages_s: Sequence[float]) -> MarginResult | None:
         """Recompute when a delay measured moved by more than the threshold (`Measured.moved`)."""
         measured = Measured.from_meter(self._meter, ages_s)
         if measured.moved(self.measured, self.config.margin.recompute_threshold_s):
+            # A computation still in the background is for older figures: not taken.
+            self._pending = None
             self.measured = measured
             self.result, self.basis = _result(self.config, measured)
         return self.result

@@ -19,6 +19,7 @@ import socket
 import sys
 import time
 from collections.abc import Callable, Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 from typing import IO
@@ -27,6 +28,7 @@ from rov_companion.daemon.config import ServiceConfig
 from rov_companion.daemon.config_files import check_service
 from rov_companion.daemon.core import ServiceCore, initial_trajectory
 from rov_companion.daemon.logs import CsvStepLog, JsonLog
+from rov_companion.daemon.margin_watch import MARGIN_SWITCH_INTERVAL_S
 from rov_companion.daemon.outputs import (
     RELEASE_REPEATS,
     CoreOutput,
@@ -146,7 +148,13 @@ async def run_service(
     except ConfigError as exc:
         log.write(LogLine("error", "config", str(exc)))
         return 2
-    core = ServiceCore(config, trajectory)
+    # The delay margin's computations while flying (15-60 ms each) run here, off the event
+    # loop that handles the autopilot's datagrams and the control step; the interpreter hands
+    # the GIL back to the loop within MARGIN_SWITCH_INTERVAL_S while one runs.
+    switch_interval_s = sys.getswitchinterval()
+    sys.setswitchinterval(MARGIN_SWITCH_INTERVAL_S)
+    margin_executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="margin")
+    core = ServiceCore(config, trajectory, margin_executor)
     csv_log = CsvStepLog(config.resolve(config.log.csv_path)) if config.log.csv_path else None
     loop = asyncio.get_running_loop()
     clock = time.monotonic
@@ -211,6 +219,8 @@ async def run_service(
         log.write(LogLine("error", "link", f"cannot open a link: {exc}"))
         for link in links.values():
             await link.close()
+        margin_executor.shutdown(wait=False)
+        sys.setswitchinterval(switch_interval_s)
         return 1
     stop_event = shutdown or asyncio.Event()
 
@@ -264,6 +274,8 @@ async def run_service(
             await link.close()
         if csv_log is not None:
             csv_log.close()
+        margin_executor.shutdown(wait=False, cancel_futures=True)
+        sys.setswitchinterval(switch_interval_s)
     log.write(LogLine("info", "exit", f"stopped: {core.stop_reason or 'shutdown'}"))
     return 0
 

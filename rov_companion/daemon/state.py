@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Callable, Mapping
+from concurrent.futures import Executor
 from dataclasses import dataclass
 from typing import Any
 
@@ -105,8 +106,15 @@ class LinkReturn:
 class CoreState:
     """The collaborators and the state shared by the core's concerns (see module docstring)."""
 
-    def __init__(self, config: ServiceConfig, trajectory: Trajectory | None) -> None:
+    def __init__(
+        self,
+        config: ServiceConfig,
+        trajectory: Trajectory | None,
+        margin_executor: Executor | None = None,
+    ) -> None:
+        """`margin_executor`: where the margin is computed while flying (`MarginWatch`)."""
         c = config
+        self.margin_executor = margin_executor
         self.outputs = c.outputs
         self.channels = tuple(o.rc_channel for o in self.outputs)
         self.delays = DelayMeter(
@@ -179,7 +187,7 @@ class CoreState:
         )
         self.compensator = make_compensator(c, self.controller)
         # The vehicle's thruster lag and model enter the margin: computed again for it.
-        self.margin = MarginWatch(c, self.delays)
+        self.margin = MarginWatch(c, self.delays, self.margin_executor)
 
     @property
     def active(self) -> bool:

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import dataclasses
 import re
+import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -25,10 +27,11 @@ from rov_companion.control.margin import LoopDelays, MarginResult, loop_margin
 from rov_companion.control.model import HorizontalModel
 from rov_companion.daemon.config import ServiceConfig
 from rov_companion.daemon.config_files import load_vehicle_config, parse_service_config
-from rov_companion.daemon.delays import horizon_ms
+from rov_companion.daemon.delays import DelayMeter, horizon_ms
 from rov_companion.daemon.identified_file import identified_vehicle_text
 from rov_companion.daemon.margin_watch import (
     DAEMON_MAX_ADDED_S,
+    MarginWatch,
     Measured,
     basis_for,
     margin_basis_text,
@@ -37,6 +40,7 @@ from rov_companion.daemon.margin_watch import (
 )
 from rov_companion.daemon.strict_yaml import ConfigError
 from rov_companion.ground.protocol import ACTUATION_SOURCES, LAG_SOURCES
+from tests.unit.test_delays import OUTPUTS, _fly
 from tests.unit.test_service_core import CONFIGS, service_config
 
 AGE_S, TRANSPORT_S, ACTUATION_S = 0.15, 0.02, 0.05
@@ -230,8 +234,6 @@ def test_the_watch_computes_for_what_the_meter_measured_of_the_sitl(
     """The meter measures the SITL's autopilot applying the latencies on its own clock
     (tests/unit/test_delays.py); the margin the watch computes from the measurements is the
     one of the SITL's figures within 10 ms (the meter's 10 ms, the added delay's slope 1)."""
-    from rov_companion.daemon.margin_watch import MarginWatch
-    from tests.unit.test_delays import _fly
 
     config = service_config()
     watch = MarginWatch(config, _fly(actuation_s, transport_s, jitter_s=0.0))
@@ -248,3 +250,27 @@ def test_the_watch_computes_for_what_the_meter_measured_of_the_sitl(
         f"{watch.margin_ms:.0f} ms at {watch.delay_ms:.0f} ms (reference "
         f"{reference.margin_s * 1e3:.0f} at {reference.binding.total_delay_s * 1e3:.0f})"
     )
+
+
+def test_the_watch_in_the_background_says_what_the_watch_in_the_call_says() -> None:
+    """With an executor (the daemon's thread) the look hands the computation over and returns
+    at once; a later look takes its result: the same verdict as computed in the call."""
+
+    config = service_config(compensation={"pairing": False, "prediction": False})
+    ages = [0.15] * 5
+    inline = MarginWatch(config, DelayMeter(OUTPUTS)).watch(0.0, ages)
+    assert inline.startswith("delay margin lost: unstable now"), inline
+    with ThreadPoolExecutor(max_workers=1) as executor:
+        watch = MarginWatch(config, DelayMeter(OUTPUTS), executor)
+        before = watch.result
+        assert before is not None and before.stable
+        assert watch.watch(0.0, ages) == ""  # handed over
+        assert watch.result is before
+        said = ""
+        for k in range(1, 200):
+            said = watch.watch(float(k), ages)
+            if said:
+                break
+            time.sleep(0.01)
+    assert said == inline
+    assert watch.result is not None and not watch.result.stable
