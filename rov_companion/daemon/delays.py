@@ -20,7 +20,9 @@ Pure: messages and the monotonic time [s] of the call in; TIMESYNC requests out.
   it was sent on the autopilot's clock (present + transport). SERVO_OUTPUT_RAW shows each
   output's pulse at its time_usec (autopilot's clock, wrapping at 2^32 us); the first one that
   shows an override's pulses on every thruster output, against the one before it, brackets the
-  instant they went out: the midpoint minus the sending instant is one sample. A bracket wider
+  instant they went out: the midpoint minus the sending instant is one sample, when the outputs
+  showed the override before it until then (outputs that change for another reason, a disarmed
+  autopilot arming with the neutral override sent long before, time nothing). A bracket wider
   than `max_bracket_ms` (the autopilot sends SERVO_OUTPUT_RAW more slowly than asked) times
   nothing to the precision wanted and is not a sample: the actuation stays unmeasured.
 
@@ -113,10 +115,14 @@ class DelayMeter:
         self._next_sync_s: float | None = None
         # ts1 [ns, monotonic] -> (sent at [s], the autopilot's present then per the stamp [ms])
         self._requests: dict[int, tuple[float, float]] = {}
-        # (sent at on the autopilot's clock [us], pulse per thruster output), oldest first
-        self._pending: deque[tuple[int, tuple[int, ...]]] = deque(maxlen=_MAX_PENDING)
+        # (sent at on the autopilot's clock [us], pulse per thruster output, the pulses of the
+        # override before it), oldest first
+        self._pending: deque[tuple[int, tuple[int, ...], tuple[int, ...] | None]] = deque(
+            maxlen=_MAX_PENDING
+        )
         self._last_pwm: tuple[int, ...] | None = None
         self._last_servo_us: int | None = None
+        self._last_shown: tuple[int, ...] | None = None
         self._transport_count = 0
         self._actuation_count = 0
         self._positions: deque[int] = deque(maxlen=max(2, window))
@@ -129,6 +135,7 @@ class DelayMeter:
         self._pending.clear()
         self._last_pwm = None
         self._last_servo_us = None
+        self._last_shown = None
         self._positions.clear()
 
     # ----------------------------------------------------------------- what is measured
@@ -207,11 +214,11 @@ class DelayMeter:
         """An override sent now: `pwm` per RC channel [us]."""
         pulses = tuple(int(pwm.get(o.rc_channel, 0)) for o in self._outputs)
         present = self.present_ms(now_s)
-        changed = pulses != self._last_pwm
+        before = self._last_pwm
         self._last_pwm = pulses
-        if present is None or not changed:
+        if present is None or pulses == before:
             return
-        self._pending.append((round(present * 1000.0), pulses))
+        self._pending.append((round(present * 1000.0), pulses, before))
 
     def on_servo_output_raw(self, msg: MavMessage) -> None:
         """Pulses out at time_usec: the first showing of a pending override is a sample."""
@@ -219,17 +226,22 @@ class DelayMeter:
         ref_us = self._pending[-1][0] if self._pending else self._last_servo_us
         t_us = raw_us if ref_us is None else self._unwrap(raw_us, ref_us)
         previous_us, self._last_servo_us = self._last_servo_us, t_us
+        shown = tuple(int(getattr(msg, f"servo{o.servo_output}_raw", 0)) for o in self._outputs)
+        shown_before, self._last_shown = self._last_shown, shown
         if not self._pending:
             return
-        shown = tuple(int(getattr(msg, f"servo{o.servo_output}_raw", 0)) for o in self._outputs)
         for i in range(len(self._pending) - 1, -1, -1):
-            sent_us, pulses = self._pending[i]
+            sent_us, pulses, pulses_before = self._pending[i]
             if pulses != shown or t_us < sent_us:
                 continue
             low_us = sent_us if previous_us is None else max(sent_us, previous_us)
             actuation_ms = ((low_us + t_us) / 2.0 - sent_us) / 1000.0
             in_range = ACTUATION_RANGE_MS[0] <= actuation_ms <= ACTUATION_RANGE_MS[1]
-            if t_us - low_us <= self._max_bracket_us and in_range:
+            # The outputs followed the overrides: before the bracket they showed the one sent
+            # before this one (else they changed for another reason, e.g. at arming, a
+            # disarmed output taking the neutral override sent long before: not a sample).
+            followed = shown_before is not None and shown_before == pulses_before
+            if t_us - low_us <= self._max_bracket_us and in_range and followed:
                 self._actuation.append(actuation_ms)
                 self._actuation_count += 1
             for _ in range(i + 1):

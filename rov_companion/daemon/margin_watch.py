@@ -240,6 +240,7 @@ class MarginWatch:
         self._executor = executor
         self._pending: tuple[Measured, Future[tuple[MarginResult | None, MarginBasis]]] | None
         self._pending = None
+        self._held = False
         self.measured = Measured.from_meter(meter, ())
         self.result, self.basis = _result(config, self.measured)
         self._next_watch_s = 0.0
@@ -253,28 +254,38 @@ class MarginWatch:
         before = self.result
         if self._executor is None:
             result = self.update(ages_s)
+            act = result is not before
         else:
-            result = self._update_in_background(ages_s, self._executor)
-        if result is before or result is None or result.stable:
+            result, act = self._update_in_background(ages_s, self._executor)
+        if not act or result is None or result.stable:
             return ""
         return f"delay margin lost: {result.text()}; {self.basis.text()}"
 
     def _update_in_background(
         self, ages_s: Sequence[float], executor: Executor
-    ) -> MarginResult | None:
+    ) -> tuple[MarginResult | None, bool]:
         """The computation handed to the executor, once it is done, gives the result; then a
-        new one is handed over when a delay moved (the present result stays until it is done)."""
+        new one is handed over when a delay moved (the present result stays until it is done).
+        Also whether to act on the result: it was just taken and is for the present figures,
+        or the one taken before was not (a stop waits for one computation of the present
+        figures, not longer)."""
+        taken = False
         if self._pending is not None:
             measured, future = self._pending
             if not future.done():
-                return self.result
+                return self.result, False
             self._pending = None
             self.measured = measured
             self.result, self.basis = future.result()
+            taken = True
         measured = Measured.from_meter(self._meter, ages_s)
-        if measured.moved(self.measured, self.config.margin.recompute_threshold_s):
+        moved = measured.moved(self.measured, self.config.margin.recompute_threshold_s)
+        if moved:
             self._pending = (measured, executor.submit(_result, self.config, measured))
-        return self.result
+        act = taken and (not moved or self._held)
+        if taken:
+            self._held = moved and not act
+        return self.result, act
 
     def update(self, ages_s: Sequence[float]) -> MarginResult | None:
         """Recompute when a delay measured moved by more than the threshold (`Measured.moved`)."""

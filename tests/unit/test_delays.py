@@ -95,9 +95,17 @@ def test_with_jitter_the_median_is_within_the_jitter_of_the_fixed_part() -> None
     assert 45.0 <= d.actuation_ms <= 75.0
 
 
+def _servo(time_usec: int, pwm: int) -> mav.MAVLink_servo_output_raw_message:
+    return mav.MAVLink_servo_output_raw_message(time_usec % (1 << 32), 0, *([0] * 8), pwm,
+                                                *([0] * 7))  # fmt: skip
+
+
 def test_servo_time_wraps_and_repeated_pulses_are_not_samples() -> None:
     meter = DelayMeter(OUTPUTS)
     meter.on_attitude(4_294_967, 0.0, 0)  # just below the uint32 us wrap (71.6 min)
+    # The outputs follow the overrides (they show the one before the next).
+    meter.on_override({9: 1500}, -0.1)
+    meter.on_servo_output_raw(_servo(4_294_967_000 - 200_000, 1500))
     meter.on_override({9: 1600}, 0.0)
     meter.on_override({9: 1600}, 0.0)  # unchanged: not a second pending one
     wrap = 1 << 32
@@ -105,7 +113,8 @@ def test_servo_time_wraps_and_repeated_pulses_are_not_samples() -> None:
                                                1600, *([0] * 7))  # fmt: skip
     meter.on_servo_output_raw(raw)
     assert meter.delays().actuation_samples == 1
-    assert meter.actuation_ms == pytest.approx(15.0)  # no earlier message: midpoint from sending
+    # The message before is older than the sending: the midpoint from the sending.
+    assert meter.actuation_ms == pytest.approx(15.0)
     # Sent at 100 ms, shown first 130 ms later with nothing between: a bracket too wide.
     meter.on_override({9: 1700}, 0.1)
     late = mav.MAVLink_servo_output_raw_message((4_294_967_000 + 230_000) % wrap, 0,
@@ -113,6 +122,24 @@ def test_servo_time_wraps_and_repeated_pulses_are_not_samples() -> None:
     meter.on_servo_output_raw(late)
     assert meter.delays().actuation_samples == 1
     assert meter.present_ms(0.5) == pytest.approx(4_294_967 + 500.0)
+
+
+def test_outputs_that_change_for_another_reason_time_nothing() -> None:
+    """Disarmed, the outputs show their disarmed pulse while neutral overrides go out; at
+    arming they take the neutral sent long before: that change is the arming's, not a
+    sample (it gave a 200 ms actuation at a flight's start). The next override, followed,
+    is one."""
+    meter = DelayMeter(OUTPUTS)
+    meter.on_attitude(10_000, 10.0, 0)
+    meter.on_override({9: 1500}, 10.0)
+    meter.on_servo_output_raw(_servo(10_010_000, 0))  # disarmed: no pulse
+    meter.on_servo_output_raw(_servo(10_200_000, 1500))  # armed 200 ms later
+    assert meter.delays().actuation_samples == 0
+    meter.on_override({9: 1550}, 10.2)
+    meter.on_servo_output_raw(_servo(10_240_000, 1500))
+    meter.on_servo_output_raw(_servo(10_260_000, 1550))
+    assert meter.delays().actuation_samples == 1
+    assert meter.actuation_ms == pytest.approx(50.0)
 
 
 def test_answers_that_are_not_delays_are_not_samples() -> None:

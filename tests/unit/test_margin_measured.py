@@ -274,3 +274,26 @@ def test_the_watch_in_the_background_says_what_the_watch_in_the_call_says() -> N
             time.sleep(0.01)
     assert said == inline
     assert watch.result is not None and not watch.result.stable
+
+
+def test_a_stop_waits_for_one_computation_of_the_present_figures_not_longer() -> None:
+    """In the background, a result taken when the figures have moved since is not acted on
+    (it may be a start's stale sample); the next one is, even if they moved again."""
+    config = service_config(compensation={"pairing": False, "prediction": False})
+
+    def settled(watch: MarginWatch, now_s: float, ages: list[float]) -> str:
+        """A look once the computation handed over is done (polled on the wall clock)."""
+        for _ in range(200):
+            if watch._pending is None or watch._pending[1].done():
+                break
+            time.sleep(0.01)
+        return watch.watch(now_s, ages)
+
+    with ThreadPoolExecutor(max_workers=1) as executor:
+        watch = MarginWatch(config, DelayMeter(OUTPUTS), executor)
+        assert watch.watch(0.0, [0.15] * 5) == ""  # handed over
+        assert settled(watch, 1.0, [0.17] * 5) == ""  # taken, but the age moved: held
+        assert watch.result is not None and not watch.result.stable
+        said = settled(watch, 2.0, [0.19] * 5)  # moved again: acted on all the same
+    assert said.startswith("delay margin lost: unstable now"), said
+    assert "position age 170 ms" in said
