@@ -9,9 +9,15 @@ from collections.abc import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from rov_companion.daemon.outputs import CoreOutput, Send
+from rov_companion.daemon.outputs import CoreOutput, Destination, Send
 from rov_companion.daemon.state import CoreState
-from rov_companion.ground.protocol import ACTUATION_SOURCES, LAG_SOURCES, TELEMETRY_NAMES, Mode
+from rov_companion.ground.protocol import (
+    ACTUATION_SOURCES,
+    GROUND_TELEMETRY_NAMES,
+    LAG_SOURCES,
+    TELEMETRY_NAMES,
+    Mode,
+)
 from rov_companion.mavlink.link import MavMessage
 
 
@@ -35,7 +41,10 @@ class Telemetry:
             out.sends.append(Send(self._heartbeat(), "both"))
         if now_s >= self._next_telemetry_s:
             self._next_telemetry_s = now_s + self.s.config.telemetry.period_s
-            out.sends.extend(Send(m, "both") for m in self._telemetry(now_s))
+            for m in self._telemetry(now_s):
+                # The margin's basis goes to the ground tools only (GROUND_TELEMETRY_NAMES).
+                to: Destination = "ground" if m.name in GROUND_TELEMETRY_NAMES else "both"
+                out.sends.append(Send(m, to))
 
     def _heartbeat(self) -> MavMessage:
         s = self.s

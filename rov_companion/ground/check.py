@@ -248,12 +248,13 @@ def _latency(obs: Observation) -> Item:
         heard = (f"; the daemon measures transport {ms('transport')}, actuation "
                  f"{ms('actuation')}, predicts {ms('horizon')} ahead")  # fmt: skip
         if d.get("margin_ms", -1.0) >= 0:
-            act = _source(ACTUATION_SOURCES, d, "act_src")
-            lag = _source(LAG_SOURCES, d, "lag_src")
-            heard += (
-                f"; its margin {ms('margin_ms')} at {ms('loop_dly')} total delay, for "
-                f"actuation {ms('mrg_act')} ({act}), thruster lag {ms('mrg_lag')} ({lag})"
-            )
+            heard += f"; its margin {ms('margin_ms')} at {ms('loop_dly')} total delay"
+            if "act_src" in d:
+                # Its basis is sent to the ground link only (GROUND_TELEMETRY_NAMES).
+                act = _source(ACTUATION_SOURCES, d, "act_src")
+                lag = _source(LAG_SOURCES, d, "lag_src")
+                heard += (f", for actuation {ms('mrg_act')} ({act}), thruster lag "
+                          f"{ms('mrg_lag')} ({lag})")  # fmt: skip
     if obs.transport_ms is None:
         return Item(
             "latency",

@@ -88,6 +88,10 @@ TELEMETRY_NAMES = (
     "est_y",
     "est_yaw",  # [rad]
 )
+# Sent to the ground link only, not towards the autopilot: four NAMED_VALUE_FLOAT more a
+# second on that link took a lockstep SITL's flight out of step at its arming (the latency
+# flight with the position 150 ms late, tests/integration/test_latency_flights.py).
+GROUND_TELEMETRY_NAMES = frozenset({"mrg_act", "act_src", "mrg_lag", "lag_src"})
 
 # Where the actuation delay the margin takes came from (telemetry `act_src` is the index): not
 # measured yet and nothing set, measured, margin.actuation_delay_s, or (before the first

@@ -179,7 +179,8 @@ def test_the_margin_is_computed_for_the_actuation_the_daemon_measures(tmp_path: 
             assert margin["level"] == "OK" and "(compensated)" in margin["found"]
             got = re.search(r"actuation (\d+) ms \(measured\)", margin["found"])
             assert got is not None and abs(int(got.group(1)) - 50) <= 10, margin["found"]
+            # The daemon's own margin, heard through the router (its basis goes to the ground
+            # link only: GROUND_TELEMETRY_NAMES).
             assert "its margin" in items["latency"]["found"]
-            assert "(measured)" in items["latency"]["found"]
             stop = run_cli("stop", "--connect", ground)
             assert stop.returncode == 0, stop.stderr

@@ -22,6 +22,7 @@ from rov_companion.ground.check import (
     format_text,
     measured_ms,
 )
+from rov_companion.ground.protocol import GROUND_TELEMETRY_NAMES
 from rov_companion.mavlink.session_types import Passthrough
 
 EXPECTED = Expectations(passthrough=(Passthrough(1, 11), Passthrough(2, 12)))
@@ -168,6 +169,10 @@ def test_latency_shows_the_daemons_margin_and_what_it_was_computed_for() -> None
     found = _by_name(evaluate(dataclasses.replace(GOOD, daemon_delays=daemon), EXPECTED))
     assert ("its margin 61 ms at 348 ms total delay, for actuation 48 ms (measured), thruster "
             "lag 83 ms (identified)") in found["latency"].found  # fmt: skip
+    # Towards the autopilot the daemon sends the margin without its basis.
+    bare = {k: v for k, v in daemon.items() if k not in GROUND_TELEMETRY_NAMES}
+    found = _by_name(evaluate(dataclasses.replace(GOOD, daemon_delays=bare), EXPECTED))
+    assert found["latency"].found.endswith("its margin 61 ms at 348 ms total delay")
     not_computed = dict(daemon, margin_ms=-1.0)
     found = _by_name(evaluate(dataclasses.replace(GOOD, daemon_delays=not_computed), EXPECTED))
     assert "its margin" not in found["latency"].found

@@ -103,3 +103,21 @@ def test_a_delay_that_grows_while_tracking_is_told_with_warn() -> None:
     assert loop.core.mode is Mode.TRACKING
     said = status_texts([m for _, m in loop.to_ground[mark:]])
     assert any(t.startswith("delay margin lost") for t in said), said
+
+
+def test_the_margins_basis_goes_to_the_ground_link_only() -> None:
+    """Towards the autopilot the telemetry is what it was (four NAMED_VALUE_FLOAT more a second
+    took a lockstep flight out of step at its arming); the ground tools get the basis."""
+    from rov_companion.ground.protocol import GROUND_TELEMETRY_NAMES
+
+    loop = late_loop(compensation=BOTH)
+    loop.run(2.0)
+
+    def names(messages: list[object]) -> set[str]:
+        return {str(m.name) for m in messages if m.get_type() == "NAMED_VALUE_FLOAT"}  # type: ignore[attr-defined]
+
+    to_ground = names([m for _, m in loop.to_ground])
+    to_autopilot = names([m for _, m in loop.to_autopilot])
+    assert GROUND_TELEMETRY_NAMES <= to_ground
+    assert not GROUND_TELEMETRY_NAMES & to_autopilot
+    assert {"margin_ms", "loop_dly", "actuation", "transport"} <= to_autopilot
