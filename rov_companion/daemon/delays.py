@@ -20,13 +20,11 @@ Pure: messages and the monotonic time [s] of the call in; TIMESYNC requests out.
   it was sent on the autopilot's clock (present + transport). SERVO_OUTPUT_RAW shows each
   output's pulse at its time_usec (autopilot's clock, wrapping at 2^32 us); the first one that
   shows an override's pulses on every thruster output, against the one before it, brackets the
-  instant they went out: the midpoint minus the sending instant is one sample. A bracket wider
+  instant they went out: the midpoint minus the sending instant is one sample, when the outputs
+  showed the override before it until then (outputs that change for another reason, a disarmed
+  autopilot arming with the neutral override sent long before, time nothing). A bracket wider
   than `max_bracket_ms` (the autopilot sends SERVO_OUTPUT_RAW more slowly than asked) times
-  nothing to the precision wanted and is not a sample: the actuation stays unmeasured. The
-  first override after a pause of more than `_FIRST_AFTER_S` (a start, after a set-up or a
-  stop) is not timed: the outputs it replaces were not the daemon's, and a lockstep simulator
-  that took an idle step while the daemon computed it applies it a step late, so its figure
-  would depend on the machine's pace.
+  nothing to the precision wanted and is not a sample: the actuation stays unmeasured.
 
 Each figure is the median of its last `window` samples (robust to one late datagram).
 """
@@ -47,14 +45,15 @@ from rov_companion.mavlink.session_types import Passthrough
 _WRAP_US: Final = 1 << 32
 # Overrides awaiting their pulses; older ones are forgotten (their outputs moved on).
 _MAX_PENDING: Final = 64
-# An override sent this long [s, local clock] after the one before begins a drive: not timed.
-_FIRST_AFTER_S: Final = 1.0
 # A TIMESYNC answer later than this [s] is dropped (the request is forgotten).
 _TIMESYNC_FORGET_S: Final = 5.0
 # Samples outside these ranges [ms] are not delays but a wrong answer (a clock that jumped, a
 # forged or corrupted message): not used. Slightly negative ones are measurement noise.
 TRANSPORT_RANGE_MS: Final = (-20.0, 5000.0)
 ACTUATION_RANGE_MS: Final = (-20.0, 2000.0)
+# The longest delay the compensation predicts over [ms] (`set_actuation_latency_ms` takes
+# 0-1000): the eq. 6 model over longer is not a prediction the loop can stand on.
+MAX_HORIZON_MS: Final = 1000
 
 
 @dataclass(frozen=True)
@@ -69,6 +68,20 @@ class MeasuredDelays:
     """From an override being sent to its pulses being output (SERVO_OUTPUT_RAW)."""
     transport_samples: int
     actuation_samples: int
+
+
+def horizon_ms(
+    transport_ms: float | None, actuation_ms: float | None, fixed_actuation_s: float | None
+) -> int:
+    """How far ahead of the newest stamp a force sent now acts [ms], as the compensation
+    predicts it: the transport latency measured (0 before any) plus the actuation latency
+    (`fixed_actuation_s`, `compensation.actuation_latency_s`, when set, else the measured one,
+    0 before any), rounded, within [0, MAX_HORIZON_MS]. The step and the margin both use it."""
+    if fixed_actuation_s is not None:
+        act_ms = fixed_actuation_s * 1000.0
+    else:
+        act_ms = actuation_ms or 0.0
+    return max(0, min(MAX_HORIZON_MS, round((transport_ms or 0.0) + act_ms)))
 
 
 def _median(values: Sequence[float]) -> float | None:
@@ -102,11 +115,14 @@ class DelayMeter:
         self._next_sync_s: float | None = None
         # ts1 [ns, monotonic] -> (sent at [s], the autopilot's present then per the stamp [ms])
         self._requests: dict[int, tuple[float, float]] = {}
-        # (sent at on the autopilot's clock [us], pulse per thruster output), oldest first
-        self._pending: deque[tuple[int, tuple[int, ...]]] = deque(maxlen=_MAX_PENDING)
+        # (sent at on the autopilot's clock [us], pulse per thruster output, the pulses of the
+        # override before it), oldest first
+        self._pending: deque[tuple[int, tuple[int, ...], tuple[int, ...] | None]] = deque(
+            maxlen=_MAX_PENDING
+        )
         self._last_pwm: tuple[int, ...] | None = None
-        self._last_override_s: float | None = None
         self._last_servo_us: int | None = None
+        self._last_shown: tuple[int, ...] | None = None
         self._transport_count = 0
         self._actuation_count = 0
         self._positions: deque[int] = deque(maxlen=max(2, window))
@@ -119,6 +135,7 @@ class DelayMeter:
         self._pending.clear()
         self._last_pwm = None
         self._last_servo_us = None
+        self._last_shown = None
         self._positions.clear()
 
     # ----------------------------------------------------------------- what is measured
@@ -197,13 +214,11 @@ class DelayMeter:
         """An override sent now: `pwm` per RC channel [us]."""
         pulses = tuple(int(pwm.get(o.rc_channel, 0)) for o in self._outputs)
         present = self.present_ms(now_s)
-        changed = pulses != self._last_pwm
-        last_s, self._last_override_s = self._last_override_s, now_s
+        before = self._last_pwm
         self._last_pwm = pulses
-        first = last_s is None or now_s - last_s > _FIRST_AFTER_S
-        if present is None or not changed or first:
+        if present is None or pulses == before:
             return
-        self._pending.append((round(present * 1000.0), pulses))
+        self._pending.append((round(present * 1000.0), pulses, before))
 
     def on_servo_output_raw(self, msg: MavMessage) -> None:
         """Pulses out at time_usec: the first showing of a pending override is a sample."""
@@ -211,17 +226,22 @@ class DelayMeter:
         ref_us = self._pending[-1][0] if self._pending else self._last_servo_us
         t_us = raw_us if ref_us is None else self._unwrap(raw_us, ref_us)
         previous_us, self._last_servo_us = self._last_servo_us, t_us
+        shown = tuple(int(getattr(msg, f"servo{o.servo_output}_raw", 0)) for o in self._outputs)
+        shown_before, self._last_shown = self._last_shown, shown
         if not self._pending:
             return
-        shown = tuple(int(getattr(msg, f"servo{o.servo_output}_raw", 0)) for o in self._outputs)
         for i in range(len(self._pending) - 1, -1, -1):
-            sent_us, pulses = self._pending[i]
+            sent_us, pulses, pulses_before = self._pending[i]
             if pulses != shown or t_us < sent_us:
                 continue
             low_us = sent_us if previous_us is None else max(sent_us, previous_us)
             actuation_ms = ((low_us + t_us) / 2.0 - sent_us) / 1000.0
             in_range = ACTUATION_RANGE_MS[0] <= actuation_ms <= ACTUATION_RANGE_MS[1]
-            if t_us - low_us <= self._max_bracket_us and in_range:
+            # The outputs followed the overrides: before the bracket they showed the one sent
+            # before this one (else they changed for another reason, e.g. at arming, a
+            # disarmed output taking the neutral override sent long before: not a sample).
+            followed = shown_before is not None and shown_before == pulses_before
+            if t_us - low_us <= self._max_bracket_us and in_range and followed:
                 self._actuation.append(actuation_ms)
                 self._actuation_count += 1
             for _ in range(i + 1):

@@ -9,9 +9,15 @@ from collections.abc import Callable
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from rov_companion.daemon.outputs import CoreOutput, Send
+from rov_companion.daemon.outputs import CoreOutput, Destination, Send
 from rov_companion.daemon.state import CoreState
-from rov_companion.ground.protocol import TELEMETRY_NAMES, Mode
+from rov_companion.ground.protocol import (
+    ACTUATION_SOURCES,
+    GROUND_TELEMETRY_NAMES,
+    LAG_SOURCES,
+    TELEMETRY_NAMES,
+    Mode,
+)
 from rov_companion.mavlink.link import MavMessage
 
 
@@ -35,7 +41,10 @@ class Telemetry:
             out.sends.append(Send(self._heartbeat(), "both"))
         if now_s >= self._next_telemetry_s:
             self._next_telemetry_s = now_s + self.s.config.telemetry.period_s
-            out.sends.extend(Send(m, "both") for m in self._telemetry(now_s))
+            for m in self._telemetry(now_s):
+                # The margin's basis goes to the ground tools only (GROUND_TELEMETRY_NAMES).
+                to: Destination = "ground" if m.name in GROUND_TELEMETRY_NAMES else "both"
+                out.sends.append(Send(m, to))
 
     def _heartbeat(self) -> MavMessage:
         s = self.s
@@ -78,6 +87,11 @@ class Telemetry:
         values["horizon"] = float(st.latency_ms())
         values["margin_ms"] = st.margin.margin_ms
         values["loop_dly"] = st.margin.delay_ms
+        b = st.margin.basis
+        values["mrg_act"] = b.actuation_s * 1e3
+        values["act_src"] = float(ACTUATION_SOURCES.index(b.actuation_source))
+        values["mrg_lag"] = b.thruster_lag_s * 1e3
+        values["lag_src"] = float(LAG_SOURCES.index(b.lag_source))
         s = st.last_step
         if s is not None:
             e = s.step.error
@@ -123,12 +137,26 @@ class Telemetry:
         ]
         parts.append(self.delays_text())
         if s.margin.result is not None:
-            parts.append(f"margin={s.margin.margin_ms:.0f}ms@{s.margin.delay_ms:.0f}ms")
+            parts.append(f"margin={s.margin.margin_ms:.0f}ms@{s.margin.delay_ms:.0f}ms"
+                         f"({self.margin_basis_text()})")  # fmt: skip
         if s.session.refusal:
             parts.append(f"refused={s.session.refusal}")
         if s.stop_reason:
             parts.append(f"last_stop={s.stop_reason}")
         return " ".join(parts)
+
+    def margin_basis_text(self) -> str:
+        """What the margin was computed for, short (the status line has 200 characters): the
+        actuation's source (its figure when it is not the measured one shown beside) and the
+        thruster lag's (its figure when known)."""
+        b = self.s.margin.basis
+        act = f"act:{b.actuation_source}"
+        if b.actuation_source != "measured":
+            act = f"act={b.actuation_s * 1e3:.0f}ms:{b.actuation_source}"
+        lag = f"lag:{b.lag_source}"
+        if b.lag_source != "unknown":
+            lag = f"lag={b.thruster_lag_s * 1e3:.0f}ms:{b.lag_source}"
+        return f"{act},{lag}"
 
     def delays_text(self) -> str:
         """The measured delays for the status line: `-` where nothing is measured yet."""
