@@ -166,4 +166,3 @@ def test_the_present_counts_local_time_only_when_the_vehicle_clock_runs_meanwhil
     meter.on_attitude(1000, 10.0, 10_000_000_000)
     present_ms = meter.present_ms(10.025)
     assert present_ms == pytest.approx(1025.0 if local_clock_is_vehicle_time else 1000.0, abs=1e-9)
-
