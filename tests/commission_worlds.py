@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from rov_companion.ground.identify import parse_fitted, parse_validation
+from tests.results_pages import markers, write_section
 
 REPO = Path(__file__).resolve().parents[1]
 WORLDS = ("t200_12v", "sim_thrusters", "bluff_body", "foreign")
@@ -121,15 +122,6 @@ def detail_row(world: str, out: Path) -> str:
     )
 
 
-def replace_section(text: str, name: str, table: str) -> str:
-    """`text` with the table between the ``name`` markers replaced."""
-    begin, end = f"<!-- {name} begin -->", f"<!-- {name} end -->"
-    head, sep, rest = text.partition(begin)
-    if not sep or end not in rest:
-        raise ValueError(f"no {begin} ... {end} section")
-    return f"{head}{begin}\n{table}\n{end}{rest.split(end, 1)[1]}"
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=str(REPO / "out" / "commission_worlds"))
@@ -149,8 +141,8 @@ def main(argv: list[str] | None = None) -> int:
     detail = "\n".join([DETAIL_HEADER, *(detail_row(w, out) for w in worlds)])
     print(short, "", detail, sep="\n")
     if args.write:
-        README.write_text(replace_section(README.read_text(), SHORT, short))
-        PAGE.write_text(replace_section(PAGE.read_text(), DETAIL, detail))
+        write_section(README, *markers(SHORT), short)
+        write_section(PAGE, *markers(DETAIL), detail)
     return 0
 
 

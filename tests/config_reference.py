@@ -28,6 +28,7 @@ from typing import Any
 
 from rov_companion.daemon.config import ServiceConfig, VehicleConfig
 from sitl.config import SitlConfig
+from tests.results_pages import write_section
 
 REPO = Path(__file__).resolve().parents[1]
 PAGE = REPO / "docs" / "reference" / "configuration.md"
@@ -178,13 +179,6 @@ def missing() -> list[Key]:
     return [k for _, root, _ in FILES for k in keys(root) if not k.doc]
 
 
-def replace_section(text: str, body: str) -> str:
-    head, sep, rest = text.partition(BEGIN)
-    if not sep or END not in rest:
-        raise ValueError(f"{PAGE} has no {BEGIN} ... {END} section")
-    return f"{head}{BEGIN}\n{body}{END}{rest.split(END, 1)[1]}"
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m tests.config_reference", description=__doc__)
     ap.add_argument("--print", action="store_true", help="print the reference, leave the page")
@@ -198,7 +192,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.print:
         print(body, end="")
         return 0
-    PAGE.write_text(replace_section(PAGE.read_text(), body))
+    write_section(PAGE, BEGIN, END, body.removesuffix("\n"))
     print(f"wrote the configuration reference to {PAGE}", file=sys.stderr)
     return 0
 

@@ -32,7 +32,7 @@ import numpy as np
 from rov_companion.ground.identify import parse_fitted, parse_validation
 from rov_companion.lab.sim_mavlink import read_csv_columns
 from sitl.config import load_config
-from tests.commission_worlds import replace_section
+from tests.results_pages import markers, write_section
 
 REPO = Path(__file__).resolve().parents[1]
 PAGE = REPO / "docs" / "results" / "identification.md"
@@ -127,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     ]
     print(*lines, sep="\n")
     if args.write:
-        PAGE.write_text(replace_section(PAGE.read_text(), SECTION, "\n".join(lines)))
+        write_section(PAGE, *markers(SECTION), "\n".join(lines))
     return 0
 
 

@@ -151,16 +151,17 @@ def test_the_worlds_generators_write_their_sections_and_read_a_run(tmp_path: Pat
     import json
 
     from tests import commission_worlds, identify_worlds
+    from tests.results_pages import markers, replace_section
 
     readme, page = commission_worlds.README.read_text(), commission_worlds.PAGE.read_text()
     for text, section in ((readme, commission_worlds.SHORT), (page, commission_worlds.DETAIL),
                           (page, identify_worlds.SECTION)):  # fmt: skip
-        begin, end = f"<!-- {section} begin -->", f"<!-- {section} end -->"
+        begin, end = markers(section)
         table = text.split(begin)[1].split(end)[0].strip()
-        assert commission_worlds.replace_section(text, section, table) == text
-        assert "| new |" in commission_worlds.replace_section(text, section, "| new |")
+        assert replace_section(text, begin, end, table) == text
+        assert "| new |" in replace_section(text, begin, end, "| new |")
     with pytest.raises(ValueError, match="commission-worlds"):
-        commission_worlds.replace_section("no markers", commission_worlds.SHORT, "| new |")
+        replace_section("no markers", *markers(commission_worlds.SHORT), "| new |")
     (tmp_path / "w.txt").write_text(
         "identify fit: m_x 24.29, m_y 25.21, I_z 0.7491, d_u 7.558?; residual 6.19 mm\n"
         "identify validation: surge 98 %, sway 99 %, yaw 97 % of held-out motion explained"
