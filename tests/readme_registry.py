@@ -937,6 +937,7 @@ FIGURES: tuple[Figure, ...] = (
         ),
     ),
     name("Exit code {0} when all passed; {3}, {4}, {5}, {6} when", "exit codes"),
+    name("and exits {130} with `rov-companion: commission: interrupted", "an exit code (Ctrl-C)"),
     name(
         "thrusters' lag: with a lag of {50} ms the shipped loop is outside its margin",
         "the lag tests.margin_cost assumes (its input), not a measured figure",
