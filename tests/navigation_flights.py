@@ -40,16 +40,16 @@ class Case:
     sitl_args: tuple[str, ...]
     compensation: dict[str, Any] | None = None
     service: dict[str, Any] | None = None
-    # States the daemon may leave unanswered (lockstep time-outs): it waits for a late position.
+    # Lockstep time-outs allowed: none (a state the daemon waits on is answered with a wait).
     lockstep_timeouts: int = 0
 
 
 LATE_10HZ = ("--nav-pos-latency-s", "0.15", "--nav-pos-rate-hz", "10")
 LATE_5HZ_NOISY = ("--nav-pos-latency-s", "0.15", "--nav-pos-rate-hz", "5", "--noise-pos-m", "0.01")
 DVL_NOISY = ("--navigation", "dvl", "--noise-pos-m", "0.01")
-# Position every 1/6 s +-50 %, 2 % lost, 150-200 ms late: gaps beyond the default 0.5 s limits
-# (estimator.max_age_ms, safety.stale_periods). The stale limit also runs on the wall clock,
-# and a lockstep flight on a loaded machine runs slower than real time: 3 s here.
+# Position every 1/6 s +-50 %, 2 % lost, 150-200 ms late: gaps beyond the built-in 0.5 s limits
+# (the shipped file's estimator.max_age_ms is 1000 ms, as here). The stale limit also runs on
+# the wall clock, and a lockstep flight on a loaded machine runs slower than real time: 3 s.
 SLOW_POSITION: dict[str, Any] = {"safety": {"stale_periods": 30}, "estimator": {"max_age_ms": 1000}}
 # The daemon refuses to start a loop outside its delay margin (`rov_companion.daemon.margin_watch`):
 # the uncompensated DOBMPC with a 150 ms late position is; these rows fly it to show why.
@@ -58,10 +58,7 @@ CASES = (
     Case("on time, 10 Hz", "dobmpc", (), COMPENSATION),
     Case("150 ms late, 10 Hz", "dobmpc", LATE_10HZ, COMPENSATION),
     Case("150 ms late, 10 Hz, no compensation", "dobmpc", LATE_10HZ, NO_COMPENSATION, FLY_ANYWAY),
-    # One time-out was seen once in the 5 Hz DOBMPC flight beside stress-ng --cpu 2 (0 in the
-    # other runs): a state the daemon left unanswered, or a reply later than 1 s; not yet
-    # told apart (the run's folder was lost). One is allowed until it is.
-    Case("150 ms late, 5 Hz, 1 cm", "dobmpc", LATE_5HZ_NOISY, COMPENSATION, None, 1),
+    Case("150 ms late, 5 Hz, 1 cm", "dobmpc", LATE_5HZ_NOISY, COMPENSATION),
     Case(
         "150 ms late, 5 Hz, 1 cm, no compensation",
         "dobmpc",
@@ -69,13 +66,12 @@ CASES = (
         NO_COMPENSATION,
         FLY_ANYWAY,
     ),
-    Case("150 ms late, 5 Hz, 1 cm", "mpc", LATE_5HZ_NOISY, NO_COMPENSATION, None, 1),
+    Case("150 ms late, 5 Hz, 1 cm", "mpc", LATE_5HZ_NOISY, NO_COMPENSATION),
     Case("150 ms late, 5 Hz, 1 cm, prediction", "mpc", LATE_5HZ_NOISY, COMPENSATION),
-    # Two states of the dvl flight go unanswered (the same two at any load, now that a flight
-    # flies the same alone and loaded: 63.8 s and 64.2 s after power-on, 36.4 s and 36.8 s into
-    # the circle): the daemon waits for their positions.
-    Case("dvl preset, 1 cm", "dobmpc", DVL_NOISY, COMPENSATION, SLOW_POSITION, 2),
-    Case("dvl preset, 1 cm", "mpc", DVL_NOISY, NO_COMPENSATION, SLOW_POSITION, 2),
+    # The daemon waits for some of the dvl flight's positions: it answers those states with a
+    # wait (`sitl.lockstep` rule 5), so no time-out.
+    Case("dvl preset, 1 cm", "dobmpc", DVL_NOISY, COMPENSATION, SLOW_POSITION),
+    Case("dvl preset, 1 cm", "mpc", DVL_NOISY, NO_COMPENSATION, SLOW_POSITION),
 )
 
 
