@@ -1332,6 +1332,15 @@ FIGURES: tuple[Figure, ...] = (
     ),
     held("applied one step ({100} ms) later", SCENARIO, (Band("= 100", "s.dt_s", 1e3),)),
     held(
+        "(its `estimator.max_age_ms` of {1000} ms takes the preset's gaps; with the built-in "
+        "{500} ms the daemon stops the flight on a stale position)",
+        CLAIMS + "test_navigation_facts",
+        (
+            Band("= 1000", 'shipped["estimator"]["max_age_ms"]'),
+            Band("= 500", "EstimatorParams().max_age_ms"),
+        ),
+    ),
+    held(
         "The shipped file's {1000} ms fits a Water Linked A50 DVL",
         CLAIMS + "test_navigation_facts",
         (Band("= 1000", 'shipped["estimator"]["max_age_ms"]'),),
