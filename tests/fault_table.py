@@ -262,7 +262,7 @@ GROUPS: dict[str, Group] = {
     "state_field": Group(
         "bad state values",
         "NaN, +-inf and absurd values in each state field: rejected, counted, neutral within "
-        "the stale limit + 3 periods (0.8 s) if they persist",
+        "the stale limit + 3 periods (1.3 s: the shipped 1 s age limit) if they persist",
         _state_fields,
         (FAULTS + "test_bad_values_in_every_state_field_are_rejected_counted_and_neutral",),
     ),

@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import yaml
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
@@ -79,6 +80,12 @@ pytestmark = pytest.mark.integration
 PERIOD_S = 0.1
 STALE_PERIODS = 5  # the daemon's default safety.stale_periods
 NEUTRAL_DEADLINE_S = (STALE_PERIODS + 3) * PERIOD_S
+# The shipped file's estimator.max_age_ms (1000 ms, a DVL's gaps): how old a sample may be, and
+# the stale limit of a stream that stops being usable (the larger of it and STALE_PERIODS).
+MAX_AGE_MS = yaml.safe_load(
+    (Path(__file__).resolve().parents[2] / "configs" / "service.yaml").read_text()
+)["estimator"]["max_age_ms"]
+FIELD_DEADLINE_S = max(STALE_PERIODS * PERIOD_S, MAX_AGE_MS * 1e-3) + 3 * PERIOD_S
 CIRCLE_60 = Circle(radius_m=5.0, duration=60.0)
 WINDOW_S = (10.0, 60.0)
 LOSS_EACH_WAY = 0.1  # the in-process loss flights' packet loss, each way
@@ -327,17 +334,17 @@ def test_bad_values_in_every_state_field_are_rejected_counted_and_neutral(
         report(f"state_field/{case}", **r)
     worst = max(r["to_neutral_s"] for _, r in rows)
     print(
-        f"\n{len(rows)} cases; slowest to neutral {worst:.2f} s (limit {NEUTRAL_DEADLINE_S:.1f} s)"
+        f"\n{len(rows)} cases; slowest to neutral {worst:.2f} s (limit {FIELD_DEADLINE_S:.1f} s)"
     )
     for case, r in rows:
         assert r["stopped"] and r["idle"], case
-        assert r["to_neutral_s"] <= NEUTRAL_DEADLINE_S, case
+        assert r["to_neutral_s"] <= FIELD_DEADLINE_S, case
         assert r["rejected"] == r["tampered"] > 0, case
         assert r["other_rejections"] == 0, case
         # Steps go on from the last good sample of the faulty stream only while it is
-        # younger than the estimator's max age (500 ms): never from a rejected one.
-        assert r["max_pos_age_ms"] <= 500, case
-        assert r["max_att_age_ms"] <= 500, case
+        # younger than the estimator's max age: never from a rejected one.
+        assert r["max_pos_age_ms"] <= MAX_AGE_MS, case
+        assert r["max_att_age_ms"] <= MAX_AGE_MS, case
         assert set(r["overrides_after_stop"]) <= NEUTRAL_OR_RELEASED, case
         assert all(v in (0, PWM_NEUTRAL_US) for v in r["outputs_at_idle"]), case
 
@@ -798,7 +805,7 @@ def test_udp_duplicated_and_reordered_state(flights: dict[str, FlightResult]) ->
     # estimator's max age (the exact check is test_duplicate_and_out_of_order_state_...).
     times = r.steps["time_boot_ms"]
     assert np.all(np.diff(times) > 0)
-    assert np.all(r.steps["pos_age_ms"] <= 500)
+    assert np.all(r.steps["pos_age_ms"] <= MAX_AGE_MS)
 
 
 def _thrust_held_after_last_command_s(truth: dict[str, Any]) -> float:
