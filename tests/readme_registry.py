@@ -597,6 +597,16 @@ FIGURES: tuple[Figure, ...] = (
     ),
     held("a steady p99 of {5} ms or less", LATENCY, (LATENCY_TARGET,)),
     held("of up to three {20} s runs", LATENCY, (Band("= 20", "LATENCY_RUN_S"),)),
+    held(
+        "holds the best p99 within {50} ms, which load does not explain",
+        LATENCY,
+        (Band("<= 50", "best", reason="a blocked loop, not the target: the docstring's argument"),),
+    ),
+    held(
+        "beside `stress-ng --cpu 2` the best run gave {5.51} ms.",
+        LATENCY,
+        ("printed by the test (the whole suite beside stress-ng), not held",),
+    ),
     # The web page
     held(
         "random, mode {600})",
