@@ -46,30 +46,12 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         item.add_marker(pytest.mark.xdist_group("timed" if timed else module))
 
 
-# Of the timed group, the modules that passed beside stress-ng --cpu 2 (issue 20's load runs,
-# at load average 7-12 on the 2 cores with other work besides) once their bounds were made to
-# hold under load: the lockstep flights (test_lockstep_load, test_navigation_flights) fly the
-# same to the last bit at any load; the others bound no time that load moves, or bound it with
-# an argued margin, or print the machine's figure. Not (yet) here: test_service_e2e (its
-# latency benchmark's p99 target is a quiet machine's: 5.08 ms against 5 ms seen once),
-# test_check_cli (`check` once did not exit within 30 s after its verdict), test_guard,
-# test_identify_daemon, test_blueos_command (not yet run beside stress-ng with this code).
-UNDER_LOAD = frozenset(
-    {
-        "test_benchmarks",
-        "test_faults",
-        "test_lockstep_load",
-        "test_navigation_flights",
-        "test_power_on",
-        "test_relay",
-        "test_service_safety",
-        "test_sitl_mavproxy",
-        "test_sitl_protocol",
-        "test_upload",
-        "test_web",
-    }
-)
-assert UNDER_LOAD <= TIMED
+# Of the timed group, the modules that passed beside stress-ng --cpu 2 once their bounds were
+# made to hold under load: the lockstep flights fly the same to the last bit at any load; the
+# others bound no time that load moves, or bound it with an argued margin, or print the
+# machine's figure. In the whole suite's run beside stress-ng --cpu 2 (docs/development.md)
+# every timed module passed.
+UNDER_LOAD = TIMED
 # What .ci/run reruns beside stress-ng --cpu 2 after the suite, within CI's time limit (about
 # 3 min at that load): the lockstep flight beside its own burners, the power-on set-up, and the
 # timed modules of the relay, the upload, the benchmark and MAVProxy. The other UNDER_LOAD

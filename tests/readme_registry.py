@@ -1342,6 +1342,11 @@ FIGURES: tuple[Figure, ...] = (
     ),
     held("applied one step ({100} ms) later", SCENARIO, (Band("= 100", "s.dt_s", 1e3),)),
     held(
+        "`estimator.max_age_ms` if longer (shipped: {1000} ms, for a DVL)",
+        CLAIMS + "test_navigation_facts",
+        (Band("= 1000", 'shipped["estimator"]["max_age_ms"]'),),
+    ),
+    held(
         "(its `estimator.max_age_ms` of {1000} ms takes the preset's gaps; with the built-in "
         "{500} ms the daemon stops the flight on a stale position)",
         CLAIMS + "test_navigation_facts",
@@ -1573,6 +1578,10 @@ FIGURES: tuple[Figure, ...] = (
         "bounds the CPU time to {2} s (half the budget; about {1.1} s measured",
         SITL_BENCH,
         (Band("<= 2", "report['cpu_s']"), "printed by the test: the CPU seconds"),
+    ),
+    name(
+        "on this {2}-core machine: {1415} passed and {1} failed in {1297} s",
+        "a run's outcome as pytest printed it: the suite cannot hold its own run",
     ),
     held(
         "(the wall time there: {4.07} s beside",

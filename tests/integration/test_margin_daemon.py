@@ -160,7 +160,9 @@ def test_the_margin_is_computed_for_the_actuation_the_daemon_measures(tmp_path: 
                     r"actuation=(\d+)ms .* margin=\d+ms@(\d+)ms\(act:measured,", summary
                 )
                 seen.append(act.group(2) if act else "-")
-                if act is not None and abs(int(act.group(2)) - 50) <= 10:
+                # The telemetry values come once a second: the status line may be newer.
+                told = abs(values.get("mrg_act", 0.0) - 50.0) <= 10.0
+                if act is not None and abs(int(act.group(2)) - 50) <= 10 and told:
                     break
             print(f"\nmargin_actuation seen: {seen}\nstatus: {summary}")
             assert status["mode"] == "tracking", summary
