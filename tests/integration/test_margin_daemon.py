@@ -145,7 +145,12 @@ def test_the_margin_is_computed_for_the_actuation_the_daemon_measures(tmp_path: 
         router(sim.port) as port,
     ):  # fmt: skip
         endpoint = f"udpout:127.0.0.1:{port}"
-        config = write_service_config(tmp_path, port, {"loop": {"lockstep_echo": True}})
+        # A long circle: the lockstep flies several times faster than real time, and the
+        # status polls below must all fall inside the trajectory.
+        config = write_service_config(tmp_path, port, {
+            "loop": {"lockstep_echo": True},
+            "tracking": {"trajectory": {"shape": "circle", "radius_m": 5.0, "duration": 900.0}},
+        })  # fmt: skip
         with daemon_process(config) as daemon:
             ground = f"udpout:127.0.0.1:{daemon.ground_port}"
             daemon.wait_for(lambda e: e.get("event") == "vehicle_ready", 40.0, "ready")
