@@ -209,7 +209,10 @@ def remedies(
     actuation_ms: float | None = None,
 ) -> str:
     """What would keep the loop inside its margin at these delays, as a sentence ("" if none)."""
-    measured = _measured(position_age_s, transport_ms, actuation_ms)
+    return _remedies(config, _measured(position_age_s, transport_ms, actuation_ms))
+
+
+def _remedies(config: ServiceConfig, measured: Measured) -> str:
     found = []
     if config.loop.controller == "dobmpc" and not _compensated(config):
         r = _margin(config, True, basis_for(config, measured, True))
@@ -302,8 +305,7 @@ class MarginWatch:
         result = self.update(ages_s)
         if result is None or result.stable:
             return ""
-        m = self.measured
-        fix = remedies(self.config, m.position_age_s, _ms(m.transport_s), _ms(m.actuation_s))
+        fix = _remedies(self.config, self.measured)
         return (f"outside the delay margin: {result.text()}" + (f"; try {fix}" if fix else "")
                 + f"; {self.basis.text()}")  # fmt: skip
 
@@ -319,7 +321,3 @@ class MarginWatch:
 
     def text(self) -> str:
         return "not computed" if self.result is None else self.result.text()
-
-
-def _ms(value_s: float | None) -> float | None:
-    return None if value_s is None else value_s * 1e3
